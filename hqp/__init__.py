@@ -1,0 +1,28 @@
+"""hqp: strict-priority hierarchical quadratic programs for redundant robots.
+
+A :class:`Stack` holds :class:`Level` s of :class:`Equality` and
+:class:`Inequality` rows in decreasing priority; :func:`solve` (or a solver
+from :func:`make_solver`) returns the lexicographic optimum as a
+:class:`Solution`. Robot-level tasks on pinocchio and coal turn a
+configuration into such rows.
+"""
+
+from hqp.exceptions import HQPError, InvalidTask, SolverError, TaskDefinitionError, UnsupportedTask
+from hqp.solution import LevelResult, Solution, Status
+from hqp.stack import Equality, Inequality, Level, Rows, Stack
+
+__all__ = [
+    "Equality",
+    "HQPError",
+    "Inequality",
+    "InvalidTask",
+    "Level",
+    "LevelResult",
+    "Rows",
+    "Solution",
+    "SolverError",
+    "Stack",
+    "Status",
+    "TaskDefinitionError",
+    "UnsupportedTask",
+]

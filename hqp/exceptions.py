@@ -1,0 +1,50 @@
+"""Exceptions raised by :mod:`hqp`, all under one base class :class:`HQPError`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class HQPError(Exception):
+    """Base class of every error raised by the hqp package."""
+
+
+class InvalidTask(HQPError, ValueError):
+    """A task's rows are malformed: wrong shapes, NaN/inf in matrices, lower > upper."""
+
+
+class TaskDefinitionError(HQPError, ValueError):
+    """A robot-level task was built with a bad argument (unknown frame, bad gain...)."""
+
+
+class UnsupportedTask(HQPError):
+    """A backend cannot take a kind of task (e.g. inequalities in the pinv recursion)."""
+
+
+class SolverError(HQPError):
+    """A backend failed on one level of the stack.
+
+    Attributes:
+        level: Index of the level that failed (``-1`` for the final min-norm
+            tie-break, ``None`` when the failure is not tied to one level).
+        status: The backend's own status (enum, code or string).
+        solver: Name of the backend.
+        partial: The best point computed before the failure (``None`` if none):
+            it satisfies every level above ``level`` at its optimum, so a
+            caller can still use it.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        level: int | None,
+        status: Any,
+        solver: str,
+        partial: Any = None,
+    ) -> None:
+        super().__init__(message)
+        self.level = level
+        self.status = status
+        self.solver = solver
+        self.partial = partial
