@@ -7,12 +7,17 @@ from :func:`make_solver`) returns the lexicographic optimum as a
 configuration into such rows.
 """
 
+from hqp.configuration import Configuration
 from hqp.exceptions import HQPError, InvalidTask, SolverError, TaskDefinitionError, UnsupportedTask
 from hqp.solution import LevelResult, Solution, Status
 from hqp.stack import Equality, Inequality, Level, Rows, Stack
+from hqp.tasks import ContactTask, FrameTask, Task
 
 __all__ = [
+    "Configuration",
+    "ContactTask",
     "Equality",
+    "FrameTask",
     "HQPError",
     "Inequality",
     "InvalidTask",
@@ -23,6 +28,7 @@ __all__ = [
     "SolverError",
     "Stack",
     "Status",
+    "Task",
     "TaskDefinitionError",
     "UnsupportedTask",
 ]

@@ -1,0 +1,188 @@
+r"""SE(3) goal for one frame (e.g. the carried object): the paper's lowest level.
+
+The error is the LOCAL twist from the target to the frame,
+
+.. math:: e(q) = \log_6\!\left(T_{target}^{-1}\, T_{frame}(q)\right) \in \mathbb{R}^6
+   \quad [\text{m}, \text{rad}],
+
+with Jacobian :math:`J = J_{\log_6}(T_{target}^{-1} T_{frame})\, J_{frame}^{LOCAL}`.
+A mask keeps a subset of the six rows: the linear part vanishes exactly when
+the frame's origin is at the target's, whatever the orientation, and the
+angular part is :math:`\log_3` of the relative rotation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from hqp.configuration import Configuration, frame_id
+from hqp.exceptions import TaskDefinitionError
+from hqp.stack import Equality
+from hqp.tasks.task import Task, check_positive, equality_rows
+
+Array = npt.NDArray[np.float64]
+
+POSITION_ONLY = (True, True, True, False, False, False)
+"""Mask of a position-only :class:`FrameTask`."""
+
+ORIENTATION_ONLY = (False, False, False, True, True, True)
+"""Mask of an orientation-only :class:`FrameTask`."""
+
+
+class FrameTask(Task):
+    """Drive a frame to a target placement: ``J qdot = -gain * log6(T_target^-1 T_frame)``.
+
+    Attributes:
+        frame: Name of the frame.
+        frame_id: Its index in the model.
+        gain: Decay rate of the error [1/s].
+        mask: Which of the six error rows ``[linear; angular]`` are kept,
+            shape (6,) of bool.
+        transform_target_to_world: The target placement, or ``None`` until set.
+    """
+
+    frame: str
+    frame_id: int
+    gain: float
+    mask: npt.NDArray[np.bool_]
+    transform_target_to_world: pin.SE3 | None
+
+    def __init__(
+        self,
+        model: pin.Model,
+        frame: str,
+        target: pin.SE3 | None = None,
+        gain: float = 1.0,
+        mask: npt.ArrayLike | None = None,
+        name: str | None = None,
+    ) -> None:
+        """Create the task.
+
+        Args:
+            model: The pinocchio model the frame belongs to.
+            frame: Name of the frame to move.
+            target: Target placement in the world, or ``None`` to set it later
+                with :meth:`set_target` or :meth:`set_target_from_configuration`.
+            gain: Decay rate of the error [1/s], > 0.
+            mask: Six booleans selecting rows of ``[linear; angular]``; all six
+                if ``None``. :data:`POSITION_ONLY` and :data:`ORIENTATION_ONLY`
+                are the usual ones.
+            name: Name of the rows; ``"frame:<frame>"`` if ``None``.
+
+        Raises:
+            TaskDefinitionError: Unknown frame, non-positive gain, a mask that is
+                not 6 booleans or selects nothing, or a target that is not an SE3.
+        """
+        super().__init__(f"frame:{frame}" if name is None else name)
+        owner = f"FrameTask {self.name!r}"
+        self.frame = frame
+        self.frame_id = frame_id(model, frame, "frame", owner)
+        self.gain = check_positive(gain, "gain", owner)
+        if mask is None:
+            self.mask = np.ones(6, dtype=bool)
+        else:
+            mask_array = np.asarray(mask)
+            if mask_array.shape != (6,):
+                raise TaskDefinitionError(
+                    f"{owner}: mask must have shape (6,) ([linear; angular]), "
+                    f"got {mask_array.shape}"
+                )
+            if mask_array.dtype != bool and not np.isin(mask_array, (0, 1)).all():
+                raise TaskDefinitionError(f"{owner}: mask must hold booleans or 0/1, got {mask}")
+            self.mask = mask_array.astype(bool)
+            if not self.mask.any():
+                raise TaskDefinitionError(f"{owner}: mask selects no row")
+        self._rows = np.flatnonzero(self.mask)
+        self._all_rows = bool(self.mask.all())
+        self.transform_target_to_world = None
+        if target is not None:
+            self.set_target(target)
+
+    def set_target(self, transform_target_to_world: pin.SE3) -> None:
+        """Set the target placement.
+
+        Args:
+            transform_target_to_world: Target placement of the frame in the world.
+
+        Raises:
+            TaskDefinitionError: The target is not a ``pinocchio.SE3``.
+        """
+        if not isinstance(transform_target_to_world, pin.SE3):
+            raise TaskDefinitionError(
+                f"FrameTask {self.name!r}: target must be a pinocchio.SE3, "
+                f"got {type(transform_target_to_world).__name__}"
+            )
+        self.transform_target_to_world = transform_target_to_world.copy()
+        self._transform_world_to_target = transform_target_to_world.inverse()
+
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Set the target to the frame's current placement.
+
+        Args:
+            configuration: The updated robot configuration.
+        """
+        self.set_target(configuration.data.oMf[self.frame_id])
+
+    def _transform_frame_to_target(self, configuration: Configuration) -> pin.SE3:
+        if self.transform_target_to_world is None:
+            raise TaskDefinitionError(
+                f"FrameTask {self.name!r}: no target; call set_target(...) first"
+            )
+        return self._transform_world_to_target * configuration.data.oMf[self.frame_id]
+
+    def compute_error(self, configuration: Configuration) -> Array:
+        """Masked ``log6(T_target^-1 T_frame)`` [m, rad].
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The error, shape (number of mask rows,).
+
+        Raises:
+            TaskDefinitionError: No target was set.
+        """
+        error = pin.log6(self._transform_frame_to_target(configuration)).vector
+        return error if self._all_rows else error[self._rows]
+
+    def compute_jacobian(self, configuration: Configuration) -> Array:
+        """Masked ``Jlog6(T_target^-1 T_frame) J_frame^LOCAL``.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The Jacobian, shape (number of mask rows, nv).
+
+        Raises:
+            TaskDefinitionError: No target was set.
+        """
+        transform = self._transform_frame_to_target(configuration)
+        jacobian_frame = pin.getFrameJacobian(
+            configuration.model, configuration.data, self.frame_id, pin.ReferenceFrame.LOCAL
+        )
+        jlog = pin.Jlog6(transform)
+        if not self._all_rows:
+            jlog = jlog[self._rows]
+        return jlog @ jacobian_frame
+
+    def compute_rows(self, configuration: Configuration) -> Equality:
+        """Rows ``J qdot = -gain * e``.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The equality rows, shape (number of mask rows, nv).
+        """
+        transform = self._transform_frame_to_target(configuration)
+        jacobian_frame = pin.getFrameJacobian(
+            configuration.model, configuration.data, self.frame_id, pin.ReferenceFrame.LOCAL
+        )
+        error = pin.log6(transform).vector
+        jlog = pin.Jlog6(transform)
+        if not self._all_rows:
+            error, jlog = error[self._rows], jlog[self._rows]
+        return equality_rows(jlog @ jacobian_frame, error, self.gain, self.name)

@@ -1,0 +1,136 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+import robot_models as rm
+
+import hqp
+
+
+@pytest.fixture(scope="module")
+def system() -> rm.RobotSystem:
+    return rm.panda_and_obstacle()
+
+
+@pytest.fixture(scope="module")
+def box_system() -> rm.RobotSystem:
+    return rm.arms_and_box(2)
+
+
+def test_update_matches_pinocchio_from_scratch(box_system):
+    model = box_system.model
+    rng = np.random.default_rng(1)
+    configuration = hqp.Configuration(model, box_system.q0)
+    q = rm.random_configuration(model, rng)
+    configuration.update(q)
+    reference = model.createData()
+    pin.framesForwardKinematics(model, reference, q)
+    pin.computeJointJacobians(model, reference, q)
+    for frame in range(model.nframes):
+        assert np.allclose(configuration.data.oMf[frame].homogeneous,
+                           reference.oMf[frame].homogeneous, atol=1e-12)
+    assert np.allclose(configuration.data.J, reference.J, atol=1e-12)
+    assert np.array_equal(configuration.q, q)
+    assert configuration.v is None
+    assert (configuration.nq, configuration.nv) == (model.nq, model.nv)
+
+
+def test_update_with_velocity_gives_zero_acceleration_kinematics(box_system):
+    model = box_system.model
+    rng = np.random.default_rng(2)
+    q, v = rm.random_configuration(model, rng), rm.random_velocity(model, rng)
+    configuration = hqp.Configuration(model, q, v)
+    reference = model.createData()
+    pin.forwardKinematics(model, reference, q, v, np.zeros(model.nv))
+    for joint in range(model.njoints):
+        assert np.allclose(configuration.data.v[joint].vector, reference.v[joint].vector)
+        assert np.allclose(configuration.data.a[joint].vector, reference.a[joint].vector)
+    assert np.array_equal(configuration.v, v)
+    configuration.update(q)  # a later update without v forgets it
+    assert configuration.v is None
+
+
+def test_distances_match_computeDistances(system):
+    rng = np.random.default_rng(3)
+    configuration = hqp.Configuration(system.model, system.q0, geometry_model=system.geometry_model)
+    q = rm.random_configuration(system.model, rng)
+    configuration.update(q)
+    reference = pin.GeometryData(system.geometry_model)
+    pin.computeDistances(system.model, system.model.createData(), system.geometry_model,
+                         reference, q)
+    ours = [r.min_distance for r in configuration.geometry_data.distanceResults]
+    theirs = [r.min_distance for r in reference.distanceResults]
+    assert len(ours) == len(system.geometry_model.collisionPairs) > 0
+    assert np.allclose(ours, theirs, atol=1e-12)
+
+
+def test_q_is_a_read_only_copy(system):
+    q = system.q0.copy()
+    configuration = hqp.Configuration(system.model, q)
+    q[0] += 1.0
+    assert configuration.q[0] == system.q0[0]
+    with pytest.raises(ValueError):
+        configuration.q[0] = 3.0
+
+
+def test_default_q_is_neutral(system):
+    configuration = hqp.Configuration(system.model)
+    assert np.array_equal(configuration.q, pin.neutral(system.model))
+
+
+@pytest.mark.parametrize(
+    ("q", "v", "match"),
+    [
+        (np.zeros(3), None, r"q must have shape \(21,\)"),
+        ("nan", None, "q contains NaN"),
+        ("quaternion", None, "non-unit quaternion"),
+        (None, np.zeros(5), r"v must have shape \(20,\)"),
+        (None, "inf", "v contains NaN or inf"),
+    ],
+)
+def test_bad_state_raises(box_system, q, v, match):
+    model = box_system.model
+    configuration = hqp.Configuration(model, box_system.q0)
+    if q is None:
+        q = box_system.q0
+    elif isinstance(q, str) and q == "nan":
+        q = box_system.q0.copy()
+        q[0] = np.nan
+    elif isinstance(q, str):
+        q = box_system.q0.copy()
+        q[-1] = 2.0  # the object's quaternion w
+    if isinstance(v, str):
+        v = np.full(model.nv, np.inf)
+    with pytest.raises(hqp.TaskDefinitionError, match=match):
+        configuration.update(q, v)
+
+
+def test_geometry_data_checks(system):
+    with pytest.raises(hqp.TaskDefinitionError, match="geometry_data was given without"):
+        hqp.Configuration(system.model, geometry_data=pin.GeometryData(system.geometry_model))
+    geometry = pin.GeometryModel(system.geometry_model)
+    stale = pin.GeometryData(geometry)
+    geometry.addCollisionPair(pin.CollisionPair(0, 1))
+    with pytest.raises(hqp.TaskDefinitionError, match="create the GeometryData after"):
+        hqp.Configuration(system.model, geometry_model=geometry, geometry_data=stale)
+
+
+def test_require_velocity_and_geometry(system):
+    configuration = hqp.Configuration(system.model)
+    with pytest.raises(hqp.TaskDefinitionError, match="needs the velocity"):
+        configuration.require_velocity("me")
+    with pytest.raises(hqp.TaskDefinitionError, match="no geometry model"):
+        configuration.require_geometry("me")
+
+
+def test_frame_helpers(system):
+    configuration = hqp.Configuration(system.model, system.q0)
+    frame = configuration.get_frame_id("arm0/panda_hand_tcp")
+    transform = configuration.get_transform_frame_to_world(frame)
+    transform.translation = np.zeros(3)  # a copy: the data is untouched
+    assert np.linalg.norm(configuration.data.oMf[frame].translation) > 0.1
+    jacobian = configuration.get_frame_jacobian(frame, pin.ReferenceFrame.WORLD)
+    reference = pin.computeFrameJacobian(system.model, system.model.createData(), system.q0,
+                                         frame, pin.ReferenceFrame.WORLD)
+    assert np.allclose(jacobian, reference)
+    with pytest.raises(hqp.TaskDefinitionError, match="'nope' is not a frame"):
+        configuration.get_frame_id("nope")

@@ -1,0 +1,106 @@
+"""Every task's Jacobian against central finite differences on the manifold."""
+
+from collections.abc import Callable
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import robot_models as rm
+
+import hqp
+from hqp.tasks import ORIENTATION_ONLY, POSITION_ONLY
+
+STEP = 1e-6  # [rad, m] finite-difference step along each tangent direction
+
+
+def finite_difference_jacobian(task: hqp.Task, configuration: hqp.Configuration) -> np.ndarray:
+    """Central differences of task.compute_error along pin.integrate(q, +-STEP e_i)."""
+    model, q = configuration.model, configuration.q.copy()
+    columns = []
+    for i in range(model.nv):
+        tangent = np.zeros(model.nv)
+        tangent[i] = STEP
+        configuration.update(pin.integrate(model, q, tangent))
+        plus = task.compute_error(configuration)
+        configuration.update(pin.integrate(model, q, -tangent))
+        minus = task.compute_error(configuration)
+        columns.append((plus - minus) / (2 * STEP))
+    configuration.update(q)
+    return np.column_stack(columns)
+
+
+@pytest.fixture(scope="module")
+def box_system() -> rm.RobotSystem:
+    return rm.arms_and_box(2)
+
+
+def _frame_task(system, **kwargs):
+    task = hqp.FrameTask(system.model, "object", **kwargs)
+    task.set_target(pin.SE3(pin.rpy.rpyToMatrix(0.3, -0.5, 1.1), np.array([0.2, 0.1, 0.7])))
+    return task
+
+
+def _tip_frame_task(system):
+    return hqp.FrameTask(
+        system.model, system.tips[1],
+        target=pin.SE3(pin.rpy.rpyToMatrix(2.0, 0.2, -0.4), np.array([0.4, 0.3, 0.2])),
+    )
+
+
+def _contact(kind):
+    def make(system):
+        return hqp.ContactTask(system.model, system.tips[0], system.contacts[0], kind=kind,
+                               normal=(0.3, -0.2, -1.0))
+    return make
+
+
+def _wall_contact(system):
+    # frame b on the universe: a wall
+    return hqp.ContactTask(system.model, system.tips[1], "universe", kind="frictionless",
+                           normal=(1.0, 0.0, 0.0))
+
+
+TASKS: dict[str, Callable[[rm.RobotSystem], hqp.Task]] = {
+    "frame_object": _frame_task,
+    "frame_object_position": lambda s: _frame_task(s, mask=POSITION_ONLY),
+    "frame_object_orientation": lambda s: _frame_task(s, mask=ORIENTATION_ONLY),
+    "frame_object_xz_yaw": lambda s: _frame_task(s, mask=[1, 0, 1, 0, 0, 1]),
+    "frame_tip": _tip_frame_task,
+    "contact_frictionless": _contact("frictionless"),
+    "contact_point": _contact("point"),
+    "contact_rigid": _contact("rigid"),
+    "contact_wall": _wall_contact,
+}
+
+
+# tasks whose function does not depend on the object's free-flyer
+WITHOUT_OBJECT = {"frame_tip", "contact_wall"}
+
+
+@pytest.mark.parametrize("task_id", TASKS)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_jacobian_matches_finite_differences(box_system, task_id, seed):
+    rng = np.random.default_rng(seed)
+    configuration = hqp.Configuration(box_system.model, rm.random_configuration(box_system.model,
+                                                                                rng))
+    task = TASKS[task_id](box_system)
+    jacobian = task.compute_jacobian(configuration)
+    expected = finite_difference_jacobian(task, configuration)
+    assert jacobian.shape == expected.shape == (task.compute_error(configuration).size,
+                                                box_system.model.nv)
+    # the free-flyer block must carry information, or the test proves nothing about it
+    object_columns = slice(box_system.model.nv - 6, box_system.model.nv)
+    if task_id not in WITHOUT_OBJECT:
+        assert np.abs(expected[:, object_columns]).max() > 1e-3
+    assert np.allclose(jacobian, expected, atol=1e-7, rtol=1e-6), np.abs(jacobian - expected).max()
+
+
+@pytest.mark.parametrize("make_task", TASKS.values(), ids=TASKS.keys())
+def test_rows_are_jacobian_and_gain_times_error(box_system, make_task):
+    configuration = hqp.Configuration(box_system.model, box_system.q0)
+    task = make_task(box_system)
+    rows = task.compute_rows(configuration)
+    assert isinstance(rows, hqp.Equality)
+    assert rows.name == task.name
+    assert np.array_equal(rows.A, task.compute_jacobian(configuration))
+    assert np.allclose(rows.b, -task.gain * task.compute_error(configuration))
