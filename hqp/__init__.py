@@ -11,9 +11,18 @@ from hqp.configuration import Configuration
 from hqp.exceptions import HQPError, InvalidTask, SolverError, TaskDefinitionError, UnsupportedTask
 from hqp.solution import LevelResult, Solution, Status
 from hqp.stack import Equality, Inequality, Level, Rows, Stack
-from hqp.tasks import ContactTask, FrameTask, Task
+from hqp.stack_builder import build_stack
+from hqp.tasks import (
+    CollisionAvoidance,
+    ContactTask,
+    FrameTask,
+    JointLimits,
+    PostureTask,
+    Task,
+)
 
 __all__ = [
+    "CollisionAvoidance",
     "Configuration",
     "ContactTask",
     "Equality",
@@ -21,8 +30,10 @@ __all__ = [
     "HQPError",
     "Inequality",
     "InvalidTask",
+    "JointLimits",
     "Level",
     "LevelResult",
+    "PostureTask",
     "Rows",
     "Solution",
     "SolverError",
@@ -31,4 +42,5 @@ __all__ = [
     "Task",
     "TaskDefinitionError",
     "UnsupportedTask",
+    "build_stack",
 ]

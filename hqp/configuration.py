@@ -29,12 +29,18 @@ class Configuration:
         geometry_model: The coal geometries and collision pairs, or ``None``.
         geometry_data: The geometry data (placements and distance results), or
             ``None``.
+        distance_results: The ``coal.DistanceResult`` of each collision pair,
+            in the order of ``geometry_model.collisionPairs``: references into
+            ``geometry_data.distanceResults``, refreshed in place by
+            :meth:`update` (a Python list reads them about ten times faster
+            than indexing the pinocchio vector). Empty without geometry.
     """
 
     model: pin.Model
     data: pin.Data
     geometry_model: pin.GeometryModel | None
     geometry_data: pin.GeometryData | None
+    distance_results: list
 
     def __init__(
         self,
@@ -85,6 +91,9 @@ class Configuration:
                 f"distance results but geometry_model has {len(geometry_model.collisionPairs)} "
                 "collision pairs; create the GeometryData after adding the pairs"
             )
+        self.distance_results = (
+            [] if self.geometry_data is None else list(self.geometry_data.distanceResults)
+        )
         self._zero_acceleration = np.zeros(model.nv)
         self._q: Array = np.empty(0)
         self._v: Array | None = None

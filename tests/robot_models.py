@@ -169,3 +169,18 @@ def random_configuration(model: pin.Model, rng: np.random.Generator) -> np.ndarr
 def random_velocity(model: pin.Model, rng: np.random.Generator) -> np.ndarray:
     """A random velocity of the model, entries in [-1, 1]."""
     return rng.uniform(-1.0, 1.0, model.nv)
+
+
+def add_collision_pairs(geometry: pin.GeometryModel, pairs: list[tuple[str, str]]) -> None:
+    """Register collision pairs by geometry name (before creating GeometryData)."""
+    for first, second in pairs:
+        geometry.addCollisionPair(
+            pin.CollisionPair(geometry.getGeometryId(first), geometry.getGeometryId(second))
+        )
+
+
+BOX_SYSTEM_PAIRS = [
+    ("arm0/link4", "object"), ("arm0/link6", "object"), ("arm1/link7", "object"),
+    ("arm0/link4", "arm1/link4"), ("arm0/link7", "arm1/link4"), ("arm0/link3", "arm1/link7"),
+]
+"""Capsule-box and capsule-capsule pairs of :func:`arms_and_box` with two arms."""

@@ -63,6 +63,27 @@ def test_distances_match_computeDistances(system):
     assert np.allclose(ours, theirs, atol=1e-12)
 
 
+def test_distance_results_follow_updates(system):
+    """The cached list of results is refreshed in place at every update."""
+    rng = np.random.default_rng(4)
+    configuration = hqp.Configuration(system.model, system.q0, geometry_model=system.geometry_model)
+    reference = pin.GeometryData(system.geometry_model)
+    data = system.model.createData()
+    changed = False
+    for _ in range(3):
+        before = [r.min_distance for r in configuration.distance_results]
+        q = rm.random_configuration(system.model, rng)
+        configuration.update(q)
+        pin.computeDistances(system.model, data, system.geometry_model, reference, q)
+        for ours, theirs in zip(configuration.distance_results, reference.distanceResults,
+                                strict=True):
+            assert ours.min_distance == pytest.approx(theirs.min_distance, abs=1e-12)
+            assert np.allclose(ours.getNearestPoint1(), theirs.getNearestPoint1(), atol=1e-12)
+            assert np.allclose(ours.normal, theirs.normal, atol=1e-12)
+        changed |= not np.allclose(before, [r.min_distance for r in configuration.distance_results])
+    assert changed
+
+
 def test_q_is_a_read_only_copy(system):
     q = system.q0.copy()
     configuration = hqp.Configuration(system.model, q)

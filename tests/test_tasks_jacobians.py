@@ -31,7 +31,9 @@ def finite_difference_jacobian(task: hqp.Task, configuration: hqp.Configuration)
 
 @pytest.fixture(scope="module")
 def box_system() -> rm.RobotSystem:
-    return rm.arms_and_box(2)
+    system = rm.arms_and_box(2)
+    rm.add_collision_pairs(system.geometry_model, rm.BOX_SYSTEM_PAIRS)
+    return system
 
 
 def _frame_task(system, **kwargs):
@@ -60,6 +62,11 @@ def _wall_contact(system):
                            normal=(1.0, 0.0, 0.0))
 
 
+def _posture_with_object(system):
+    target = rm.random_configuration(system.model, np.random.default_rng(99))
+    return hqp.PostureTask(system.model, target, joints=["object", "arm1/panda_joint3"])
+
+
 TASKS: dict[str, Callable[[rm.RobotSystem], hqp.Task]] = {
     "frame_object": _frame_task,
     "frame_object_position": lambda s: _frame_task(s, mask=POSITION_ONLY),
@@ -70,19 +77,26 @@ TASKS: dict[str, Callable[[rm.RobotSystem], hqp.Task]] = {
     "contact_point": _contact("point"),
     "contact_rigid": _contact("rigid"),
     "contact_wall": _wall_contact,
+    "posture_arms": lambda s: hqp.PostureTask(s.model, s.q0),
+    "posture_object": _posture_with_object,
+    "joint_limits": lambda s: hqp.JointLimits(s.model, dt=0.01),
+    # d_i large: every pair is active, so every row is checked
+    "collision": lambda s: hqp.CollisionAvoidance(s.model, s.geometry_model, d_i=10.0),
 }
 
 
 # tasks whose function does not depend on the object's free-flyer
-WITHOUT_OBJECT = {"frame_tip", "contact_wall"}
+WITHOUT_OBJECT = {"frame_tip", "contact_wall", "posture_arms", "joint_limits"}
+EQUALITIES = [k for k in TASKS if k not in ("joint_limits", "collision")]
 
 
 @pytest.mark.parametrize("task_id", TASKS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_jacobian_matches_finite_differences(box_system, task_id, seed):
     rng = np.random.default_rng(seed)
-    configuration = hqp.Configuration(box_system.model, rm.random_configuration(box_system.model,
-                                                                                rng))
+    configuration = hqp.Configuration(box_system.model,
+                                      rm.random_configuration(box_system.model, rng),
+                                      geometry_model=box_system.geometry_model)
     task = TASKS[task_id](box_system)
     jacobian = task.compute_jacobian(configuration)
     expected = finite_difference_jacobian(task, configuration)
@@ -95,10 +109,10 @@ def test_jacobian_matches_finite_differences(box_system, task_id, seed):
     assert np.allclose(jacobian, expected, atol=1e-7, rtol=1e-6), np.abs(jacobian - expected).max()
 
 
-@pytest.mark.parametrize("make_task", TASKS.values(), ids=TASKS.keys())
-def test_rows_are_jacobian_and_gain_times_error(box_system, make_task):
+@pytest.mark.parametrize("task_id", EQUALITIES)
+def test_rows_are_jacobian_and_gain_times_error(box_system, task_id):
     configuration = hqp.Configuration(box_system.model, box_system.q0)
-    task = make_task(box_system)
+    task = TASKS[task_id](box_system)
     rows = task.compute_rows(configuration)
     assert isinstance(rows, hqp.Equality)
     assert rows.name == task.name

@@ -1,0 +1,266 @@
+r"""Velocity dampers on the distances of coal collision pairs.
+
+For each pair of geometries (1, 2) with signed distance :math:`d` and witness
+points :math:`p_1, p_2` (world frame, :math:`p_2 - p_1 = d\, n`), the distance
+rate at fixed witness points is :math:`\dot d = n^T (J_{p_2} - J_{p_1}) \dot q`.
+A pair closer than the influence distance :math:`d_i` gets the damper
+
+.. math:: \dot d \ge -\xi \, \frac{d - d_s}{d_i - d_s},
+
+which lets it approach the safety distance :math:`d_s` only exponentially and
+pushes it back if it is closer. The row count is fixed, one per pair: a pair at
+:math:`d \ge d_i` keeps a zero row with infinite bounds, so warm-started
+solver workspaces keep their dimensions.
+
+The point Jacobians come from pinocchio's world joint Jacobians ``data.J``
+(spatial velocities at the world origin): for a point :math:`p` on the body of
+joint :math:`j`, :math:`n^T J_p = [n;\ p \times n]^T J_{world}` restricted to
+the columns of the joints supporting :math:`j`. All pairs are done in a few
+matrix products instead of one pinocchio call per pair.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from hqp.configuration import Configuration
+from hqp.exceptions import TaskDefinitionError
+from hqp.stack import Inequality
+from hqp.tasks.task import Task, check_positive
+
+Array = npt.NDArray[np.float64]
+
+# Below this |d| [m] the witness points coincide and coal's normal is read
+# instead of (p2 - p1) / d.
+_CONTACT_DISTANCE = 1e-9
+
+
+class CollisionAvoidance(Task):
+    """Keep collision pairs at least ``d_s`` apart with velocity dampers.
+
+    Attributes:
+        pairs: Geometry names of each pair, in row order.
+        pair_indices: Index of each pair in ``geometry_model.collisionPairs``,
+            shape (P,).
+        d_s: Safety distance of each pair, shape (P,) [m].
+        d_i: Influence distance of each pair, shape (P,) [m], > d_s.
+        xi: Approach speed allowed at the influence distance [m/s].
+    """
+
+    pairs: tuple[tuple[str, str], ...]
+    pair_indices: npt.NDArray[np.int_]
+    d_s: Array
+    d_i: Array
+    xi: float
+
+    def __init__(
+        self,
+        model: pin.Model,
+        geometry_model: pin.GeometryModel,
+        pairs: Sequence[tuple[str, str]] | None = None,
+        d_s: npt.ArrayLike = 0.02,
+        d_i: npt.ArrayLike = 0.10,
+        xi: float = 0.2,
+        name: str = "collision_avoidance",
+    ) -> None:
+        """Create the dampers.
+
+        Args:
+            model: The pinocchio model the geometries hang on.
+            geometry_model: Geometries and collision pairs (the same object the
+                :class:`hqp.Configuration` computes distances for).
+            pairs: Pairs of geometry names, each a collision pair of
+                ``geometry_model``; all its collision pairs if ``None``.
+            d_s: Safety distance [m], a scalar or shape (P,).
+            d_i: Influence distance [m], a scalar or shape (P,), > ``d_s``.
+            xi: Approach speed allowed at ``d_i`` [m/s], > 0.
+            name: Name of the rows.
+
+        Raises:
+            TaskDefinitionError: Unknown geometry name, a pair that is not a
+                collision pair of ``geometry_model``, a pair whose two
+                geometries move with the same joint, no pair, ``d_s >= d_i``,
+                distances of the wrong shape, or a non-positive ``xi``.
+        """
+        super().__init__(name)
+        owner = f"CollisionAvoidance {self.name!r}"
+        self.xi = check_positive(xi, "xi", owner)
+        objects = geometry_model.geometryObjects
+        if pairs is None:
+            indices = list(range(len(geometry_model.collisionPairs)))
+        else:
+            indices = []
+            for pair in pairs:
+                if isinstance(pair, str) or len(pair) != 2:
+                    raise TaskDefinitionError(
+                        f"{owner}: pairs must hold (name1, name2) tuples, got {pair!r}"
+                    )
+                ids = []
+                for geometry in pair:
+                    if not isinstance(geometry, str) or not geometry_model.existGeometryName(
+                        geometry
+                    ):
+                        raise TaskDefinitionError(
+                            f"{owner}: pairs holds {geometry!r}, not a geometry of the "
+                            f"geometry model ({geometry_model.ngeoms} geometries)"
+                        )
+                    ids.append(geometry_model.getGeometryId(geometry))
+                collision_pair = pin.CollisionPair(*ids)
+                if not geometry_model.existCollisionPair(collision_pair):
+                    raise TaskDefinitionError(
+                        f"{owner}: {tuple(pair)!r} is not a collision pair of the geometry "
+                        "model; add it with addCollisionPair before creating the GeometryData"
+                    )
+                indices.append(geometry_model.findCollisionPair(collision_pair))
+        if not indices:
+            raise TaskDefinitionError(f"{owner}: no collision pair")
+        self.pair_indices = np.array(indices)
+        self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
+        self.pairs = tuple(
+            (
+                objects[geometry_model.collisionPairs[k].first].name,
+                objects[geometry_model.collisionPairs[k].second].name,
+            )
+            for k in indices
+        )
+        count = len(indices)
+        self.d_s = self._distances(d_s, "d_s", count, owner)
+        self.d_i = self._distances(d_i, "d_i", count, owner)
+        bad = np.flatnonzero(self.d_s >= self.d_i)
+        if bad.size:
+            k = int(bad[0])
+            raise TaskDefinitionError(
+                f"{owner}: d_s must be < d_i, got d_s={self.d_s[k]} >= d_i={self.d_i[k]} "
+                f"for pair {self.pairs[k]}"
+            )
+        self._inverse_band = 1.0 / (self.d_i - self.d_s)
+
+        # supports[j, c] = 1 when velocity coordinate c moves the body of joint j
+        supports = np.zeros((model.njoints, model.nv))
+        for joint in range(1, model.njoints):
+            for ancestor in model.supports[joint][1:]:
+                start = model.idx_vs[ancestor]
+                supports[joint, start:start + model.nvs[ancestor]] = 1.0
+        joints_1, joints_2 = [], []
+        for k, pair_index in zip(range(count), indices, strict=True):
+            pair = geometry_model.collisionPairs[pair_index]
+            joint_1, joint_2 = objects[pair.first].parentJoint, objects[pair.second].parentJoint
+            if joint_1 == joint_2:
+                raise TaskDefinitionError(
+                    f"{owner}: pair {self.pairs[k]} has both geometries on joint "
+                    f"{model.names[joint_1]!r}; their distance cannot change"
+                )
+            joints_1.append(joint_1)
+            joints_2.append(joint_2)
+        self._support_1 = supports[joints_1]
+        self._support_2 = supports[joints_2]
+        for array in (self.pair_indices, self.d_s, self.d_i):
+            array.setflags(write=False)
+
+    @staticmethod
+    def _distances(value: npt.ArrayLike, argument: str, count: int, owner: str) -> Array:
+        array = np.array(value, dtype=float)
+        if array.ndim == 0:
+            array = np.full(count, float(array))
+        if array.shape != (count,) or not np.isfinite(array).all():
+            raise TaskDefinitionError(
+                f"{owner}: {argument} must be a finite scalar or have shape ({count},) "
+                f"(one per pair), got {np.shape(value)}"
+            )
+        return array
+
+    def _results(self, configuration: Configuration) -> list:
+        configuration.require_geometry(f"CollisionAvoidance {self.name!r}")
+        results = configuration.distance_results
+        if self._all_pairs_in_order and len(results) == self.pair_indices.size:
+            return results
+        if len(results) <= int(self.pair_indices.max()):
+            raise TaskDefinitionError(
+                f"CollisionAvoidance {self.name!r}: the configuration's geometry model has "
+                f"{len(results)} collision pairs, fewer than this task's"
+            )
+        return [results[k] for k in self.pair_indices]
+
+    def _distance_jacobian(
+        self, configuration: Configuration, results: list, distances: Array, rows: Array
+    ) -> Array:
+        """Rows ``n^T (J_p2 - J_p1)`` of the pairs ``rows``, shape (len(rows), nv)."""
+        selected = [results[k] for k in rows]
+        point_1 = np.array([r.getNearestPoint1() for r in selected])
+        point_2 = np.array([r.getNearestPoint2() for r in selected])
+        distance = distances[rows]
+        touching = np.abs(distance) < _CONTACT_DISTANCE
+        if touching.any():
+            normal = np.array([r.normal for r in selected])
+            separated = ~touching
+            normal[separated] = (point_2[separated] - point_1[separated]) / distance[
+                separated, None
+            ]
+        else:
+            normal = (point_2 - point_1) / distance[:, None]
+        world_jacobian = configuration.data.J  # (6, nv), spatial velocities at the world origin
+        row_1 = np.hstack([normal, np.cross(point_1, normal)]) @ world_jacobian
+        row_2 = np.hstack([normal, np.cross(point_2, normal)]) @ world_jacobian
+        return row_2 * self._support_2[rows] - row_1 * self._support_1[rows]
+
+    def compute_error(self, configuration: Configuration) -> Array:
+        """Signed distance of each pair.
+
+        Args:
+            configuration: A configuration updated with a geometry model.
+
+        Returns:
+            ``d``, shape (P,) [m].
+
+        Raises:
+            TaskDefinitionError: The configuration has no geometry model.
+        """
+        return np.array([r.min_distance for r in self._results(configuration)])
+
+    def compute_jacobian(self, configuration: Configuration) -> Array:
+        """Distance Jacobian of every pair at its witness points.
+
+        Args:
+            configuration: A configuration updated with a geometry model.
+
+        Returns:
+            ``dd/dq``, shape (P, nv).
+
+        Raises:
+            TaskDefinitionError: The configuration has no geometry model.
+        """
+        results = self._results(configuration)
+        distances = np.array([r.min_distance for r in results])
+        return self._distance_jacobian(
+            configuration, results, distances, np.arange(distances.size)
+        )
+
+    def compute_rows(self, configuration: Configuration) -> Inequality:
+        """Rows ``-xi (d - d_s)/(d_i - d_s) <= J_d qdot`` for pairs closer than ``d_i``.
+
+        Pairs at ``d >= d_i`` keep a zero row with bounds ``(-inf, +inf)``.
+
+        Args:
+            configuration: A configuration updated with a geometry model.
+
+        Returns:
+            The inequality rows, shape (P, nv).
+
+        Raises:
+            TaskDefinitionError: The configuration has no geometry model.
+        """
+        results = self._results(configuration)
+        distances = np.array([r.min_distance for r in results])
+        active = np.flatnonzero(distances < self.d_i)
+        matrix = np.zeros((distances.size, configuration.nv))
+        lower = np.full(distances.size, -np.inf)
+        if active.size:
+            matrix[active] = self._distance_jacobian(configuration, results, distances, active)
+            lower[active] = (
+                -self.xi * (distances[active] - self.d_s[active]) * self._inverse_band[active]
+            )
+        return Inequality(matrix, lower, np.full(distances.size, np.inf), self.name)

@@ -1,0 +1,212 @@
+r"""Joint position and velocity limits as inequalities on ``qdot``.
+
+For each limited joint :math:`i` (a 1-dof actuated joint: revolute or
+prismatic, never the object's free-flyer),
+
+.. math:: \max\!\left(\frac{k}{\Delta t}(q_{min,i} - q_i),\, -\dot q_{max,i}\right)
+   \le \dot q_i \le
+   \min\!\left(\frac{k}{\Delta t}(q_{max,i} - q_i),\, \dot q_{max,i}\right),
+
+so that one integration step of length :math:`\Delta t` covers at most the
+fraction :math:`k \in (0, 1]` of the distance to the limit and the joint never
+crosses it. A joint already outside its range is driven back, at most at its
+velocity limit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from hqp.configuration import Configuration
+from hqp.exceptions import TaskDefinitionError
+from hqp.stack import Inequality
+from hqp.tasks.task import Task, check_positive
+
+Array = npt.NDArray[np.float64]
+
+
+class JointLimits(Task):
+    """Position limits (with gain ``k`` over ``dt``) intersected with velocity limits.
+
+    Attributes:
+        joints: Names of the limited joints.
+        dt: Integration step the position limits look ahead [s].
+        gain: Fraction ``k`` of the distance to a limit one step may cover.
+        q_indices: Their configuration indices, shape (m,).
+        v_indices: Their velocity indices (columns of ``x = qdot``), shape (m,).
+        lower_position: Lower position limits, shape (m,) [rad or m].
+        upper_position: Upper position limits, shape (m,) [rad or m].
+        velocity_limit: Velocity limits, shape (m,) [rad/s or m/s], ``inf``
+            where absent.
+    """
+
+    joints: tuple[str, ...]
+    dt: float
+    gain: float
+    q_indices: npt.NDArray[np.int_]
+    v_indices: npt.NDArray[np.int_]
+    lower_position: Array
+    upper_position: Array
+    velocity_limit: Array
+
+    def __init__(
+        self,
+        model: pin.Model,
+        dt: float,
+        gain: float = 0.5,
+        velocity_limit: npt.ArrayLike | None = None,
+        joints: Sequence[str] | None = None,
+        name: str = "joint_limits",
+    ) -> None:
+        """Create the limits.
+
+        Args:
+            model: The pinocchio model; its ``lowerPositionLimit``,
+                ``upperPositionLimit`` and ``velocityLimit`` are read once here.
+            dt: Integration step [s], > 0.
+            gain: Fraction of the distance to a position limit covered in one
+                step, in (0, 1].
+            velocity_limit: Velocity limits [rad/s or m/s], a scalar or shape
+                (m,) in the order of ``joints``, > 0 (``inf`` for none); the
+                model's ``velocityLimit`` if ``None``.
+            joints: Names of the joints to limit, each with one configuration
+                and one velocity coordinate; all such joints of the model if
+                ``None`` (free-flyers and other multi-dof joints are never
+                included).
+            name: Name of the rows.
+
+        Raises:
+            TaskDefinitionError: Non-positive ``dt``, ``gain`` outside (0, 1],
+                an unknown or multi-dof joint, no joint to limit, a lower limit
+                above an upper one, or velocity limits of the wrong shape or
+                not > 0.
+        """
+        super().__init__(name)
+        owner = f"JointLimits {self.name!r}"
+        self.dt = check_positive(dt, "dt", owner)
+        self.gain = check_positive(gain, "gain", owner)
+        if self.gain > 1.0:
+            raise TaskDefinitionError(
+                f"{owner}: gain must be in (0, 1] (a step covers at most the distance to "
+                f"the limit), got {gain!r}"
+            )
+        if joints is None:
+            ids = [j for j in range(1, model.njoints) if model.nqs[j] == 1 and model.nvs[j] == 1]
+        else:
+            ids = []
+            for joint in joints:
+                if not isinstance(joint, str) or not model.existJointName(joint):
+                    raise TaskDefinitionError(f"{owner}: joints holds {joint!r}, not a joint")
+                j = model.getJointId(joint)
+                if model.nqs[j] != 1 or model.nvs[j] != 1:
+                    raise TaskDefinitionError(
+                        f"{owner}: joint {joint!r} ({model.joints[j].shortname()}) has nq="
+                        f"{model.nqs[j]}, nv={model.nvs[j]}; only 1-dof joints are limited"
+                    )
+                ids.append(j)
+        if not ids:
+            raise TaskDefinitionError(f"{owner}: the model has no 1-dof joint to limit")
+        self.joints = tuple(model.names[j] for j in ids)
+        self.q_indices = np.array([model.idx_qs[j] for j in ids])
+        self.v_indices = np.array([model.idx_vs[j] for j in ids])
+        self.lower_position = np.array(model.lowerPositionLimit[self.q_indices], dtype=float)
+        self.upper_position = np.array(model.upperPositionLimit[self.q_indices], dtype=float)
+        bad = np.flatnonzero(self.lower_position > self.upper_position)
+        if bad.size:
+            i = int(bad[0])
+            raise TaskDefinitionError(
+                f"{owner}: joint {self.joints[i]!r} has lower position limit "
+                f"{self.lower_position[i]} > upper {self.upper_position[i]}"
+            )
+        m = len(ids)
+        if velocity_limit is None:
+            limit = np.array(model.velocityLimit[self.v_indices], dtype=float)
+        else:
+            limit = np.array(velocity_limit, dtype=float)
+            if limit.ndim == 0:
+                limit = np.full(m, float(limit))
+            if limit.shape != (m,):
+                raise TaskDefinitionError(
+                    f"{owner}: velocity_limit must be a scalar or have shape ({m},) "
+                    f"(one per joint), got {limit.shape}"
+                )
+        if np.isnan(limit).any() or (limit <= 0.0).any():
+            raise TaskDefinitionError(f"{owner}: velocity_limit must be > 0, got {limit}")
+        self.velocity_limit = limit
+        self._selection = np.zeros((m, model.nv))
+        self._selection[np.arange(m), self.v_indices] = 1.0
+        for array in (self.lower_position, self.upper_position, self.velocity_limit,
+                      self._selection):
+            array.setflags(write=False)
+
+    def compute_error(self, configuration: Configuration) -> Array:
+        """Positions of the limited joints.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            ``q[q_indices]``, shape (m,) [rad or m].
+        """
+        return configuration.q[self.q_indices]
+
+    def compute_jacobian(self, configuration: Configuration) -> Array:
+        """Selection of the limited joints' velocities.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The selection matrix, shape (m, nv), read-only.
+        """
+        return self._selection
+
+    def compute_velocity_bounds(self, configuration: Configuration) -> tuple[Array, Array]:
+        """Bounds on the limited joints' velocities at the configuration.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            ``(lower, upper)``, each shape (m,) [rad/s or m/s], lower <= upper.
+        """
+        q = configuration.q[self.q_indices]
+        rate = self.gain / self.dt
+        limit = self.velocity_limit
+        # Clipping both sides to [-limit, limit] keeps lower <= upper when q is outside
+        # its range: the joint then returns at most at its velocity limit.
+        lower = np.clip((self.lower_position - q) * rate, -limit, limit)
+        upper = np.clip((self.upper_position - q) * rate, -limit, limit)
+        return lower, upper
+
+    def compute_bounds(self, configuration: Configuration) -> tuple[Array, Array]:
+        """The same bounds as full-size ``lb <= qdot <= ub``, for :class:`hqp.Stack`.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            ``(lb, ub)``, each shape (nv,), ``-inf``/``+inf`` on the coordinates
+            that are not limited.
+        """
+        lower, upper = self.compute_velocity_bounds(configuration)
+        lb = np.full(configuration.nv, -np.inf)
+        ub = np.full(configuration.nv, np.inf)
+        lb[self.v_indices], ub[self.v_indices] = lower, upper
+        return lb, ub
+
+    def compute_rows(self, configuration: Configuration) -> Inequality:
+        """Rows ``lower <= S qdot <= upper`` with ``S`` the selection.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The inequality rows, shape (m, nv).
+        """
+        lower, upper = self.compute_velocity_bounds(configuration)
+        return Inequality(self._selection, lower, upper, self.name)

@@ -1,0 +1,186 @@
+r"""Joint-space reference for the residual redundancy.
+
+The error is the tangent vector from the target to the configuration,
+:math:`e(q) = q \ominus q_{target}` (``pin.difference(model, q_target, q)``),
+restricted to the velocity coordinates of the chosen joints, and
+:math:`J = \partial e / \partial q` (``pin.dDifference``; the identity rows for
+1-dof joints).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from hqp.configuration import Configuration
+from hqp.exceptions import TaskDefinitionError
+from hqp.stack import Equality
+from hqp.tasks.task import Task, check_positive, equality_rows
+
+Array = npt.NDArray[np.float64]
+
+
+class PostureTask(Task):
+    """Drive chosen joints to a reference: ``J qdot = -gain * (q - q_target)``.
+
+    Attributes:
+        joints: Names of the joints in the task.
+        gain: Decay rate of the error [1/s].
+        v_indices: Velocity coordinates of the task's rows, shape (m,).
+        target: Reference configuration, shape (nq,), read-only, or ``None``
+            until set.
+    """
+
+    joints: tuple[str, ...]
+    gain: float
+    v_indices: npt.NDArray[np.int_]
+    target: Array | None
+
+    def __init__(
+        self,
+        model: pin.Model,
+        target: npt.ArrayLike | None = None,
+        gain: float = 1.0,
+        joints: Sequence[str] | None = None,
+        name: str = "posture",
+    ) -> None:
+        """Create the task.
+
+        Args:
+            model: The pinocchio model.
+            target: Reference configuration, shape (nq,); set it later with
+                :meth:`set_target` or :meth:`set_target_from_configuration` if
+                ``None``.
+            gain: Decay rate of the error [1/s], > 0.
+            joints: Joints whose coordinates enter the task; every joint but the
+                free-flyers (the carried object) if ``None``.
+            name: Name of the rows.
+
+        Raises:
+            TaskDefinitionError: Unknown joint, no joint, non-positive gain or a
+                bad target.
+        """
+        super().__init__(name)
+        owner = f"PostureTask {self.name!r}"
+        self.gain = check_positive(gain, "gain", owner)
+        self._model = model
+        if joints is None:
+            ids = [
+                j for j in range(1, model.njoints)
+                if model.joints[j].shortname() != "JointModelFreeFlyer"
+            ]
+        else:
+            ids = []
+            for joint in joints:
+                if not isinstance(joint, str) or not model.existJointName(joint):
+                    raise TaskDefinitionError(f"{owner}: joints holds {joint!r}, not a joint")
+                ids.append(model.getJointId(joint))
+        if not ids:
+            raise TaskDefinitionError(f"{owner}: no joint in the task")
+        self.joints = tuple(model.names[j] for j in ids)
+        self.v_indices = np.concatenate(
+            [np.arange(model.idx_vs[j], model.idx_vs[j] + model.nvs[j]) for j in ids]
+        )
+        # On 1-dof joints q - q_target is linear: a constant selection is the exact Jacobian.
+        self._linear = all(model.nqs[j] == model.nvs[j] == 1 for j in ids)
+        self._q_indices = np.array([model.idx_qs[j] for j in ids]) if self._linear else None
+        self._selection = np.zeros((self.v_indices.size, model.nv))
+        self._selection[np.arange(self.v_indices.size), self.v_indices] = 1.0
+        self._selection.setflags(write=False)
+        self.target = None
+        if target is not None:
+            self.set_target(target)
+
+    def set_target(self, target: npt.ArrayLike) -> None:
+        """Set the reference configuration.
+
+        Args:
+            target: Configuration, shape (nq,), with unit quaternions.
+
+        Raises:
+            TaskDefinitionError: Wrong shape, non-finite entries or a non-unit
+                quaternion.
+        """
+        owner = f"PostureTask {self.name!r}"
+        q = np.array(target, dtype=float)
+        if q.shape != (self._model.nq,):
+            raise TaskDefinitionError(
+                f"{owner}: target must have shape ({self._model.nq},), got {q.shape}"
+            )
+        if not np.isfinite(q).all() or not pin.isNormalized(self._model, q, 1e-9):
+            raise TaskDefinitionError(
+                f"{owner}: target must be finite with unit quaternions"
+            )
+        q.setflags(write=False)
+        self.target = q
+
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Set the reference to the current configuration.
+
+        Args:
+            configuration: The robot configuration.
+        """
+        self.set_target(configuration.q)
+
+    def _require_target(self) -> Array:
+        if self.target is None:
+            raise TaskDefinitionError(
+                f"PostureTask {self.name!r}: no target; call set_target(...) first"
+            )
+        return self.target
+
+    def compute_error(self, configuration: Configuration) -> Array:
+        """``q - q_target`` on the manifold, on the task's coordinates.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The error, shape (m,) [rad or m].
+
+        Raises:
+            TaskDefinitionError: No target was set.
+        """
+        target = self._require_target()
+        if self._linear:
+            return configuration.q[self._q_indices] - target[self._q_indices]
+        return pin.difference(configuration.model, target, configuration.q)[self.v_indices]
+
+    def compute_jacobian(self, configuration: Configuration) -> Array:
+        """Derivative of the error.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The Jacobian, shape (m, nv).
+
+        Raises:
+            TaskDefinitionError: No target was set.
+        """
+        target = self._require_target()
+        if self._linear:
+            return self._selection
+        jacobian = pin.dDifference(
+            configuration.model, target, configuration.q, pin.ArgumentPosition.ARG1
+        )
+        return jacobian[self.v_indices]
+
+    def compute_rows(self, configuration: Configuration) -> Equality:
+        """Rows ``J qdot = -gain * e``.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            The equality rows, shape (m, nv).
+        """
+        return equality_rows(
+            self.compute_jacobian(configuration),
+            self.compute_error(configuration),
+            self.gain,
+            self.name,
+        )
