@@ -184,3 +184,30 @@ BOX_SYSTEM_PAIRS = [
     ("arm0/link4", "arm1/link4"), ("arm0/link7", "arm1/link4"), ("arm0/link3", "arm1/link7"),
 ]
 """Capsule-box and capsule-capsule pairs of :func:`arms_and_box` with two arms."""
+
+
+def close_contacts(
+    system: RobotSystem, kind: str, tolerance: float = 1e-13, iterations: int = 50
+) -> np.ndarray:
+    """``system.q0`` projected onto Phi = 0 of all tip/contact pairs (Gauss-Newton).
+
+    Uses hqp.ContactTask's Phi and J_Phi, whose consistency the Jacobian tests
+    check, and pin.integrate; raises if it does not converge.
+    """
+    import hqp  # the tests' subject, imported late to keep the models independent of it
+
+    model = system.model
+    q = system.q0.copy()
+    configuration = hqp.Configuration(model, q)
+    tasks = [
+        hqp.ContactTask(model, tip, contact, kind=kind, normal=normal)
+        for tip, contact, normal in zip(system.tips, system.contacts, system.normals, strict=True)
+    ]
+    for _ in range(iterations):
+        phi = np.concatenate([task.compute_error(configuration) for task in tasks])
+        if np.abs(phi).max() < tolerance:
+            return q
+        jacobian = np.vstack([task.compute_jacobian(configuration) for task in tasks])
+        q = pin.integrate(model, q, -np.linalg.pinv(jacobian) @ phi)
+        configuration.update(q)
+    raise RuntimeError(f"close_contacts({kind!r}) did not converge: |Phi| = {np.abs(phi).max()}")

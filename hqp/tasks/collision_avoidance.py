@@ -38,6 +38,12 @@ Array = npt.NDArray[np.float64]
 # instead of (p2 - p1) / d.
 _CONTACT_DISTANCE = 1e-9
 
+# (p x n)_i = sum_jk eps_ijk p_j n_k: _CROSS[3 j + k, i] = eps_ijk
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
+_CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
+
 
 class CollisionAvoidance(Task):
     """Keep collision pairs at least ``d_s`` apart with velocity dampers.
@@ -119,6 +125,7 @@ class CollisionAvoidance(Task):
         if not indices:
             raise TaskDefinitionError(f"{owner}: no collision pair")
         self.pair_indices = np.array(indices)
+        self._pair_list = list(indices)
         self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
         self.pairs = tuple(
             (
@@ -138,6 +145,8 @@ class CollisionAvoidance(Task):
                 f"for pair {self.pairs[k]}"
             )
         self._inverse_band = 1.0 / (self.d_i - self.d_s)
+        self._upper = np.full(count, np.inf)
+        self._upper.setflags(write=False)
 
         # supports[j, c] = 1 when velocity coordinate c moves the body of joint j
         supports = np.zeros((model.njoints, model.nv))
@@ -183,29 +192,33 @@ class CollisionAvoidance(Task):
                 f"CollisionAvoidance {self.name!r}: the configuration's geometry model has "
                 f"{len(results)} collision pairs, fewer than this task's"
             )
-        return [results[k] for k in self.pair_indices]
+        return [results[k] for k in self._pair_list]
 
     def _distance_jacobian(
         self, configuration: Configuration, results: list, distances: Array, rows: Array
     ) -> Array:
         """Rows ``n^T (J_p2 - J_p1)`` of the pairs ``rows``, shape (len(rows), nv)."""
-        selected = [results[k] for k in rows]
-        point_1 = np.array([r.getNearestPoint1() for r in selected])
-        point_2 = np.array([r.getNearestPoint2() for r in selected])
-        distance = distances[rows]
+        count = rows.size
+        every = count == len(results)  # then rows is arange(count): skip the gathers
+        selected = results if every else [results[k] for k in rows.tolist()]
+        points = np.concatenate(
+            [r.getNearestPoint1() for r in selected] + [r.getNearestPoint2() for r in selected]
+        ).reshape(2 * count, 3)  # p1 of every pair, then p2
+        distance = distances if every else distances[rows]
         touching = np.abs(distance) < _CONTACT_DISTANCE
+        normal = (points[count:] - points[:count]) / np.where(touching, 1.0, distance)[:, None]
         if touching.any():
-            normal = np.array([r.normal for r in selected])
-            separated = ~touching
-            normal[separated] = (point_2[separated] - point_1[separated]) / distance[
-                separated, None
-            ]
-        else:
-            normal = (point_2 - point_1) / distance[:, None]
+            normal[touching] = [selected[k].normal for k in np.flatnonzero(touching)]
+        normals = np.concatenate([normal, normal])
+        # [n; p x n]^T W for all witness points in one product: p x n is the outer
+        # product p n^T contracted with the Levi-Civita symbol, folded into W.
+        outer = (points[:, :, None] * normals[:, None, :]).reshape(2 * count, 9)
         world_jacobian = configuration.data.J  # (6, nv), spatial velocities at the world origin
-        row_1 = np.hstack([normal, np.cross(point_1, normal)]) @ world_jacobian
-        row_2 = np.hstack([normal, np.cross(point_2, normal)]) @ world_jacobian
-        return row_2 * self._support_2[rows] - row_1 * self._support_1[rows]
+        weights = np.concatenate([world_jacobian[:3], _CROSS @ world_jacobian[3:]])
+        point_rows = np.concatenate([normals, outer], axis=1) @ weights
+        support_1 = self._support_1 if every else self._support_1[rows]
+        support_2 = self._support_2 if every else self._support_2[rows]
+        return point_rows[count:] * support_2 - point_rows[:count] * support_1
 
     def compute_error(self, configuration: Configuration) -> Array:
         """Signed distance of each pair.
@@ -256,11 +269,15 @@ class CollisionAvoidance(Task):
         results = self._results(configuration)
         distances = np.array([r.min_distance for r in results])
         active = np.flatnonzero(distances < self.d_i)
-        matrix = np.zeros((distances.size, configuration.nv))
-        lower = np.full(distances.size, -np.inf)
-        if active.size:
-            matrix[active] = self._distance_jacobian(configuration, results, distances, active)
-            lower[active] = (
-                -self.xi * (distances[active] - self.d_s[active]) * self._inverse_band[active]
-            )
-        return Inequality(matrix, lower, np.full(distances.size, np.inf), self.name)
+        count = distances.size
+        damper = -self.xi * (distances - self.d_s) * self._inverse_band
+        if active.size == count:
+            matrix = self._distance_jacobian(configuration, results, distances, active)
+            lower = damper
+        else:
+            matrix = np.zeros((count, configuration.nv))
+            lower = np.full(count, -np.inf)
+            if active.size:
+                matrix[active] = self._distance_jacobian(configuration, results, distances, active)
+                lower[active] = damper[active]
+        return Inequality(matrix, lower, self._upper, self.name)

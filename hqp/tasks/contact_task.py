@@ -169,23 +169,7 @@ class ContactTask(Task):
         Returns:
             ``J_Phi``, shape (dim, nv).
         """
-        model, data = configuration.model, configuration.data
-        oMa, oMb = data.oMf[self.frame_a_id], data.oMf[self.frame_b_id]
-        if self.kind == "rigid":
-            bMa = oMb.actInv(oMa)
-            jacobian_a = pin.getFrameJacobian(model, data, self.frame_a_id, _LOCAL)
-            jacobian_b = pin.getFrameJacobian(model, data, self.frame_b_id, _LOCAL)
-            relative = jacobian_a - bMa.inverse().action @ jacobian_b
-            return pin.Jlog6(bMa) @ relative
-        jacobian_a = pin.getFrameJacobian(model, data, self.frame_a_id, _LWA)
-        jacobian_b = pin.getFrameJacobian(model, data, self.frame_b_id, _LWA)
-        linear = jacobian_a[:3] - jacobian_b[:3]
-        if self.kind == "point":
-            return linear
-        normal_world = oMb.rotation @ self.normal
-        offset = oMa.translation - oMb.translation
-        row = normal_world @ linear + np.cross(normal_world, offset) @ jacobian_b[3:]
-        return row.reshape(1, -1)
+        return self._evaluate(configuration)[1]
 
     def compute_rows(self, configuration: Configuration) -> Equality:
         """Rows ``J_Phi qdot = -gain * Phi``.
@@ -196,12 +180,28 @@ class ContactTask(Task):
         Returns:
             The equality rows, shape (dim, nv).
         """
-        return equality_rows(
-            self.compute_jacobian(configuration),
-            self.compute_error(configuration),
-            self.gain,
-            self.name,
-        )
+        phi, jacobian = self._evaluate(configuration)
+        return equality_rows(jacobian, phi, self.gain, self.name)
+
+    def _evaluate(self, configuration: Configuration) -> tuple[Array, Array]:
+        """``(Phi, J_Phi)`` in one pass over the frames."""
+        model, data = configuration.model, configuration.data
+        oMa, oMb = data.oMf[self.frame_a_id], data.oMf[self.frame_b_id]
+        if self.kind == "rigid":
+            bMa = oMb.actInv(oMa)
+            jacobian_a = pin.getFrameJacobian(model, data, self.frame_a_id, _LOCAL)
+            jacobian_b = pin.getFrameJacobian(model, data, self.frame_b_id, _LOCAL)
+            relative = jacobian_a - bMa.inverse().action @ jacobian_b
+            return pin.log6(bMa).vector, pin.Jlog6(bMa) @ relative
+        jacobian_a = pin.getFrameJacobian(model, data, self.frame_a_id, _LWA)
+        jacobian_b = pin.getFrameJacobian(model, data, self.frame_b_id, _LWA)
+        linear = jacobian_a[:3] - jacobian_b[:3]
+        offset = oMa.translation - oMb.translation
+        if self.kind == "point":
+            return offset, linear
+        normal_world = oMb.rotation @ self.normal
+        row = normal_world @ linear + _cross(normal_world, offset) @ jacobian_b[3:]
+        return np.array([normal_world @ offset]), row.reshape(1, -1)
 
     def compute_drift(self, configuration: Configuration) -> Array:
         r"""``Jdot_Phi qdot``, the acceleration of ``Phi`` at ``qddot = 0``.
@@ -256,8 +256,8 @@ class ContactTask(Task):
         angular_acceleration_b = pin.getFrameAcceleration(model, data, fb, _LWA).angular
         omega_b = velocity_b.angular
         normal_world = oMb.rotation @ self.normal
-        normal_rate = np.cross(omega_b, normal_world)
-        normal_acceleration = np.cross(angular_acceleration_b, normal_world) + np.cross(
+        normal_rate = _cross(omega_b, normal_world)
+        normal_acceleration = _cross(angular_acceleration_b, normal_world) + _cross(
             omega_b, normal_rate
         )
         offset = oMa.translation - oMb.translation
@@ -317,3 +317,10 @@ class ContactTask(Task):
         oMa, oMb = configuration.data.oMf[self.frame_a_id], configuration.data.oMf[self.frame_b_id]
         wrench_in_a = pin.Jlog6(oMb.actInv(oMa)).T @ lam_array
         return float(normal_world @ (oMa.rotation @ wrench_in_a[:3]))
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """Cross product of two 3-vectors (np.cross costs about 15 us of overhead)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])

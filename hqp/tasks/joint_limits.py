@@ -137,6 +137,7 @@ class JointLimits(Task):
         if np.isnan(limit).any() or (limit <= 0.0).any():
             raise TaskDefinitionError(f"{owner}: velocity_limit must be > 0, got {limit}")
         self.velocity_limit = limit
+        self._negative_velocity_limit = -limit
         self._selection = np.zeros((m, model.nv))
         self._selection[np.arange(m), self.v_indices] = 1.0
         for array in (self.lower_position, self.upper_position, self.velocity_limit,
@@ -176,11 +177,12 @@ class JointLimits(Task):
         """
         q = configuration.q[self.q_indices]
         rate = self.gain / self.dt
-        limit = self.velocity_limit
+        limit, negative = self.velocity_limit, self._negative_velocity_limit
         # Clipping both sides to [-limit, limit] keeps lower <= upper when q is outside
         # its range: the joint then returns at most at its velocity limit.
-        lower = np.clip((self.lower_position - q) * rate, -limit, limit)
-        upper = np.clip((self.upper_position - q) * rate, -limit, limit)
+        # (np.minimum/np.maximum: np.clip's wrapper costs more than the work here)
+        lower = np.minimum(np.maximum((self.lower_position - q) * rate, negative), limit)
+        upper = np.minimum(np.maximum((self.upper_position - q) * rate, negative), limit)
         return lower, upper
 
     def compute_bounds(self, configuration: Configuration) -> tuple[Array, Array]:
