@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
 from hqp.exceptions import TaskDefinitionError
+
+if TYPE_CHECKING:
+    import coal
 
 Array = npt.NDArray[np.float64]
 
@@ -40,7 +45,7 @@ class Configuration:
     data: pin.Data
     geometry_model: pin.GeometryModel | None
     geometry_data: pin.GeometryData | None
-    distance_results: list
+    distance_results: list[coal.DistanceResult]
 
     def __init__(
         self,

@@ -118,3 +118,85 @@ def test_rows_are_jacobian_and_gain_times_error(box_system, task_id):
     assert rows.name == task.name
     assert np.array_equal(rows.A, task.compute_jacobian(configuration))
     assert np.allclose(rows.b, -task.gain * task.compute_error(configuration))
+
+
+# --- task construction and semantics (FrameTask, PostureTask) ---------------------------
+
+
+def test_frame_error_is_zero_at_the_target_and_masks_split_it(box_system):
+    model = box_system.model
+    configuration = hqp.Configuration(model, box_system.q0)
+    task = hqp.FrameTask(model, "object")
+    task.set_target_from_configuration(configuration)
+    assert np.allclose(task.compute_error(configuration), 0.0, atol=1e-12)
+    here = configuration.data.oMf[task.frame_id]
+    # same position, rotated target: the position-only error vanishes, the full one does not
+    rotated = pin.SE3(here.rotation @ pin.rpy.rpyToMatrix(0.4, -0.2, 0.9), here.translation)
+    position = hqp.FrameTask(model, "object", target=rotated, mask=POSITION_ONLY)
+    orientation = hqp.FrameTask(model, "object", target=rotated, mask=ORIENTATION_ONLY)
+    assert np.allclose(position.compute_error(configuration), 0.0, atol=1e-12)
+    assert np.allclose(orientation.compute_error(configuration),
+                       pin.log3(rotated.rotation.T @ here.rotation), atol=1e-12)
+    # same orientation, shifted target: the orientation-only error vanishes
+    shifted = pin.SE3(here.rotation, here.translation + np.array([0.1, -0.2, 0.3]))
+    orientation.set_target(shifted)
+    assert np.allclose(orientation.compute_error(configuration), 0.0, atol=1e-12)
+
+
+def test_posture_error_is_the_difference_of_joint_positions(box_system):
+    model = box_system.model
+    target = box_system.q0.copy()
+    target[2] += 0.3
+    q = box_system.q0.copy()
+    q[-7:] = [0.1, 0.2, 0.3, 0.0, 0.0, np.sin(0.2), np.cos(0.2)]  # move the object
+    configuration = hqp.Configuration(model, q)
+    task = hqp.PostureTask(model, target)
+    assert len(task.joints) == 14 and "object" not in task.joints
+    expected = np.zeros(14)
+    expected[2] = -0.3
+    assert np.allclose(task.compute_error(configuration), expected)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"frame": "nope"}, "frame='nope' is not a frame"),
+        ({"mask": [1, 1, 1]}, r"mask must have shape \(6,\) \(\[linear; angular\]\), got \(3,\)"),
+        ({"mask": [0.5] * 6}, "mask must hold booleans or 0/1"),
+        ({"mask": [False] * 6}, "mask selects no row"),
+        ({"gain": 0.0}, "gain must be finite and > 0"),
+        ({"gain": float("nan")}, "gain must be finite and > 0"),
+        ({"target": np.eye(4)}, "target must be a pinocchio.SE3"),
+    ],
+)
+def test_frame_task_bad_arguments(box_system, kwargs, match):
+    arguments = {"frame": "object"} | kwargs
+    with pytest.raises(hqp.TaskDefinitionError, match=match):
+        hqp.FrameTask(box_system.model, **arguments)
+
+
+def test_frame_task_without_target(box_system):
+    task = hqp.FrameTask(box_system.model, "object")
+    with pytest.raises(hqp.TaskDefinitionError, match="no target; call set_target"):
+        task.compute_rows(hqp.Configuration(box_system.model))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"joints": ["nope"]}, "joints holds 'nope', not a joint"),
+        ({"joints": []}, "no joint in the task"),
+        ({"gain": -1.0}, "gain must be finite and > 0"),
+        ({"target": np.zeros(3)}, r"target must have shape \(21,\), got \(3,\)"),
+        ({"target": np.zeros(21)}, "target must be finite with unit quaternions"),
+    ],
+)
+def test_posture_task_bad_arguments(box_system, kwargs, match):
+    with pytest.raises(hqp.TaskDefinitionError, match=match):
+        hqp.PostureTask(box_system.model, **kwargs)
+
+
+def test_posture_task_without_target(box_system):
+    task = hqp.PostureTask(box_system.model)
+    with pytest.raises(hqp.TaskDefinitionError, match="no target; call set_target"):
+        task.compute_error(hqp.Configuration(box_system.model))

@@ -135,7 +135,11 @@ class JointLimits(Task):
                     f"(one per joint), got {limit.shape}"
                 )
         if np.isnan(limit).any() or (limit <= 0.0).any():
-            raise TaskDefinitionError(f"{owner}: velocity_limit must be > 0, got {limit}")
+            hint = (
+                " (from model.velocityLimit, 0 where the URDF gives none: pass "
+                "velocity_limit, np.inf for no limit)" if velocity_limit is None else ""
+            )
+            raise TaskDefinitionError(f"{owner}: velocity_limit must be > 0, got {limit}{hint}")
         self.velocity_limit = limit
         self._negative_velocity_limit = -limit
         self._selection = np.zeros((m, model.nv))
