@@ -1,0 +1,270 @@
+"""Time to build the paper's 4-level stack for three 7-dof arms and a free-flying object.
+
+The system (nv = 27): three example_robot_data Pandas (fingers locked), 120
+degrees apart around a free-flying cylinder ``object`` (radius 0.15 m, height
+0.3 m), a static box obstacle ``obstacle0`` above it, and capsules around the
+links (pinocchio-api.md section 1). It is
+built here because ``coop.scenarios.three_pa10()`` did not exist when this
+stage was written. The stack (paper Section IV.A), in decreasing priority:
+
+1. one frictionless contact per arm tip on the cylinder's side (3 rows),
+2. joint limits of the 21 arm joints (21 rows),
+3. velocity dampers on 33 collision pairs (33 rows),
+4. the object's SE(3) goal (6 rows).
+
+One timed step is what a planner pays before its solve:
+``configuration.update(q)`` (kinematics, Jacobians, frames, geometry
+placements, distances) then ``hqp.build_stack``. ``q`` moves a little each
+step so that no cache can hold. Run ``python -m benchmarks.stack_build_speed``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import coal
+import example_robot_data as erd
+import numpy as np
+import pinocchio as pin
+
+import hqp
+
+N_ARMS = 3
+ARM_RADIUS = 0.75  # [m] distance of each arm base from the object's vertical axis
+OBJECT_RADIUS = 0.15  # [m]
+OBJECT_HEIGHT = 0.3  # [m]
+OBJECT_CENTRE = np.array([0.0, 0.0, 0.45])  # [m]
+LINK_RADIUS = 0.06  # [m] capsule radius of the Panda links
+PANDA_READY = np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])  # [rad]
+DT = 0.01  # [s] planner step the joint limits look ahead
+TARGET_MS = 0.2  # [ms] median target of the stage
+
+
+def _panda_arm() -> pin.Model:
+    robot = erd.load("panda")
+    lock = [robot.model.getJointId(n) for n in ("panda_finger_joint1", "panda_finger_joint2")]
+    return pin.buildReducedModel(robot.model, lock, robot.q0)
+
+
+def _prefixed(model: pin.Model, prefix: str) -> pin.Model:
+    renamed = pin.Model(model)
+    for i in range(1, renamed.njoints):
+        renamed.names[i] = prefix + renamed.names[i]
+    for i in range(1, renamed.nframes):
+        renamed.frames[i].name = prefix + renamed.frames[i].name  # slices are copies
+    return renamed
+
+
+def _link_capsules(model: pin.Model, geometry: pin.GeometryModel, prefix: str) -> list[str]:
+    """Capsules joining each joint's origin to the next one's (joint 7: to the tool)."""
+    names = []
+    for k in range(1, 8):
+        joint = model.getJointId(f"{prefix}panda_joint{k}")
+        if k < 7:
+            end = model.jointPlacements[model.getJointId(f"{prefix}panda_joint{k + 1}")].translation
+        else:
+            end = model.frames[model.getFrameId(f"{prefix}panda_hand_tcp")].placement.translation
+        length = float(np.linalg.norm(end))
+        if length < 1e-6:
+            continue
+        rotation = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), end / length)
+        placement = pin.SE3(rotation.matrix(), end / 2)
+        name = f"{prefix}link{k}"
+        geometry.addGeometryObject(
+            pin.GeometryObject(name, joint, placement, coal.Capsule(LINK_RADIUS, length))
+        )
+        names.append(name)
+    return names
+
+
+def build_system() -> dict:
+    """The three-Panda system, its collision pairs and a configuration in contact.
+
+    Returns:
+        ``model``, ``geometry_model``, ``q`` (contacts closed, |Phi| < 1e-12),
+        ``tips``, ``contacts`` and ``normals`` (one per arm).
+    """
+    arm = _panda_arm()
+    model = pin.Model()
+    for k in range(N_ARMS):
+        angle = 2 * np.pi * k / N_ARMS
+        base = pin.SE3(
+            pin.utils.rotate("z", angle + np.pi),
+            ARM_RADIUS * np.array([np.cos(angle), np.sin(angle), 0.0]),
+        )  # facing the object
+        model = pin.appendModel(model, _prefixed(arm, f"arm{k}/"), 0, base)
+    joint = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "object")
+    model.appendBodyToJoint(
+        joint, pin.Inertia.FromCylinder(2.0, OBJECT_RADIUS, OBJECT_HEIGHT), pin.SE3.Identity()
+    )
+    body = model.addBodyFrame("object", joint, pin.SE3.Identity(), model.addJointFrame(joint, 0))
+    tips, contacts, normals = [], [], []
+    for k in range(N_ARMS):
+        angle = 2 * np.pi * k / N_ARMS
+        outward = np.array([np.cos(angle), np.sin(angle), 0.0])
+        placement = pin.SE3(
+            pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), outward).matrix(),
+            outward * OBJECT_RADIUS,
+        )  # on the cylinder's side, z along the outward normal
+        model.addFrame(pin.Frame(f"object/contact{k}", joint, body, placement,
+                                 pin.FrameType.OP_FRAME))
+        tips.append(f"arm{k}/panda_hand_tcp")
+        contacts.append(f"object/contact{k}")
+        normals.append(np.array([0.0, 0.0, 1.0]))
+
+    geometry = pin.GeometryModel()
+    links = [_link_capsules(model, geometry, f"arm{k}/") for k in range(N_ARMS)]
+    box = geometry.addGeometryObject(
+        pin.GeometryObject("object", joint, pin.SE3.Identity(),
+                           coal.Cylinder(OBJECT_RADIUS, OBJECT_HEIGHT))
+    )
+    obstacle = geometry.addGeometryObject(
+        pin.GeometryObject("obstacle0", 0, pin.SE3(np.eye(3), np.array([0.0, 0.0, 1.1])),
+                           coal.Box(0.4, 0.4, 0.1))
+    )
+    ids = {g.name: i for i, g in enumerate(geometry.geometryObjects)}
+    pairs = []
+    for k in range(N_ARMS):
+        pairs += [(ids[name], obstacle) for name in links[k]]  # 5 links each
+        pairs += [(ids[f"arm{k}/link{i}"], box) for i in (3, 4)]
+        for other in range(k + 1, N_ARMS):
+            pairs += [(ids[f"arm{k}/link{i}"], ids[f"arm{other}/link{j}"])
+                      for i in (4, 7) for j in (4, 7)]
+    for first, second in pairs:
+        geometry.addCollisionPair(pin.CollisionPair(first, second))
+
+    q = pin.neutral(model)
+    for k in range(N_ARMS):
+        start = model.idx_qs[model.getJointId(f"arm{k}/panda_joint1")]
+        q[start:start + 7] = PANDA_READY
+    q[model.idx_qs[joint]:model.idx_qs[joint] + 3] = OBJECT_CENTRE
+    q = _close_contacts(model, q, tips, contacts, normals)
+    return {"model": model, "geometry_model": geometry, "q": q, "tips": tips,
+            "contacts": contacts, "normals": normals}
+
+
+def _close_contacts(model, q, tips, contacts, normals) -> np.ndarray:
+    """Gauss-Newton on the point contacts: the tips on the cylinder's side."""
+    configuration = hqp.Configuration(model, q)
+    tasks = [hqp.ContactTask(model, tip, contact, kind="point", normal=normal)
+             for tip, contact, normal in zip(tips, contacts, normals, strict=True)]
+    for _ in range(50):
+        phi = np.concatenate([task.compute_error(configuration) for task in tasks])
+        if np.abs(phi).max() < 1e-12:
+            return q
+        jacobian = np.vstack([task.compute_jacobian(configuration) for task in tasks])
+        q = pin.integrate(model, q, -np.linalg.pinv(jacobian) @ phi)
+        configuration.update(q)
+    raise RuntimeError(f"contacts did not close: |Phi| = {np.abs(phi).max()}")
+
+
+def build_levels(system: dict, d_i: float = 0.2) -> list:
+    """The paper's 4 levels for the system (contacts, limits, collisions, goal)."""
+    model = system["model"]
+    contacts = [
+        hqp.ContactTask(model, tip, contact, kind="frictionless", normal=normal, gain=50.0)
+        for tip, contact, normal in zip(system["tips"], system["contacts"], system["normals"],
+                                        strict=True)
+    ]
+    limits = hqp.JointLimits(model, dt=DT)
+    collisions = hqp.CollisionAvoidance(model, system["geometry_model"], d_s=0.02, d_i=d_i,
+                                        xi=0.2)
+    goal = hqp.FrameTask(model, "object",
+                         target=pin.SE3(pin.utils.rotate("z", 0.3), OBJECT_CENTRE + [0.1, 0, 0.1]))
+    return [contacts, [limits], [collisions], [goal]]
+
+
+def _stats(samples_ns: list[int]) -> tuple[float, float]:
+    samples = np.array(samples_ns) * 1e-6
+    return float(np.median(samples)), float(np.percentile(samples, 95))
+
+
+def measure_stack_build(repeats: int = 1000, all_pairs_active: bool = False) -> dict:
+    """Time ``configuration.update(q)`` + ``hqp.build_stack`` on the 27-dof system.
+
+    Args:
+        repeats: Number of timed steps (after 50 untimed warm-up steps).
+        all_pairs_active: Use an influence distance of 10 m, so that every
+            collision pair gets a Jacobian row (the worst case); otherwise 0.2 m.
+
+    Returns:
+        A dict with ``median_ms`` and ``p95_ms`` (update + build),
+        ``update_median_ms``/``update_p95_ms`` and ``build_median_ms``/
+        ``build_p95_ms`` (each part timed alone), ``nv``, ``collision_pairs``,
+        ``active_pairs`` (median over the steps), ``rows_per_level``,
+        ``level_names``, ``repeats``, ``target_ms`` and ``system``.
+    """
+    system = build_system()
+    model = system["model"]
+    configuration = hqp.Configuration(model, system["q"], geometry_model=system["geometry_model"])
+    levels = build_levels(system, d_i=10.0 if all_pairs_active else 0.2)
+    collisions = levels[2][0]
+    rng = np.random.default_rng(0)
+    tangent = rng.uniform(-1.0, 1.0, model.nv)
+    trajectory = [pin.integrate(model, system["q"], 1e-3 * np.sin(0.01 * i) * tangent)
+                  for i in range(repeats + 50)]  # a slow back-and-forth motion
+    total, update, build, active = [], [], [], []
+    for i, q in enumerate(trajectory):
+        t0 = time.perf_counter_ns()
+        configuration.update(q)
+        t1 = time.perf_counter_ns()
+        stack = hqp.build_stack(configuration, levels)
+        t2 = time.perf_counter_ns()
+        if i >= 50:
+            total.append(t2 - t0)
+            update.append(t1 - t0)
+            build.append(t2 - t1)
+            active.append(int(np.isfinite(stack.levels[2].lower).sum()))
+    median, p95 = _stats(total)
+    update_median, update_p95 = _stats(update)
+    build_median, build_p95 = _stats(build)
+    return {
+        "median_ms": median,
+        "p95_ms": p95,
+        "update_median_ms": update_median,
+        "update_p95_ms": update_p95,
+        "build_median_ms": build_median,
+        "build_p95_ms": build_p95,
+        "nv": model.nv,
+        "collision_pairs": len(collisions.pairs),
+        "active_pairs": int(np.median(active)),
+        "rows_per_level": [level.A.shape[0] + level.C.shape[0] for level in stack.levels],
+        "level_names": ["contacts", "joint_limits", "collision_avoidance", "object_goal"],
+        "repeats": repeats,
+        "target_ms": TARGET_MS,
+        "system": "3 x example_robot_data Panda (fingers locked) + free-flying cylinder",
+    }
+
+
+def main() -> None:
+    """Print the stage's table (or ``--json``)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=1000)
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    arguments = parser.parse_args()
+    results = {
+        "typical": measure_stack_build(arguments.repeats),
+        "all_pairs_active": measure_stack_build(arguments.repeats, all_pairs_active=True),
+    }
+    if arguments.json:
+        print(json.dumps(results, indent=2))
+        return
+    first = results["typical"]
+    print(f"stack build, {first['system']}")
+    print(f"nv={first['nv']}, collision pairs={first['collision_pairs']}, "
+          f"rows per level={first['rows_per_level']} ({', '.join(first['level_names'])})")
+    print(f"{'case':<18}{'active':>7}{'update+build':>22}{'update':>16}{'build':>16}")
+    print(f"{'':<18}{'pairs':>7}{'median / p95 [ms]':>22}{'median/p95':>16}{'median/p95':>16}")
+    for case, r in results.items():
+        print(f"{case:<18}{r['active_pairs']:>7}"
+              f"{r['median_ms']:>13.3f} / {r['p95_ms']:.3f}"
+              f"{r['update_median_ms']:>9.3f} / {r['update_p95_ms']:.3f}"
+              f"{r['build_median_ms']:>9.3f} / {r['build_p95_ms']:.3f}")
+    verdict = "met" if first["median_ms"] <= TARGET_MS else "NOT met"
+    print(f"target: median <= {TARGET_MS} ms (typical case): {verdict}")
+
+
+if __name__ == "__main__":
+    main()
