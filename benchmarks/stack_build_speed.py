@@ -238,6 +238,56 @@ def measure_stack_build(repeats: int = 1000, all_pairs_active: bool = False) -> 
     }
 
 
+def measure_collision_rows(repeats: int = 1000) -> dict:
+    """Distance-Jacobian rows of all 33 pairs: the task's products vs a per-pair loop.
+
+    The loop is the naive reference of pinocchio-api.md section 4: one
+    ``getFrameJacobian`` per witness point.
+
+    Args:
+        repeats: Number of timed calls of each.
+
+    Returns:
+        ``vectorised_us`` and ``loop_us`` (medians) and ``max_difference``.
+    """
+    system = build_system()
+    model, geometry = system["model"], system["geometry_model"]
+    configuration = hqp.Configuration(model, system["q"], geometry_model=geometry)
+    task = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    data = configuration.data
+    joints = [
+        (geometry.geometryObjects[p.first].parentJoint,
+         geometry.geometryObjects[p.second].parentJoint)
+        for p in geometry.collisionPairs
+    ]
+
+    def point_jacobian(joint: int, point: np.ndarray) -> np.ndarray:
+        if joint == 0:
+            return np.zeros((3, model.nv))
+        placement = pin.SE3(np.eye(3), data.oMi[joint].actInv(point))
+        return pin.getFrameJacobian(model, data, joint, placement, lwa)[:3]
+
+    def loop() -> np.ndarray:
+        return np.array([
+            r.normal @ (point_jacobian(j2, r.getNearestPoint2())
+                        - point_jacobian(j1, r.getNearestPoint1()))
+            for (j1, j2), r in zip(joints, configuration.distance_results, strict=True)
+        ])
+
+    timings = {}
+    for label, function in (("vectorised_us", lambda: task.compute_jacobian(configuration)),
+                            ("loop_us", loop)):
+        samples = []
+        for _ in range(repeats):
+            t0 = time.perf_counter_ns()
+            function()
+            samples.append(time.perf_counter_ns() - t0)
+        timings[label] = float(np.median(samples)) * 1e-3
+    timings["max_difference"] = float(np.abs(task.compute_jacobian(configuration) - loop()).max())
+    return timings
+
+
 def main() -> None:
     """Print the stage's table (or ``--json``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -248,8 +298,9 @@ def main() -> None:
         "typical": measure_stack_build(arguments.repeats),
         "all_pairs_active": measure_stack_build(arguments.repeats, all_pairs_active=True),
     }
+    rows = measure_collision_rows(arguments.repeats)
     if arguments.json:
-        print(json.dumps(results, indent=2))
+        print(json.dumps(results | {"collision_rows": rows}, indent=2))
         return
     first = results["typical"]
     print(f"stack build, {first['system']}")
@@ -262,6 +313,9 @@ def main() -> None:
               f"{r['median_ms']:>13.3f} / {r['p95_ms']:.3f}"
               f"{r['update_median_ms']:>9.3f} / {r['update_p95_ms']:.3f}"
               f"{r['build_median_ms']:>9.3f} / {r['build_p95_ms']:.3f}")
+    print(f"collision Jacobian rows ({first['collision_pairs']} pairs): "
+          f"{rows['vectorised_us']:.1f} us vectorised vs {rows['loop_us']:.1f} us per-pair "
+          f"pinocchio loop (max difference {rows['max_difference']:.1e})")
     verdict = "met" if first["median_ms"] <= TARGET_MS else "NOT met"
     print(f"target: median <= {TARGET_MS} ms (typical case): {verdict}")
 
