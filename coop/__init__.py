@@ -1,0 +1,56 @@
+"""coop: cooperative manipulation by redundant arms on top of :mod:`hqp`.
+
+:func:`build_system` puts every arm and the held object in one pinocchio model (the object a
+free-flyer, the arms branches of the same tree) with one coal geometry model and the contact
+tasks; :func:`load_pa10` loads the packaged PA10-7C.
+"""
+
+from coop.arms import PANDA_READY, ArmSpec, LoadedArm, load_arm, merge_capsules, pa10_arm, panda_arm
+from coop.exceptions import (
+    ContactForceError,
+    CoopError,
+    InitialConfigurationError,
+    ModelLoadError,
+    SystemDefinitionError,
+)
+from coop.pa10 import PA10_ARMATURE, PA10_JOINTS, PA10_TIP_FRAME, load_pa10, pa10_urdf_path
+from coop.specs import CONTACT_KINDS, ContactKind, ContactSpec, ObjectSpec, ObstacleSpec
+from coop.system import (
+    ArmInfo,
+    Contact,
+    CooperativeSystem,
+    ObjectInfo,
+    Obstacle,
+    build_system,
+)
+
+__all__ = [
+    "CONTACT_KINDS",
+    "PA10_ARMATURE",
+    "PA10_JOINTS",
+    "PA10_TIP_FRAME",
+    "PANDA_READY",
+    "ArmInfo",
+    "ArmSpec",
+    "Contact",
+    "ContactForceError",
+    "ContactKind",
+    "ContactSpec",
+    "CoopError",
+    "CooperativeSystem",
+    "InitialConfigurationError",
+    "LoadedArm",
+    "ModelLoadError",
+    "ObjectInfo",
+    "ObjectSpec",
+    "Obstacle",
+    "ObstacleSpec",
+    "SystemDefinitionError",
+    "build_system",
+    "load_arm",
+    "load_pa10",
+    "merge_capsules",
+    "pa10_arm",
+    "pa10_urdf_path",
+    "panda_arm",
+]
