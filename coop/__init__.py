@@ -6,6 +6,14 @@ tasks; :func:`load_pa10` loads the packaged PA10-7C.
 """
 
 from coop.arms import PANDA_READY, ArmSpec, LoadedArm, load_arm, merge_capsules, pa10_arm, panda_arm
+from coop.contact_forces import (
+    DEFAULT_SQUEEZE,
+    grasp_matrix,
+    internal_contact_forces,
+    load_contact_forces,
+    normal_force_matrix,
+    object_gravity_wrench,
+)
 from coop.exceptions import (
     ContactForceError,
     CoopError,
@@ -13,7 +21,9 @@ from coop.exceptions import (
     ModelLoadError,
     SystemDefinitionError,
 )
+from coop.initial_configuration import solve_initial_configuration
 from coop.pa10 import PA10_ARMATURE, PA10_JOINTS, PA10_TIP_FRAME, load_pa10, pa10_urdf_path
+from coop.scenarios import Scenario, pa10_planar_posture, pa10_wall, three_pa10, two_panda
 from coop.specs import CONTACT_KINDS, ContactKind, ContactSpec, ObjectSpec, ObstacleSpec
 from coop.system import (
     ArmInfo,
@@ -26,6 +36,7 @@ from coop.system import (
 
 __all__ = [
     "CONTACT_KINDS",
+    "DEFAULT_SQUEEZE",
     "PA10_ARMATURE",
     "PA10_JOINTS",
     "PA10_TIP_FRAME",
@@ -45,12 +56,23 @@ __all__ = [
     "ObjectSpec",
     "Obstacle",
     "ObstacleSpec",
+    "Scenario",
     "SystemDefinitionError",
     "build_system",
+    "grasp_matrix",
+    "internal_contact_forces",
+    "load_contact_forces",
+    "normal_force_matrix",
+    "object_gravity_wrench",
     "load_arm",
     "load_pa10",
     "merge_capsules",
     "pa10_arm",
+    "pa10_planar_posture",
+    "pa10_wall",
     "pa10_urdf_path",
     "panda_arm",
+    "solve_initial_configuration",
+    "three_pa10",
+    "two_panda",
 ]

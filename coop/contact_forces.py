@@ -1,0 +1,184 @@
+r"""The grasp matrix and the desired contact forces: squeeze and load share.
+
+With the dynamics :math:`M \ddot q + h = \tau + J_\Phi^T \lambda` (docs/architecture.md), the
+contact forces act on the object's free-flyer coordinates through
+:math:`J_\Phi[:, object]^T \lambda`, so the grasp matrix is
+
+.. math:: G = J_\Phi[:, \mathrm{object}]^T \in \mathbb{R}^{6 \times r},
+
+a wrench in the object's LOCAL frame (pinocchio's free-flyer convention: force then torque).
+For a point contact at :math:`r` (object frame) the force on the tip is :math:`\lambda` and the
+object feels :math:`-\lambda` there.
+
+Two references are built from it:
+
+* internal (squeezing) forces :math:`\lambda_{int}` with :math:`G \lambda_{int} = 0`: they
+  press every tip on the surface with a chosen normal force (compression, 10 N by default)
+  and leave the object's motion alone;
+* the load share :math:`\lambda_{load}`, the minimum-norm solution of
+  :math:`G \lambda = h_{object}(q, 0)` (the object's weight, from pinocchio's RNEA on the
+  object's rows): the forces that hold the object still against gravity.
+
+A controller that must hold the object still tracks :math:`\lambda_{int} + \lambda_{load}`;
+internal forces alone cannot, since they exert no net wrench on the object.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.exceptions import ContactForceError
+from coop.specs import CONTACT_KINDS
+from coop.system import CooperativeSystem
+
+Array = npt.NDArray[np.float64]
+
+DEFAULT_SQUEEZE = 10.0
+"""Default normal force per contact of the internal forces [N]."""
+
+
+def grasp_matrix(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
+    """``G = J_Phi[:, object_v].T``, shape (6, n_contact_rows).
+
+    Columns of contacts on a static obstacle are zero (they do not touch the object).
+
+    Args:
+        system: A system with an object.
+        configuration: The system's configuration, updated.
+
+    Returns:
+        ``G``: ``G @ lambda`` is the wrench of the contact forces on the object, LOCAL frame
+        ``[force; torque]`` [N, N m].
+
+    Raises:
+        SystemDefinitionError: The system has no object.
+    """
+    object_v = system.object_v
+    return system.contact_jacobian(configuration)[:, object_v].T
+
+
+def normal_force_matrix(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
+    """Linear map from the stacked ``lambda`` to each contact's normal force.
+
+    Row ``i`` is ``hqp.ContactTask.compute_normal_force`` of contact ``i`` (which is linear
+    in its own rows of ``lambda``): positive is compression.
+
+    Args:
+        system: The system.
+        configuration: Its configuration, updated.
+
+    Returns:
+        ``N``, shape (n_contacts, n_contact_rows): ``N @ lambda`` are the normal forces [N].
+    """
+    out = np.zeros((len(system.contacts), system.n_contact_rows))
+    for i, contact in enumerate(system.contacts):
+        rows = CONTACT_KINDS[contact.kind]
+        unit = np.eye(rows)
+        out[i, contact.rows] = [
+            contact.task.compute_normal_force(configuration, unit[k]) for k in range(rows)
+        ]
+    return out
+
+
+def _magnitudes(system: CooperativeSystem, magnitude: npt.ArrayLike) -> Array:
+    count = len(system.contacts)
+    values = np.array(magnitude, dtype=float)
+    if values.ndim == 0:
+        values = np.full(count, float(values))
+    if values.shape != (count,) or not np.isfinite(values).all() or np.any(values <= 0):
+        raise ContactForceError(
+            f"internal_contact_forces: magnitude must be a positive scalar or {count} positive "
+            f"values [N] (one per contact, compression), got {magnitude!r}"
+        )
+    return values
+
+
+def internal_contact_forces(
+    system: CooperativeSystem,
+    configuration: hqp.Configuration,
+    magnitude: npt.ArrayLike = DEFAULT_SQUEEZE,
+) -> Array:
+    r"""Squeezing forces: each contact pushes with ``magnitude``, the object feels nothing.
+
+    The minimum-norm :math:`\lambda` with :math:`G \lambda = 0` and normal force
+    :math:`N \lambda = f` (so every contact is in compression with exactly its magnitude; the
+    minimum norm keeps the tangential parts small). Contacts on a static obstacle get the
+    normal force alone.
+
+    Args:
+        system: The system.
+        configuration: Its configuration, updated.
+        magnitude: Normal force per contact [N], > 0: a scalar or shape (n_contacts,).
+
+    Returns:
+        ``lambda_int``, shape (n_contact_rows,) [N, N m].
+
+    Raises:
+        ContactForceError: A non-positive or misshaped magnitude, or no internal force with
+            these normal forces exists (for instance frictionless contacts whose normals
+            cannot balance each other).
+    """
+    forces = _magnitudes(system, magnitude)
+    normal = normal_force_matrix(system, configuration)
+    rows = [normal]
+    target = [forces]
+    if system.object is not None:
+        rows.insert(0, grasp_matrix(system, configuration))
+        target.insert(0, np.zeros(6))
+    matrix, rhs = np.vstack(rows), np.concatenate(target)
+    solution = np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+    mismatch = float(np.linalg.norm(matrix @ solution - rhs))
+    if mismatch > 1e-9 * (1.0 + float(np.linalg.norm(forces))):
+        kinds = sorted({c.kind for c in system.contacts})
+        raise ContactForceError(
+            "internal_contact_forces: no squeezing force with normal forces "
+            f"{forces.tolist()} N exists for these {kinds} contacts (the best one misses by "
+            f"{mismatch:.3g}); their normals cannot balance each other on the object"
+        )
+    return solution
+
+
+def object_gravity_wrench(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
+    """``h_object(q, 0)``: the object's rows of pinocchio's RNEA at rest, shape (6,).
+
+    It is the wrench (LOCAL frame, [N, N m]) the contacts must apply through ``G`` to hold
+    the object still.
+
+    Raises:
+        SystemDefinitionError: The system has no object.
+    """
+    object_v = system.object_v
+    model = system.model
+    zero = np.zeros(model.nv)
+    return pin.rnea(model, model.createData(), configuration.q, zero, zero)[object_v]
+
+
+def load_contact_forces(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
+    r"""The load share: minimum-norm :math:`\lambda` with :math:`G \lambda = h_{object}(q, 0)`.
+
+    Args:
+        system: A system with an object.
+        configuration: Its configuration, updated.
+
+    Returns:
+        ``lambda_load``, shape (n_contact_rows,) [N, N m].
+
+    Raises:
+        ContactForceError: The contacts cannot hold the object's weight (``G`` does not span
+            it, e.g. three frictionless contacts).
+        SystemDefinitionError: The system has no object.
+    """
+    grasp = grasp_matrix(system, configuration)
+    wrench = object_gravity_wrench(system, configuration)
+    solution = np.linalg.lstsq(grasp, wrench, rcond=None)[0]
+    mismatch = float(np.linalg.norm(grasp @ solution - wrench))
+    if mismatch > 1e-9 * (1.0 + float(np.linalg.norm(wrench))):
+        kinds = sorted({c.kind for c in system.contacts})
+        raise ContactForceError(
+            f"load_contact_forces: these {kinds} contacts cannot hold the object against "
+            f"gravity: the best forces leave a wrench of {mismatch:.3g} unbalanced"
+        )
+    return solution

@@ -1,0 +1,213 @@
+"""Grasp matrix and desired contact forces, against closed forms and Newton-Euler."""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import coop
+from coop import ContactSpec, ObjectSpec, ObstacleSpec, build_system, pa10_arm
+
+G_VECTOR = np.array([0.0, 0.0, -9.81])
+MASS = 3.0
+
+
+def yaw(angle: float, x: float, y: float) -> pin.SE3:
+    return pin.SE3(pin.utils.rotate("z", angle), np.array([x, y, 0.0]))
+
+
+def three_point_system(kind: str = "point") -> coop.CooperativeSystem:
+    # a tilted box so that the world and object frames differ
+    placement = pin.SE3(pin.rpy.rpyToMatrix(0.2, -0.1, 0.4), np.array([0.0, 0.0, 0.55]))
+    box = ObjectSpec("box", (0.35, 0.40, 0.30), MASS, placement)
+    arms = [
+        pa10_arm(yaw(np.pi, 1.1, 0.0)),
+        pa10_arm(yaw(np.pi / 2, 0.0, -1.0)),
+        pa10_arm(yaw(-np.pi / 2, 0.0, 1.0)),
+    ]
+    contacts = [
+        ContactSpec(0, (0.175, 0.05, 0.02), kind),
+        ContactSpec(1, (-0.03, -0.2, 0.0), kind),
+        ContactSpec(2, (0.04, 0.2, -0.05), kind),
+    ]
+    return build_system(arms, box, contacts)
+
+
+@pytest.fixture(scope="module")
+def system() -> coop.CooperativeSystem:
+    return three_point_system()
+
+
+@pytest.fixture(scope="module")
+def configuration(system):
+    q = coop.solve_initial_configuration(system)
+    return system.configuration(q)
+
+
+def world_points_and_normals(system, configuration):
+    data = configuration.data
+    placement = data.oMf[system.object.frame_id]
+    points = [placement.act(c.point) for c in system.contacts]
+    normals = [placement.rotation @ c.normal for c in system.contacts]
+    return placement, points, normals
+
+
+def moment_about(centre, points, forces):
+    """Moment about ``centre`` of the forces ``-f`` the object feels at ``points``."""
+    return sum(np.cross(p - centre, -f) for p, f in zip(points, forces, strict=True))
+
+
+def test_grasp_matrix_is_the_closed_form(system, configuration):
+    grasp = coop.grasp_matrix(system, configuration)
+    assert grasp.shape == (6, 9)
+    rotation = configuration.data.oMf[system.object.frame_id].rotation
+    for contact in system.contacts:
+        # the object feels -lambda at r: local force -R^T lambda, torque r x (-R^T lambda)
+        r = contact.point
+        expected = -np.vstack([rotation.T, pin.skew(r) @ rotation.T])
+        np.testing.assert_allclose(grasp[:, contact.rows], expected, atol=1e-12)
+    assert np.linalg.matrix_rank(grasp) == 6
+
+
+def test_internal_forces_squeeze_without_moving_the_object(system, configuration):
+    squeeze = np.array([10.0, 12.0, 8.0])
+    lam = coop.internal_contact_forces(system, configuration, squeeze)
+    np.testing.assert_allclose(coop.grasp_matrix(system, configuration) @ lam, 0.0, atol=1e-10)
+    placement, points, normals = world_points_and_normals(system, configuration)
+    forces = [lam[c.rows] for c in system.contacts]  # force on each tip, world frame
+    # Newton-Euler on the object in the world: no net force, no net moment
+    np.testing.assert_allclose(sum(-f for f in forces), 0.0, atol=1e-10)
+    moment = moment_about(placement.translation, points, forces)
+    np.testing.assert_allclose(moment, 0.0, atol=1e-10)
+    # compression: the object pushes each tip out along its outward normal, by its magnitude
+    pressing = [n @ f for n, f in zip(normals, forces, strict=True)]
+    np.testing.assert_allclose(pressing, squeeze, atol=1e-10)
+    np.testing.assert_allclose(
+        coop.normal_force_matrix(system, configuration) @ lam, squeeze, atol=1e-10
+    )
+
+
+def test_three_point_squeeze_is_unique(system, configuration):
+    """Three point contacts: G and the three normal rows fix all 9 components."""
+    grasp = coop.grasp_matrix(system, configuration)
+    normal = coop.normal_force_matrix(system, configuration)
+    assert np.linalg.matrix_rank(np.vstack([grasp, normal])) == 9
+
+
+def assert_minimum_norm(lam, constraints):
+    """Any other solution differs by a null-space direction of the constraints: lam is
+    orthogonal to all of them."""
+    _, s, vt = np.linalg.svd(constraints)
+    free = vt[np.sum(s > 1e-10) :]
+    assert free.shape[0] > 0
+    np.testing.assert_allclose(free @ lam, 0.0, atol=1e-9)
+
+
+def test_load_share_holds_the_object_against_gravity(system, configuration):
+    lam = coop.load_contact_forces(system, configuration)
+    placement, points, _ = world_points_and_normals(system, configuration)
+    forces = [lam[c.rows] for c in system.contacts]
+    # Newton-Euler: contact forces on the object balance its weight about its centre
+    np.testing.assert_allclose(sum(-f for f in forces) + MASS * G_VECTOR, 0.0, atol=1e-10)
+    moment = moment_about(placement.translation, points, forces)
+    np.testing.assert_allclose(moment, 0.0, atol=1e-10)
+    # the same through pinocchio's RNEA on the object rows, and minimum norm: no internal part
+    np.testing.assert_allclose(
+        coop.grasp_matrix(system, configuration) @ lam,
+        coop.object_gravity_wrench(system, configuration),
+        atol=1e-10,
+    )
+    squeeze = coop.internal_contact_forces(system, configuration)
+    assert abs(lam @ squeeze) < 1e-9
+    local_weight = placement.rotation.T @ (-MASS * G_VECTOR)
+    np.testing.assert_allclose(coop.object_gravity_wrench(system, configuration)[:3], local_weight)
+
+
+def test_reference_leaves_the_object_in_static_equilibrium(system, configuration):
+    lam = coop.internal_contact_forces(system, configuration) + coop.load_contact_forces(
+        system, configuration
+    )
+    model = system.model
+    zero = np.zeros(model.nv)
+    gravity = pin.rnea(model, model.createData(), configuration.q, zero, zero)
+    jacobian = system.contact_jacobian(configuration)
+    # M qddot + h = tau + J^T lambda with qddot = 0, v = 0: the unactuated rows need no tau
+    residual = gravity - jacobian.T @ lam
+    np.testing.assert_allclose(residual[system.object_v], 0.0, atol=1e-10)
+
+
+def test_frictionless_contacts_cannot_hold_this_box():
+    """The paper's frictionless contacts, at the three_pa10 face centres: no squeeze, no hold."""
+    box = ObjectSpec("box", (0.35, 0.40, 0.30), MASS, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
+    arms = [
+        pa10_arm(yaw(np.pi, 1.175, 0.0)),
+        pa10_arm(yaw(np.pi / 2, 0.0, -1.0)),
+        pa10_arm(yaw(-np.pi / 2, 0.0, 1.0)),
+    ]
+    contacts = [
+        ContactSpec(0, (0.175, 0, 0), "frictionless"),
+        ContactSpec(1, (0, -0.2, 0), "frictionless"),
+        ContactSpec(2, (0, 0.2, 0), "frictionless"),
+    ]
+    system = build_system(arms, box, contacts)
+    configuration = system.configuration(system.q_reference)
+    with pytest.raises(coop.ContactForceError, match="cannot balance"):
+        coop.internal_contact_forces(system, configuration)
+    with pytest.raises(coop.ContactForceError, match="against gravity"):
+        coop.load_contact_forces(system, configuration)
+
+
+def test_two_opposite_frictionless_contacts_can_squeeze():
+    box = ObjectSpec("box", (0.3, 0.3, 0.3), 1.0, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
+    arms = [pa10_arm(yaw(np.pi / 2, 0.0, -0.9)), pa10_arm(yaw(-np.pi / 2, 0.0, 0.9))]
+    contacts = [
+        ContactSpec(0, (0, -0.15, 0), "frictionless"),
+        ContactSpec(1, (0, 0.15, 0), "frictionless"),
+    ]
+    system = build_system(arms, box, contacts)
+    lam = coop.internal_contact_forces(system, system.configuration(system.q_reference), 7.0)
+    np.testing.assert_allclose(lam, [7.0, 7.0], atol=1e-12)
+
+
+def test_rigid_grasps():
+    box = ObjectSpec("box", (0.3, 0.3, 0.3), 2.0, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
+    arms = [pa10_arm(yaw(np.pi / 2, 0.0, -0.9)), pa10_arm(yaw(-np.pi / 2, 0.0, 0.9))]
+    contacts = [ContactSpec(0, (0, -0.15, 0), "rigid"), ContactSpec(1, (0, 0.15, 0), "rigid")]
+    system = build_system(arms, box, contacts)
+    configuration = system.configuration(coop.solve_initial_configuration(system))
+    grasp = coop.grasp_matrix(system, configuration)
+    assert grasp.shape == (6, 12)
+    lam = coop.internal_contact_forces(system, configuration, 15.0)
+    np.testing.assert_allclose(grasp @ lam, 0.0, atol=1e-10)
+    for contact in system.contacts:
+        force = contact.task.compute_normal_force(configuration, lam[contact.rows])
+        assert force == pytest.approx(15.0, abs=1e-9)
+    normal = coop.normal_force_matrix(system, configuration)
+    assert_minimum_norm(lam, np.vstack([grasp, normal]))
+    load = coop.load_contact_forces(system, configuration)
+    np.testing.assert_allclose(
+        grasp @ load, coop.object_gravity_wrench(system, configuration), atol=1e-10
+    )
+    assert_minimum_norm(load, grasp)
+
+
+def test_wall_contact_gets_its_normal_force_only():
+    wall = ObstacleSpec(coal.Box(0.05, 1.0, 1.0), pin.SE3(np.eye(3), np.array([0.8, 0, 0.5])))
+    system = build_system(
+        [pa10_arm(pin.SE3.Identity())],
+        contacts=[ContactSpec(0, (-0.025, 0.0, 0.0), "point", surface="obstacle0")],
+        obstacles=[wall],
+    )
+    configuration = system.configuration(system.q_reference)
+    lam = coop.internal_contact_forces(system, configuration, 20.0)
+    np.testing.assert_allclose(lam, [-20.0, 0.0, 0.0], atol=1e-12)  # outward normal is -x
+    with pytest.raises(coop.SystemDefinitionError, match="no object"):
+        coop.load_contact_forces(system, configuration)
+
+
+@pytest.mark.parametrize("magnitude", [0.0, -5.0, [10.0, 10.0], np.nan])
+def test_bad_magnitudes(system, configuration, magnitude):
+    with pytest.raises(coop.ContactForceError, match="magnitude"):
+        coop.internal_contact_forces(system, configuration, magnitude)
