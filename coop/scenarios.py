@@ -1,0 +1,342 @@
+"""Ready-made cooperative problems: the paper's experiment and two companions.
+
+* :func:`three_pa10`: three PA10-7C arms pull a box out from under a shelf (paper Section V);
+* :func:`two_panda`: two Franka Panda arms lift a box over a low wall;
+* :func:`pa10_wall`: one PA10 pressing its tip on a rigid wall, for controller tests.
+
+Each returns a :class:`Scenario`: the system, a contact-satisfying start ``q0`` (from
+:func:`coop.solve_initial_configuration`), the object's goal and via points, the desired
+contact forces, and suggested planner settings. World frame: z up, floor at z = 0 (the floor
+is not an obstacle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import coal
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.arms import ArmSpec, pa10_arm, panda_arm
+from coop.contact_forces import internal_contact_forces, load_contact_forces
+from coop.initial_configuration import solve_initial_configuration
+from coop.pa10 import load_pa10
+from coop.specs import ContactSpec, ObjectSpec, ObstacleSpec
+from coop.system import CooperativeSystem, build_system
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A cooperative problem ready for a planner.
+
+    Attributes:
+        name: ``"three_pa10"``, ``"two_panda"`` or ``"pa10_wall"``.
+        system: The cooperative system.
+        q0: Start configuration, shape (nq,): every contact closed to 1e-8, within limits,
+            collision-free.
+        object_goal: Goal pose of the object in the world, or ``None`` (no object).
+        via_points: Object poses to pass through before the goal, in order.
+        contact_force: Normal force per contact of the squeeze [N], shape (n_contacts,).
+        lambda_d: Desired internal (squeezing) contact forces at ``q0``, shape
+            (n_contact_rows,): ``G lambda_d = 0``, each contact in compression with
+            ``contact_force`` (see :func:`coop.internal_contact_forces`).
+        lambda_load: Load share at ``q0``, shape (n_contact_rows,): the minimum-norm forces
+            that hold the object against gravity (zero without an object).
+        dt: Suggested planner and controller step [s].
+        max_iterations: Suggested iteration budget of a planner.
+        goal_tolerance: ``(position [m], orientation [rad])`` at which the object has arrived.
+        safety_distance: Suggested collision-avoidance safety distance ``d_s`` [m].
+        influence_distance: Suggested influence distance ``d_i`` [m].
+        tangent: For a wall contact, a unit direction in the wall's plane along which the tip
+            may slide (world frame), shape (3,); ``None`` otherwise.
+        description: What the scenario is, in words, with its numbers.
+    """
+
+    name: str
+    system: CooperativeSystem
+    q0: Array
+    object_goal: pin.SE3 | None
+    via_points: tuple[pin.SE3, ...]
+    contact_force: Array
+    lambda_d: Array
+    lambda_load: Array
+    dt: float
+    max_iterations: int
+    goal_tolerance: tuple[float, float] = (0.005, float(np.deg2rad(2.0)))
+    safety_distance: float = 0.01
+    influence_distance: float = 0.05
+    tangent: Array | None = None
+    description: str = ""
+
+    @property
+    def lambda_reference(self) -> Array:
+        """``lambda_d + lambda_load``: the force reference for holding the object [N]."""
+        return self.lambda_d + self.lambda_load
+
+    @property
+    def waypoints(self) -> tuple[pin.SE3, ...]:
+        """The via points then the goal (empty without a goal)."""
+        if self.object_goal is None:
+            return ()
+        return (*self.via_points, self.object_goal)
+
+
+def _finish(
+    name: str,
+    system: CooperativeSystem,
+    q0: Array,
+    contact_force: float,
+    **settings: object,
+) -> Scenario:
+    """Package a scenario: the forces at ``q0`` and the read-only start."""
+    configuration = hqp.Configuration(system.model, q0)
+    forces = np.full(len(system.contacts), float(contact_force))
+    lambda_d = internal_contact_forces(system, configuration, forces)
+    if system.object is not None:
+        lambda_load = load_contact_forces(system, configuration)
+    else:
+        lambda_load = np.zeros(system.n_contact_rows)
+    for array in (q0, forces, lambda_d, lambda_load):
+        array.setflags(write=False)
+    return Scenario(
+        name=name,
+        system=system,
+        q0=q0,
+        contact_force=forces,
+        lambda_d=lambda_d,
+        lambda_load=lambda_load,
+        **settings,  # type: ignore[arg-type]
+    )
+
+
+def _paragraph(function: object) -> str:
+    """The paragraph after a docstring's summary line: the scenario in words."""
+    parts = (getattr(function, "__doc__", None) or "").split("\n\n")
+    return " ".join(parts[1].split()) if len(parts) > 1 else ""
+
+
+def _yaw(angle: float, x: float, y: float) -> pin.SE3:
+    return pin.SE3(pin.utils.rotate("z", angle), np.array([x, y, 0.0]))
+
+
+def pa10_planar_posture(horizontal: float, height: float) -> Array:
+    """PA10 joints that put the probe horizontal with its tip at a reach and a height.
+
+    The arm stays in its base's x-z plane (S1 = S3 = E2 = W2 = 0): S2, E1 and W1 solve the
+    two-link problem of the upper arm and forearm for the wrist (W1) centre, elbow up, and W1
+    levels the probe. The lengths are read from the packaged model.
+
+    Args:
+        horizontal: Distance of the tip from the base's z axis, along the base's x [m].
+        height: Height of the tip above the base [m].
+
+    Returns:
+        Joint positions ``S1..W2`` [rad], shape (7,).
+
+    Raises:
+        ValueError: The wrist centre is out of the arm's reach.
+    """
+    model, _ = load_pa10(armature=False)
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, np.zeros(7))
+    z = {n: data.oMi[model.getJointId(n)].translation[2] for n in ("S2", "E1", "W1")}
+    tip = data.oMf[model.getFrameId("tip")].translation[2]
+    upper, fore, probe = z["E1"] - z["S2"], z["W1"] - z["E1"], tip - z["W1"]
+    wx, wz = horizontal - probe, height - z["S2"]
+    cos_elbow = (wx * wx + wz * wz - upper**2 - fore**2) / (2 * upper * fore)
+    if abs(cos_elbow) > 1:
+        raise ValueError(
+            f"pa10_planar_posture: a tip {horizontal} m out and {height} m up is out of reach"
+        )
+    elbow = float(np.arccos(cos_elbow))
+    shoulder = float(
+        np.arctan2(wx, wz) - np.arctan2(fore * np.sin(elbow), upper + fore * np.cos(elbow))
+    )
+    return np.array([0.0, shoulder, 0.0, elbow, 0.0, np.pi / 2 - shoulder - elbow, 0.0])
+
+
+def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario:
+    """The paper's experiment: three PA10-7C arms pull a box out from under a shelf.
+
+    A 0.35 x 0.40 x 0.30 m box of 3.0 kg (uniform) starts with its centre at
+    (-0.075, 0, 0.50) m, its top 3 cm under a static shelf board (obstacle0, 0.60 x 0.44 x
+    0.04 m, centred at (-0.30, 0, 0.70) m: edge at x = 0, underside at z = 0.68 m), 10 cm of
+    it sticking out past the edge. The goal pulls it out and up to (0.215, 0, 0.60) m, 4 cm
+    beyond the edge with its top above the board; a straight line there drags it through
+    the edge. The via point (0.215, 0, 0.50) m slides it out first (top 3 cm under the
+    board), then lifts it (4 cm from the edge): both segments are collision-free.
+
+    Arms: arm0 based at (1.10, 0, 0) m facing -x presses the +x face at its centre; arm1 at
+    (0.07, -1.0, 0) and arm2 at (0.07, 1.0, 0) m face +y and -y and press the -y and +y
+    faces at their centres; preferred postures put each probe horizontal at the contact.
+    Contacts are 3D point contacts ("point", 9 rows): three frictionless contacts, as the
+    paper assumes, have normals in one horizontal plane here and could not hold the box
+    against gravity at all; bilateral point contacts carry the weight tangentially. The
+    whole system has nv = 27 (3 x 7 + 6) and nq = 28, and 18 dof once the 9 closure rows
+    hold.
+
+    Args:
+        contact_force: Squeeze per contact [N].
+        solver: hqp backend of the initial-configuration search.
+
+    Returns:
+        The scenario.
+    """
+    half = np.array([0.175, 0.20, 0.15])
+    start = np.array([-0.075, 0.0, 0.50])
+    clearance_top, clearance_edge, lift = 0.03, 0.04, 0.10
+    edge_x, board = 0.0, 0.04
+    goal_x = edge_x + half[0] + clearance_edge
+    shelf = ObstacleSpec(
+        coal.Box(0.60, 2 * half[1] + 0.04, board),
+        pin.SE3(
+            np.eye(3),
+            np.array([edge_x - 0.30, 0.0, start[2] + half[2] + clearance_top + board / 2]),
+        ),
+    )
+    box = ObjectSpec("box", tuple(2 * half), 3.0, pin.SE3(np.eye(3), start))
+    middle_x = 0.5 * (start[0] + goal_x)
+    front_reach = 1.0  # arm0's base axis to its contact point, horizontally [m]
+    side_base = 1.0  # |y| of the side arms' bases [m]
+    side_posture = pa10_planar_posture(side_base - half[1], start[2])
+    arms = [
+        pa10_arm(
+            _yaw(np.pi, start[0] + half[0] + front_reach, 0.0),
+            pa10_planar_posture(front_reach, start[2]),
+        ),
+        pa10_arm(_yaw(np.pi / 2, middle_x, -side_base), side_posture),
+        pa10_arm(_yaw(-np.pi / 2, middle_x, side_base), side_posture),
+    ]
+    contacts = [
+        ContactSpec(0, (half[0], 0.0, 0.0), "point"),
+        ContactSpec(1, (0.0, -half[1], 0.0), "point"),
+        ContactSpec(2, (0.0, half[1], 0.0), "point"),
+    ]
+    system = build_system(arms, box, contacts, [shelf])
+    q0 = solve_initial_configuration(system, solver=solver)
+    goal = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2] + lift]))
+    via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
+    return _finish(
+        "three_pa10",
+        system,
+        q0,
+        contact_force,
+        object_goal=goal,
+        via_points=(via,),
+        dt=1e-3,
+        max_iterations=10000,
+        safety_distance=0.01,
+        influence_distance=0.05,
+        description=_paragraph(three_pa10),
+    )
+
+
+def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario:
+    """Two Franka Panda arms (example-robot-data) lift a box over a low wall.
+
+    A 0.25 x 0.30 x 0.20 m box of 1.5 kg starts at (-0.20, 0, 0.50) m, 5.5 cm from a wall
+    (obstacle0, 0.04 x 0.20 x 0.43 m standing on the floor at x = 0) whose top is 3 cm above
+    the box's underside; the goal (0.20, 0, 0.50) m is the mirror place on the other side, so
+    a straight line goes through the wall. The via point (0, 0, 0.70) m passes over it.
+
+    The arms stand at (0, -0.6, 0) and (0, 0.6, 0) m facing each other and grasp the -y and
+    +y faces at their centres with rigid 6D grasps (12 rows; two point contacts would leave
+    the box free to spin about the line through them). Fingers are locked closed; the tips
+    are the fingertips. Preferred postures are the grasp solved with the box at the middle of
+    its path, from the Panda's "default" posture. nv = 20 (2 x 7 + 6).
+
+    Args:
+        contact_force: Squeeze per contact [N].
+        solver: hqp backend of the initial-configuration search.
+
+    Returns:
+        The scenario.
+    """
+    half = np.array([0.125, 0.15, 0.10])
+    start = np.array([-0.20, 0.0, 0.50])
+    wall = ObstacleSpec(coal.Box(0.04, 0.20, 0.43), pin.SE3(np.eye(3), np.array([0, 0, 0.215])))
+    via = pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.70]))
+    goal = pin.SE3(np.eye(3), np.array([0.20, 0.0, 0.50]))
+    contacts = [
+        ContactSpec(0, (0.0, -half[1], 0.0), "rigid"),
+        ContactSpec(1, (0.0, half[1], 0.0), "rigid"),
+    ]
+    bases = [_yaw(np.pi / 2, 0.0, -0.6), _yaw(-np.pi / 2, 0.0, 0.6)]
+
+    def make(arms: list[ArmSpec], placement: pin.SE3) -> CooperativeSystem:
+        box = ObjectSpec("box", tuple(2 * half), 1.5, placement)
+        return build_system(arms, box, contacts, [wall])
+
+    # Preferred postures: the grasp with the box halfway up its path, which keeps the
+    # arms away from their limits at both ends.
+    middle = pin.SE3(np.eye(3), 0.5 * (start + via.translation))
+    arms = [panda_arm(base) for base in bases]
+    probe = make(arms, middle)
+    q_middle = solve_initial_configuration(probe, solver=solver)
+    arms = [
+        replace(spec, q_ref=tuple(q_middle[info.q_indices]))
+        for spec, info in zip(arms, probe.arms, strict=True)
+    ]
+    system = make(arms, pin.SE3(np.eye(3), start))
+    q0 = solve_initial_configuration(system, solver=solver)
+    return _finish(
+        "two_panda",
+        system,
+        q0,
+        contact_force,
+        object_goal=goal,
+        via_points=(via,),
+        dt=1e-3,
+        max_iterations=10000,
+        safety_distance=0.01,
+        influence_distance=0.05,
+        description=_paragraph(two_panda),
+    )
+
+
+def pa10_wall(contact_force: float = 20.0, solver: str = "proxsuite") -> Scenario:
+    """One PA10-7C pressing its probe tip on a rigid wall, free to slide along it.
+
+    The arm stands at the origin facing +x; the wall (obstacle0, 0.05 x 1.20 x 1.00 m,
+    centred at (0.80, 0, 0.50) m) has its face at x = 0.775 m. The contact is frictionless
+    (1 row) at (0.775, 0, 0.50) m with outward normal -x, on a frame fixed to the world; the
+    tip may slide along the face, and ``tangent`` is world +y. There is no object.
+
+    Args:
+        contact_force: Normal force the tip presses with [N].
+        solver: hqp backend of the initial-configuration search.
+
+    Returns:
+        The scenario (``object_goal`` is ``None``).
+    """
+    face_x, height = 0.775, 0.50
+    wall = ObstacleSpec(
+        coal.Box(0.05, 1.20, 1.00), pin.SE3(np.eye(3), np.array([face_x + 0.025, 0.0, 0.50]))
+    )
+    arm = pa10_arm(_yaw(0.0, 0.0, 0.0), pa10_planar_posture(face_x, height))
+    contact = ContactSpec(
+        0, (-0.025, 0.0, height - 0.50), "frictionless", surface="obstacle0"
+    )
+    system = build_system([arm], None, [contact], [wall])
+    q0 = solve_initial_configuration(system, solver=solver)
+    tangent = np.array([0.0, 1.0, 0.0])
+    tangent.setflags(write=False)
+    return _finish(
+        "pa10_wall",
+        system,
+        q0,
+        contact_force,
+        object_goal=None,
+        via_points=(),
+        dt=1e-3,
+        max_iterations=5000,
+        safety_distance=0.01,
+        influence_distance=0.05,
+        tangent=tangent,
+        description=_paragraph(pa10_wall),
+    )

@@ -1,0 +1,254 @@
+"""The scenarios: counts, a valid start, the obstacle geometry that needs a via point, and a
+goal the arms can reach while keeping every contact."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import coop
+
+
+@pytest.fixture(scope="module")
+def three() -> coop.Scenario:
+    return coop.three_pa10()
+
+
+@pytest.fixture(scope="module")
+def pandas() -> coop.Scenario:
+    return coop.two_panda()
+
+
+@pytest.fixture(scope="module")
+def wall() -> coop.Scenario:
+    return coop.pa10_wall()
+
+
+def object_clearance(scenario: coop.Scenario, pose: pin.SE3) -> float:
+    """Signed distance of the object at ``pose`` to the nearest obstacle, with coal."""
+    shape = scenario.system.object.shape
+    best = np.inf
+    for obstacle in scenario.system.obstacles:
+        best = min(
+            best,
+            coal.distance(
+                shape,
+                coal.Transform3s(pose.rotation, pose.translation),
+                obstacle.shape,
+                coal.Transform3s(obstacle.placement.rotation, obstacle.placement.translation),
+                coal.DistanceRequest(),
+                coal.DistanceResult(),
+            ),
+        )
+    return best
+
+
+def segment_clearance(scenario: coop.Scenario, a: pin.SE3, b: pin.SE3, n: int = 401) -> float:
+    poses = (pin.SE3.Interpolate(a, b, t) for t in np.linspace(0, 1, n))
+    return min(object_clearance(scenario, pose) for pose in poses)
+
+
+def closure_error(system: coop.CooperativeSystem, q: np.ndarray) -> float:
+    data = system.model.createData()
+    pin.framesForwardKinematics(system.model, data, q)
+    worst = 0.0
+    for contact in system.contacts:
+        tip = data.oMf[system.arms[contact.arm].tip_frame_id]
+        point = data.oMf[system.model.getFrameId(contact.frame)]
+        if contact.kind == "rigid":
+            value = np.linalg.norm(pin.log6(point.actInv(tip)).vector)
+        elif contact.kind == "point":
+            value = np.linalg.norm(tip.translation - point.translation)
+        else:
+            normal = point.rotation @ contact.task.normal
+            value = abs(normal @ (tip.translation - point.translation))
+        worst = max(worst, float(value))
+    return worst
+
+
+def assert_feasible(system: coop.CooperativeSystem, q: np.ndarray) -> None:
+    assert closure_error(system, q) <= 1e-8
+    for arm in system.arms:
+        qa = q[arm.q_indices]
+        assert np.all(qa >= arm.lower_limit) and np.all(qa <= arm.upper_limit)
+    assert system.compute_distances(q).min() > 0.0
+
+
+def reach_along(scenario: coop.Scenario, poses: list[pin.SE3]) -> np.ndarray:
+    """Solve the grasp at each object pose in turn, warm-started; assert each is feasible."""
+    q = scenario.q0.copy()
+    for pose in poses:
+        q = coop.solve_initial_configuration(
+            scenario.system, scenario.system.with_object_placement(q, pose)
+        )
+        assert_feasible(scenario.system, q)
+        assert (scenario.system.object_placement(q).inverse() * pose).isIdentity(1e-12)
+    return q
+
+
+def path(start: pin.SE3, waypoints: tuple[pin.SE3, ...], per_segment: int) -> list[pin.SE3]:
+    poses, previous = [], start
+    for target in waypoints:
+        poses += [pin.SE3.Interpolate(previous, target, t) for t in
+                  np.linspace(0, 1, per_segment + 1)[1:]]
+        previous = target
+    return poses
+
+
+# --- three_pa10: the paper's experiment ------------------------------------------------------
+
+
+def test_three_pa10_counts(three):
+    system = three.system
+    assert (system.nv, system.nq) == (27, 28)
+    assert len(system.arms) == 3 and system.n_contact_rows == 9
+    assert all(c.kind == "point" for c in system.contacts)
+    jacobian = system.contact_jacobian(system.configuration(three.q0))
+    assert np.linalg.matrix_rank(jacobian) == 9
+    assert np.linalg.matrix_rank(jacobian[:, system.object_v]) == 6  # the box is held
+    assert len(system.obstacles) == 1
+
+
+def test_three_pa10_start_is_valid_and_tight(three):
+    system = three.system
+    assert_feasible(system, three.q0)
+    start = system.object_placement(three.q0)
+    assert (start.inverse() * system.object.placement).isIdentity(1e-12)
+    clearance = object_clearance(three, start)
+    assert 0.01 < clearance < 0.05  # a few centimetres under the shelf
+    assert system.compute_distances(three.q0).min() == pytest.approx(clearance, abs=1e-6)
+
+
+def test_three_pa10_straight_line_collides_but_the_via_point_clears(three):
+    start = three.system.object.placement
+    (via,) = three.via_points
+    goal = three.object_goal
+    assert segment_clearance(three, start, goal) < 0.0
+    assert segment_clearance(three, start, via) > 0.02
+    assert segment_clearance(three, via, goal) > 0.02
+    assert three.waypoints == (via, goal)
+    # the goal is slightly beyond the obstacle: close, but clear
+    assert 0.0 < object_clearance(three, goal) < 0.06
+
+
+def test_three_pa10_goal_is_reachable_keeping_the_contacts(three):
+    q_goal = reach_along(three, [three.via_points[0], three.object_goal])
+    assert three.system.compute_distances(q_goal).min() > 0.01
+
+
+def test_three_pa10_arms_can_follow_the_via_path(three):
+    start = three.system.object.placement
+    reach_along(three, path(start, three.waypoints, per_segment=4))
+
+
+def test_three_pa10_forces(three):
+    system = three.system
+    configuration = system.configuration(three.q0)
+    grasp = coop.grasp_matrix(system, configuration)
+    np.testing.assert_allclose(grasp @ three.lambda_d, 0.0, atol=1e-10)
+    np.testing.assert_allclose(
+        coop.normal_force_matrix(system, configuration) @ three.lambda_d, 10.0, atol=1e-10
+    )
+    np.testing.assert_allclose(three.contact_force, [10.0, 10.0, 10.0])
+    weight = system.object.mass * 9.81
+    # the contacts lift the object: the forces on the tips sum to its weight downward
+    total = sum(three.lambda_load[c.rows] for c in system.contacts)
+    np.testing.assert_allclose(total, [0.0, 0.0, -weight], atol=1e-10)
+    np.testing.assert_allclose(three.lambda_reference, three.lambda_d + three.lambda_load)
+
+
+def test_three_pa10_squeeze_is_configurable():
+    scenario = coop.three_pa10(contact_force=25.0)
+    configuration = scenario.system.configuration(scenario.q0)
+    normal = coop.normal_force_matrix(scenario.system, configuration)
+    np.testing.assert_allclose(normal @ scenario.lambda_d, 25.0, atol=1e-10)
+
+
+def test_scenario_is_frozen(three):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        three.dt = 1.0  # type: ignore[misc]
+    with pytest.raises(ValueError, match="read-only"):
+        three.q0[0] = 1.0
+    assert three.dt > 0 and three.max_iterations > 0
+    assert three.safety_distance < object_clearance(three, three.system.object.placement)
+    assert three.safety_distance < three.influence_distance
+    assert "shelf" in three.description and "3.0 kg" in three.description
+
+
+# --- two_panda ---------------------------------------------------------------------------------
+
+
+def test_two_panda_counts_and_start(pandas):
+    system = pandas.system
+    assert (system.nv, system.nq) == (20, 21)
+    assert system.n_contact_rows == 12 and all(c.kind == "rigid" for c in system.contacts)
+    jacobian = system.contact_jacobian(system.configuration(pandas.q0))
+    assert np.linalg.matrix_rank(jacobian) == 12
+    assert_feasible(system, pandas.q0)
+    assert system.model.names[system.arms[0].joint_ids[0]] == "arm0/panda_joint1"
+
+
+def test_two_panda_needs_its_via_point(pandas):
+    start = pandas.system.object.placement
+    (via,) = pandas.via_points
+    assert segment_clearance(pandas, start, pandas.object_goal) < 0.0
+    assert segment_clearance(pandas, start, via) > 0.01
+    assert segment_clearance(pandas, via, pandas.object_goal) > 0.01
+    assert object_clearance(pandas, pandas.object_goal) > 0.0
+
+
+def test_two_panda_arms_can_follow_the_via_path(pandas):
+    start = pandas.system.object.placement
+    reach_along(pandas, path(start, pandas.waypoints, per_segment=3))
+
+
+def test_two_panda_forces(pandas):
+    system = pandas.system
+    configuration = system.configuration(pandas.q0)
+    grasp = coop.grasp_matrix(system, configuration)
+    np.testing.assert_allclose(grasp @ pandas.lambda_d, 0.0, atol=1e-10)
+    np.testing.assert_allclose(
+        grasp @ pandas.lambda_load, coop.object_gravity_wrench(system, configuration), atol=1e-10
+    )
+
+
+# --- pa10_wall ---------------------------------------------------------------------------------
+
+
+def test_pa10_wall(wall):
+    system = wall.system
+    assert system.object is None and wall.object_goal is None and wall.waypoints == ()
+    assert (system.nq, system.nv) == (7, 7)
+    (contact,) = system.contacts
+    assert contact.kind == "frictionless" and contact.surface == "obstacle0"
+    assert_feasible(system, wall.q0)
+    np.testing.assert_allclose(wall.lambda_d, [20.0])
+    np.testing.assert_allclose(wall.lambda_load, [0.0])
+    world_normal = system.obstacles[0].placement.rotation @ contact.normal
+    assert np.linalg.norm(wall.tangent) == pytest.approx(1.0)
+    assert abs(wall.tangent @ world_normal) < 1e-12
+    # the tip really is on the wall's face
+    data = system.model.createData()
+    pin.framesForwardKinematics(system.model, data, wall.q0)
+    tip = data.oMf[system.arms[0].tip_frame_id].translation
+    assert tip[0] == pytest.approx(0.775, abs=1e-8)
+
+
+@pytest.mark.parametrize("slide", [-0.15, 0.15])
+def test_pa10_wall_tip_can_slide_along_the_tangent(wall, slide):
+    """A point contact at the slid position on the same face is reachable from q0."""
+    obstacle = wall.system.obstacles[0]
+    contact = wall.system.contacts[0]
+    local_tangent = obstacle.placement.rotation.T @ wall.tangent
+    moved = coop.build_system(
+        [coop.pa10_arm(wall.system.arms[0].base, wall.system.arms[0].q_ref)],
+        contacts=[coop.ContactSpec(0, contact.point + slide * local_tangent, "point",
+                                   surface="obstacle0")],
+        obstacles=[coop.ObstacleSpec(obstacle.shape, obstacle.placement)],
+    )
+    q = coop.solve_initial_configuration(moved, wall.q0)
+    assert_feasible(moved, q)
