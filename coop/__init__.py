@@ -1,8 +1,11 @@
 """coop: cooperative manipulation by redundant arms on top of :mod:`hqp`.
 
-:func:`build_system` puts every arm and the held object in one pinocchio model (the object a
-free-flyer, the arms branches of the same tree) with one coal geometry model and the contact
-tasks; :func:`load_pa10` loads the packaged PA10-7C.
+:func:`build_system` puts every arm (:func:`pa10_arm`, :func:`panda_arm` or any
+:class:`ArmSpec`) and the held object in one pinocchio model (the object a free-flyer, the arms
+branches of the same tree) with one coal geometry model, the contact tasks and the collision
+pairs; :func:`solve_initial_configuration` closes the contacts; :func:`internal_contact_forces`
+and :func:`load_contact_forces` give the desired contact forces; :func:`three_pa10`,
+:func:`two_panda` and :func:`pa10_wall` return ready :class:`Scenario` s.
 """
 
 from coop.arms import PANDA_READY, ArmSpec, LoadedArm, load_arm, merge_capsules, pa10_arm, panda_arm
