@@ -10,6 +10,7 @@ configuration into such rows.
 from hqp.configuration import Configuration
 from hqp.exceptions import HQPError, InvalidTask, SolverError, TaskDefinitionError, UnsupportedTask
 from hqp.solution import LevelResult, Solution, Status
+from hqp.solvers import HierarchicalSolver, available_solvers, make_solver, solve
 from hqp.stack import Equality, Inequality, Level, Rows, Stack
 from hqp.stack_builder import build_stack
 from hqp.tasks import (
@@ -28,6 +29,7 @@ __all__ = [
     "Equality",
     "FrameTask",
     "HQPError",
+    "HierarchicalSolver",
     "Inequality",
     "InvalidTask",
     "JointLimits",
@@ -42,5 +44,8 @@ __all__ = [
     "Task",
     "TaskDefinitionError",
     "UnsupportedTask",
+    "available_solvers",
     "build_stack",
+    "make_solver",
+    "solve",
 ]

@@ -1,0 +1,68 @@
+r"""The QP each cascade level reduces to, and the protocol of its backends.
+
+Every level of the cascade (and the final min-norm tie-break) becomes one
+small dense QP without equality rows,
+
+.. math:: \min_y \tfrac12 y^T H y + g^T y \quad \text{s.t.}\quad l \le C y \le u,
+
+in the reduced coordinates of the null space of the frozen equalities. A
+:class:`LevelQPBackend` solves it; stateful backends keep one workspace per
+``slot`` (the level index, or ``-1`` for the tie-break) between calls.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+
+
+class LevelQP(NamedTuple):
+    """One level's QP: ``min 1/2 y'Hy + g'y  s.t.  l <= C y <= u``.
+
+    Attributes:
+        H: Hessian, shape (ny, ny), symmetric positive semidefinite.
+        g: Linear cost, shape (ny,).
+        C: Constraint matrix, shape (nc, ny).
+        lower: Lower bounds ``l``, shape (nc,), ``-inf`` allowed.
+        upper: Upper bounds ``u``, shape (nc,), ``+inf`` allowed.
+        y0: A primal guess, shape (ny,) (warm start), or ``None``.
+    """
+
+    H: Array
+    g: Array
+    C: Array
+    lower: Array
+    upper: Array
+    y0: Array | None
+
+
+class LevelQPResult(NamedTuple):
+    """A backend's answer.
+
+    Attributes:
+        y: The solution, shape (ny,), or ``None`` when the backend failed.
+        status: The backend's own status.
+        iterations: Iterations, or -1 where the backend does not report them.
+    """
+
+    y: Array | None
+    status: Any
+    iterations: int
+
+
+class LevelQPBackend(Protocol):
+    """Solves the :class:`LevelQP` of one cascade slot."""
+
+    name: str
+
+    def solve(self, slot: int, problem: LevelQP) -> LevelQPResult:
+        """Solve ``problem`` for cascade slot ``slot``."""
+        ...
+
+    def reset(self) -> None:
+        """Drop every workspace kept between calls."""
+        ...

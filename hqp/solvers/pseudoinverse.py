@@ -1,0 +1,114 @@
+r"""The paper's Algorithm 1: the pseudoinverse recursion over equality levels.
+
+.. code-block:: text
+
+    1: P_0 <- I;  2: qdot <- 0
+    for i = 1..k:
+        3: J_i, edot_i  (the level's rows A_i, b_i)
+        4: Jhat_i <- J_i P_{i-1}
+        5: Jhat_i^+
+        6: qdot_i <- Jhat_i^+ (edot_i - J_i qdot)
+        7: qdot <- qdot + qdot_i
+        8: P_i <- P_{i-1} - Jhat_i^+ Jhat_i
+
+``"pinv"`` uses the Moore-Penrose pseudoinverse. ``"dls"`` replaces line 6's
+pseudoinverse by the damped mixed minimisation of Section IV.C,
+``(Jhat^T Jhat + W)^-1 Jhat^T`` with ``W = ||e_i|| I + W_bar``,
+``W_bar = 1e-3 I``. The rows only carry the level's target ``b_i = edot_i``
+(for a task ``edot = -k e``), so ``||e_i||`` is taken as ``||b_i|| / k`` with
+``error_gain = k`` (default 1, as in the paper). Line 8 keeps the exact
+projector, so damping never lets a lower level disturb a higher one. Both
+take equality rows only.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import numpy.typing as npt
+
+from hqp.exceptions import UnsupportedTask
+from hqp.solution import Solution, make_solution
+from hqp.stack import Stack
+
+Array = npt.NDArray[np.float64]
+
+
+class PseudoinverseSolver:
+    """Algorithm 1 of the paper, exact (``"pinv"``) or damped (``"dls"``).
+
+    Attributes:
+        name: ``"pinv"`` or ``"dls"``.
+        damped: Whether line 6 uses the damped mixed minimisation.
+        bias: The diagonal ``W_bar`` of the damping [same units as J^T J].
+        error_gain: ``k`` in ``b_i = -k e_i``, to recover ``||e_i||``.
+        rcond: Relative cut-off of the Moore-Penrose pseudoinverse.
+        residual_tolerance: A level whose residual is at most this counts as met.
+    """
+
+    def __init__(
+        self,
+        damped: bool,
+        bias: float = 1e-3,
+        error_gain: float = 1.0,
+        rcond: float = 1e-10,
+        residual_tolerance: float = 1e-6,
+    ) -> None:
+        if bias < 0.0 or error_gain <= 0.0:
+            raise ValueError(f"dls: need bias >= 0 and error_gain > 0, got {bias=}, {error_gain=}")
+        self.damped = damped
+        self.name = "dls" if damped else "pinv"
+        self.bias = bias
+        self.error_gain = error_gain
+        self.rcond = rcond
+        self.residual_tolerance = residual_tolerance
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def _check(self, stack: Stack) -> None:
+        if stack.has_bounds:
+            raise UnsupportedTask(f"{self.name}: hard bounds lb/ub need a QP backend")
+        for k, level in enumerate(stack.levels):
+            if level.inequalities:
+                names = ", ".join(repr(t.name) for t in level.inequalities)
+                raise UnsupportedTask(
+                    f"{self.name}: level {k} ({level.name!r}) holds inequalities ({names}); "
+                    "the pseudoinverse recursion takes equalities only: use a QP backend"
+                )
+
+    def solve(self, stack: Stack) -> Solution:
+        """Run the recursion on ``stack``.
+
+        Raises:
+            UnsupportedTask: The stack holds inequalities or hard bounds.
+        """
+        self._check(stack)
+        start = time.perf_counter()
+        n = stack.n
+        P = np.eye(n)  # line 1
+        qdot = np.zeros(n)  # line 2
+        for level in stack.levels:
+            J, edot = level.A, level.b  # line 3
+            if J.shape[0] == 0:
+                continue
+            J_hat = J @ P  # line 4
+            J_hat_pinv = np.linalg.pinv(J_hat, rcond=self.rcond)  # line 5
+            if self.damped:
+                # (Jh^T Jh + w I)^-1 Jh^T == Jh^T (Jh Jh^T + w I)^-1: the m x m form.
+                w = float(np.linalg.norm(edot)) / self.error_gain + self.bias
+                gram = J_hat @ J_hat.T + w * np.eye(J.shape[0])
+                qdot_i = J_hat.T @ np.linalg.solve(gram, edot - J @ qdot)  # line 6, IV.C
+            else:
+                qdot_i = J_hat_pinv @ (edot - J @ qdot)  # line 6
+            qdot = qdot + qdot_i  # line 7
+            P = P - J_hat_pinv @ J_hat  # line 8
+        elapsed = time.perf_counter() - start
+        return make_solution(
+            stack,
+            qdot,
+            solve_time=elapsed,
+            solver=self.name,
+            tolerance=self.residual_tolerance,
+        )

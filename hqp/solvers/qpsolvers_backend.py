@@ -1,0 +1,81 @@
+"""Level QPs through any backend of the qpsolvers package (stateless)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import qpsolvers
+import scipy.sparse
+
+from hqp.solvers.level_qp import LevelQP, LevelQPResult
+
+# Backends that factor the Hessian and need it positive definite.
+_NEEDS_DEFINITE = frozenset({"quadprog", "cvxopt", "qpswift", "hpipm", "qpalm"})
+
+# Tolerances tight enough for a cascade: a level's optimum becomes a constraint
+# of the next ones. First-order methods (osqp, scs) stay looser by nature.
+DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
+    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    "osqp": {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000},
+    "scs": {"eps_abs": 1e-7, "eps_rel": 1e-7},
+}
+
+
+class QpsolversBackend:
+    """Each level QP through ``qpsolvers.solve_problem`` with one named backend.
+
+    qpsolvers wants ``G y <= h`` and ``A y = b``: two-sided rows are split,
+    rows with ``lower == upper`` become equalities and infinite sides are dropped. The
+    previous primal point is passed as ``initvals``; nothing else persists.
+
+    Attributes:
+        name: ``"qpsolvers:<backend>"``.
+        backend: The qpsolvers backend name.
+        regularization: Added to the Hessian's diagonal for backends that need it
+            positive definite (objective only, never frozen).
+        solver_options: Passed through to the backend.
+    """
+
+    def __init__(self, backend: str, regularization: float = 1e-10, **solver_options: Any) -> None:
+        self.backend = backend
+        self.name = f"qpsolvers:{backend}"
+        self.regularization = regularization if backend in _NEEDS_DEFINITE else 0.0
+        self.solver_options = {**DEFAULT_OPTIONS.get(backend, {}), **solver_options}
+        # Sparse-only backends convert dense input themselves, with a warning.
+        self._sparse = backend not in qpsolvers.dense_solvers
+
+    def reset(self) -> None:
+        """Nothing persists between calls."""
+
+    def solve(self, slot: int, problem: LevelQP) -> LevelQPResult:
+        """Solve ``problem`` (``slot`` is unused: the backend is stateless)."""
+        H, g, C, lower, upper, y0 = problem
+        if self.regularization:
+            H = H + self.regularization * max(1.0, float(np.abs(np.diag(H)).max())) * np.eye(
+                g.size
+            )
+        equal = np.isfinite(lower) & (lower == upper)
+        has_upper = np.isfinite(upper) & ~equal
+        has_lower = np.isfinite(lower) & ~equal
+        G = np.concatenate([C[has_upper], -C[has_lower]])
+        h = np.concatenate([upper[has_upper], -lower[has_lower]])
+        A = C[equal] if equal.any() else None
+        G_or_none = G if G.shape[0] else None
+        if self._sparse:
+            H = scipy.sparse.csc_matrix(H)
+            G_or_none = None if G_or_none is None else scipy.sparse.csc_matrix(G_or_none)
+            A = None if A is None else scipy.sparse.csc_matrix(A)
+        qp = qpsolvers.Problem(
+            H,
+            g,
+            G_or_none,
+            h if G.shape[0] else None,
+            A,
+            lower[equal] if equal.any() else None,
+        )
+        solution = qpsolvers.solve_problem(
+            qp, solver=self.backend, initvals=y0, **self.solver_options
+        )
+        y = solution.x if solution.found and solution.x is not None else None
+        return LevelQPResult(y, "found" if y is not None else "not found", -1)
