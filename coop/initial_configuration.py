@@ -116,13 +116,13 @@ def solve_initial_configuration(
     q_arms = np.concatenate([arm.q_indices for arm in system.arms])
     lower = np.concatenate([arm.lower_limit for arm in system.arms])
     upper = np.concatenate([arm.upper_limit for arm in system.arms])
-    solve = hqp.make_solver(solver)
+    backend = hqp.make_solver(solver)
     for _ in range(max_iterations):
         lb, ub = limits.compute_bounds(configuration)
         lb[fixed] = ub[fixed] = 0.0
         stack = hqp.build_stack(configuration, levels, lb=lb, ub=ub)
         try:
-            x = solve.solve(stack).x
+            x = backend.solve(stack).x
         except hqp.SolverError as error:
             if error.partial is None:
                 raise InitialConfigurationError(
