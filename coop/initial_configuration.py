@@ -137,7 +137,8 @@ def solve_initial_configuration(
         q[object_q] = object_pose
         configuration.update(q)
         residual = float(np.max(np.abs(system.contact_error(configuration))))
-        if residual < 1e-3 * tolerance and float(np.max(np.abs(x))) < 1e-5:
+        # Settled: the polish below removes what the backend's own tolerance leaves.
+        if residual <= tolerance and float(np.max(np.abs(x))) < 1e-5:
             break
 
     q = _polish(system, configuration, tolerance)
