@@ -252,3 +252,70 @@ def test_pa10_wall_tip_can_slide_along_the_tangent(wall, slide):
     )
     q = coop.solve_initial_configuration(moved, wall.q0)
     assert_feasible(moved, q)
+
+
+# --- feasibility for a planner: a kinematic HQP loop through the waypoints -------------------
+
+
+def kinematic_plan(scenario: coop.Scenario, steps: int = 1500) -> dict[str, float]:
+    """The paper's stack (contacts, joint limits, collision avoidance, object goal) plus a
+    posture level, integrated kinematically at 10 x the scenario's dt, through the waypoints.
+    """
+    import hqp
+
+    system, model = scenario.system, scenario.system.model
+    dt = 10 * scenario.dt
+    arm_joints = [name for arm in system.arms for name in arm.joint_names]
+    contacts = [
+        hqp.ContactTask(model, c.task.frame_a, c.task.frame_b, c.kind, c.task.normal, 20.0)
+        for c in system.contacts
+    ]
+    limits = hqp.JointLimits(model, dt=dt, gain=0.5, joints=arm_joints)
+    collisions = hqp.CollisionAvoidance(
+        model, system.collision_model, d_s=scenario.safety_distance,
+        d_i=scenario.influence_distance, xi=0.2,
+    )
+    waypoints = list(scenario.waypoints)
+    goal = hqp.FrameTask(model, "object", waypoints[0], gain=2.0)
+    posture = hqp.PostureTask(model, system.q_reference, gain=0.5, joints=arm_joints)
+    backend = hqp.make_solver("proxsuite")
+    configuration = system.configuration(scenario.q0)
+    reached, worst_distance, worst_closure = 0, np.inf, 0.0
+    for _ in range(steps):
+        error = goal.compute_error(configuration)
+        last = reached == len(waypoints) - 1
+        if np.linalg.norm(error[:3]) < (0.002 if last else 0.02):
+            reached += 1
+            if reached == len(waypoints):
+                break
+            goal.set_target(waypoints[reached])
+        lb, ub = limits.compute_bounds(configuration)
+        stack = hqp.build_stack(
+            configuration, [contacts, [collisions], [goal], [posture]], lb=lb, ub=ub
+        )
+        x = backend.solve(stack).x
+        configuration.update(pin.integrate(model, configuration.q, x * dt))
+        worst_distance = min(worst_distance, system.compute_distances(configuration.q).min())
+        worst_closure = max(worst_closure, np.abs(system.contact_error(configuration)).max())
+        for arm in system.arms:
+            qa = configuration.q[arm.q_indices]
+            assert np.all(qa >= arm.lower_limit - 1e-9) and np.all(qa <= arm.upper_limit + 1e-9)
+    final = system.object_placement(configuration.q).actInv(scenario.object_goal)
+    return {
+        "reached": reached,
+        "position_error": float(np.linalg.norm(final.translation)),
+        "orientation_error": float(np.linalg.norm(pin.log3(final.rotation))),
+        "min_distance": float(worst_distance),
+        "max_closure": float(worst_closure),
+    }
+
+
+@pytest.mark.parametrize("name", ["three", "pandas"])
+def test_a_kinematic_plan_reaches_the_goal_through_the_via_point(name, request):
+    scenario = request.getfixturevalue(name)
+    result = kinematic_plan(scenario)
+    assert result["reached"] == len(scenario.waypoints)
+    assert result["position_error"] < scenario.goal_tolerance[0]
+    assert result["orientation_error"] < scenario.goal_tolerance[1]
+    assert result["min_distance"] > 0.5 * scenario.safety_distance
+    assert result["max_closure"] < 1e-3
