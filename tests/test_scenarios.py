@@ -319,3 +319,18 @@ def test_a_kinematic_plan_reaches_the_goal_through_the_via_point(name, request):
     assert result["orientation_error"] < scenario.goal_tolerance[1]
     assert result["min_distance"] > 0.5 * scenario.safety_distance
     assert result["max_closure"] < 1e-3
+
+
+@pytest.mark.parametrize("name", ["three", "pandas", "wall"])
+def test_holding_still_at_the_start_is_within_the_effort_limits(name, request):
+    """Static equilibrium at q0 with lambda_reference: M*0 + g(q) = tau + J^T lambda."""
+    scenario = request.getfixturevalue(name)
+    system, model = scenario.system, scenario.system.model
+    zero = np.zeros(model.nv)
+    gravity = pin.rnea(model, model.createData(), scenario.q0, zero, zero)
+    jacobian = system.contact_jacobian(system.configuration(scenario.q0))
+    tau = gravity - jacobian.T @ scenario.lambda_reference
+    if system.object is not None:
+        np.testing.assert_allclose(tau[system.object_v], 0.0, atol=1e-9)  # unactuated
+    for arm in system.arms:
+        assert np.all(np.abs(tau[arm.v_indices]) < 0.6 * arm.effort_limit)
