@@ -1,21 +1,25 @@
 """Time to build the paper's 4-level stack for three 7-dof arms and a free-flying object.
 
-The system (nv = 27): three example_robot_data Pandas (fingers locked), 120
-degrees apart around a free-flying cylinder ``object`` (radius 0.15 m, height
-0.3 m), a static box obstacle ``obstacle0`` above it, and capsules around the
-links (pinocchio-api.md section 1). It is
-built here because ``coop.scenarios.three_pa10()`` did not exist when this
-stage was written. The stack (paper Section IV.A), in decreasing priority:
+Two 27-dof systems (nv = 3 x 7 + 6):
 
-1. one frictionless contact per arm tip on the cylinder's side (3 rows),
-2. joint limits of the 21 arm joints (21 rows),
-3. velocity dampers on 33 collision pairs (33 rows),
-4. the object's SE(3) goal (6 rows).
+* ``three_pa10`` (default): ``coop.scenarios.three_pa10()``, the paper's
+  experiment: three PA10-7C arms, a box under a shelf, 3 point contacts
+  (9 rows), the collision pairs ``coop.build_system`` keeps (279) and the
+  scenario's ``d_s``, ``d_i`` and ``dt``.
+* ``three_panda``: three example_robot_data Pandas (fingers locked, link
+  capsules as in pinocchio-api.md section 1), 120 degrees apart around a
+  free-flying cylinder (radius 0.15 m, height 0.3 m), a box obstacle above it,
+  3 frictionless contacts (the paper's model, 3 rows) and 33 chosen pairs. It
+  was the stage's system before the coop scenario existed and stays as the
+  small-pair-count case.
 
-One timed step is what a planner pays before its solve:
+The stack (paper Section IV.A), in decreasing priority: contacts, joint limits
+of the 21 arm joints, one velocity damper per collision pair, the object's
+SE(3) goal. One timed step is what a planner pays before its solve:
 ``configuration.update(q)`` (kinematics, Jacobians, frames, geometry
-placements, distances) then ``hqp.build_stack``. ``q`` moves a little each
-step so that no cache can hold. Run ``python -m benchmarks.stack_build_speed``.
+placements, distances of every pair) then ``hqp.build_stack``. ``q`` moves a
+little each step so that no cache can hold. Run
+``python -m benchmarks.stack_build_speed``.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import dataclass
 
 import coal
 import example_robot_data as erd
@@ -161,7 +166,7 @@ def _close_contacts(model, q, tips, contacts, normals) -> np.ndarray:
 
 
 def build_levels(system: dict, d_i: float = 0.2) -> list:
-    """The paper's 4 levels for the system (contacts, limits, collisions, goal)."""
+    """The paper's 4 levels for the three-Panda system (contacts, limits, collisions, goal)."""
     model = system["model"]
     contacts = [
         hqp.ContactTask(model, tip, contact, kind="frictionless", normal=normal, gain=50.0)
@@ -176,18 +181,64 @@ def build_levels(system: dict, d_i: float = 0.2) -> list:
     return [contacts, [limits], [collisions], [goal]]
 
 
+@dataclass
+class Case:
+    """A system at a start configuration with its four levels of tasks."""
+
+    description: str
+    model: pin.Model
+    geometry_model: pin.GeometryModel
+    q: np.ndarray
+    levels: list
+
+
+def three_pa10_case(all_pairs_active: bool = False) -> Case:
+    """``coop.scenarios.three_pa10()`` with the scenario's own settings."""
+    from coop.scenarios import three_pa10  # benchmarks may use coop; hqp never does
+
+    scenario = three_pa10()
+    system = scenario.system
+    model = system.model
+    levels = [
+        list(system.contact_tasks),
+        [hqp.JointLimits(model, dt=scenario.dt)],
+        [hqp.CollisionAvoidance(
+            model, system.collision_model, d_s=scenario.safety_distance,
+            d_i=10.0 if all_pairs_active else scenario.influence_distance,
+        )],
+        [hqp.FrameTask(model, "object", target=scenario.object_goal)],
+    ]
+    return Case("coop.scenarios.three_pa10(): 3 PA10-7C + box + shelf, point contacts",
+                model, system.collision_model, scenario.q0, levels)
+
+
+def three_panda_case(all_pairs_active: bool = False) -> Case:
+    """The three-Panda system of :func:`build_system`, d_i = 0.2 m."""
+    system = build_system()
+    return Case("3 example_robot_data Pandas + free-flying cylinder, frictionless contacts",
+                system["model"], system["geometry_model"], system["q"],
+                build_levels(system, d_i=10.0 if all_pairs_active else 0.2))
+
+
+SYSTEMS = {"three_pa10": three_pa10_case, "three_panda": three_panda_case}
+"""The benchmark's systems, by name."""
+
+
 def _stats(samples_ns: list[int]) -> tuple[float, float]:
     samples = np.array(samples_ns) * 1e-6
     return float(np.median(samples)), float(np.percentile(samples, 95))
 
 
-def measure_stack_build(repeats: int = 1000, all_pairs_active: bool = False) -> dict:
-    """Time ``configuration.update(q)`` + ``hqp.build_stack`` on the 27-dof system.
+def measure_stack_build(
+    repeats: int = 1000, system: str = "three_pa10", all_pairs_active: bool = False
+) -> dict:
+    """Time ``configuration.update(q)`` + ``hqp.build_stack`` on a 27-dof system.
 
     Args:
         repeats: Number of timed steps (after 50 untimed warm-up steps).
+        system: ``"three_pa10"`` or ``"three_panda"`` (see the module docstring).
         all_pairs_active: Use an influence distance of 10 m, so that every
-            collision pair gets a Jacobian row (the worst case); otherwise 0.2 m.
+            collision pair gets a Jacobian row (the worst case).
 
     Returns:
         A dict with ``median_ms`` and ``p95_ms`` (update + build),
@@ -196,21 +247,20 @@ def measure_stack_build(repeats: int = 1000, all_pairs_active: bool = False) -> 
         ``active_pairs`` (median over the steps), ``rows_per_level``,
         ``level_names``, ``repeats``, ``target_ms`` and ``system``.
     """
-    system = build_system()
-    model = system["model"]
-    configuration = hqp.Configuration(model, system["q"], geometry_model=system["geometry_model"])
-    levels = build_levels(system, d_i=10.0 if all_pairs_active else 0.2)
-    collisions = levels[2][0]
+    case = SYSTEMS[system](all_pairs_active)
+    model = case.model
+    configuration = hqp.Configuration(model, case.q, geometry_model=case.geometry_model)
+    collisions = case.levels[2][0]
     rng = np.random.default_rng(0)
     tangent = rng.uniform(-1.0, 1.0, model.nv)
-    trajectory = [pin.integrate(model, system["q"], 1e-3 * np.sin(0.01 * i) * tangent)
+    trajectory = [pin.integrate(model, case.q, 1e-3 * np.sin(0.01 * i) * tangent)
                   for i in range(repeats + 50)]  # a slow back-and-forth motion
     total, update, build, active = [], [], [], []
     for i, q in enumerate(trajectory):
         t0 = time.perf_counter_ns()
         configuration.update(q)
         t1 = time.perf_counter_ns()
-        stack = hqp.build_stack(configuration, levels)
+        stack = hqp.build_stack(configuration, case.levels)
         t2 = time.perf_counter_ns()
         if i >= 50:
             total.append(t2 - t0)
@@ -234,25 +284,26 @@ def measure_stack_build(repeats: int = 1000, all_pairs_active: bool = False) -> 
         "level_names": ["contacts", "joint_limits", "collision_avoidance", "object_goal"],
         "repeats": repeats,
         "target_ms": TARGET_MS,
-        "system": "3 x example_robot_data Panda (fingers locked) + free-flying cylinder",
+        "system": case.description,
     }
 
 
-def measure_collision_rows(repeats: int = 1000) -> dict:
-    """Distance-Jacobian rows of all 33 pairs: the task's products vs a per-pair loop.
+def measure_collision_rows(repeats: int = 1000, system: str = "three_pa10") -> dict:
+    """Distance-Jacobian rows of every pair: the task's products vs a per-pair loop.
 
     The loop is the naive reference of pinocchio-api.md section 4: one
     ``getFrameJacobian`` per witness point.
 
     Args:
         repeats: Number of timed calls of each.
+        system: ``"three_pa10"`` or ``"three_panda"``.
 
     Returns:
-        ``vectorised_us`` and ``loop_us`` (medians) and ``max_difference``.
+        ``pairs``, ``vectorised_us`` and ``loop_us`` (medians) and ``max_difference``.
     """
-    system = build_system()
-    model, geometry = system["model"], system["geometry_model"]
-    configuration = hqp.Configuration(model, system["q"], geometry_model=geometry)
+    case = SYSTEMS[system]()
+    model, geometry = case.model, case.geometry_model
+    configuration = hqp.Configuration(model, case.q, geometry_model=geometry)
     task = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     data = configuration.data
@@ -275,7 +326,7 @@ def measure_collision_rows(repeats: int = 1000) -> dict:
             for (j1, j2), r in zip(joints, configuration.distance_results, strict=True)
         ])
 
-    timings = {}
+    timings: dict = {"pairs": len(joints)}
     for label, function in (("vectorised_us", lambda: task.compute_jacobian(configuration)),
                             ("loop_us", loop)):
         samples = []
@@ -294,30 +345,36 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1000)
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
     arguments = parser.parse_args()
-    results = {
-        "typical": measure_stack_build(arguments.repeats),
-        "all_pairs_active": measure_stack_build(arguments.repeats, all_pairs_active=True),
-    }
-    rows = measure_collision_rows(arguments.repeats)
+    results, rows = {}, {}
+    for system in SYSTEMS:
+        results[system] = measure_stack_build(arguments.repeats, system)
+        results[f"{system}, all pairs active"] = measure_stack_build(
+            arguments.repeats, system, all_pairs_active=True
+        )
+        rows[system] = measure_collision_rows(arguments.repeats, system)
     if arguments.json:
-        print(json.dumps(results | {"collision_rows": rows}, indent=2))
+        print(json.dumps({"stack_build": results, "collision_rows": rows}, indent=2))
         return
-    first = results["typical"]
-    print(f"stack build, {first['system']}")
-    print(f"nv={first['nv']}, collision pairs={first['collision_pairs']}, "
-          f"rows per level={first['rows_per_level']} ({', '.join(first['level_names'])})")
-    print(f"{'case':<18}{'active':>7}{'update+build':>22}{'update':>16}{'build':>16}")
-    print(f"{'':<18}{'pairs':>7}{'median / p95 [ms]':>22}{'median/p95':>16}{'median/p95':>16}")
+    print("stack build = configuration.update(q) + hqp.build_stack, 4 levels "
+          "(contacts, joint limits, collision avoidance, object goal)")
+    header = (f"{'case':<32}{'nv':>4}{'rows per level':>18}{'active':>8}"
+              f"{'update+build [ms]':>20}{'update [ms]':>16}{'build [ms]':>16}")
+    print(header)
+    print(f"{'':<32}{'':>4}{'':>18}{'pairs':>8}{'median / p95':>20}"
+          f"{'median / p95':>16}{'median / p95':>16}")
     for case, r in results.items():
-        print(f"{case:<18}{r['active_pairs']:>7}"
-              f"{r['median_ms']:>13.3f} / {r['p95_ms']:.3f}"
-              f"{r['update_median_ms']:>9.3f} / {r['update_p95_ms']:.3f}"
-              f"{r['build_median_ms']:>9.3f} / {r['build_p95_ms']:.3f}")
-    print(f"collision Jacobian rows ({first['collision_pairs']} pairs): "
-          f"{rows['vectorised_us']:.1f} us vectorised vs {rows['loop_us']:.1f} us per-pair "
-          f"pinocchio loop (max difference {rows['max_difference']:.1e})")
-    verdict = "met" if first["median_ms"] <= TARGET_MS else "NOT met"
-    print(f"target: median <= {TARGET_MS} ms (typical case): {verdict}")
+        print(f"{case:<32}{r['nv']:>4}{str(r['rows_per_level']):>18}{r['active_pairs']:>8}"
+              f"{r['median_ms']:>11.3f} / {r['p95_ms']:.3f}"
+              f"{r['update_median_ms']:>8.3f} / {r['update_p95_ms']:.3f}"
+              f"{r['build_median_ms']:>8.3f} / {r['build_p95_ms']:.3f}")
+    for system, r in rows.items():
+        print(f"{system}: collision Jacobian rows of {r['pairs']} pairs: "
+              f"{r['vectorised_us']:.1f} us vectorised vs {r['loop_us']:.1f} us per-pair "
+              f"pinocchio loop (max difference {r['max_difference']:.1e})")
+    for system in SYSTEMS:
+        median = results[system]["median_ms"]
+        verdict = "met" if median <= TARGET_MS else "NOT met"
+        print(f"target median <= {TARGET_MS} ms, {system}: {median:.3f} ms, {verdict}")
 
 
 if __name__ == "__main__":

@@ -205,10 +205,10 @@ class CollisionAvoidance(Task):
             [r.getNearestPoint1() for r in selected] + [r.getNearestPoint2() for r in selected]
         ).reshape(2 * count, 3)  # p1 of every pair, then p2
         distance = distances if every else distances[rows]
-        touching = np.abs(distance) < _CONTACT_DISTANCE
-        normal = (points[count:] - points[:count]) / np.where(touching, 1.0, distance)[:, None]
-        if touching.any():
-            normal[touching] = [selected[k].normal for k in np.flatnonzero(touching)]
+        if np.abs(distance).min() >= _CONTACT_DISTANCE:
+            normal = (points[count:] - points[:count]) / distance[:, None]
+        else:
+            normal = np.array([r.normal for r in selected])
         normals = np.concatenate([normal, normal])
         # [n; p x n]^T W for all witness points in one product: p x n is the outer
         # product p n^T contracted with the Levi-Civita symbol, folded into W.

@@ -1,0 +1,197 @@
+import coal
+import numpy as np
+import pinocchio as pin
+import pytest
+import robot_models as rm
+
+import hqp
+from hqp.tasks import POSITION_ONLY
+
+INEQUALITY_SOLVERS = [s for s in ("proxsuite", "daqp-hierarchical") if s in hqp.available_solvers()]
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+@pytest.fixture(scope="module")
+def box_system() -> rm.RobotSystem:
+    system = rm.arms_and_box(2)
+    rm.add_collision_pairs(system.geometry_model, rm.BOX_SYSTEM_PAIRS)
+    return system
+
+
+@pytest.fixture(scope="module")
+def obstacle_system() -> rm.RobotSystem:
+    return rm.panda_and_obstacle()
+
+
+def _point_jacobian(model, data, joint, point):
+    """pinocchio's Jacobian of a point fixed on a joint's body (the per-pair loop)."""
+    if joint == 0:
+        return np.zeros((3, model.nv))
+    placement = pin.SE3(np.eye(3), data.oMi[joint].actInv(point))
+    return pin.getFrameJacobian(model, data, joint, placement, LWA)[:3]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vectorised_rows_match_pinocchio_point_jacobians(box_system, seed):
+    model, geometry = box_system.model, box_system.geometry_model
+    q = rm.random_configuration(model, np.random.default_rng(seed))
+    configuration = hqp.Configuration(model, q, geometry_model=geometry)
+    task = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
+    jacobian = task.compute_jacobian(configuration)
+    data = model.createData()
+    pin.computeJointJacobians(model, data, q)
+    for k, (pair, result) in enumerate(zip(geometry.collisionPairs,
+                                           configuration.distance_results, strict=True)):
+        joint_1 = geometry.geometryObjects[pair.first].parentJoint
+        joint_2 = geometry.geometryObjects[pair.second].parentJoint
+        expected = result.normal @ (
+            _point_jacobian(model, data, joint_2, result.getNearestPoint2())
+            - _point_jacobian(model, data, joint_1, result.getNearestPoint1())
+        )
+        assert np.allclose(jacobian[k], expected, atol=1e-12)
+
+
+def test_distances_match_coal(box_system):
+    """compute_error against coal.distance on the shapes at pinocchio's placements."""
+    model, geometry = box_system.model, box_system.geometry_model
+    q = rm.random_configuration(model, np.random.default_rng(3))
+    configuration = hqp.Configuration(model, q, geometry_model=geometry)
+    distances = hqp.CollisionAvoidance(model, geometry).compute_error(configuration)
+    data = model.createData()
+    pin.forwardKinematics(model, data, q)
+    for k, pair in enumerate(geometry.collisionPairs):
+        shapes, transforms = [], []
+        for index in (pair.first, pair.second):
+            geometry_object = geometry.geometryObjects[index]
+            placement = data.oMi[geometry_object.parentJoint] * geometry_object.placement
+            shapes.append(geometry_object.geometry)
+            transforms.append(coal.Transform3s(placement.rotation, placement.translation))
+        result = coal.DistanceResult()
+        expected = coal.distance(shapes[0], transforms[0], shapes[1], transforms[1],
+                                 coal.DistanceRequest(), result)
+        assert distances[k] == pytest.approx(expected, abs=1e-9)
+
+
+def test_rows_are_dampers_for_close_pairs_only(obstacle_system):
+    model, geometry = obstacle_system.model, obstacle_system.geometry_model
+    d_s, d_i, xi = 0.02, 0.3, 0.5
+    configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
+    task = hqp.CollisionAvoidance(model, geometry, d_s=d_s, d_i=d_i, xi=xi)
+    distances = task.compute_error(configuration)
+    jacobian = task.compute_jacobian(configuration)
+    rows = task.compute_rows(configuration)
+    active = distances < d_i
+    assert active.any() and not active.all()  # the configuration exercises both cases
+    assert rows.C.shape == (len(geometry.collisionPairs), model.nv)
+    assert np.array_equal(rows.C[active], jacobian[active])
+    assert np.allclose(rows.lower[active], -xi * (distances[active] - d_s) / (d_i - d_s))
+    assert not rows.C[~active].any() and np.isneginf(rows.lower[~active]).all()
+    assert np.isposinf(rows.upper).all()
+
+
+def test_row_count_is_fixed(obstacle_system):
+    model, geometry = obstacle_system.model, obstacle_system.geometry_model
+    configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
+    task = hqp.CollisionAvoidance(model, geometry, d_i=0.1)
+    far = obstacle_system.q0.copy()
+    far[0] = np.pi / 2  # arm turned away from the obstacle
+    counts = set()
+    for q in (obstacle_system.q0, far):
+        configuration.update(q)
+        rows = task.compute_rows(configuration)
+        counts.add(rows.m)
+    assert counts == {len(geometry.collisionPairs)}
+
+
+def test_named_pairs_select_rows_in_order(box_system):
+    model, geometry = box_system.model, box_system.geometry_model
+    configuration = hqp.Configuration(model, box_system.q0, geometry_model=geometry)
+    everything = hqp.CollisionAvoidance(model, geometry)
+    chosen = [("arm0/link7", "arm1/link4"), ("arm0/link4", "object")]
+    subset = hqp.CollisionAvoidance(model, geometry, pairs=chosen, d_s=[0.01, 0.03])
+    assert subset.pairs == tuple(chosen)
+    assert np.allclose(subset.compute_error(configuration),
+                       everything.compute_error(configuration)[[4, 0]])
+    assert np.allclose(subset.compute_jacobian(configuration),
+                       everything.compute_jacobian(configuration)[[4, 0]])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"pairs": [("arm0/link4", "nope")]}, "pairs holds 'nope', not a geometry"),
+        ({"pairs": [("arm0/link2", "arm1/link2")]}, "is not a collision pair"),
+        ({"pairs": ["arm0/link4"]}, r"pairs must hold \(name1, name2\) tuples"),
+        ({"d_s": 0.1, "d_i": 0.1}, "d_s must be < d_i, got d_s=0.1 >= d_i=0.1"),
+        ({"d_s": 0.2, "d_i": 0.1}, "d_s must be < d_i"),
+        ({"d_s": [0.01, 0.02]}, r"d_s must be a finite scalar or have shape \(6,\)"),
+        ({"xi": 0.0}, "xi must be finite and > 0"),
+    ],
+)
+def test_bad_arguments(box_system, kwargs, match):
+    with pytest.raises(hqp.TaskDefinitionError, match=match):
+        hqp.CollisionAvoidance(box_system.model, box_system.geometry_model, **kwargs)
+
+
+def test_pair_on_one_joint_is_rejected(box_system):
+    model = box_system.model
+    geometry = pin.GeometryModel(box_system.geometry_model)
+    joint = model.getJointId("arm0/panda_joint7")
+    geometry.addGeometryObject(
+        pin.GeometryObject("arm0/extra", joint, pin.SE3.Identity(), coal.Sphere(0.05))
+    )
+    rm.add_collision_pairs(geometry, [("arm0/link7", "arm0/extra")])
+    with pytest.raises(hqp.TaskDefinitionError, match="both geometries on joint 'arm0/panda_j"):
+        hqp.CollisionAvoidance(model, geometry)
+
+
+@pytest.mark.parametrize("x", [0.0, -0.1, 0.05])  # touching, apart, penetrating [m]
+def test_touching_pair_uses_coal_normal(x):
+    """Spheres of radius 0.25 at x and 0.5 on a prismatic joint: d = 0.5 - x - 0.5 = -x."""
+    model = pin.Model()
+    joint = model.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), "slider")
+    model.lowerPositionLimit, model.upperPositionLimit = np.array([-1.0]), np.array([1.0])
+    geometry = pin.GeometryModel()
+    moving = geometry.addGeometryObject(
+        pin.GeometryObject("moving", joint, pin.SE3.Identity(), coal.Sphere(0.25)))
+    fixed = geometry.addGeometryObject(
+        pin.GeometryObject("fixed", 0, pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.0])),
+                           coal.Sphere(0.25)))
+    geometry.addCollisionPair(pin.CollisionPair(moving, fixed))
+    configuration = hqp.Configuration(model, np.array([x]), geometry_model=geometry)
+    task = hqp.CollisionAvoidance(model, geometry, d_s=0.01, d_i=0.2)
+    assert task.compute_error(configuration) == pytest.approx([-x], abs=1e-12)
+    assert np.allclose(task.compute_jacobian(configuration), [[-1.0]], atol=1e-12)
+    rows = task.compute_rows(configuration)
+    assert np.allclose(rows.C, [[-1.0]]) and rows.lower[0] == pytest.approx(
+        -0.2 * (-x - 0.01) / 0.19)
+
+
+def test_configuration_without_geometry(box_system):
+    task = hqp.CollisionAvoidance(box_system.model, box_system.geometry_model)
+    configuration = hqp.Configuration(box_system.model, box_system.q0)
+    with pytest.raises(hqp.TaskDefinitionError, match="has no geometry model"):
+        task.compute_rows(configuration)
+
+
+@pytest.mark.parametrize("solver", INEQUALITY_SOLVERS)
+def test_kinematic_loop_toward_an_obstacle_keeps_the_safety_distance(obstacle_system, solver):
+    """The tool is sent to the obstacle's centre; the dampers stop the arm at d_s."""
+    model, geometry = obstacle_system.model, obstacle_system.geometry_model
+    dt, d_s = 0.01, 0.02  # [s], [m]
+    q = obstacle_system.q0.copy()
+    configuration = hqp.Configuration(model, q, geometry_model=geometry)
+    obstacle = geometry.geometryObjects[geometry.getGeometryId("obstacle0")].placement
+    limits = hqp.JointLimits(model, dt=dt)
+    collisions = hqp.CollisionAvoidance(model, geometry, d_s=d_s, d_i=0.1, xi=0.2)
+    goal = hqp.FrameTask(model, "arm0/panda_hand_tcp", target=obstacle, gain=1.0,
+                         mask=POSITION_ONLY)
+    hqp_solver = hqp.make_solver(solver)
+    closest = np.inf
+    for _ in range(400):
+        stack = hqp.build_stack(configuration, [limits, collisions, goal])
+        q = pin.integrate(model, q, hqp_solver.solve(stack).x * dt)
+        configuration.update(q)
+        closest = min(closest, collisions.compute_error(configuration).min())
+    assert closest >= d_s
+    assert closest < d_s + 0.005  # the goal did press the arm against the safety distance

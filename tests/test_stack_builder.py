@@ -1,0 +1,142 @@
+import numpy as np
+import pinocchio as pin
+import pytest
+import robot_models as rm
+
+import hqp
+
+INEQUALITY_SOLVERS = [s for s in ("proxsuite", "daqp-hierarchical") if s in hqp.available_solvers()]
+
+
+@pytest.fixture(scope="module")
+def box_system() -> rm.RobotSystem:
+    system = rm.arms_and_box(2)
+    rm.add_collision_pairs(system.geometry_model, rm.BOX_SYSTEM_PAIRS)
+    return system
+
+
+def _paper_stack_tasks(system, dt=0.01):
+    """The paper's four levels (Section IV.A) on the two-arm box system."""
+    model = system.model
+    contacts = [
+        hqp.ContactTask(model, tip, contact, normal=normal)
+        for tip, contact, normal in zip(system.tips, system.contacts, system.normals, strict=True)
+    ]
+    limits = hqp.JointLimits(model, dt=dt)
+    collisions = hqp.CollisionAvoidance(model, system.geometry_model, d_i=0.3)
+    goal = hqp.FrameTask(model, "object",
+                         target=pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.6])))
+    return [contacts, limits, collisions, goal]
+
+
+def test_levels_hold_each_tasks_rows(box_system):
+    configuration = hqp.Configuration(box_system.model, box_system.q0,
+                                      geometry_model=box_system.geometry_model)
+    levels = _paper_stack_tasks(box_system)
+    stack = hqp.build_stack(configuration, levels)
+    assert isinstance(stack, hqp.Stack) and stack.n == box_system.model.nv
+    assert [level.name for level in stack.levels] == [
+        "contact:arm0/panda_hand_tcp-object/contact0+contact:arm1/panda_hand_tcp-object/contact1",
+        "joint_limits", "collision_avoidance", "frame:object",
+    ]
+    contacts = stack.levels[0]
+    assert np.array_equal(contacts.A, np.vstack([t.compute_jacobian(configuration)
+                                                 for t in levels[0]]))
+    assert np.allclose(contacts.b, np.concatenate([-t.gain * t.compute_error(configuration)
+                                                   for t in levels[0]]))
+    limits = levels[1].compute_rows(configuration)
+    assert np.array_equal(stack.levels[1].C, limits.C)
+    assert np.array_equal(stack.levels[1].upper, limits.upper)
+    assert stack.levels[2].C.shape == (len(rm.BOX_SYSTEM_PAIRS), box_system.model.nv)
+    assert stack.levels[3].A.shape == (6, box_system.model.nv)
+    assert stack.lb is None and stack.ub is None
+
+
+def test_names_rows_and_bounds(box_system):
+    configuration = hqp.Configuration(box_system.model, box_system.q0)
+    nv = box_system.model.nv
+    extra = hqp.Equality(np.eye(nv)[:2], np.zeros(2), "custom")
+    limits = hqp.JointLimits(box_system.model, dt=0.01)
+    lb, ub = limits.compute_bounds(configuration)
+    stack = hqp.build_stack(configuration, [extra, [hqp.PostureTask(box_system.model,
+                                                                    box_system.q0)]],
+                            level_names=["first", "second"], lb=lb, ub=ub)
+    assert [level.name for level in stack.levels] == ["first", "second"]
+    assert stack.levels[0].tasks == (extra,)
+    assert np.array_equal(stack.lb, lb) and np.array_equal(stack.ub, ub)
+
+
+def test_bad_levels(box_system):
+    configuration = hqp.Configuration(box_system.model, box_system.q0)
+    posture = hqp.PostureTask(box_system.model, box_system.q0)
+    with pytest.raises(hqp.TaskDefinitionError, match="level 1 holds a str"):
+        hqp.build_stack(configuration, [posture, ["nope"]])
+    with pytest.raises(hqp.TaskDefinitionError, match="level_names has 1 names for 2 levels"):
+        hqp.build_stack(configuration, [posture, posture], level_names=["a"])
+    narrow = hqp.Equality(np.ones((1, 3)), [0.0], "narrow")
+    with pytest.raises(hqp.TaskDefinitionError,
+                       match=r"task 'narrow' in level 0 has rows of shape \(1, 3\) but .* nv=20"):
+        hqp.build_stack(configuration, [narrow])
+
+
+@pytest.mark.parametrize("kind", ["frictionless", "point", "rigid"])
+@pytest.mark.parametrize("solver", INEQUALITY_SOLVERS)
+def test_contacts_at_top_priority_hold_while_the_object_moves(box_system, kind, solver):
+    """Closed loop through the box: |Phi| < 1e-6 at every step, the goal still progresses.
+
+    A velocity-level step leaves a second-order contact error ~ |qdot dt|^2 per step;
+    at a 1 kHz planner rate with half of Phi corrected per step (gain = 0.5 / dt) it
+    stays well below 1e-6.
+    """
+    model = box_system.model
+    dt = 1e-3  # [s]
+    q = rm.close_contacts(box_system, kind)
+    configuration = hqp.Configuration(model, q)
+    contacts = [
+        hqp.ContactTask(model, tip, contact, kind=kind, normal=normal, gain=0.5 / dt)
+        for tip, contact, normal in zip(box_system.tips, box_system.contacts,
+                                        box_system.normals, strict=True)
+    ]
+    goal = hqp.FrameTask(model, "object", gain=1.0)
+    start = configuration.data.oMf[goal.frame_id].copy()
+    goal.set_target(pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.2),
+                            start.translation + np.array([0.1, 0.0, 0.05])))
+    levels = [contacts, hqp.JointLimits(model, dt=dt), goal, hqp.PostureTask(model, q, gain=0.1)]
+    initial_error = np.linalg.norm(goal.compute_error(configuration))
+    hqp_solver = hqp.make_solver(solver)
+    worst = 0.0
+    for _ in range(400):
+        qdot = hqp_solver.solve(hqp.build_stack(configuration, levels)).x
+        q = pin.integrate(model, q, qdot * dt)
+        configuration.update(q)
+        worst = max(worst, max(np.abs(c.compute_error(configuration)).max() for c in contacts))
+    assert worst < 1e-6
+    moved = np.linalg.norm(configuration.data.oMf[goal.frame_id].translation - start.translation)
+    assert moved > 0.02  # [m]
+    assert np.linalg.norm(goal.compute_error(configuration)) < 0.8 * initial_error
+
+
+@pytest.mark.parametrize(("system", "contact_rows"), [("three_pa10", 9), ("three_panda", 3)])
+def test_benchmark_stage_builds_the_27_dof_paper_stack(system, contact_rows):
+    """The benchmark's systems: nv 27, >= 30 pairs, rows per level, some pairs active."""
+    from benchmarks.stack_build_speed import measure_stack_build
+
+    result = measure_stack_build(repeats=3, system=system)
+    assert result["nv"] == 27
+    assert result["collision_pairs"] >= 30
+    assert result["rows_per_level"] == [contact_rows, 21, result["collision_pairs"], 6]
+    assert 0 < result["active_pairs"] < result["collision_pairs"]
+    assert result["median_ms"] > 0.0 and result["p95_ms"] >= result["median_ms"]
+
+
+def test_benchmark_system_starts_in_contact():
+    from benchmarks.stack_build_speed import build_levels, build_system
+
+    system = build_system()
+    configuration = hqp.Configuration(system["model"], system["q"],
+                                      geometry_model=system["geometry_model"])
+    contacts = build_levels(system)[0]
+    assert max(abs(c.compute_error(configuration)[0]) for c in contacts) < 1e-12
+    for contact in contacts:  # each tip sits on the contact point itself, not just its plane
+        point = hqp.ContactTask(system["model"], contact.frame_a, contact.frame_b, kind="point")
+        assert np.abs(point.compute_error(configuration)).max() < 1e-12
