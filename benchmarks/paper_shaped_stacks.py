@@ -5,7 +5,9 @@ inequalities (unit rows on the actuated joints, both sides finite), collision
 inequalities (one-sided velocity-damper rows, part of them inactive with
 ``+inf``), object-goal equalities (6 rows). Matrices and bounds drift smoothly
 from one problem to the next, as they do along a planner's trajectory, and
-the bounds are set so that some joint-limit and collision rows bind.
+the bounds are set so that, as near the obstacle in the paper's experiment, a
+few joint-limit and collision rows bind at a time (about 5 at the goal level's
+optimum).
 """
 
 from __future__ import annotations
@@ -62,13 +64,16 @@ def paper_shaped_stacks(n: int = 27, count: int = 1000, seed: int = 0) -> Iterat
         def at(parts: tuple[np.ndarray, ...], s: float = s, c: float = c) -> np.ndarray:
             return parts[0] + 0.2 * s * parts[1] + 0.2 * (1 - c) * parts[2]
 
-        # Joint-limit velocity bounds: distance to the limits oscillates, so a few
-        # rows come close to zero (binding) at any time.
-        margin = 0.05 + 0.6 * (1 + np.sin(q_phase + 5 * t))
-        lower_j, upper_j = -margin, 0.5 * margin + 0.02
-        # Collision rows: C qdot <= xi (d - d_s)/(d_i - d_s) when within d_i, else inactive.
+        # Joint-limit velocity bounds (k (q_lim - q)/dt, capped by the velocity
+        # limit): most joints are far from their limits; the distance of a few
+        # oscillates down to almost zero, so they bind now and then.
+        near = 0.02 + 0.5 * (1 + np.sin(q_phase + 5 * t))
+        margin = np.where(np.arange(m_j) % 7 == 3, near, 2.0)
+        lower_j, upper_j = -margin, margin
+        # Collision rows: C qdot <= xi (d - d_s)/(d_i - d_s) within the influence
+        # distance d_i, +inf beyond: about a quarter of the pairs are within it.
         distance = 0.5 * (1 + np.sin(d_phase + 3 * t))  # in units of d_i
-        upper_d = np.where(distance < 0.6, 0.3 * distance, np.inf)
+        upper_d = np.where(distance < 0.25, 2.0 * distance, np.inf)
         yield hqp.Stack(
             [
                 hqp.Level([hqp.Equality(at(contact), 0.01 * s * contact_target, "contacts")]),

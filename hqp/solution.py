@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -73,26 +74,30 @@ class Solution:
 
 
 def violation(y: Array, lower: Array, upper: Array) -> Array:
-    """Per-row violation ``max(0, lower - y) + max(0, y - upper)``."""
-    return np.maximum(lower - y, 0.0) + np.maximum(y - upper, 0.0)
+    """Per-row violation ``max(0, lower - y) + max(0, y - upper)`` (signed: + above)."""
+    return y - np.minimum(np.maximum(y, lower), upper)
 
 
 def level_result(level: Level, x: Array) -> LevelResult:
     """Residuals of ``level`` at ``x``."""
-    eq = float(np.linalg.norm(level.A @ x - level.b)) if level.A.shape[0] else 0.0
-    ineq = (
-        float(np.linalg.norm(violation(level.C @ x, level.lower, level.upper)))
-        if level.C.shape[0]
-        else 0.0
-    )
-    return LevelResult(level.name, float(np.hypot(eq, ineq)), eq, ineq)
+    eq = ineq = 0.0
+    if level.A.shape[0]:
+        r = level.A @ x - level.b
+        eq = math.sqrt(r @ r)
+    if level.C.shape[0]:
+        v = violation(level.C @ x, level.lower, level.upper)
+        ineq = math.sqrt(v @ v)
+    return LevelResult(level.name, math.hypot(eq, ineq), eq, ineq)
 
 
 def bound_violation(stack: Stack, x: Array) -> float:
     """``||viol(x)||`` of the stack's hard bounds."""
+    if stack.lb is None and stack.ub is None:
+        return 0.0
     lb = stack.lb if stack.lb is not None else np.full(stack.n, -np.inf)
     ub = stack.ub if stack.ub is not None else np.full(stack.n, np.inf)
-    return float(np.linalg.norm(violation(x, lb, ub)))
+    v = violation(x, lb, ub)
+    return math.sqrt(v @ v)
 
 
 def make_solution(

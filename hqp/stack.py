@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -136,16 +135,27 @@ Rows = Equality | Inequality
 class Level:
     """Tasks of equal priority.
 
-    The level's equality rows and inequality rows are stacked in the order of
-    ``tasks`` (``A``, ``b`` and ``C``, ``lower``, ``upper``).
-
     Attributes:
         tasks: The tasks of the level.
         name: Label used in error messages and per-level results.
+        equalities: The level's equality tasks.
+        inequalities: The level's inequality tasks.
+        A: Stacked equality rows, in the order of ``tasks``, shape (m_eq, n).
+        b: Stacked equality targets, shape (m_eq,).
+        C: Stacked inequality rows, shape (m_in, n).
+        lower: Stacked lower bounds, shape (m_in,).
+        upper: Stacked upper bounds, shape (m_in,).
     """
 
     tasks: tuple[Rows, ...]
     name: str = ""
+    equalities: tuple[Equality, ...] = field(init=False, repr=False, compare=False)
+    inequalities: tuple[Inequality, ...] = field(init=False, repr=False, compare=False)
+    A: Array = field(init=False, repr=False, compare=False)
+    b: Array = field(init=False, repr=False, compare=False)
+    C: Array = field(init=False, repr=False, compare=False)
+    lower: Array = field(init=False, repr=False, compare=False)
+    upper: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         tasks = tuple(self.tasks) if not isinstance(self.tasks, Equality | Inequality) else (
@@ -166,51 +176,39 @@ class Level:
                 f"{first.name!r} has {first.n}"
             )
         object.__setattr__(self, "tasks", tasks)
+        self._stack_rows()
 
     @property
     def n(self) -> int | None:
         """Number of variables, ``None`` for a level without tasks."""
         return self.tasks[0].n if self.tasks else None
 
-    @cached_property
-    def equalities(self) -> tuple[Equality, ...]:
-        """The level's equality tasks."""
-        return tuple(t for t in self.tasks if isinstance(t, Equality))
+    def _stack_rows(self) -> None:
+        """Stack the rows once (solvers read them on every call)."""
+        equalities = tuple(t for t in self.tasks if isinstance(t, Equality))
+        inequalities = tuple(t for t in self.tasks if isinstance(t, Inequality))
+        n = self.n or 0
+        values = {
+            "equalities": equalities,
+            "inequalities": inequalities,
+            "A": _concatenate([t.A for t in equalities], (0, n)),
+            "b": _concatenate([t.b for t in equalities], (0,)),
+            "C": _concatenate([t.C for t in inequalities], (0, n)),
+            "lower": _concatenate([t.lower for t in inequalities], (0,)),
+            "upper": _concatenate([t.upper for t in inequalities], (0,)),
+        }
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
 
-    @cached_property
-    def inequalities(self) -> tuple[Inequality, ...]:
-        """The level's inequality tasks."""
-        return tuple(t for t in self.tasks if isinstance(t, Inequality))
 
-    def _stack(self, parts: Sequence[Array], n: int) -> Array:
-        if not parts:
-            return np.zeros((0, n))
-        return np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0]
-
-    @cached_property
-    def A(self) -> Array:
-        """Stacked equality matrix, shape (m_eq, n)."""
-        return self._stack([t.A for t in self.equalities], self.n or 0)
-
-    @cached_property
-    def b(self) -> Array:
-        """Stacked equality target, shape (m_eq,)."""
-        return self._stack([t.b for t in self.equalities], 0).reshape(-1)
-
-    @cached_property
-    def C(self) -> Array:
-        """Stacked inequality matrix, shape (m_in, n)."""
-        return self._stack([t.C for t in self.inequalities], self.n or 0)
-
-    @cached_property
-    def lower(self) -> Array:
-        """Stacked inequality lower bounds, shape (m_in,)."""
-        return self._stack([t.lower for t in self.inequalities], 0).reshape(-1)
-
-    @cached_property
-    def upper(self) -> Array:
-        """Stacked inequality upper bounds, shape (m_in,)."""
-        return self._stack([t.upper for t in self.inequalities], 0).reshape(-1)
+def _concatenate(parts: Sequence[Array], empty_shape: tuple[int, ...]) -> Array:
+    if not parts:
+        return np.zeros(empty_shape)
+    if len(parts) == 1:
+        return parts[0]
+    stacked = np.concatenate(parts, axis=0)
+    stacked.setflags(write=False)
+    return stacked
 
 
 @dataclass(frozen=True)

@@ -18,12 +18,17 @@ orthonormal basis of their null space (from the SVD of ``A_k Z_{k-1}``), so
 every QP is small, dense and has inequality rows only. The last step is the
 tie-break ``min ||x||^2`` over :math:`S_K`.
 
-Two exact shortcuts avoid most QPs:
+Exact shortcuts avoid most backend calls; each returns the QP's optimum:
 
 * a level whose unconstrained least-squares step (min-norm, in the current
   null space) already satisfies its own inequalities and every frozen
   inequality is optimal as is (its slack is zero);
-* a level with no freedom left (``Z`` has no column) is skipped.
+* a level with no freedom left (``Z`` has no column) is skipped;
+* active-set reuse: a QP whose rows are those of the slot's previous call is
+  first solved as the equality-constrained QP on the previous active set; the
+  answer is kept only if it passes the KKT test (primal feasibility of every
+  row, multiplier signs), which makes it the optimum of the convex QP.
+  Otherwise the backend solves it. ``Solution.extras`` counts both.
 
 Small objective regularisation (``regularization``, for backends that need a
 positive definite Hessian) applies to the reduced step only; it is never
@@ -38,10 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 from hqp.exceptions import SolverError
 from hqp.solution import Solution, make_solution
-from hqp.solvers.level_qp import LevelQP, LevelQPBackend
+from hqp.solvers.level_qp import LevelQP, LevelQPBackend, LevelQPResult
 from hqp.stack import Stack
 
 Array = npt.NDArray[np.float64]
@@ -67,6 +73,8 @@ class CascadeOptions:
             (sets :attr:`Solution.status`).
         regularization: Added to the reduced Hessian of each level QP
             (objective only).
+        reuse_active_set: Try the slot's previous active set (KKT-checked)
+            before calling the backend.
     """
 
     rank_tolerance: float = 1e-10
@@ -74,21 +82,30 @@ class CascadeOptions:
     freeze_margin: float = 1e-9
     residual_tolerance: float = 1e-6
     regularization: float = 0.0
+    reuse_active_set: bool = True
 
 
 class _Frozen:
-    """Frozen inequality rows ``low <= D x <= high`` (full coordinates)."""
+    """Frozen inequality rows ``low <= D x <= high`` (full coordinates).
 
-    def __init__(self, n: int) -> None:
+    ``low_ok``/``high_ok`` are the bounds widened by the feasibility tolerance,
+    kept so that the many feasibility tests are two comparisons each.
+    """
+
+    def __init__(self, n: int, tol: float) -> None:
         self.D = np.zeros((0, n))
         self.low = np.zeros(0)
         self.high = np.zeros(0)
+        self.tol = tol
+        self.low_ok = self.low
+        self.high_ok = self.high
 
     def add(self, D: Array, low: Array, high: Array) -> None:
         if D.shape[0]:
             self.D = np.concatenate([self.D, D])
             self.low = np.concatenate([self.low, low])
             self.high = np.concatenate([self.high, high])
+            self._widen()
 
     def include(self, x: Array, margin: float) -> None:
         """Relax the rows just enough that ``x`` satisfies them with ``margin``.
@@ -100,17 +117,53 @@ class _Frozen:
         if self.D.shape[0]:
             y = self.D @ x
             pad = margin * (1.0 + np.abs(y))
-            self.low = np.minimum(self.low, y - pad)
-            self.high = np.maximum(self.high, y + pad)
+            np.minimum(self.low, y - pad, out=self.low)
+            np.maximum(self.high, y + pad, out=self.high)
+            self._widen()
 
-    def stacked(self) -> tuple[Array, Array, Array]:
-        return self.D, self.low, self.high
+    def _widen(self) -> None:
+        self.low_ok, self.high_ok = _widened(self.low, self.high, self.tol)
+
+    def admits(self, x: Array) -> bool:
+        """Whether ``x`` satisfies every frozen row up to the tolerance."""
+        return _within(self.D @ x, self.low_ok, self.high_ok) if self.D.shape[0] else True
 
 
-def _within(y: Array, low: Array, high: Array, tol: float) -> bool:
-    """Whether ``low <= y <= high`` up to ``tol * (1 + |y|)`` per row."""
-    slack = tol * (1.0 + np.abs(y))
-    return bool(np.all(y >= low - slack) and np.all(y <= high + slack))
+def _widened(low: Array, high: Array, tol: float) -> tuple[Array, Array]:
+    """Bounds widened by ``tol * (1 + |bound|)`` (infinite bounds stay infinite)."""
+    return low - tol * (1.0 + np.abs(low)), high + tol * (1.0 + np.abs(high))
+
+
+def _within(y: Array, low_ok: Array, high_ok: Array) -> bool:
+    return bool((y <= high_ok).all() and (y >= low_ok).all())
+
+
+def _null_space_step(M: Array, r: Array, rtol: float) -> tuple[Array, Array]:
+    """Min-norm least-squares step of ``M dz ~ r`` and an orthonormal basis of null(M).
+
+    Args:
+        M: Shape (m, nz), m >= 1.
+        r: Shape (m,).
+        rtol: Relative rank tolerance.
+
+    Returns:
+        ``(N, dz)``: ``N`` shape (nz, nz - rank), ``dz`` shape (nz,).
+    """
+    u, s, vt, info = lapack.dgesdd(M, full_matrices=1)
+    if info != 0:  # LAPACK did not converge: numpy's driver as a fallback
+        u, s, vt = np.linalg.svd(M, full_matrices=True)
+    rank = int(np.count_nonzero(s > rtol * max(1.0, s[0])))
+    dz = vt[:rank].T @ ((u[:, :rank].T @ r) / s[:rank])
+    return vt[rank:].T, dz
+
+
+class _ActiveSet:
+    """Rows at their upper / lower bound at a slot's last optimum (of ``rows``)."""
+
+    __slots__ = ("upper", "lower", "rows")
+
+    def __init__(self, upper: Array, lower: Array, rows: int) -> None:
+        self.upper, self.lower, self.rows = upper, lower, rows
 
 
 class CascadeSolver:
@@ -126,13 +179,16 @@ class CascadeSolver:
         self.name = name
         self.backend = backend
         self.options = options
-        # Last point of each slot in full coordinates, and its slack: warm starts.
+        # Per slot: last point in full coordinates and slack (warm starts), and
+        # last active set (reuse).
         self._previous: dict[int, tuple[Array, Array]] = {}
+        self._active: dict[int, _ActiveSet] = {}
 
     def reset(self) -> None:
-        """Drop the backend's workspaces and the warm-start points."""
+        """Drop the backend's workspaces, warm-start points and active sets."""
         self.backend.reset()
         self._previous.clear()
+        self._active.clear()
 
     def solve(self, stack: Stack) -> Solution:
         """Solve ``stack`` with strict priorities.
@@ -152,46 +208,47 @@ class CascadeSolver:
         n = stack.n
         x = np.zeros(n)
         Z: Array | None = None  # None stands for the identity (nothing frozen yet)
-        frozen = _Frozen(n)
+        frozen = _Frozen(n, opt.feasibility_tolerance)
         self._freeze_bounds(stack, frozen)
-        qp_levels: list[int] = []
-        skipped: list[int] = []
+        stats = {"backend_qps": [], "reused_active_sets": [], "skipped_levels": []}
         iterations: dict[int, int] = {}
 
         for k, level in enumerate(stack.levels):
+            if not level.tasks:
+                continue
             nz = n if Z is None else Z.shape[1]
             if nz == 0:
-                skipped.append(k)
+                stats["skipped_levels"].append(k)
                 continue
+            # Rows with both bounds infinite stay: a fixed row count keeps the
+            # warm-started workspaces' dimensions from one call to the next.
             A, b = level.A, level.b
-            C, lower, upper = self._finite_rows(level.C, level.lower, level.upper)
-            D, d_low, d_high = frozen.stacked()
-
-            AZ = A if Z is None else A @ Z
+            C, lower, upper = level.C, level.lower, level.upper
             residual = b - A @ x
-            null_basis, step = self._least_squares(AZ, residual, nz)
-            x_try = x + (step if Z is None else Z @ step)
-            if _within(C @ x_try, lower, upper, opt.feasibility_tolerance) and _within(
-                D @ x_try, d_low, d_high, opt.feasibility_tolerance
-            ):
-                x = x_try
-                self._previous[k] = (x, np.zeros(C.shape[0]))
-            else:
-                x, iterations[k] = self._solve_level_qp(
-                    k, x, Z, AZ, residual, C, lower, upper, frozen
-                )
-                qp_levels.append(k)
-            frozen.include(x, opt.freeze_margin)
-
             if A.shape[0]:
+                AZ = A if Z is None else A @ Z
+                null_basis, step = _null_space_step(AZ, residual, opt.rank_tolerance)
+                x_try = x + (step if Z is None else Z @ step)
+            else:
+                AZ, null_basis, x_try = A, None, x
+            level_ok = _widened(lower, upper, opt.feasibility_tolerance) if C.shape[0] else None
+            if not (
+                (level_ok is None or _within(C @ x_try, *level_ok)) and frozen.admits(x_try)
+            ):
+                x_try = self._solve_level_qp(
+                    k, x, Z, AZ, residual, C, lower, upper, frozen, stats, iterations
+                )
+            x = x_try
+            if null_basis is not None:
                 Z = null_basis if Z is None else Z @ null_basis
+            frozen.include(x, opt.freeze_margin)
             if C.shape[0]:
                 y = C @ x
-                slack = y - np.clip(y, lower, upper)
+                slack = y - np.minimum(np.maximum(y, lower), upper)
                 margin = opt.freeze_margin * (1.0 + np.abs(y))
                 frozen.add(C, lower + slack - margin, upper + slack + margin)
 
-        x = self._tie_break(x, Z, frozen, qp_levels, iterations)
+        x = self._tie_break(x, Z, frozen, stats, iterations)
         elapsed = time.perf_counter() - start
         return make_solution(
             stack,
@@ -200,8 +257,7 @@ class CascadeSolver:
             solver=self.name,
             tolerance=opt.residual_tolerance,
             extras={
-                "qp_levels": tuple(qp_levels),
-                "skipped_levels": tuple(skipped),
+                **{key: tuple(value) for key, value in stats.items()},
                 "iterations": iterations,
                 "null_space_dim": n if Z is None else Z.shape[1],
             },
@@ -220,29 +276,6 @@ class CascadeSolver:
         rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
         frozen.add(np.eye(n)[rows], lb[rows], ub[rows])
 
-    @staticmethod
-    def _finite_rows(C: Array, lower: Array, upper: Array) -> tuple[Array, Array, Array]:
-        """Drop rows with both bounds infinite: they can never be violated."""
-        keep = np.isfinite(lower) | np.isfinite(upper)
-        if keep.all():
-            return C, lower, upper
-        return C[keep], lower[keep], upper[keep]
-
-    def _least_squares(self, AZ: Array, residual: Array, nz: int) -> tuple[Array, Array]:
-        """Min-norm least-squares step and null-space basis of ``AZ``.
-
-        Returns:
-            ``(N, dz)``: ``N`` (nz, nz - rank) orthonormal basis of null(AZ),
-            ``dz`` (nz,) the min-norm minimiser of ``||AZ dz - residual||``.
-        """
-        if AZ.shape[0] == 0:
-            return np.eye(nz), np.zeros(nz)
-        U, s, Vt = np.linalg.svd(AZ, full_matrices=True)
-        threshold = self.options.rank_tolerance * max(1.0, s[0] if s.size else 0.0)
-        rank = int(np.count_nonzero(s > threshold))
-        dz = Vt[:rank].T @ ((U[:, :rank].T @ residual) / s[:rank])
-        return Vt[rank:].T, dz
-
     def _solve_level_qp(
         self,
         k: int,
@@ -254,44 +287,165 @@ class CascadeSolver:
         lower: Array,
         upper: Array,
         frozen: _Frozen,
-    ) -> tuple[Array, int]:
-        """Level ``k``'s QP in ``y = [z; w]``; returns the new point and iterations."""
+        stats: dict[str, list[int]],
+        iterations: dict[int, int],
+    ) -> Array:
+        """Level ``k``'s QP in ``y = [z; w]``; returns the new full-space point."""
         nz = x.size if Z is None else Z.shape[1]
         mw = C.shape[0]
-        D, d_low, d_high = frozen.stacked()
-        DZ = D if Z is None else D @ Z
-        CZ = C if Z is None else C @ Z
-        Dx, Cx = D @ x, C @ x
+        DZ = frozen.D if Z is None else frozen.D @ Z
+        Dx = frozen.D @ x
+        if mw == 0:  # equality level under frozen inequalities: no slack block
+            H = AZ.T @ AZ
+            if self.options.regularization:
+                H = H + self.options.regularization * np.eye(nz)
+            g = -AZ.T @ residual
+            problem = LevelQP(H, g, DZ, frozen.low - Dx, frozen.high - Dx, None)
+        else:
+            H = np.zeros((nz + mw, nz + mw))
+            if AZ.shape[0]:
+                H[:nz, :nz] = AZ.T @ AZ
+            if self.options.regularization:
+                H[:nz, :nz] += self.options.regularization * np.eye(nz)
+            H[nz:, nz:] = np.eye(mw)
+            g = np.zeros(nz + mw)
+            if AZ.shape[0]:
+                g[:nz] = -AZ.T @ residual
+            m_d = DZ.shape[0]
+            rows = np.zeros((m_d + mw, nz + mw))
+            rows[:m_d, :nz] = DZ
+            rows[m_d:, :nz] = C if Z is None else C @ Z
+            rows[m_d:, nz:] = -np.eye(mw)
+            Cx = C @ x
+            low = np.concatenate([frozen.low - Dx, lower - Cx])
+            high = np.concatenate([frozen.high - Dx, upper - Cx])
+            problem = LevelQP(H, g, rows, low, high, None)
+        y = self._solve_qp(k, problem, x, Z, mw, stats, iterations)
+        z = y[:nz]
+        x_new = x + (z if Z is None else Z @ z)
+        self._previous[k] = (x_new, y[nz:])
+        return x_new
 
-        H = np.zeros((nz + mw, nz + mw))
-        H[:nz, :nz] = AZ.T @ AZ
-        if self.options.regularization:
-            H[:nz, :nz] += self.options.regularization * np.eye(nz)
-        H[nz:, nz:] = np.eye(mw)
-        g = np.zeros(nz + mw)
-        g[:nz] = -AZ.T @ residual
-        rows = np.zeros((DZ.shape[0] + mw, nz + mw))
-        rows[: DZ.shape[0], :nz] = DZ
-        rows[DZ.shape[0] :, :nz] = CZ
-        rows[DZ.shape[0] :, nz:] = -np.eye(mw)
-        low = np.concatenate([d_low - Dx, lower - Cx])
-        high = np.concatenate([d_high - Dx, upper - Cx])
-
-        y0 = self._warm_start(k, x, Z, mw)
-        result = self.backend.solve(k, LevelQP(H, g, rows, low, high, y0))
-        if result.y is None or not np.all(np.isfinite(result.y)):
+    def _solve_qp(
+        self,
+        slot: int,
+        problem: LevelQP,
+        x: Array,
+        Z: Array | None,
+        mw: int,
+        stats: dict[str, list[int]],
+        iterations: dict[int, int],
+    ) -> Array:
+        """Active-set reuse, else the backend (warm-started); returns ``y``."""
+        if self.options.reuse_active_set:
+            y = self._reuse_active_sets(slot, problem, x, Z, mw)
+            if y is not None:
+                stats["reused_active_sets"].append(slot)
+                return y
+        problem = problem._replace(y0=self._warm_start(slot, x, Z, mw))
+        result = self.backend.solve(slot, problem)
+        if result.y is None or not np.isfinite(result.y).all():
+            what = f"the QP of level {slot}" if slot != TIE_BREAK_SLOT else "the tie-break QP"
             raise SolverError(
-                f"{self.name}: the QP of level {k} failed with status {result.status!r} "
-                f"(reduced variables {nz}, slacks {mw}, constraint rows {rows.shape[0]})",
-                level=k,
+                f"{self.name}: {what} failed with status {result.status!r} "
+                f"({problem.g.size} variables, {mw} slacks, {problem.C.shape[0]} rows)",
+                level=slot,
                 status=result.status,
                 solver=self.name,
                 partial=x,
             )
-        z = result.y[:nz]
-        x_new = x + (z if Z is None else Z @ z)
-        self._previous[k] = (x_new, result.y[nz:])
-        return x_new, result.iterations
+        stats["backend_qps"].append(slot)
+        iterations[slot] = result.iterations
+        self._active[slot] = self._active_set_of(problem, result)
+        return result.y
+
+    def _active_set_of(self, problem: LevelQP, result: LevelQPResult) -> _ActiveSet:
+        """Rows active at the backend's optimum.
+
+        From its multipliers when it gives them (positive at an upper bound,
+        negative at a lower), else the rows within tolerance of a bound.
+        """
+        if result.duals is not None:
+            duals = result.duals
+            threshold = 1e-7 * (1.0 + np.abs(duals).max(initial=0.0))
+            return _ActiveSet(
+                np.flatnonzero(duals > threshold),
+                np.flatnonzero(duals < -threshold),
+                problem.C.shape[0],
+            )
+        Cy = problem.C @ result.y
+        tol = 10.0 * self.options.feasibility_tolerance * (1.0 + np.abs(Cy))
+        return _ActiveSet(
+            np.flatnonzero(np.abs(Cy - problem.upper) <= tol),
+            np.flatnonzero(np.abs(Cy - problem.lower) <= tol),
+            problem.C.shape[0],
+        )
+
+    def _reuse_active_sets(
+        self, slot: int, problem: LevelQP, x: Array, Z: Array | None, mw: int
+    ) -> Array | None:
+        """Try the slot's last active set, then the tie-break's (same frozen rows).
+
+        Among a level's optimal points, the proximal term aims at the one the
+        tie-break will pick (``min ||x + Z z||``), so the tie-break's active set
+        is a good guess for a level whose optimum is not unique.
+        """
+        center = np.zeros(problem.g.size)
+        if slot != TIE_BREAK_SLOT:
+            center[: center.size - mw] = -x if Z is None else -(Z.T @ x)
+        tried: list[_ActiveSet] = []
+        for key in (slot, TIE_BREAK_SLOT):
+            active = self._active.get(key)
+            if active is None or active.rows != problem.C.shape[0] or active in tried:
+                continue
+            tried.append(active)
+            y = self._solve_on_active_set(problem, active, center)
+            if y is not None:
+                self._active[slot] = active
+                return y
+        return None
+
+    def _solve_on_active_set(
+        self, problem: LevelQP, active: _ActiveSet, center: Array
+    ) -> Array | None:
+        """The QP's optimum if ``active`` is its active set, else ``None``.
+
+        Solves the equality-constrained QP with the active rows at their bounds
+        and keeps the answer only if it passes the KKT test of the convex QP:
+        stationarity, primal feasibility of every row and the multipliers'
+        signs. A proximal term ``delta ||y - center||^2`` (``delta`` 1e-10 of
+        the Hessian's scale) keeps the KKT matrix regular where the Hessian is
+        singular and picks a point of the optimal face; it is far below the
+        test's tolerance.
+        """
+        H, g, C, lower, upper, _ = problem
+        n_up = active.upper.size
+        rows = np.concatenate([active.upper, active.lower])
+        ny, na = g.size, rows.size
+        C_w = C[rows]
+        targets = np.concatenate([upper[active.upper], lower[active.lower]])
+        delta = 1e-10 * (1.0 + H.trace() / ny)
+        kkt = np.zeros((ny + na, ny + na))
+        kkt[:ny, :ny] = H
+        kkt.flat[: ny * (ny + na + 1) : ny + na + 1] += delta
+        kkt[:ny, ny:] = C_w.T
+        kkt[ny:, :ny] = C_w
+        _, _, solution, info = lapack.dgesv(kkt, np.concatenate([delta * center - g, targets]))
+        if info != 0 or not np.isfinite(solution).all():
+            return None
+        y, mu = solution[:ny], solution[ny:]
+        tol = self.options.feasibility_tolerance
+        # Stationarity of the unregularised QP (also catches an inaccurate solve
+        # when C_w is nearly dependent), the multipliers' signs (mu >= 0 on rows
+        # at their upper bound, <= 0 at their lower), primal feasibility.
+        scale = tol * (1.0 + np.abs(g).max(initial=0.0) + np.abs(mu).max(initial=0.0))
+        if np.abs(H @ y + g + C_w.T @ mu).max(initial=0.0) > scale:
+            return None
+        if (mu[:n_up] < -scale).any() or (mu[n_up:] > scale).any():
+            return None
+        if not _within(C @ y, *_widened(lower, upper, tol)):
+            return None
+        return y
 
     def _warm_start(self, slot: int, x: Array, Z: Array | None, mw: int) -> Array | None:
         """Primal guess from the previous solve of this slot, mapped to this basis.
@@ -312,35 +466,22 @@ class CascadeSolver:
         x: Array,
         Z: Array | None,
         frozen: _Frozen,
-        qp_levels: list[int],
+        stats: dict[str, list[int]],
         iterations: dict[int, int],
     ) -> Array:
         """``min ||x||^2`` over the optimal set of the last level."""
         if Z is not None and Z.shape[1] == 0:
             return x
-        D, d_low, d_high = frozen.stacked()
         x_try = np.zeros_like(x) if Z is None else x - Z @ (Z.T @ x)
-        if _within(D @ x_try, d_low, d_high, self.options.feasibility_tolerance):
+        if frozen.admits(x_try):
             self._previous[TIE_BREAK_SLOT] = (x_try, np.zeros(0))
             return x_try
         nz = x.size if Z is None else Z.shape[1]
-        DZ = D if Z is None else D @ Z
-        Dx = D @ x
+        DZ = frozen.D if Z is None else frozen.D @ Z
+        Dx = frozen.D @ x
         g = x.copy() if Z is None else Z.T @ x
-        y0 = self._warm_start(TIE_BREAK_SLOT, x, Z, 0)
-        result = self.backend.solve(
-            TIE_BREAK_SLOT, LevelQP(np.eye(nz), g, DZ, d_low - Dx, d_high - Dx, y0)
-        )
-        if result.y is None or not np.all(np.isfinite(result.y)):
-            raise SolverError(
-                f"{self.name}: the min-norm tie-break QP failed with status {result.status!r}",
-                level=TIE_BREAK_SLOT,
-                status=result.status,
-                solver=self.name,
-                partial=x,
-            )
-        qp_levels.append(TIE_BREAK_SLOT)
-        iterations[TIE_BREAK_SLOT] = result.iterations
-        x_new = x + (result.y if Z is None else Z @ result.y)
+        problem = LevelQP(np.eye(nz), g, DZ, frozen.low - Dx, frozen.high - Dx, None)
+        y = self._solve_qp(TIE_BREAK_SLOT, problem, x, Z, 0, stats, iterations)
+        x_new = x + (y if Z is None else Z @ y)
         self._previous[TIE_BREAK_SLOT] = (x_new, np.zeros(0))
         return x_new

@@ -47,11 +47,14 @@ class LevelQPResult(NamedTuple):
         y: The solution, shape (ny,), or ``None`` when the backend failed.
         status: The backend's own status.
         iterations: Iterations, or -1 where the backend does not report them.
+        duals: Multipliers of the rows, shape (nc,), positive at an active upper
+            bound and negative at an active lower bound, or ``None``.
     """
 
     y: Array | None
     status: Any
     iterations: int
+    duals: Array | None = None
 
 
 class LevelQPBackend(Protocol):
