@@ -6,9 +6,27 @@ branches of the same tree) with one coal geometry model, the contact tasks and t
 pairs; :func:`solve_initial_configuration` closes the contacts; :func:`internal_contact_forces`
 and :func:`load_contact_forces` give the desired contact forces; :func:`three_pa10`,
 :func:`two_panda` and :func:`pa10_wall` return ready :class:`Scenario` s.
+:func:`compute_constrained_dynamics` solves the constrained dynamics (paper Eq. 12) and
+:class:`Simulator` integrates them; :class:`ForceMotionController` is the model-free
+force-motion law (Eq. 13) and :class:`ComputedTorqueController` the model-based baseline.
 """
 
 from coop.arms import PANDA_READY, ArmSpec, LoadedArm, load_arm, merge_capsules, pa10_arm, panda_arm
+from coop.computed_torque_controller import (
+    ComputedTorqueCommand,
+    ComputedTorqueController,
+    ComputedTorqueGains,
+)
+from coop.constrained_dynamics import (
+    BaumgarteGains,
+    ConstrainedDynamics,
+    ContactTerms,
+    KKTSolution,
+    ProximalSettings,
+    compute_constrained_dynamics,
+    compute_contact_terms,
+    solve_kkt,
+)
 from coop.contact_forces import (
     DEFAULT_SQUEEZE,
     grasp_matrix,
@@ -19,14 +37,27 @@ from coop.contact_forces import (
 )
 from coop.exceptions import (
     ContactForceError,
+    ControllerError,
     CoopError,
+    DynamicsError,
     InitialConfigurationError,
     ModelLoadError,
     SystemDefinitionError,
 )
+from coop.force_motion_controller import (
+    ArmChannel,
+    ArmSignals,
+    ForceMotionCommand,
+    ForceMotionController,
+    ForceMotionGains,
+    ForceMotionState,
+    damping_for_sampling,
+    smooth_sign,
+)
 from coop.initial_configuration import solve_initial_configuration
 from coop.pa10 import PA10_ARMATURE, PA10_JOINTS, PA10_TIP_FRAME, load_pa10, pa10_urdf_path
 from coop.scenarios import Scenario, pa10_planar_posture, pa10_wall, three_pa10, two_panda
+from coop.simulator import INTEGRATORS, SimulationStep, Simulator
 from coop.specs import CONTACT_KINDS, ContactKind, ContactSpec, ObjectSpec, ObstacleSpec
 from coop.system import (
     ArmInfo,
@@ -38,6 +69,30 @@ from coop.system import (
 )
 
 __all__ = [
+    "ArmChannel",
+    "ArmSignals",
+    "BaumgarteGains",
+    "ComputedTorqueCommand",
+    "ComputedTorqueController",
+    "ComputedTorqueGains",
+    "ConstrainedDynamics",
+    "ContactTerms",
+    "ControllerError",
+    "DynamicsError",
+    "ForceMotionCommand",
+    "ForceMotionController",
+    "ForceMotionGains",
+    "ForceMotionState",
+    "INTEGRATORS",
+    "KKTSolution",
+    "ProximalSettings",
+    "SimulationStep",
+    "Simulator",
+    "compute_constrained_dynamics",
+    "compute_contact_terms",
+    "damping_for_sampling",
+    "smooth_sign",
+    "solve_kkt",
     "CONTACT_KINDS",
     "DEFAULT_SQUEEZE",
     "PA10_ARMATURE",

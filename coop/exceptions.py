@@ -48,3 +48,11 @@ class InitialConfigurationError(CoopError):
 
 class ContactForceError(CoopError, ValueError):
     """Desired contact forces cannot be built (no compressive internal force, bad magnitudes)."""
+
+
+class DynamicsError(CoopError, ValueError):
+    """Constrained dynamics or a simulator step got bad input (shapes, NaN, gains, torques)."""
+
+
+class ControllerError(CoopError, ValueError):
+    """A controller got bad input: wrong shapes, NaN in the measured state, bad gains."""

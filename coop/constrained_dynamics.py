@@ -1,0 +1,365 @@
+r"""Constrained dynamics of the whole system: the KKT solve of the paper's Eq. 12.
+
+With the contacts :math:`\Phi(q) = 0` of the ``hqp.ContactTask`` s (any mix of the three
+kinds, docs/architecture.md) the motion obeys (paper Eq. 9-12)
+
+.. math::
+
+   \begin{pmatrix} M & J_\Phi^T \\ J_\Phi & 0 \end{pmatrix}
+   \begin{pmatrix} \ddot q \\ -\lambda \end{pmatrix} =
+   \begin{pmatrix} \tau - h \\ -\dot J_\Phi \dot q + u \end{pmatrix},
+   \qquad u = -K_p \Phi - K_d J_\Phi \dot q,
+
+i.e. :math:`M \ddot q + h = \tau + J_\Phi^T \lambda` and
+:math:`\ddot\Phi = J_\Phi \ddot q + \dot J_\Phi \dot q = u`: the Baumgarte stabiliser turns
+the constraint into the critically damped error dynamics :math:`\ddot\Phi + K_d \dot\Phi +
+K_p \Phi = 0` (critically damped for the default gains). ``M`` is pinocchio's (the CRBA
+inertia with the rotor armature; the solve takes its inverse straight from
+``pinocchio.computeMinverse``, which the tests check against ``inv(crba)``), ``h`` (Coriolis,
+centrifugal, gravity) is its RNEA (``nonLinearEffects``), and ``J_Phi``, ``Phi`` and the drift
+``Jdot_Phi qdot`` come from the contact tasks. ``lambda > 0`` on a frictionless contact is
+compression.
+
+The solve is the Schur complement (range space) form of the KKT system:
+:math:`\ddot q = a_0 + M^{-1} J_\Phi^T \lambda` with :math:`a_0 = M^{-1}(\tau - h)`, and the
+Delassus system :math:`G \lambda = b`, :math:`G = J_\Phi M^{-1} J_\Phi^T`,
+:math:`b = u - \dot J_\Phi \dot q - J_\Phi a_0`. When :math:`J_\Phi` is rank deficient
+(redundant loops: :math:`G` singular), the plain solve would give NaN or garbage; the solve
+then switches to the proximal method of pinocchio's ``ProximalSettings``
+(:math:`(G + \mu I) \lambda_{k+1} = b + \mu \lambda_k` from :math:`\lambda_0 = 0`, which
+converges to the minimum-norm multipliers), run in the eigenbasis of :math:`G` with the
+directions of :math:`\ker G = \ker J_\Phi^T` left at zero, so that a right-hand side with a
+component there (inconsistent redundant constraints) cannot make :math:`\lambda` grow
+without bound. The result says which path was taken.
+
+pinocchio's own ``constraintDynamics`` has no 1-row (frictionless) constraint, which is one
+reason to own this solve; for the 3D and 6D kinds the tests check this solve against it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.exceptions import DynamicsError
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BaumgarteGains:
+    r"""Gains of the Baumgarte stabiliser :math:`u = -K_p \Phi - K_d J_\Phi \dot q`.
+
+    The defaults make the constraint error critically damped with natural frequency
+    :math:`\omega = 50` rad/s (:math:`K_p = \omega^2`, :math:`K_d = 2\omega`): a violation
+    decays with a time constant of 20 ms, i.e. 20 steps of the scenarios' 1 ms step, so that
+    the discrete loop is far from its stability limit (:math:`\omega\,dt = 0.05 \ll 1`) while
+    the integration error of each step is corrected long before it accumulates.
+
+    Attributes:
+        kp: Stiffness [1/s^2], >= 0.
+        kd: Damping [1/s], >= 0.
+    """
+
+    kp: float = 2500.0
+    kd: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kd"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float | np.floating) or not (
+                np.isfinite(value) and value >= 0.0
+            ):
+                raise DynamicsError(
+                    f"BaumgarteGains: {name} must be finite and >= 0, got {value!r}"
+                )
+
+
+@dataclass(frozen=True)
+class ProximalSettings:
+    r"""When and how the rank-deficient (proximal) solve runs.
+
+    Attributes:
+        rcond: The Delassus matrix :math:`G` is treated as singular when its smallest
+            eigenvalue is below ``rcond`` times its largest; eigen-directions below that
+            threshold get no multiplier (minimum norm).
+        mu: Proximal damping relative to the largest eigenvalue of :math:`G`, > 0.
+        accuracy: Stop when :math:`\|G\lambda - b\|_\infty` (on the range of :math:`G`) is
+            at most ``accuracy * max(1, |b|_inf)``.
+        max_iterations: Iteration cap of the proximal loop, >= 1.
+    """
+
+    rcond: float = 1e-10
+    mu: float = 1e-8
+    accuracy: float = 1e-12
+    max_iterations: int = 100
+
+    def __post_init__(self) -> None:
+        for name in ("rcond", "mu", "accuracy"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise DynamicsError(
+                    f"ProximalSettings: {name} must be finite and > 0, got {value!r}"
+                )
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise DynamicsError(
+                f"ProximalSettings: max_iterations must be an int >= 1, got {self.max_iterations!r}"
+            )
+
+
+class ConstrainedDynamics(NamedTuple):
+    """Result of one solve of Eq. 12.
+
+    Attributes:
+        qddot: Accelerations, shape (nv,) [rad/s^2, m/s^2].
+        lam: Contact multipliers, shape (r,) [N, N m] (``r`` = stacked contact rows):
+            ``M qddot + h = tau + J_Phi^T lam``.
+        phi: ``Phi(q)``, shape (r,) [m, rad].
+        phi_dot: ``J_Phi qdot``, shape (r,) [m/s, rad/s].
+        jacobian: ``J_Phi``, shape (r, nv).
+        drift: ``Jdot_Phi qdot``, shape (r,).
+        baumgarte: ``u = -kp Phi - kd J_Phi qdot``, shape (r,), the target of
+            ``J_Phi qddot + drift``.
+        rank: Numerical rank of ``J_Phi`` (of the Delassus matrix), ``<= r``.
+        proximal: ``True`` when ``J_Phi`` was rank deficient and the proximal solve ran.
+        iterations: Proximal iterations (0 for the direct solve).
+        residual: ``|J_Phi qddot + drift - u|_inf`` achieved (near 0 when the constraints
+            are consistent; what is left of an inconsistent redundant set otherwise).
+    """
+
+    qddot: Array
+    lam: Array
+    phi: Array
+    phi_dot: Array
+    jacobian: Array
+    drift: Array
+    baumgarte: Array
+    rank: int
+    proximal: bool
+    iterations: int
+    residual: float
+
+
+class ContactTerms(NamedTuple):
+    """The stacked contact quantities at one state.
+
+    Attributes:
+        phi: ``Phi``, shape (r,).
+        jacobian: ``J_Phi``, shape (r, nv).
+        drift: ``Jdot_Phi qdot``, shape (r,).
+    """
+
+    phi: Array
+    jacobian: Array
+    drift: Array
+
+
+def compute_contact_terms(
+    configuration: hqp.Configuration, contacts: Sequence[hqp.ContactTask]
+) -> ContactTerms:
+    """Stack ``Phi``, ``J_Phi`` and the drift of the contacts, in their order.
+
+    Args:
+        configuration: Updated with a velocity, ``configuration.update(q, v)``.
+        contacts: The contact tasks.
+
+    Returns:
+        The stacked terms (``r = 0`` rows without contacts).
+
+    Raises:
+        DynamicsError: The configuration has no velocity.
+    """
+    nv = configuration.nv
+    if configuration.v is None:
+        raise DynamicsError(
+            "compute_contact_terms: the configuration has no velocity; call "
+            "configuration.update(q, v) first"
+        )
+    if not contacts:
+        return ContactTerms(np.zeros(0), np.zeros((0, nv)), np.zeros(0))
+    phi = np.concatenate([c.compute_error(configuration) for c in contacts])
+    jacobian = np.vstack([c.compute_jacobian(configuration) for c in contacts])
+    drift = np.concatenate([c.compute_drift(configuration) for c in contacts])
+    return ContactTerms(phi, jacobian, drift)
+
+
+def solve_kkt(
+    mass_matrix: npt.ArrayLike,
+    rhs_dynamics: npt.ArrayLike,
+    jacobian: npt.ArrayLike,
+    rhs_constraint: npt.ArrayLike,
+    proximal: ProximalSettings | None = None,
+) -> KKTSolution:
+    r"""Solve :math:`M \ddot q = f + J^T \lambda,\; J \ddot q = c` for ``(qddot, lam)``.
+
+    This is Eq. 12 with :math:`f = \tau - h` and :math:`c = -\dot J \dot q + u`, for any
+    matrices (it does not call pinocchio).
+
+    Args:
+        mass_matrix: ``M``, shape (nv, nv), symmetric positive definite.
+        rhs_dynamics: ``f``, shape (nv,).
+        jacobian: ``J``, shape (r, nv).
+        rhs_constraint: ``c``, shape (r,).
+        proximal: Settings of the rank-deficient solve; defaults if ``None``.
+
+    Returns:
+        The :class:`KKTSolution`.
+
+    Raises:
+        DynamicsError: Mismatched shapes, non-finite entries, or a singular ``M``.
+    """
+    M = np.asarray(mass_matrix, dtype=float)
+    f = np.asarray(rhs_dynamics, dtype=float)
+    J = np.asarray(jacobian, dtype=float)
+    c = np.asarray(rhs_constraint, dtype=float)
+    nv = f.shape[0] if f.ndim == 1 else -1
+    if M.shape != (nv, nv) or J.ndim != 2 or J.shape[1] != nv or c.shape != (J.shape[0],):
+        raise DynamicsError(
+            "solve_kkt: expected mass_matrix (nv, nv), rhs_dynamics (nv,), jacobian (r, nv) "
+            f"and rhs_constraint (r,); got {M.shape}, {f.shape}, {J.shape} and {c.shape}"
+        )
+    for name, value in (("mass_matrix", M), ("rhs_dynamics", f), ("jacobian", J),
+                        ("rhs_constraint", c)):
+        if not np.isfinite(value).all():
+            raise DynamicsError(f"solve_kkt: {name} of shape {value.shape} contains NaN or inf")
+    try:
+        inverse = np.linalg.inv(M)
+    except np.linalg.LinAlgError as error:
+        raise DynamicsError(f"solve_kkt: mass_matrix {M.shape} is singular: {error}") from None
+    return _solve_schur(inverse, f, J, c, ProximalSettings() if proximal is None else proximal)
+
+
+class KKTSolution(NamedTuple):
+    """Solution of the KKT system of Eq. 12.
+
+    Attributes:
+        qddot: Accelerations, shape (nv,).
+        lam: Multipliers, shape (r,).
+        rank: Numerical rank of the Delassus matrix ``J M^-1 J^T`` (of ``J``).
+        proximal: ``True`` when it was rank deficient and the proximal solve ran.
+        iterations: Proximal iterations (0 for the direct solve).
+        residual: ``|J qddot - c|_inf``.
+    """
+
+    qddot: Array
+    lam: Array
+    rank: int
+    proximal: bool
+    iterations: int
+    residual: float
+
+
+def _solve_schur(
+    inverse_mass: Array, f: Array, J: Array, c: Array, settings: ProximalSettings
+) -> KKTSolution:
+    """The range-space solve from ``M^-1`` (see the module docstring)."""
+    r = J.shape[0]
+    free = inverse_mass @ f
+    if r == 0:
+        return KKTSolution(free, np.zeros(0), 0, False, 0, 0.0)
+    minv_jt = inverse_mass @ J.T
+    delassus = J @ minv_jt
+    delassus = 0.5 * (delassus + delassus.T)
+    b = c - J @ free
+    eigenvalues, eigenvectors = np.linalg.eigh(delassus)
+    largest = float(eigenvalues[-1])
+    iterations = 0
+    if largest <= 0.0:  # J == 0: no row constrains anything
+        lam, rank, used = np.zeros(r), 0, True
+    else:
+        in_range = eigenvalues > settings.rcond * largest
+        rank = int(np.count_nonzero(in_range))
+        if rank == r:
+            lam = eigenvectors @ ((eigenvectors.T @ b) / eigenvalues)
+            used = False
+        else:
+            # Proximal point iterations (G + mu I) lam+ = b + mu lam, diagonal in G's
+            # eigenbasis, on the range of G only: kernel directions (J^T z = 0) carry no force.
+            mu = settings.mu * largest
+            w = np.where(in_range, eigenvalues, 0.0)
+            b_modal = np.where(in_range, eigenvectors.T @ b, 0.0)
+            lam_modal = np.zeros(r)
+            tolerance = settings.accuracy * max(1.0, float(np.abs(b).max()))
+            for iterations in range(1, settings.max_iterations + 1):  # noqa: B007
+                lam_modal = (b_modal + mu * lam_modal) / (w + mu)
+                if float(np.abs(w * lam_modal - b_modal).max()) <= tolerance:
+                    break
+            lam = eigenvectors @ lam_modal
+            used = True
+    qddot = free + minv_jt @ lam
+    residual = float(np.abs(J @ qddot - c).max())
+    return KKTSolution(qddot, lam, rank, used, iterations, residual)
+
+
+def compute_constrained_dynamics(
+    configuration: hqp.Configuration,
+    contacts: Sequence[hqp.ContactTask],
+    tau: npt.ArrayLike,
+    *,
+    baumgarte: BaumgarteGains | None = None,
+    proximal: ProximalSettings | None = None,
+) -> ConstrainedDynamics:
+    """Accelerations and contact forces of the whole system (paper Eq. 12).
+
+    Args:
+        configuration: The system at ``(q, v)``, updated with the velocity
+            (``configuration.update(q, v)``); its model gives ``M`` (CRBA) and ``h`` (RNEA).
+        contacts: The contact tasks whose rows are stacked, in order (all three kinds).
+        tau: Generalised forces, shape (nv,) [N m, N] (zero on unactuated coordinates such
+            as the object's; this function does not enforce it, see
+            :class:`coop.Simulator`).
+        baumgarte: Stabiliser gains; :class:`BaumgarteGains` defaults if ``None``.
+        proximal: Settings of the rank-deficient solve; defaults if ``None``.
+
+    Returns:
+        The :class:`ConstrainedDynamics` (``qddot``, ``lam`` and the contact terms).
+
+    Raises:
+        DynamicsError: ``tau`` of the wrong shape or not finite, or a configuration without
+            velocity.
+    """
+    gains = BaumgarteGains() if baumgarte is None else baumgarte
+    model, data = configuration.model, configuration.data
+    nv = model.nv
+    tau_array = np.asarray(tau, dtype=float)
+    if tau_array.shape != (nv,):
+        raise DynamicsError(
+            f"compute_constrained_dynamics: tau must have shape ({nv},), got {tau_array.shape}"
+        )
+    if not np.isfinite(tau_array).all():
+        raise DynamicsError("compute_constrained_dynamics: tau contains NaN or inf")
+    terms = compute_contact_terms(configuration, contacts)
+    q, v = configuration.q, configuration.v
+    # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included): three
+    # times cheaper than factorising crba's M in numpy. pinocchio 4 returns it full and
+    # symmetric to Python (the tests check both against inv(crba)).
+    inverse_mass = pin.computeMinverse(model, data, q)
+    nonlinear = pin.nonLinearEffects(model, data, q, v)
+    phi_dot = terms.jacobian @ v
+    u = -gains.kp * terms.phi - gains.kd * phi_dot
+    solution = _solve_schur(
+        inverse_mass,
+        tau_array - nonlinear,
+        terms.jacobian,
+        u - terms.drift,
+        ProximalSettings() if proximal is None else proximal,
+    )
+    return ConstrainedDynamics(
+        qddot=solution.qddot,
+        lam=solution.lam,
+        phi=terms.phi,
+        phi_dot=phi_dot,
+        jacobian=terms.jacobian,
+        drift=terms.drift,
+        baumgarte=u,
+        rank=solution.rank,
+        proximal=solution.proximal,
+        iterations=solution.iterations,
+        residual=solution.residual,
+    )

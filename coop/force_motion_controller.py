@@ -1,0 +1,771 @@
+r"""The decentralised model-free force-motion controller of the paper (Section III, Eq. 13).
+
+One :class:`ForceMotionController` runs per arm. It reads only that arm's joints, its own
+rows of :math:`J_\Phi`, the measured :math:`q, \dot q, \lambda` and the planner's
+:math:`q_d, \dot q_d, \lambda_d`; it never reads :math:`M`, :math:`h` or gravity torques
+(it holds no model at all).
+
+**The law.** For arm :math:`i` with contact rows :math:`J = J_{\Phi,i}[:, \text{arm } i]`
+(:math:`r \times n`),
+
+.. math::
+
+   \tau = -K_d\, s \;-\; J^T\big(\lambda_d - \tanh(\nu B) - \eta\, s_F\big) \;-\; J^T \dot\Xi_f,
+   \qquad
+   s = P\,\big(A + K_i \textstyle\int \mathrm{sgn}(A)\big) \;-\; J^+\big(s_F + C
+   + K_{ir}\textstyle\int \mathrm{sgn}(C)\big),
+
+with
+
+* :math:`\Delta q = q - q_d`, the sliding variable
+  :math:`A = \Delta\dot q + \alpha\Delta q - \Xi_q`,
+  :math:`\Xi_q = (\Delta\dot q(t_0) + \alpha\Delta q(t_0))\,e^{-\beta_q (t - t_0)}`;
+* :math:`\Delta F = \int (\lambda - \lambda_d)\,dt`, :math:`B = \Delta F - \Xi_f`,
+  :math:`\Xi_f = \Delta F(t_0)\,e^{-\beta_f (t - t_0)}`, and
+  :math:`s_F = \gamma_p B + \gamma_i \int \mathrm{sgn}(B)`;
+* :math:`\Delta\dot P = \dot P - \dot P_d`, where :math:`\dot P = J_{\Phi,i}[:, \text{others}]\,
+  \dot q_{\text{others}}` is the rate of arm :math:`i`'s contact functions due to every other
+  coordinate (the object, moved by the other arms: the paper's
+  :math:`\dot P_i = \sum_{j \ne i} J_{\Phi j}\dot q_j`), :math:`\dot P_d` the same with the
+  desired velocities, :math:`\Delta P = \int \Delta\dot P\,dt`, and the constraint sliding
+  variable :math:`C = \Delta\dot P + \alpha_r \Delta P`;
+* :math:`J^+ = K_d^{-1} J^T (J K_d^{-1} J^T + \rho^2 I)^{-1}` and :math:`P = I - J^+ J`.
+
+Expanding :math:`-K_d s` gives every term of Eq. 13 with its gain matrix:
+:math:`-K_v\Delta\dot q - K_p\Delta q - K_i(q)\int\mathrm{sgn}(A)` with :math:`K_v = K_d P`,
+:math:`K_p = K_d P\alpha`, :math:`K_i(q) = K_d P K_i`;
+:math:`+K_{pf} B + K_{if}\int\mathrm{sgn}(B)` with :math:`K_{pf} = K_d\gamma_p J^+`,
+:math:`K_{if} = K_d\gamma_i J^+`; :math:`+K_{pr}\Delta\dot P + K_{dr}\Delta P` with
+:math:`K_{pr} = K_d J^+`, :math:`K_{dr} = K_d\alpha_r J^+`; and :math:`+K_d P\,\Xi_q`, the
+exponentially vanishing term that, with :math:`\Xi_f`, puts the arm on both sliding surfaces
+at :math:`t_0` (the printed equation keeps :math:`\Xi_q` inside :math:`A` only).
+
+**Signs** (the printed Eq. 13 lost some). Conventions: :math:`M\ddot q + h = \tau + J_\Phi^T
+\lambda`, :math:`\lambda > 0` is compression, so the environment pushes the tip along
+:math:`+\partial\Phi/\partial q`, and a torque :math:`-J^T f` presses the tip with :math:`f`
+(against a fixed surface, at rest and without other torques, exactly :math:`\lambda = f`).
+Each term is chosen as negative feedback of its own error:
+
+* motion, :math:`-K_d P(A + \dots)`: a positive :math:`\Delta\dot q` or :math:`\Delta q` must
+  meet a torque against it, hence :math:`A = \Delta\dot q + \alpha\Delta q` (the printed
+  :math:`-\alpha` would make the surface :math:`A = 0` unstable,
+  :math:`\Delta q \propto e^{+\alpha t}`), and :math:`\Xi_q` uses the same :math:`\alpha`
+  (the paper's :math:`\alpha_q`) so that :math:`A(t_0) = 0`;
+* force feedforward :math:`-J^T\lambda_d`: presses with :math:`\lambda_d`, as printed;
+* force feedback: when the contact presses too hard (:math:`\lambda > \lambda_d`, so
+  :math:`B` grows) the torque must pull the tip out, i.e. act along :math:`+J^T` (and along
+  :math:`+K_d J^+ = +J^T (J K_d^{-1} J^T)^{-1}`): hence :math:`+\eta J^T s_F` and
+  :math:`+J^T\tanh(\nu B)` (as printed inside :math:`-J^T(\lambda_d - \tanh(\nu B) -
+  \eta(\dots))`) and :math:`+K_{pf}B + K_{if}\int\mathrm{sgn}(B)` (printed with a minus,
+  which would be positive feedback);
+* :math:`-J^T\dot\Xi_f`: at rest against the surface the normal torque gives
+  :math:`\lambda \approx \lambda_d - \tanh(\nu B) - \eta s_F - \dots + \dot\Xi_f`, so
+  :math:`\dot B = \Delta\lambda - \dot\Xi_f` loses the rate of :math:`\Xi_f`: as printed;
+* constraint velocities: while the contact holds, :math:`J\dot q + \dot P = \dot\Phi \approx
+  0`, so :math:`\Delta\dot P \approx -J\Delta\dot q` and :math:`\Delta P \approx -J\Delta q`:
+  the arm's own motion error along its constrained directions. Negative feedback of it is
+  :math:`-K_d J^+ J(\Delta\dot q + \alpha_r\Delta q) = +K_{pr}\Delta\dot P + K_{dr}\Delta P`
+  (printed with minus signs). With it :math:`s \approx \Delta\dot q + \alpha P\Delta q +
+  \alpha_r (I - P)\Delta q + \dots`: damping of the whole joint velocity error, which is how
+  an arm follows (and holds) the object the arms move together.
+
+**Two choices the paper leaves open.**
+
+* :math:`J^+` is weighted by :math:`K_d^{-1}` (the Moore-Penrose one of Eq. 7 when
+  :math:`K_d` is a scalar). With a per-joint :math:`K_d` this keeps every feedback matrix
+  symmetric: :math:`K_d P = K_d - J^T\Lambda J` and :math:`K_d J^+ J = J^T \Lambda J` with
+  :math:`\Lambda = (J K_d^{-1} J^T)^{-1}`, both positive semi-definite and summing to
+  :math:`K_d` (a passive split of the joint damping into tangent and normal parts).
+* :math:`K_{ir}\int\mathrm{sgn}(C)`, the second-order sliding term of the constraint
+  part, is not printed; it mirrors :math:`K_i\int\mathrm{sgn}(A)` of the tangent part. In
+  the directions that move the object, :math:`\Delta F` is only the object's momentum
+  (Newton: the net force error accelerates it), so nothing else integrates the object's
+  position error: without it (``ki_r = 0``, the printed law) a constant disturbance in the
+  normal spaces, such as the arms' own weight pressing on the object (which a model-free
+  law cannot know), leaves the object displaced by it over the proportional stiffness
+  :math:`\alpha_r\Lambda`: several millimetres, still drifting after 2 s on ``three_pa10``.
+
+**Discrete time.** :meth:`ForceMotionController.step` is called once per control period
+``dt``. It first adds the current errors to the integrals :math:`\Delta F, \Delta P`
+(backward rectangle rule: the latest force measurement acts at once, which halves the delay
+of the force loop), anchors :math:`t_0` at the first call after
+:meth:`~ForceMotionController.reset` (so :math:`A(t_0) = 0` and :math:`B(t_0) = 0`: no
+reaching phase), adds :math:`\mathrm{sgn}(A), \mathrm{sgn}(B), \mathrm{sgn}(C)` to theirs,
+computes :math:`\tau`, and advances :math:`t - t_0` by ``dt``.
+
+**Smooth sgn.** :math:`\mathrm{sgn}(x)` is :math:`\tanh(x / w)` with a width :math:`w`
+(:attr:`ForceMotionGains.sgn_width_q`, :attr:`~ForceMotionGains.sgn_width_f`,
+:attr:`~ForceMotionGains.sgn_width_r`), so the integrals do not chatter at the sampling
+rate; a width of 0 gives the exact sign. The defaults use the smooth one.
+
+**Force references.** :math:`\lambda_d` must be consistent with the configuration it is used
+at: a squeeze computed once at :math:`q_0` (world-frame forces for point contacts) stops being
+internal when the object turns, and tracking it exactly then makes the object's rotation
+unstable. Recompute it from the current configuration (``coop.internal_contact_forces`` and
+``coop.load_contact_forces``) as the planner's reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from coop.exceptions import ControllerError
+from coop.pa10 import PA10_ARMATURE
+from coop.system import CooperativeSystem
+
+Array = npt.NDArray[np.float64]
+IndexArray = npt.NDArray[np.intp]
+
+CONTROL_PERIOD = 1e-3
+"""Control period [s] the default gains are designed for (the scenarios' ``dt``)."""
+
+
+def damping_for_sampling(
+    rotor_inertia: npt.ArrayLike, dt: float = CONTROL_PERIOD, ratio: float = 0.5
+) -> Array:
+    r"""Joint damping :math:`K_d` that keeps the sampled velocity loop stable for any load.
+
+    :math:`K_{d,j} = \text{ratio}\cdot I_j / dt` with :math:`I_j` a lower bound of joint
+    :math:`j`'s inertia (the rotor inertia reflected through the gear, a datasheet constant).
+    Since :math:`M(q) \succeq \mathrm{diag}(I)` for every configuration and payload, the
+    eigenvalues of :math:`dt\,M^{-1}K_d` are at most ``ratio``: the discrete velocity loop
+    :math:`\dot q^+ = (I - dt\,M^{-1}K_d)\dot q` never oscillates (ratio < 1) nor diverges
+    (ratio < 2), while the joints with heavy rotors get proportionally stiff damping.
+
+    Args:
+        rotor_inertia: Lower bounds of the joint inertias [kg m^2], shape (n,), > 0.
+        dt: Control period [s], > 0.
+        ratio: Largest :math:`dt\,\lambda(M^{-1}K_d)` allowed, in (0, 2).
+
+    Returns:
+        :math:`K_d` [N m s/rad], shape (n,).
+
+    Raises:
+        ControllerError: Non-positive inertias, ``dt`` or a ratio outside (0, 2).
+    """
+    inertia = np.asarray(rotor_inertia, dtype=float)
+    if inertia.ndim != 1 or not np.isfinite(inertia).all() or np.any(inertia <= 0):
+        raise ControllerError(
+            f"damping_for_sampling: rotor_inertia must be positive values [kg m^2] of shape "
+            f"(n,), got {rotor_inertia!r}"
+        )
+    if not (np.isfinite(dt) and dt > 0):
+        raise ControllerError(f"damping_for_sampling: dt must be > 0 [s], got {dt!r}")
+    if not (0 < ratio < 2):
+        raise ControllerError(f"damping_for_sampling: ratio must be in (0, 2), got {ratio!r}")
+    return ratio * inertia / dt
+
+
+@dataclass(frozen=True)
+class ForceMotionGains:
+    r"""Gains of Eq. 13 (see the module docstring for where each enters).
+
+    The defaults are chosen once, for the PA10-7C at a 1 ms control period, from a ladder of
+    time scales below the sampling rate (1000 1/s):
+
+    * ``kd``: :func:`damping_for_sampling` of the PA10 rotor inertias (``coop.PA10_ARMATURE``,
+      a lower bound of each joint's inertia whatever the links weigh) at 1 ms, ratio 0.5:
+      (375, 375, 106, 106, 2.9, 2.9, 2.9) N m s/rad: the sampled velocity loop is stable for
+      any link masses or payload (it depends on the rotors only); its bandwidth
+      :math:`K_d / M_{jj}` is 70-500 1/s over the arm.
+    * Force loop: at a rigid contact the force-error integral :math:`\Delta F` decays at
+      :math:`K_f = \gamma_p(\eta + \Lambda)`, where :math:`\eta` acts through
+      :math:`J^T` (static gain exactly 1 for one arm on a fixed surface, whatever the model)
+      and :math:`\Lambda = (J K_d^{-1} J^T)^{-1}` is the tip damping of :math:`K_d` (through
+      :math:`K_{pf}`), 20-6100 N s/m over the directions and postures of the scenarios.
+      ``eta`` = 5000 N s/m dominates it so that :math:`K_f` varies by about 2 instead of
+      300 across directions; ``gamma_p`` = 0.07 m/(N s^2) puts :math:`K_f\,dt` at 0.47 on
+      ``pa10_wall`` (:math:`\Lambda \approx 1700`) and below 0.8 everywhere: the sampled
+      first-order loop :math:`\Delta F^+ = (1 - K_f dt)\Delta F` never oscillates
+      (:math:`K_f\,dt < 1`).
+    * Learning integrals (the second-order sliding terms that absorb what the model-free law
+      does not know, gravity above all): each builds its compensation at a saturated rate
+      chosen to reach the largest PA10 disturbance in about 20 ms, and its sgn is smooth
+      over 10 steps of that rate. ``ki`` = 10 rad/s^2: :math:`K_d K_i` = 3750 N m/s reaches
+      the shoulder's gravity torque (about 70 N m) in 19 ms; ``sgn_width_q`` =
+      :math:`10 K_i dt` = 0.1 rad/s. ``ki_r`` = 10 m/s^2: with the weakest tip damping
+      :math:`\Lambda \approx 60` N s/m it reaches the 13 N by which the arm's weight loads
+      the wall contact in 22 ms; ``sgn_width_r`` = 0.1 m/s. Both boundary layers thus act
+      at :math:`K/w` = 100 1/s, below the force loop and the heavy joints' velocity loops.
+    * ``gamma_i`` = 0.005 m/s^2 with ``sgn_width_f`` = 0.01 N s (the integral of a 1 N
+      error over 10 ms): the second-order force term adds at most
+      :math:`(\eta + \Lambda)\gamma_i \approx 35` N/s, a slow correction of force biases
+      that does not compete with the proportional force loop. ``nu`` = 10 1/(N s): the
+      bounded :math:`\tanh(\nu B)` term (at most 1 N) saturates at 0.1 N s.
+      ``beta_f`` = 50 1/s: :math:`\Xi_f` fades in 20 ms.
+    * Positions: ``alpha`` = ``alpha_r`` = 10 1/s, the decay rate of the joint error on the
+      sliding surfaces (tangent and constrained directions alike), a decade below the
+      learning integrals and at least 7 times below every velocity loop so that the cascade
+      holds; ``beta_q`` = ``alpha``, so :math:`\Xi_q` fades at the same rate and the error
+      decays as :math:`e^{-\alpha t}` from :math:`t_0`.
+    * ``pinv_damping`` :math:`\rho` = 1e-6: negligible away from singular postures, it keeps
+      :math:`J^+` finite at them.
+
+    Another arm or period needs its own ``kd`` (:func:`damping_for_sampling` of its rotor
+    inertias) and, with it, ``gamma_p`` by the same rule.
+
+    Attributes:
+        kd: :math:`K_d` [N m s/rad], scalar or per joint (n,), > 0.
+        alpha: :math:`\alpha` [1/s], > 0.
+        ki: :math:`K_i` [rad/s^2], >= 0.
+        beta_q: :math:`\beta_q` [1/s], > 0.
+        gamma_p: :math:`\gamma_p` [m/(N s^2)], >= 0.
+        gamma_i: :math:`\gamma_i` [m/s^2], >= 0.
+        eta: :math:`\eta` [N s/m], >= 0.
+        nu: :math:`\nu` [1/(N s)], >= 0.
+        beta_f: :math:`\beta_f` [1/s], > 0.
+        alpha_r: :math:`\alpha_r` [1/s], >= 0.
+        ki_r: :math:`K_{ir}` [m/s^2], >= 0 (0: the printed Eq. 13).
+        sgn_width_q: Width of the smooth sgn of :math:`A` [rad/s], >= 0 (0: exact sign).
+        sgn_width_f: Width of the smooth sgn of :math:`B` [N s], >= 0 (0: exact sign).
+        sgn_width_r: Width of the smooth sgn of :math:`C` [m/s], >= 0 (0: exact sign).
+        pinv_damping: :math:`\rho` of the damped pseudo-inverse [m/rad], >= 0.
+    """
+
+    kd: float | tuple[float, ...] = tuple(
+        float(x) for x in damping_for_sampling(PA10_ARMATURE)
+    )
+    alpha: float = 10.0
+    ki: float = 10.0
+    beta_q: float = 10.0
+    gamma_p: float = 0.07
+    gamma_i: float = 0.005
+    eta: float = 5000.0
+    nu: float = 10.0
+    beta_f: float = 50.0
+    alpha_r: float = 10.0
+    ki_r: float = 10.0
+    sgn_width_q: float = 0.1
+    sgn_width_f: float = 0.01
+    sgn_width_r: float = 0.1
+    pinv_damping: float = 1e-6
+
+    def __post_init__(self) -> None:
+        kd = np.atleast_1d(np.asarray(self.kd, dtype=float))
+        if kd.ndim != 1 or not np.isfinite(kd).all() or np.any(kd <= 0):
+            raise ControllerError(
+                f"ForceMotionGains: kd must be > 0 [N m s/rad], a scalar or one per joint, "
+                f"got {self.kd!r}"
+            )
+        if kd.size > 1:
+            object.__setattr__(self, "kd", tuple(float(x) for x in kd))
+        strictly_positive = {"alpha", "beta_q", "beta_f"}
+        for field in fields(self):
+            if field.name == "kd":
+                continue
+            value = getattr(self, field.name)
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                raise ControllerError(
+                    f"ForceMotionGains: {field.name} must be a number, got {value!r}"
+                ) from None
+            positive = field.name in strictly_positive
+            if not np.isfinite(number) or number < 0 or (positive and number == 0):
+                bound = "> 0" if positive else ">= 0"
+                raise ControllerError(
+                    f"ForceMotionGains: {field.name} must be finite and {bound}, got {value!r}"
+                )
+
+    def kd_vector(self, n: int) -> Array:
+        """``K_d`` as a vector of ``n`` joints.
+
+        Raises:
+            ControllerError: ``kd`` has neither 1 nor ``n`` entries.
+        """
+        kd = np.atleast_1d(np.asarray(self.kd, dtype=float))
+        if kd.size == 1:
+            return np.full(n, float(kd[0]))
+        if kd.size != n:
+            raise ControllerError(
+                f"ForceMotionGains: kd has {kd.size} entries but the arm has {n} joints"
+            )
+        return kd.copy()
+
+
+class ArmSignals(NamedTuple):
+    """What one arm's controller reads, measured or desired.
+
+    Attributes:
+        q: Joint positions, shape (n,) [rad].
+        v: Joint velocities, shape (n,) [rad/s].
+        lam: The arm's contact multipliers, shape (r,) [N, N m].
+        p_dot: Rate of the arm's contact functions due to every other coordinate (the
+            object), shape (r,) [m/s, rad/s]: ``J_Phi[rows, others] @ qdot[others]``.
+    """
+
+    q: Array
+    v: Array
+    lam: Array
+    p_dot: Array
+
+
+class ForceMotionCommand(NamedTuple):
+    """One control step's output.
+
+    Attributes:
+        tau: Joint torques, shape (n,) [N m] (before any saturation).
+        tau_motion: Its tangent part ``-K_d P (A + K_i int sgn A)``, shape (n,).
+        tau_force: Its force part (``K_pf``, ``K_if``, ``lambda_d``, ``tanh``, ``eta``,
+            ``Xi_f`` terms), shape (n,).
+        tau_constraint: Its constraint-velocity part (``K_pr``, ``K_dr``), shape (n,).
+        sliding_q: ``A``, shape (n,) [rad/s].
+        sliding_f: ``B``, shape (r,) [N s].
+        xi_q: ``Xi_q``, shape (n,) [rad/s].
+        xi_f: ``Xi_f``, shape (r,) [N s].
+    """
+
+    tau: Array
+    tau_motion: Array
+    tau_force: Array
+    tau_constraint: Array
+    sliding_q: Array
+    sliding_f: Array
+    xi_q: Array
+    xi_f: Array
+
+
+class ForceMotionState(NamedTuple):
+    """The controller's memory.
+
+    Attributes:
+        anchored: ``False`` until the first step after a reset fixes ``t0``.
+        elapsed: ``t - t0`` at the next step [s].
+        xi_q0: ``Delta qdot(t0) + alpha Delta q(t0)``, shape (n,) [rad/s].
+        xi_f0: ``Delta F(t0)``, shape (r,) [N s].
+        sgn_a_integral: ``int sgn(A) dt``, shape (n,) [s].
+        force_error_integral: ``Delta F = int (lambda - lambda_d) dt``, shape (r,) [N s].
+        sgn_b_integral: ``int sgn(B) dt``, shape (r,) [s].
+        p_error_integral: ``Delta P = int (Pdot - Pdot_d) dt``, shape (r,) [m, rad].
+        sgn_c_integral: ``int sgn(C) dt``, shape (r,) [s].
+    """
+
+    anchored: bool
+    elapsed: float
+    xi_q0: Array
+    xi_f0: Array
+    sgn_a_integral: Array
+    force_error_integral: Array
+    sgn_b_integral: Array
+    p_error_integral: Array
+    sgn_c_integral: Array
+
+
+def smooth_sign(x: Array, width: float) -> Array:
+    """``tanh(x / width)``, or ``sign(x)`` when ``width`` is 0."""
+    if width > 0.0:
+        return np.tanh(x / width)
+    return np.sign(x)
+
+
+@dataclass(frozen=True, eq=False)
+class ArmChannel:
+    """Where one arm's signals sit in the whole system's arrays.
+
+    Attributes:
+        arm: Arm index.
+        q_indices: The arm's coordinates in ``q``, shape (n,).
+        v_indices: Its velocities in ``v`` (and torques in ``tau``), shape (n,).
+        rows: Its contacts' rows in the stacked ``Phi``, ``J_Phi``, ``lambda``, shape (r,).
+        other_v: Every other velocity index (the other arms, the object), shape (nv - n,).
+    """
+
+    arm: int
+    q_indices: IndexArray
+    v_indices: IndexArray
+    rows: IndexArray
+    other_v: IndexArray
+
+    @classmethod
+    def from_system(cls, system: CooperativeSystem, arm: int) -> ArmChannel:
+        """The channel of arm ``arm`` of ``system``.
+
+        Raises:
+            ControllerError: No such arm, or an arm whose ``nq`` differs from its ``nv``.
+        """
+        if not (isinstance(arm, int | np.integer) and 0 <= arm < len(system.arms)):
+            raise ControllerError(
+                f"ArmChannel: arm={arm!r} is not an arm index in [0, {len(system.arms)})"
+            )
+        info = system.arms[arm]
+        if info.q_indices.size != info.v_indices.size:
+            raise ControllerError(
+                f"ArmChannel: {info.name} has nq={info.q_indices.size} != nv="
+                f"{info.v_indices.size}; the controller needs Delta q = q - q_d"
+            )
+        rows = [np.arange(c.rows.start, c.rows.stop) for c in system.contacts_of_arm(arm)]
+        return cls(
+            arm=int(arm),
+            q_indices=info.q_indices,
+            v_indices=info.v_indices,
+            rows=np.concatenate(rows).astype(np.intp) if rows else np.zeros(0, np.intp),
+            other_v=np.setdiff1d(np.arange(system.nv), info.v_indices).astype(np.intp),
+        )
+
+    def arm_jacobian(self, contact_jacobian: Array) -> Array:
+        """The arm's own block ``J_Phi[rows, arm]``, shape (r, n)."""
+        return contact_jacobian[np.ix_(self.rows, self.v_indices)]
+
+    def signals(
+        self, q: Array, v: Array, lam: Array, contact_jacobian: Array
+    ) -> ArmSignals:
+        """The arm's :class:`ArmSignals` from whole-system arrays.
+
+        Args:
+            q: Configuration, shape (nq,).
+            v: Velocity, shape (nv,).
+            lam: Stacked contact multipliers, shape (n_contact_rows,).
+            contact_jacobian: Stacked ``J_Phi``, shape (n_contact_rows, nv).
+
+        Returns:
+            The arm's positions, velocities, multipliers and ``p_dot``.
+        """
+        coupling = contact_jacobian[np.ix_(self.rows, self.other_v)]
+        return ArmSignals(
+            q=np.asarray(q, dtype=float)[self.q_indices],
+            v=np.asarray(v, dtype=float)[self.v_indices],
+            lam=np.asarray(lam, dtype=float)[self.rows],
+            p_dot=coupling @ np.asarray(v, dtype=float)[self.other_v],
+        )
+
+
+class ForceMotionController:
+    """Eq. 13 for one arm: model-free, decentralised, with explicit integrator state.
+
+    Attributes:
+        gains: The gains.
+        n_joints: ``n``, the arm's joints.
+        n_rows: ``r``, the arm's contact rows.
+        channel: Where the arm sits in a cooperative system, or ``None``
+            (see :meth:`for_arm`).
+        name: Label for error messages.
+    """
+
+    gains: ForceMotionGains
+    n_joints: int
+    n_rows: int
+    channel: ArmChannel | None
+    name: str
+
+    def __init__(
+        self,
+        n_joints: int,
+        n_rows: int,
+        gains: ForceMotionGains | None = None,
+        *,
+        channel: ArmChannel | None = None,
+        name: str = "arm",
+    ) -> None:
+        """Create the controller with zero state.
+
+        Args:
+            n_joints: Number of the arm's joints ``n``, >= 1.
+            n_rows: Number of its contact rows ``r``, >= 0.
+            gains: Gains; :class:`ForceMotionGains` defaults (PA10) if ``None``.
+            channel: Its place in a cooperative system, for :meth:`step_in_system`.
+            name: Label for error messages.
+
+        Raises:
+            ControllerError: Bad sizes or gains (e.g. ``kd`` with the wrong length).
+        """
+        if not (isinstance(n_joints, int | np.integer) and n_joints >= 1):
+            raise ControllerError(f"ForceMotionController: n_joints must be >= 1, got {n_joints!r}")
+        if not (isinstance(n_rows, int | np.integer) and n_rows >= 0):
+            raise ControllerError(f"ForceMotionController: n_rows must be >= 0, got {n_rows!r}")
+        self.gains = ForceMotionGains() if gains is None else gains
+        if not isinstance(self.gains, ForceMotionGains):
+            raise ControllerError(
+                f"ForceMotionController: gains must be ForceMotionGains, got "
+                f"{type(self.gains).__name__}"
+            )
+        self.n_joints, self.n_rows = int(n_joints), int(n_rows)
+        self.name = name
+        self._kd = self.gains.kd_vector(self.n_joints)
+        if channel is not None and (
+            channel.v_indices.size != self.n_joints or channel.rows.size != self.n_rows
+        ):
+            raise ControllerError(
+                f"ForceMotionController {name!r}: channel has {channel.v_indices.size} joints "
+                f"and {channel.rows.size} rows, expected {self.n_joints} and {self.n_rows}"
+            )
+        self.channel = channel
+        self.reset()
+
+    @classmethod
+    def for_arm(
+        cls, system: CooperativeSystem, arm: int, gains: ForceMotionGains | None = None
+    ) -> ForceMotionController:
+        """The controller of arm ``arm`` of a cooperative system.
+
+        Args:
+            system: The system.
+            arm: Arm index.
+            gains: Gains; defaults if ``None``.
+
+        Returns:
+            A controller with its :class:`ArmChannel` set.
+        """
+        channel = ArmChannel.from_system(system, arm)
+        return cls(
+            channel.v_indices.size,
+            channel.rows.size,
+            gains,
+            channel=channel,
+            name=system.arms[arm].name,
+        )
+
+    def reset(self, force_integral: npt.ArrayLike | None = None) -> None:
+        r"""Forget the integrals; the next step is ``t0``.
+
+        Args:
+            force_integral: ``Delta F`` already accumulated before ``t0`` [N s], shape (r,);
+                zero if ``None``. A non-zero one gives a non-zero :math:`\Xi_f`.
+
+        Raises:
+            ControllerError: ``force_integral`` misshaped or not finite.
+        """
+        n, r = self.n_joints, self.n_rows
+        if force_integral is None:
+            force = np.zeros(r)
+        else:
+            force = self._vector(force_integral, r, "force_integral")
+        self._state = ForceMotionState(
+            anchored=False,
+            elapsed=0.0,
+            xi_q0=np.zeros(n),
+            xi_f0=np.zeros(r),
+            sgn_a_integral=np.zeros(n),
+            force_error_integral=force,
+            sgn_b_integral=np.zeros(r),
+            p_error_integral=np.zeros(r),
+            sgn_c_integral=np.zeros(r),
+        )
+
+    @property
+    def state(self) -> ForceMotionState:
+        """The current memory (a snapshot: its arrays are copies)."""
+        s = self._state
+        return ForceMotionState(
+            s.anchored,
+            s.elapsed,
+            *(np.array(a) for a in s[2:]),
+        )
+
+    def set_state(self, state: ForceMotionState) -> None:
+        """Restore a memory taken with :attr:`state`.
+
+        Raises:
+            ControllerError: Shapes that do not fit the arm.
+        """
+        n, r = self.n_joints, self.n_rows
+        shapes = (n, r, n, r, r, r, r)
+        arrays = [
+            self._vector(a, size, name)
+            for a, size, name in zip(state[2:], shapes, ForceMotionState._fields[2:], strict=True)
+        ]
+        self._state = ForceMotionState(bool(state.anchored), float(state.elapsed), *arrays)
+
+    def step(
+        self, measured: ArmSignals, desired: ArmSignals, jacobian: npt.ArrayLike, dt: float
+    ) -> ForceMotionCommand:
+        """One control period: torques from the measured and desired signals.
+
+        Args:
+            measured: Measured ``q, v`` (n,), ``lam``, ``p_dot`` (r,).
+            desired: Desired ``q_d, v_d`` (n,), ``lam_d``, ``p_dot_d`` (r,).
+            jacobian: The arm's own block of ``J_Phi`` at the measured configuration,
+                shape (r, n).
+            dt: Control period [s], > 0: the integrals advance by it after this step.
+
+        Returns:
+            The :class:`ForceMotionCommand`.
+
+        Raises:
+            ControllerError: Wrong shapes, NaN or inf in any input, or ``dt <= 0``.
+        """
+        n, r = self.n_joints, self.n_rows
+        q, v, lam, p_dot = self._signals(measured, "measured")
+        q_d, v_d, lam_d, p_dot_d = self._signals(desired, "desired")
+        J = np.asarray(jacobian, dtype=float)
+        if J.shape != (r, n) or not np.isfinite(J).all():
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: jacobian must be finite of shape "
+                f"({r}, {n}), got {J.shape}"
+            )
+        if not (isinstance(dt, int | float | np.floating) and np.isfinite(dt) and dt > 0):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: dt must be finite and > 0 [s], got {dt!r}"
+            )
+        g = self.gains
+        state = self._state
+        dq, dv = q - q_d, v - v_d
+        dp_dot = p_dot - p_dot_d
+        # Backward rectangle rule: the latest measurement enters the integrals at once.
+        force_error_integral = state.force_error_integral + dt * (lam - lam_d)  # Delta F
+        p_error_integral = state.p_error_integral + dt * dp_dot  # Delta P
+        if state.anchored:
+            elapsed, xi_q0, xi_f0 = state.elapsed, state.xi_q0, state.xi_f0
+        else:  # t0: put both sliding variables at zero (no reaching phase)
+            elapsed, xi_q0, xi_f0 = 0.0, dv + g.alpha * dq, force_error_integral.copy()
+        xi_q = xi_q0 * np.exp(-g.beta_q * elapsed)
+        xi_f = xi_f0 * np.exp(-g.beta_f * elapsed)
+        xi_f_rate = -g.beta_f * xi_f
+        sliding_q = dv + g.alpha * dq - xi_q  # A
+        sliding_f = force_error_integral - xi_f  # B
+        sgn_a_integral = state.sgn_a_integral + dt * smooth_sign(sliding_q, g.sgn_width_q)
+        sgn_b_integral = state.sgn_b_integral + dt * smooth_sign(sliding_f, g.sgn_width_f)
+        sliding_r = dp_dot + g.alpha_r * p_error_integral  # C
+        sgn_c_integral = state.sgn_c_integral + dt * smooth_sign(sliding_r, g.sgn_width_r)
+        force_velocity = g.gamma_p * sliding_f + g.gamma_i * sgn_b_integral  # s_F
+        kd = self._kd
+        motion = sliding_q + g.ki * sgn_a_integral  # A + K_i int sgn(A)
+        if r:
+            # K_d^-1-weighted damped pseudo-inverse: K_d J^+ x = J^T (J K_d^-1 J^T + rho^2 I)^-1 x
+            # and K_d P y = K_d y - J^T (...)^-1 J y (see the module docstring).
+            gram = (J / kd) @ J.T
+            gram[np.diag_indices(r)] += g.pinv_damping**2
+            constraint_velocity = sliding_r + g.ki_r * sgn_c_integral  # C + K_ir int sgn(C)
+            weights = np.linalg.solve(
+                gram, np.column_stack([J @ motion, force_velocity, constraint_velocity])
+            )
+            tau_motion = J.T @ weights[:, 0] - kd * motion  # -K_d P (A + K_i int sgn A)
+            tau_force = J.T @ (
+                weights[:, 1]  # K_pf B + K_if int sgn(B)
+                - lam_d
+                + np.tanh(g.nu * sliding_f)
+                + g.eta * force_velocity
+                - xi_f_rate
+            )
+            tau_constraint = J.T @ weights[:, 2]  # K_pr dPdot + K_dr dP + K_ir int sgn(C)
+        else:
+            tau_motion = -kd * motion
+            tau_force = np.zeros(n)
+            tau_constraint = np.zeros(n)
+        tau = tau_motion + tau_force + tau_constraint
+
+        self._state = ForceMotionState(
+            anchored=True,
+            elapsed=elapsed + dt,
+            xi_q0=xi_q0,
+            xi_f0=xi_f0,
+            sgn_a_integral=sgn_a_integral,
+            force_error_integral=force_error_integral,
+            sgn_b_integral=sgn_b_integral,
+            p_error_integral=p_error_integral,
+            sgn_c_integral=sgn_c_integral,
+        )
+        return ForceMotionCommand(
+            tau=tau,
+            tau_motion=tau_motion,
+            tau_force=tau_force,
+            tau_constraint=tau_constraint,
+            sliding_q=sliding_q,
+            sliding_f=sliding_f,
+            xi_q=xi_q,
+            xi_f=xi_f,
+        )
+
+    def step_in_system(
+        self,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        lam: npt.ArrayLike,
+        q_d: npt.ArrayLike,
+        v_d: npt.ArrayLike,
+        lam_d: npt.ArrayLike,
+        contact_jacobian: npt.ArrayLike,
+        dt: float,
+    ) -> ForceMotionCommand:
+        """:meth:`step` from whole-system arrays, through :attr:`channel`.
+
+        Only the arm's slices are read: its ``q, v``, its rows of ``lam``, ``lam_d`` and
+        ``contact_jacobian``, and ``J_Phi[rows, others] @ v[others]`` for ``p_dot``.
+
+        Args:
+            q: Measured configuration, shape (nq,).
+            v: Measured velocity, shape (nv,).
+            lam: Measured stacked contact multipliers, shape (n_contact_rows,).
+            q_d: Desired configuration, shape (nq,).
+            v_d: Desired velocity, shape (nv,).
+            lam_d: Desired stacked multipliers, shape (n_contact_rows,).
+            contact_jacobian: Stacked ``J_Phi`` at ``q``, shape (n_contact_rows, nv).
+            dt: Control period [s].
+
+        Returns:
+            The command; put ``command.tau`` at ``channel.v_indices`` of the system's torques.
+
+        Raises:
+            ControllerError: No channel (use :meth:`for_arm`), or bad shapes or values.
+        """
+        channel = self.channel
+        if channel is None:
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: step_in_system needs a channel; build "
+                "the controller with ForceMotionController.for_arm(system, arm)"
+            )
+        arrays = {
+            name: np.asarray(value, dtype=float)
+            for name, value in (("q", q), ("v", v), ("lam", lam), ("q_d", q_d), ("v_d", v_d),
+                                ("lam_d", lam_d), ("contact_jacobian", contact_jacobian))
+        }
+        J = arrays["contact_jacobian"]
+        nv = channel.v_indices.size + channel.other_v.size
+        rows_needed = int(channel.rows.max()) + 1 if channel.rows.size else 0
+        if J.ndim != 2 or J.shape[1] != nv or J.shape[0] < rows_needed:
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: contact_jacobian must have shape "
+                f"(n_contact_rows, {nv}), got {J.shape}"
+            )
+        for name in ("v", "v_d"):
+            if arrays[name].shape != (nv,):
+                raise ControllerError(
+                    f"ForceMotionController {self.name!r}: {name} must have shape ({nv},), got "
+                    f"{arrays[name].shape}"
+                )
+        for name in ("lam", "lam_d"):
+            if arrays[name].shape != (J.shape[0],):
+                raise ControllerError(
+                    f"ForceMotionController {self.name!r}: {name} must have shape "
+                    f"({J.shape[0]},) like contact_jacobian's rows, got {arrays[name].shape}"
+                )
+        nq_needed = int(channel.q_indices.max()) + 1
+        for name in ("q", "q_d"):
+            if arrays[name].ndim != 1 or arrays[name].shape[0] < nq_needed:
+                raise ControllerError(
+                    f"ForceMotionController {self.name!r}: {name} must be a configuration "
+                    f"vector (nq,), got shape {arrays[name].shape}"
+                )
+        measured = channel.signals(arrays["q"], arrays["v"], arrays["lam"], J)
+        desired = channel.signals(arrays["q_d"], arrays["v_d"], arrays["lam_d"], J)
+        return self.step(measured, desired, channel.arm_jacobian(J), dt)
+
+    def _signals(self, signals: ArmSignals, which: str) -> tuple[Array, Array, Array, Array]:
+        if not isinstance(signals, ArmSignals):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: {which} must be ArmSignals, got "
+                f"{type(signals).__name__}"
+            )
+        n, r = self.n_joints, self.n_rows
+        return (
+            self._vector(signals.q, n, f"{which}.q"),
+            self._vector(signals.v, n, f"{which}.v"),
+            self._vector(signals.lam, r, f"{which}.lam"),
+            self._vector(signals.p_dot, r, f"{which}.p_dot"),
+        )
+
+    def _vector(self, value: npt.ArrayLike, size: int, name: str) -> Array:
+        array = np.asarray(value, dtype=float)
+        if array.shape != (size,):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: {name} must have shape ({size},), got "
+                f"{array.shape}"
+            )
+        if not np.isfinite(array).all():
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: {name} contains NaN or inf"
+            )
+        return array

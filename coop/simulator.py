@@ -1,0 +1,333 @@
+r"""The plant: one integration step of the constrained dynamics (Eq. 12).
+
+:class:`Simulator` advances ``(q, v)`` under joint torques held constant over the step
+(zero-order hold, as a digital controller applies them):
+
+* ``"semi_implicit_euler"`` (default): :math:`v^+ = v + dt\,\ddot q(q, v)`,
+  :math:`q^+ = q \oplus dt\,v^+`, one dynamics solve per step;
+* ``"rk4"``: the classical Runge-Kutta scheme in the chart :math:`q = q_0 \oplus \delta`
+  (Munthe-Kaas): :math:`\dot\delta = J_r(\delta)^{-1} v` with :math:`J_r` pinocchio's
+  ``dIntegrate`` with respect to the velocity, so the scheme keeps its fourth order on the
+  object's SE(3) as well; four dynamics solves per step.
+
+Configurations are always integrated with ``pinocchio.integrate``, so the object's
+quaternion stays unit. Torques are saturated at each actuated joint's effort limit (the
+result says which joints saturated); the unactuated coordinates (the object's free-flyer)
+must receive zero torque.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.constrained_dynamics import (
+    BaumgarteGains,
+    ConstrainedDynamics,
+    ProximalSettings,
+    compute_constrained_dynamics,
+)
+from coop.exceptions import DynamicsError
+from coop.system import CooperativeSystem
+
+Array = npt.NDArray[np.float64]
+IndexArray = npt.NDArray[np.intp]
+
+Integrator = Literal["semi_implicit_euler", "rk4"]
+"""The integration schemes of :class:`Simulator`."""
+
+INTEGRATORS: tuple[str, ...] = ("semi_implicit_euler", "rk4")
+
+
+class SimulationStep(NamedTuple):
+    """The outcome of one :meth:`Simulator.step`.
+
+    Attributes:
+        q: Configuration at the end of the step, shape (nq,).
+        v: Velocity at the end of the step, shape (nv,).
+        qddot: Acceleration at the start state, shape (nv,).
+        lam: Contact multipliers at the start state, shape (r,) [N, N m]: what a force
+            sensor reads during the step (the controller's next measurement).
+        lam_mean: Multipliers averaged over the step with the integrator's weights, shape
+            (r,): ``dt * lam_mean`` is the contact impulse of the step (equal to ``lam`` for
+            semi-implicit Euler).
+        tau: Torques applied after saturation, shape (nv,) [N m].
+        saturated: Which coordinates were clipped at their effort limit, shape (nv,) bool.
+        dynamics: The dynamics solve at the start state (``phi``, ``jacobian``, ``rank``,
+            ``proximal``...).
+    """
+
+    q: Array
+    v: Array
+    qddot: Array
+    lam: Array
+    lam_mean: Array
+    tau: Array
+    saturated: npt.NDArray[np.bool_]
+    dynamics: ConstrainedDynamics
+
+    @property
+    def any_saturated(self) -> bool:
+        """``True`` when at least one joint torque was clipped."""
+        return bool(self.saturated.any())
+
+
+class Simulator:
+    """Integrates the constrained dynamics of a model with contacts.
+
+    Attributes:
+        model: The pinocchio model (its ``effortLimit`` bounds the torques).
+        contacts: The contact tasks, stacked in this order.
+        actuated_v: Velocity indices of the actuated joints.
+        effort_limit: Torque bound of every coordinate [N m], shape (nv,); 0 on the
+            unactuated ones.
+        integrator: ``"semi_implicit_euler"`` or ``"rk4"``.
+        baumgarte: Stabiliser gains.
+        proximal: Settings of the rank-deficient solve.
+    """
+
+    model: pin.Model
+    contacts: tuple[hqp.ContactTask, ...]
+    actuated_v: IndexArray
+    effort_limit: Array
+    integrator: Integrator
+    baumgarte: BaumgarteGains
+    proximal: ProximalSettings
+
+    def __init__(
+        self,
+        model: pin.Model,
+        contacts: Sequence[hqp.ContactTask] = (),
+        actuated_v: npt.ArrayLike | None = None,
+        *,
+        integrator: Integrator = "semi_implicit_euler",
+        baumgarte: BaumgarteGains | None = None,
+        proximal: ProximalSettings | None = None,
+        effort_limit: npt.ArrayLike | None = None,
+    ) -> None:
+        """Create the simulator.
+
+        Args:
+            model: The pinocchio model.
+            contacts: The contact tasks (frames of ``model``).
+            actuated_v: Velocity indices that receive torques; every coordinate if ``None``.
+            integrator: ``"semi_implicit_euler"`` (default) or ``"rk4"``.
+            baumgarte: Stabiliser gains; :class:`coop.BaumgarteGains` defaults if ``None``.
+            proximal: Rank-deficient solve settings; defaults if ``None``.
+            effort_limit: Torque bounds of the actuated coordinates [N m], shape (nv,);
+                ``model.effortLimit`` if ``None``. ``inf`` means no bound.
+
+        Raises:
+            DynamicsError: Unknown integrator, bad indices, or a non-positive or NaN effort
+                limit on an actuated coordinate.
+        """
+        if not isinstance(model, pin.Model):
+            raise DynamicsError(
+                f"Simulator: model must be a pinocchio.Model, got {type(model).__name__}"
+            )
+        if integrator not in INTEGRATORS:
+            raise DynamicsError(
+                f"Simulator: integrator={integrator!r} is not one of {list(INTEGRATORS)}"
+            )
+        nv = model.nv
+        self.model = model
+        self.contacts = tuple(contacts)
+        for k, contact in enumerate(self.contacts):
+            if not isinstance(contact, hqp.ContactTask):
+                raise DynamicsError(
+                    f"Simulator: contacts[{k}] is a {type(contact).__name__}, "
+                    "expected hqp.ContactTask"
+                )
+        if actuated_v is None:
+            actuated = np.arange(nv, dtype=np.intp)
+        else:
+            actuated = np.asarray(actuated_v)
+            if (
+                actuated.ndim != 1
+                or not np.issubdtype(actuated.dtype, np.integer)
+                or (actuated.size and (actuated.min() < 0 or actuated.max() >= nv))
+                or np.unique(actuated).size != actuated.size
+            ):
+                raise DynamicsError(
+                    f"Simulator: actuated_v must be distinct velocity indices in [0, {nv}), "
+                    f"got {actuated_v!r}"
+                )
+            actuated = actuated.astype(np.intp)
+        limits = np.array(model.effortLimit if effort_limit is None else effort_limit, float)
+        if limits.shape != (nv,):
+            raise DynamicsError(
+                f"Simulator: effort_limit must have shape ({nv},), got {limits.shape}"
+            )
+        if np.isnan(limits[actuated]).any() or (limits[actuated] <= 0).any():
+            raise DynamicsError(
+                "Simulator: every actuated coordinate needs an effort limit > 0 [N m] "
+                f"(inf for none), got {limits[actuated].tolist()}"
+            )
+        self.actuated_v = actuated
+        self._unactuated = np.setdiff1d(np.arange(nv), actuated)
+        limits[self._unactuated] = 0.0
+        self.effort_limit = limits
+        self.effort_limit.setflags(write=False)
+        self.integrator = integrator
+        self.baumgarte = BaumgarteGains() if baumgarte is None else baumgarte
+        self.proximal = ProximalSettings() if proximal is None else proximal
+        if not isinstance(self.baumgarte, BaumgarteGains) or not isinstance(
+            self.proximal, ProximalSettings
+        ):
+            raise DynamicsError(
+                "Simulator: baumgarte must be a BaumgarteGains and proximal a ProximalSettings"
+            )
+        self._configuration = hqp.Configuration(model)
+
+    @classmethod
+    def for_system(cls, system: CooperativeSystem, **options: object) -> Simulator:
+        """The simulator of a cooperative system: its contacts, the arms actuated.
+
+        Args:
+            system: The system (its object, if any, is unactuated).
+            **options: ``integrator``, ``baumgarte``, ``proximal``, ``effort_limit``.
+
+        Returns:
+            The simulator.
+        """
+        return cls(system.model, system.contact_tasks, system.actuated_v, **options)  # type: ignore[arg-type]
+
+    def saturate(self, tau: npt.ArrayLike) -> tuple[Array, npt.NDArray[np.bool_]]:
+        """Clip torques at the effort limits.
+
+        Args:
+            tau: Requested torques, shape (nv,) [N m]; zero on unactuated coordinates.
+
+        Returns:
+            ``(applied, saturated)``: the clipped torques and which were clipped, (nv,).
+
+        Raises:
+            DynamicsError: Wrong shape, NaN or inf, or torque on an unactuated coordinate.
+        """
+        nv = self.model.nv
+        tau_array = np.asarray(tau, dtype=float)
+        if tau_array.shape != (nv,):
+            raise DynamicsError(f"Simulator: tau must have shape ({nv},), got {tau_array.shape}")
+        if not np.isfinite(tau_array).all():
+            raise DynamicsError("Simulator: tau contains NaN or inf")
+        if self._unactuated.size and np.any(tau_array[self._unactuated] != 0.0):
+            raise DynamicsError(
+                "Simulator: tau must be zero on the unactuated coordinates "
+                f"{self._unactuated.tolist()} (the object), got "
+                f"{tau_array[self._unactuated].tolist()}"
+            )
+        applied = np.clip(tau_array, -self.effort_limit, self.effort_limit)
+        return applied, applied != tau_array
+
+    def dynamics(
+        self, q: npt.ArrayLike, v: npt.ArrayLike, tau: npt.ArrayLike
+    ) -> ConstrainedDynamics:
+        """Solve Eq. 12 at ``(q, v)`` with the torques as given (no saturation).
+
+        Args:
+            q: Configuration, shape (nq,).
+            v: Velocity, shape (nv,).
+            tau: Torques, shape (nv,) [N m].
+
+        Returns:
+            The :class:`coop.ConstrainedDynamics`.
+
+        Raises:
+            DynamicsError: Bad shapes or values.
+        """
+        self._update(q, v)
+        return compute_constrained_dynamics(
+            self._configuration,
+            self.contacts,
+            tau,
+            baumgarte=self.baumgarte,
+            proximal=self.proximal,
+        )
+
+    def step(
+        self, q: npt.ArrayLike, v: npt.ArrayLike, tau: npt.ArrayLike, dt: float
+    ) -> SimulationStep:
+        """Advance the state by ``dt`` under the (saturated) torques.
+
+        Args:
+            q: Configuration, shape (nq,).
+            v: Velocity, shape (nv,) [rad/s, m/s].
+            tau: Requested torques, shape (nv,) [N m]; zero on unactuated coordinates.
+            dt: Step [s], > 0.
+
+        Returns:
+            The :class:`SimulationStep`: next state, forces, applied torques, saturation.
+
+        Raises:
+            DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, or a
+                non-positive ``dt``.
+        """
+        if not (isinstance(dt, int | float | np.floating) and np.isfinite(dt) and dt > 0):
+            raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
+        applied, saturated = self.saturate(tau)
+        q0, v0 = self._check_state(q, v)
+        first = self.dynamics(q0, v0, applied)
+        if self.integrator == "semi_implicit_euler":
+            v_next = v0 + dt * first.qddot
+            q_next = pin.integrate(self.model, q0, dt * v_next)
+            lam_mean = first.lam
+        else:
+            q_next, v_next, lam_mean = self._rk4(q0, v0, applied, dt, first)
+        return SimulationStep(
+            q=q_next,
+            v=v_next,
+            qddot=first.qddot,
+            lam=first.lam,
+            lam_mean=lam_mean,
+            tau=applied,
+            saturated=saturated,
+            dynamics=first,
+        )
+
+    def _rk4(
+        self, q0: Array, v0: Array, tau: Array, dt: float, first: ConstrainedDynamics
+    ) -> tuple[Array, Array, Array]:
+        model = self.model
+        rates = [v0]  # d(delta)/dt at the stages; J_r(0) = I
+        accelerations = [first.qddot]
+        forces = [first.lam]
+        for fraction in (0.5, 0.5, 1.0):
+            delta = fraction * dt * rates[-1]
+            velocity = v0 + fraction * dt * accelerations[-1]
+            q_stage = pin.integrate(model, q0, delta)
+            stage = self.dynamics(q_stage, velocity, tau)
+            jr = pin.dIntegrate(model, q0, delta, pin.ArgumentPosition.ARG1)
+            rates.append(np.linalg.solve(jr, velocity))
+            accelerations.append(stage.qddot)
+            forces.append(stage.lam)
+        weights = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+        delta = dt * sum(w * r for w, r in zip(weights, rates, strict=True))
+        v_next = v0 + dt * sum(w * a for w, a in zip(weights, accelerations, strict=True))
+        lam_mean = sum(w * f for w, f in zip(weights, forces, strict=True))
+        return pin.integrate(model, q0, delta), v_next, np.asarray(lam_mean, dtype=float)
+
+    def _check_state(self, q: npt.ArrayLike, v: npt.ArrayLike) -> tuple[Array, Array]:
+        model = self.model
+        q_array = np.asarray(q, dtype=float)
+        v_array = np.asarray(v, dtype=float)
+        if q_array.shape != (model.nq,) or v_array.shape != (model.nv,):
+            raise DynamicsError(
+                f"Simulator: q must have shape ({model.nq},) and v ({model.nv},), got "
+                f"{q_array.shape} and {v_array.shape}"
+            )
+        if not (np.isfinite(q_array).all() and np.isfinite(v_array).all()):
+            raise DynamicsError("Simulator: q or v contains NaN or inf")
+        if not pin.isNormalized(model, q_array, 1e-9):
+            raise DynamicsError(
+                "Simulator: q has a non-unit quaternion; integrate with pin.integrate"
+            )
+        return q_array, v_array
+
+    def _update(self, q: npt.ArrayLike, v: npt.ArrayLike) -> None:
+        q_array, v_array = self._check_state(q, v)
+        self._configuration.update(q_array, v_array)
