@@ -28,7 +28,12 @@ Exact shortcuts avoid most backend calls; each returns the QP's optimum:
   first solved as the equality-constrained QP on the previous active set; the
   answer is kept only if it passes the KKT test (primal feasibility of every
   row, multiplier signs), which makes it the optimum of the convex QP.
-  Otherwise the backend solves it. ``Solution.extras`` counts both.
+  Otherwise the backend solves it, and its answer is polished the same way:
+  the exact optimum on the answer's active set, if that passes the test. The
+  backend's job is then to find the active set; an approximate answer (or one
+  reported as a failure: false infeasibility reports, iteration limits at
+  degenerate vertices) still yields the exact optimum.
+  ``Solution.extras`` lists which slots went which way.
 
 Small objective regularisation (``regularization``, for backends that need a
 positive definite Hessian) applies to the reduced step only; it is never
@@ -43,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import scipy.optimize
 from scipy.linalg import lapack
 
 from hqp.exceptions import SolverError
@@ -210,7 +216,12 @@ class CascadeSolver:
         Z: Array | None = None  # None stands for the identity (nothing frozen yet)
         frozen = _Frozen(n, opt.feasibility_tolerance)
         self._freeze_bounds(stack, frozen)
-        stats = {"backend_qps": [], "reused_active_sets": [], "skipped_levels": []}
+        stats: dict[str, list[int]] = {
+            "backend_qps": [],
+            "reused_active_sets": [],
+            "polished_answers": [],
+            "skipped_levels": [],
+        }
         iterations: dict[int, int] = {}
 
         for k, level in enumerate(stack.levels):
@@ -336,7 +347,7 @@ class CascadeSolver:
         stats: dict[str, list[int]],
         iterations: dict[int, int],
     ) -> Array:
-        """Active-set reuse, else the backend (warm-started); returns ``y``."""
+        """Active-set reuse, else the backend (warm-started) and a polish; returns ``y``."""
         if self.options.reuse_active_set:
             y = self._reuse_active_sets(slot, problem, x, Z, mw)
             if y is not None:
@@ -344,6 +355,14 @@ class CascadeSolver:
                 return y
         problem = problem._replace(y0=self._warm_start(slot, x, Z, mw))
         result = self.backend.solve(slot, problem)
+        stats["backend_qps"].append(slot)
+        iterations[slot] = result.iterations
+        answer = result.y if result.y is not None else result.candidate
+        if answer is not None and np.isfinite(answer).all():
+            polished = self._polish(slot, problem, result, answer, x, Z, mw)
+            if polished is not None:
+                stats["polished_answers"].append(slot)
+                return polished
         if result.y is None or not np.isfinite(result.y).all():
             what = f"the QP of level {slot}" if slot != TIE_BREAK_SLOT else "the tie-break QP"
             raise SolverError(
@@ -354,27 +373,55 @@ class CascadeSolver:
                 solver=self.name,
                 partial=x,
             )
-        stats["backend_qps"].append(slot)
-        iterations[slot] = result.iterations
-        self._active[slot] = self._active_set_of(problem, result)
+        self._active[slot] = self._rows_at_bounds(
+            problem, result.y, 10.0 * self.options.feasibility_tolerance
+        )
         return result.y
 
-    def _active_set_of(self, problem: LevelQP, result: LevelQPResult) -> _ActiveSet:
-        """Rows active at the backend's optimum.
+    def _polish(
+        self,
+        slot: int,
+        problem: LevelQP,
+        result: LevelQPResult,
+        answer: Array,
+        x: Array,
+        Z: Array | None,
+        mw: int,
+    ) -> Array | None:
+        """The exact optimum on the active set of the backend's answer, if KKT-optimal.
 
-        From its multipliers when it gives them (positive at an upper bound,
-        negative at a lower), else the rows within tolerance of a bound.
+        The backend's job is then to find the active set: its answer may be
+        approximate (first-order methods, ill-conditioned factorisations) or
+        even reported as a failure (false infeasibility reports, iteration
+        limits at degenerate vertices). Candidate sets come from its
+        multipliers when it gives them, then from the rows near a bound at
+        growing tolerances; the first that passes the KKT test is kept.
         """
-        if result.duals is not None:
+        center = self._center(slot, problem, x, Z, mw)
+        candidates = []
+        if result.duals is not None and result.y is not None:
             duals = result.duals
             threshold = 1e-7 * (1.0 + np.abs(duals).max(initial=0.0))
-            return _ActiveSet(
-                np.flatnonzero(duals > threshold),
-                np.flatnonzero(duals < -threshold),
-                problem.C.shape[0],
+            candidates.append(
+                _ActiveSet(
+                    np.flatnonzero(duals > threshold),
+                    np.flatnonzero(duals < -threshold),
+                    problem.C.shape[0],
+                )
             )
-        Cy = problem.C @ result.y
-        tol = 10.0 * self.options.feasibility_tolerance * (1.0 + np.abs(Cy))
+        candidates += [self._rows_at_bounds(problem, answer, t) for t in (1e-7, 1e-5, 1e-3)]
+        for active in candidates:
+            y = self._solve_on_active_set(problem, active, center)
+            if y is not None:
+                self._active[slot] = active
+                return y
+        return None
+
+    @staticmethod
+    def _rows_at_bounds(problem: LevelQP, y: Array, tolerance: float) -> _ActiveSet:
+        """Rows within ``tolerance * (1 + |C y|)`` of a bound at ``y``."""
+        Cy = problem.C @ y
+        tol = tolerance * (1.0 + np.abs(Cy))
         return _ActiveSet(
             np.flatnonzero(np.abs(Cy - problem.upper) <= tol),
             np.flatnonzero(np.abs(Cy - problem.lower) <= tol),
@@ -390,9 +437,7 @@ class CascadeSolver:
         tie-break will pick (``min ||x + Z z||``), so the tie-break's active set
         is a good guess for a level whose optimum is not unique.
         """
-        center = np.zeros(problem.g.size)
-        if slot != TIE_BREAK_SLOT:
-            center[: center.size - mw] = -x if Z is None else -(Z.T @ x)
+        center = self._center(slot, problem, x, Z, mw)
         tried: list[_ActiveSet] = []
         for key in (slot, TIE_BREAK_SLOT):
             active = self._active.get(key)
@@ -405,6 +450,14 @@ class CascadeSolver:
                 return y
         return None
 
+    @staticmethod
+    def _center(slot: int, problem: LevelQP, x: Array, Z: Array | None, mw: int) -> Array:
+        """Where the proximal term of an active-set solve pulls: the tie-break's aim."""
+        center = np.zeros(problem.g.size)
+        if slot != TIE_BREAK_SLOT:
+            center[: center.size - mw] = -x if Z is None else -(Z.T @ x)
+        return center
+
     def _solve_on_active_set(
         self, problem: LevelQP, active: _ActiveSet, center: Array
     ) -> Array | None:
@@ -412,40 +465,75 @@ class CascadeSolver:
 
         Solves the equality-constrained QP with the active rows at their bounds
         and keeps the answer only if it passes the KKT test of the convex QP:
-        stationarity, primal feasibility of every row and the multipliers'
-        signs. A proximal term ``delta ||y - center||^2`` (``delta`` 1e-10 of
-        the Hessian's scale) keeps the KKT matrix regular where the Hessian is
-        singular and picks a point of the optimal face; it is far below the
-        test's tolerance.
+        primal feasibility of every row, stationarity, and the multipliers'
+        signs (>= 0 at an upper bound, <= 0 at a lower; rows whose bounds
+        coincide are equalities, always active, of either sign). A proximal
+        term ``delta ||y - center||^2`` (``delta`` 1e-10 of the Hessian's scale)
+        keeps the KKT matrix regular where the Hessian is singular and picks a
+        point of the optimal face; a 1e-12 dual term does the same for
+        linearly dependent active rows. Both are far below the test's
+        tolerance.
+
+        At a degenerate vertex (more active rows than freedom) the multipliers
+        are not unique, the regularised ones may have wrong signs, and forcing
+        every row onto its bound may not be consistent: non-negative least
+        squares then picks sign-consistent multipliers, and the rows they
+        use are solved for once more.
         """
         H, g, C, lower, upper, _ = problem
-        n_up = active.upper.size
-        rows = np.concatenate([active.upper, active.lower])
+        fixed = lower == upper
+        up = active.upper[~fixed[active.upper]]
+        low = active.lower[~fixed[active.lower]]
+        equal = np.flatnonzero(fixed)
+        y, ok, multipliers = self._equality_qp(problem, up, low, equal, center)
+        if ok or y is None or up.size + low.size + equal.size <= g.size:
+            return y if ok else None
+        gradient = H @ y + g
+        C_equal = C[equal]
+        signed = np.concatenate([C[up], -C[low], C_equal, -C_equal])
+        nu, _ = scipy.optimize.nnls(signed.T, -gradient)
+        used = nu > 1e-9 * (1.0 + nu.max(initial=0.0))
+        n_up, n_low = up.size, low.size
+        y, ok, _ = self._equality_qp(
+            problem, up[used[:n_up]], low[used[n_up : n_up + n_low]], equal, center
+        )
+        return y if ok else None
+
+    def _equality_qp(
+        self, problem: LevelQP, up: Array, low: Array, equal: Array, center: Array
+    ) -> tuple[Array | None, bool, Array | None]:
+        """Solve with rows ``up``/``low``/``equal`` at their bounds; KKT-test it.
+
+        Returns:
+            ``(y, passed, multipliers)``; ``y`` is ``None`` when the solve failed.
+        """
+        H, g, C, lower, upper, _ = problem
+        n_up, n_low = up.size, low.size
+        rows = np.concatenate([up, low, equal])
         ny, na = g.size, rows.size
         C_w = C[rows]
-        targets = np.concatenate([upper[active.upper], lower[active.lower]])
+        targets = np.concatenate([upper[up], lower[low], upper[equal]])
         delta = 1e-10 * (1.0 + H.trace() / ny)
         kkt = np.zeros((ny + na, ny + na))
         kkt[:ny, :ny] = H
-        kkt.flat[: ny * (ny + na + 1) : ny + na + 1] += delta
         kkt[:ny, ny:] = C_w.T
         kkt[ny:, :ny] = C_w
+        diagonal = kkt.reshape(-1)[:: ny + na + 1]  # a view
+        diagonal[:ny] += delta
+        diagonal[ny:] -= 1e-12
         _, _, solution, info = lapack.dgesv(kkt, np.concatenate([delta * center - g, targets]))
         if info != 0 or not np.isfinite(solution).all():
-            return None
+            return None, False, None
         y, mu = solution[:ny], solution[ny:]
         tol = self.options.feasibility_tolerance
-        # Stationarity of the unregularised QP (also catches an inaccurate solve
-        # when C_w is nearly dependent), the multipliers' signs (mu >= 0 on rows
-        # at their upper bound, <= 0 at their lower), primal feasibility.
         scale = tol * (1.0 + np.abs(g).max(initial=0.0) + np.abs(mu).max(initial=0.0))
-        if np.abs(H @ y + g + C_w.T @ mu).max(initial=0.0) > scale:
-            return None
-        if (mu[:n_up] < -scale).any() or (mu[n_up:] > scale).any():
-            return None
-        if not _within(C @ y, *_widened(lower, upper, tol)):
-            return None
-        return y
+        passed = (
+            _within(C @ y, *_widened(lower, upper, tol))
+            and not (mu[:n_up] < -scale).any()
+            and not (mu[n_up : n_up + n_low] > scale).any()
+            and np.abs(H @ y + g + C_w.T @ mu).max(initial=0.0) <= scale
+        )
+        return y, passed, mu
 
     def _warm_start(self, slot: int, x: Array, Z: Array | None, mw: int) -> Array | None:
         """Primal guess from the previous solve of this slot, mapped to this basis.
@@ -457,6 +545,8 @@ class CascadeSolver:
         if previous is None:
             return None
         x_prev, w_prev = previous
+        if x_prev.size != x.size:  # another stack's point: no guess
+            return None
         z0 = x_prev - x if Z is None else Z.T @ (x_prev - x)
         w0 = w_prev if w_prev.size == mw else np.zeros(mw)
         return np.concatenate([z0, w0])

@@ -10,7 +10,9 @@ matrix :math:`\mathcal{H}` (order ``p``, the next power of two, zero rows
 padded) gives ``p`` rows of norm :math:`\|A\|_F/\sqrt p` and
 :math:`\|\mathcal{H}U^T(Ax - b)\| = \|Ax - b\|`. DAQP's objective for that
 block is then the raw one divided by a constant, which leaves the optimum
-unchanged.
+unchanged. Row combinations with a constant residual are dropped first
+(:func:`rows_outside`, :func:`equal_norm_rows`): DAQP mishandles rows parallel
+to others with a conflicting target, within a level or across levels.
 
 Inequality rows cannot be rotated. DAQP measures a violated row's excess as a
 distance, ``viol_i / ||c_i||``: identical to the cascades' measure when a
@@ -60,22 +62,53 @@ def equal_norm_rows(A: Array, b: Array) -> tuple[Array, Array]:
 
     Returns:
         ``(A2, b2)`` with ``||A2 x - b2||^2 = ||A x - b||^2 - c`` for a constant
-        ``c >= 0`` and all rows of ``A2`` of norm ``||A||_F / sqrt(p)``; shape
-        (p, n) with ``p >= m`` a power of two (``A`` itself when its rows
-        already share one norm). Zero rows are dropped first.
+        ``c >= 0`` and all rows of ``A2`` of one norm: shape (p, n), ``p`` the
+        next power of two at or above ``rank(A)``. Directions of zero singular
+        value (zero rows, the conflicting part of parallel rows) only add a
+        constant and are dropped: DAQP stops at conflicting parallel rows.
     """
-    norms = np.linalg.norm(A, axis=1)
-    nonzero = norms > 0.0
-    if not nonzero.all():
-        A, b, norms = A[nonzero], b[nonzero], norms[nonzero]
-    if A.shape[0] <= 1 or np.ptp(norms) <= 1e-12 * norms.max():
+    if A.shape[0] == 0:
         return A, b
-    m = A.shape[0]
-    U, _, _ = np.linalg.svd(A, full_matrices=True)
-    W, c = U.T @ A, U.T @ b  # orthogonal rows, same residual
-    order = 1 << (m - 1).bit_length()
-    mix = _hadamard(order)[:, :m]
+    U, s, Vt = np.linalg.svd(A, full_matrices=False)
+    rank = int(np.count_nonzero(s > 1e-10 * max(1.0, s[0])))
+    W = s[:rank, None] * Vt[:rank]  # = U_r^T A: orthogonal rows, same residual
+    c = U[:, :rank].T @ b
+    if rank <= 1:
+        return W, c
+    order = 1 << (rank - 1).bit_length()
+    mix = _hadamard(order)[:, :rank]
     return mix @ W, mix @ c
+
+
+def rows_outside(A: Array, b: Array, basis: Array | None) -> tuple[Array, Array, Array | None]:
+    """Drop the combinations of ``A``'s rows that lie in the span of ``basis``.
+
+    Over the set where higher levels keep ``basis^T x`` fixed, such
+    combinations have a constant residual: dropping them leaves the level's
+    optimum unchanged, and keeps DAQP from meeting a row parallel to a higher
+    one with a conflicting target (where it returns a wrong point).
+
+    Args:
+        A: The level's equality rows, shape (m, n).
+        b: Targets, shape (m,).
+        basis: Orthonormal basis of the higher levels' equality rows, shape
+            (n, r), or ``None`` for none.
+
+    Returns:
+        ``(A2, b2, basis2)``: the kept combinations and the basis extended by
+        this level's new row directions.
+    """
+    if A.shape[0] == 0:
+        return A, b, basis
+    projected = A if basis is None else A - (A @ basis) @ basis.T
+    U, s, Vt = np.linalg.svd(projected, full_matrices=False)
+    rank = int(np.count_nonzero(s > 1e-10 * max(1.0, np.linalg.norm(A, 2))))
+    new_directions = Vt[:rank].T
+    extended = new_directions if basis is None else np.concatenate([basis, new_directions], 1)
+    if rank == A.shape[0]:
+        return A, b, extended
+    keep = U[:, :rank]
+    return keep.T @ A, keep.T @ b, extended
 
 
 class DaqpHierarchicalSolver:
@@ -120,8 +153,10 @@ class DaqpHierarchicalSolver:
             blocks_lo.append(lb)
             count = n
         break_points.append(count)
+        span = None  # orthonormal basis of the higher levels' equality rows
         for level in stack.levels:
-            A, b = equal_norm_rows(level.A, level.b) if level.A.shape[0] else (level.A, level.b)
+            A, b, span = rows_outside(level.A, level.b, span)
+            A, b = equal_norm_rows(A, b)
             finite = np.isfinite(level.lower) | np.isfinite(level.upper)
             C = level.C[finite]
             rows = np.concatenate([A, C]) if C.shape[0] else A
@@ -151,13 +186,16 @@ class DaqpHierarchicalSolver:
             break_points=np.asarray(break_points, dtype=np.intc),
             **self.settings,
         )
-        if exitflag < 0 or x is None or not np.all(np.isfinite(x)):
+        # Exit flag 3: a lower level failed and DAQP restored the last good
+        # point, which is optimal only for the levels above the failure.
+        if exitflag < 0 or exitflag == 3 or x is None or not np.all(np.isfinite(x)):
             raise SolverError(
                 f"daqp-hierarchical: DAQP returned exit flag {exitflag} "
                 f"({A_all.shape[0]} rows, {len(break_points) - 1} levels)",
                 level=None,
                 status=exitflag,
                 solver=self.name,
+                partial=None if x is None else np.array(x, dtype=float),
             )
         elapsed = time.perf_counter() - start
         return make_solution(

@@ -49,12 +49,16 @@ class LevelQPResult(NamedTuple):
         iterations: Iterations, or -1 where the backend does not report them.
         duals: Multipliers of the rows, shape (nc,), positive at an active upper
             bound and negative at an active lower bound, or ``None``.
+        candidate: When the backend did not report success, the point it
+            stopped at (the cascade may still accept it if its active set
+            passes the KKT test), else ``None``.
     """
 
     y: Array | None
     status: Any
     iterations: int
     duals: Array | None = None
+    candidate: Array | None = None
 
 
 class LevelQPBackend(Protocol):

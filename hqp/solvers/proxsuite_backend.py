@@ -95,5 +95,5 @@ class ProxsuiteBackend:
     def _result(qp: _PQ.dense.QP) -> LevelQPResult:
         info = qp.results.info
         if info.status not in _SOLVED:
-            return LevelQPResult(None, info.status, info.iter)
+            return LevelQPResult(None, info.status, info.iter, candidate=qp.results.x.copy())
         return LevelQPResult(qp.results.x.copy(), info.status, info.iter, qp.results.z.copy())

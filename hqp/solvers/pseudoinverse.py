@@ -35,6 +35,18 @@ from hqp.stack import Stack
 Array = npt.NDArray[np.float64]
 
 
+def _pinv(M: Array, cutoff: float) -> Array:
+    """Moore-Penrose pseudoinverse dropping singular values below ``cutoff``.
+
+    The cut-off is absolute, from the scale of ``J_i`` rather than of
+    ``J_i P_{i-1}``: once a level has used up the freedom, ``J_i P`` is pure
+    round-off, which a relative cut-off would invert.
+    """
+    U, s, Vt = np.linalg.svd(M, full_matrices=False)
+    keep = s > cutoff
+    return (Vt[keep].T / s[keep]) @ U[:, keep].T
+
+
 class PseudoinverseSolver:
     """Algorithm 1 of the paper, exact (``"pinv"``) or damped (``"dls"``).
 
@@ -43,7 +55,8 @@ class PseudoinverseSolver:
         damped: Whether line 6 uses the damped mixed minimisation.
         bias: The diagonal ``W_bar`` of the damping [same units as J^T J].
         error_gain: ``k`` in ``b_i = -k e_i``, to recover ``||e_i||``.
-        rcond: Relative cut-off of the Moore-Penrose pseudoinverse.
+        rcond: Cut-off of the Moore-Penrose pseudoinverse, relative to the
+            largest singular value of the level's own rows ``J_i``.
         residual_tolerance: A level whose residual is at most this counts as met.
     """
 
@@ -94,7 +107,7 @@ class PseudoinverseSolver:
             if J.shape[0] == 0:
                 continue
             J_hat = J @ P  # line 4
-            J_hat_pinv = np.linalg.pinv(J_hat, rcond=self.rcond)  # line 5
+            J_hat_pinv = _pinv(J_hat, self.rcond * max(1.0, np.linalg.norm(J, 2)))  # line 5
             if self.damped:
                 # (Jh^T Jh + w I)^-1 Jh^T == Jh^T (Jh Jh^T + w I)^-1: the m x m form.
                 w = float(np.linalg.norm(edot)) / self.error_gain + self.bias

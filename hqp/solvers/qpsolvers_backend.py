@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import proxsuite
 import qpsolvers
 import scipy.sparse
 
@@ -16,8 +17,13 @@ _NEEDS_DEFINITE = frozenset({"quadprog", "cvxopt", "qpswift", "hpipm", "qpalm"})
 # Tolerances tight enough for a cascade: a level's optimum becomes a constraint
 # of the next ones. First-order methods (osqp, scs) stay looser by nature.
 DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
-    "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},
-    "osqp": {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000},
+    "proxqp": {
+        "eps_abs": 1e-9,
+        "eps_rel": 0.0,
+        "check_duality_gap": True,
+        "initial_guess": proxsuite.proxqp.InitialGuess.WARM_START,
+    },
+    "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 50000, "raise_error": False},
     "scs": {"eps_abs": 1e-7, "eps_rel": 1e-7},
 }
 
@@ -74,8 +80,13 @@ class QpsolversBackend:
             A,
             lower[equal] if equal.any() else None,
         )
+        # y = 0 is the cascade's current point: a feasible start when nothing better.
+        start = y0 if y0 is not None else np.zeros(g.size)
         solution = qpsolvers.solve_problem(
-            qp, solver=self.backend, initvals=y0, **self.solver_options
+            qp, solver=self.backend, initvals=start, **self.solver_options
         )
-        y = solution.x if solution.found and solution.x is not None else None
-        return LevelQPResult(y, "found" if y is not None else "not found", -1)
+        x = solution.x
+        finite = x is not None and np.isfinite(x).all()
+        if solution.found and finite:
+            return LevelQPResult(x, "found", -1)
+        return LevelQPResult(None, "not found", -1, candidate=x if finite else None)

@@ -1,0 +1,30 @@
+"""Shared fixtures: every hqp backend, with tolerances per solver family."""
+
+from __future__ import annotations
+
+import pytest
+
+import hqp
+
+ALL_SOLVERS = hqp.available_solvers()
+EQUALITY_ONLY = {"pinv", "dls"}
+QP_SOLVERS = [name for name in ALL_SOLVERS if name not in EQUALITY_ONLY]
+# First-order methods stop at looser accuracies by nature.
+FIRST_ORDER = {"qpsolvers:osqp", "qpsolvers:scs"}
+
+
+def solver_tolerance(name: str) -> float:
+    """Agreement expected of a backend against an exact reference."""
+    return 1e-3 if name in FIRST_ORDER else 1e-6
+
+
+@pytest.fixture(params=QP_SOLVERS)
+def qp_solver(request: pytest.FixtureRequest) -> str:
+    """Every backend that takes inequalities."""
+    return request.param
+
+
+@pytest.fixture(params=[name for name in ALL_SOLVERS if name != "dls"])
+def exact_solver(request: pytest.FixtureRequest) -> str:
+    """Every backend that computes the exact lexicographic optimum (dls is damped)."""
+    return request.param
