@@ -13,6 +13,7 @@ last level goes to ``min ||x||^2``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -26,26 +27,24 @@ Array = npt.NDArray[np.float64]
 
 def _as_matrix(value: npt.ArrayLike, what: str, owner: str) -> Array:
     matrix = np.array(value, dtype=float)  # a copy: callers may reuse their buffers
-    if matrix.ndim == 1:
-        matrix = matrix.reshape(1, -1)
     if matrix.ndim != 2:
-        raise InvalidTask(f"{owner}: {what} must be 2-D (m, n), got shape {matrix.shape}")
-    if not np.isfinite(matrix).all():
+        if matrix.ndim != 1:
+            raise InvalidTask(f"{owner}: {what} must be 2-D (m, n), got shape {matrix.shape}")
+        matrix = matrix.reshape(1, -1)
+    # One reduction: a NaN or inf anywhere makes the sum non-finite (overflow
+    # of finite entries is told apart by the exact test).
+    if not math.isfinite(matrix.sum()) and not np.isfinite(matrix).all():
         raise InvalidTask(f"{owner}: {what} of shape {matrix.shape} contains NaN or inf")
     matrix.setflags(write=False)
     return matrix
 
 
-def _as_vector(value: npt.ArrayLike, m: int, what: str, owner: str, allow_inf: bool) -> Array:
+def _as_vector(value: npt.ArrayLike, m: int, what: str, owner: str) -> Array:
     vector = np.array(value, dtype=float)
-    if vector.ndim == 0:
-        vector = np.full(m, float(vector))
     if vector.shape != (m,):
-        raise InvalidTask(f"{owner}: {what} must have shape ({m},), got {vector.shape}")
-    if np.isnan(vector).any():
-        raise InvalidTask(f"{owner}: {what} contains NaN")
-    if not allow_inf and np.isinf(vector).any():
-        raise InvalidTask(f"{owner}: {what} contains inf")
+        if vector.ndim != 0:
+            raise InvalidTask(f"{owner}: {what} must have shape ({m},), got {vector.shape}")
+        vector = np.full(m, float(vector))
     vector.setflags(write=False)
     return vector
 
@@ -67,8 +66,12 @@ class Equality:
     def __post_init__(self) -> None:
         owner = f"Equality {self.name!r}"
         A = _as_matrix(self.A, "A", owner)
+        b = _as_vector(self.b, A.shape[0], "b", owner)
+        if not math.isfinite(b.sum()):
+            what = "NaN" if np.isnan(b).any() else "inf"
+            raise InvalidTask(f"{owner}: b contains {what}")
         object.__setattr__(self, "A", A)
-        object.__setattr__(self, "b", _as_vector(self.b, A.shape[0], "b", owner, False))
+        object.__setattr__(self, "b", b)
 
     @property
     def n(self) -> int:
@@ -101,8 +104,20 @@ class Inequality:
         owner = f"Inequality {self.name!r}"
         C = _as_matrix(self.C, "C", owner)
         m = C.shape[0]
-        lower = _as_vector(self.lower, m, "lower", owner, True)
-        upper = _as_vector(self.upper, m, "upper", owner, True)
+        lower = _as_vector(self.lower, m, "lower", owner)
+        upper = _as_vector(self.upper, m, "upper", owner)
+        # NaN fails every comparison, so one fused test covers all the cases.
+        if not ((lower <= upper) & (lower < np.inf) & (upper > -np.inf)).all():
+            self._explain_bounds(owner, lower, upper)
+        object.__setattr__(self, "C", C)
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+    @staticmethod
+    def _explain_bounds(owner: str, lower: Array, upper: Array) -> None:
+        for what, vector in (("lower", lower), ("upper", upper)):
+            if np.isnan(vector).any():
+                raise InvalidTask(f"{owner}: {what} contains NaN")
         bad = np.flatnonzero(lower > upper)
         if bad.size:
             i = int(bad[0])
@@ -110,11 +125,7 @@ class Inequality:
                 f"{owner}: lower > upper in {bad.size} row(s), first row {i}: "
                 f"{lower[i]} > {upper[i]}"
             )
-        if np.isposinf(lower).any() or np.isneginf(upper).any():
-            raise InvalidTask(f"{owner}: lower = +inf or upper = -inf makes a row infeasible")
-        object.__setattr__(self, "C", C)
-        object.__setattr__(self, "lower", lower)
-        object.__setattr__(self, "upper", upper)
+        raise InvalidTask(f"{owner}: lower = +inf or upper = -inf makes a row infeasible")
 
     @property
     def n(self) -> int:
@@ -158,47 +169,44 @@ class Level:
     upper: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        tasks = tuple(self.tasks) if not isinstance(self.tasks, Equality | Inequality) else (
-            self.tasks,
-        )
+        tasks = self.tasks
+        tasks = (tasks,) if isinstance(tasks, Equality | Inequality) else tuple(tasks)
+        equalities: list[Equality] = []
+        inequalities: list[Inequality] = []
+        first: Rows | None = None
         for i, task in enumerate(tasks):
-            if not isinstance(task, Equality | Inequality):
+            if isinstance(task, Equality):
+                equalities.append(task)
+            elif isinstance(task, Inequality):
+                inequalities.append(task)
+            else:
                 raise InvalidTask(
                     f"Level {self.name!r}: task {i} is a {type(task).__name__}, "
                     "expected hqp.Equality or hqp.Inequality"
                 )
-        widths = {task.n for task in tasks}
-        if len(widths) > 1:
-            first = tasks[0]
-            other = next(t for t in tasks if t.n != first.n)
-            raise InvalidTask(
-                f"Level {self.name!r}: task {other.name!r} has {other.n} columns but task "
-                f"{first.name!r} has {first.n}"
-            )
-        object.__setattr__(self, "tasks", tasks)
-        self._stack_rows()
+            if first is None:
+                first = task
+            elif task.n != first.n:
+                raise InvalidTask(
+                    f"Level {self.name!r}: task {task.name!r} has {task.n} columns but task "
+                    f"{first.name!r} has {first.n}"
+                )
+        # Stacked once: solvers read them on every call.
+        n = 0 if first is None else first.n
+        set_field = object.__setattr__
+        set_field(self, "tasks", tasks)
+        set_field(self, "equalities", tuple(equalities))
+        set_field(self, "inequalities", tuple(inequalities))
+        set_field(self, "A", _concatenate([t.A for t in equalities], (0, n)))
+        set_field(self, "b", _concatenate([t.b for t in equalities], (0,)))
+        set_field(self, "C", _concatenate([t.C for t in inequalities], (0, n)))
+        set_field(self, "lower", _concatenate([t.lower for t in inequalities], (0,)))
+        set_field(self, "upper", _concatenate([t.upper for t in inequalities], (0,)))
 
     @property
     def n(self) -> int | None:
         """Number of variables, ``None`` for a level without tasks."""
         return self.tasks[0].n if self.tasks else None
-
-    def _stack_rows(self) -> None:
-        """Stack the rows once (solvers read them on every call)."""
-        equalities = tuple(t for t in self.tasks if isinstance(t, Equality))
-        inequalities = tuple(t for t in self.tasks if isinstance(t, Inequality))
-        n = self.n or 0
-        values = {
-            "equalities": equalities,
-            "inequalities": inequalities,
-            "A": _concatenate([t.A for t in equalities], (0, n)),
-            "b": _concatenate([t.b for t in equalities], (0,)),
-            "C": _concatenate([t.C for t in inequalities], (0, n)),
-            "lower": _concatenate([t.lower for t in inequalities], (0,)),
-            "upper": _concatenate([t.upper for t in inequalities], (0,)),
-        }
-        for key, value in values.items():
-            object.__setattr__(self, key, value)
 
 
 def _concatenate(parts: Sequence[Array], empty_shape: tuple[int, ...]) -> Array:
@@ -252,8 +260,11 @@ class Stack:
                 n = int(np.size(value))
         if n is None:
             raise InvalidTask("Stack: cannot infer n: no level has a task and no bounds are given")
-        lb = None if self.lb is None else _as_vector(self.lb, n, "lb", "Stack", True)
-        ub = None if self.ub is None else _as_vector(self.ub, n, "ub", "Stack", True)
+        lb = None if self.lb is None else _as_vector(self.lb, n, "lb", "Stack")
+        ub = None if self.ub is None else _as_vector(self.ub, n, "ub", "Stack")
+        for what, vector in (("lb", lb), ("ub", ub)):
+            if vector is not None and np.isnan(vector).any():
+                raise InvalidTask(f"Stack: {what} contains NaN")
         if lb is not None and ub is not None:
             bad = np.flatnonzero(lb > ub)
             if bad.size:
