@@ -81,6 +81,9 @@ class CascadeOptions:
             (objective only).
         reuse_active_set: Try the slot's previous active set (KKT-checked)
             before calling the backend.
+        polish: Replace a backend's successful answer by the exact optimum on
+            its active set when that passes the KKT test (an answer the
+            backend reports as failed is always tried this way).
     """
 
     rank_tolerance: float = 1e-10
@@ -89,6 +92,7 @@ class CascadeOptions:
     residual_tolerance: float = 1e-6
     regularization: float = 0.0
     reuse_active_set: bool = True
+    polish: bool = True
 
 
 class _Frozen:
@@ -358,7 +362,8 @@ class CascadeSolver:
         stats["backend_qps"].append(slot)
         iterations[slot] = result.iterations
         answer = result.y if result.y is not None else result.candidate
-        if answer is not None and np.isfinite(answer).all():
+        wanted = self.options.polish or result.y is None
+        if wanted and answer is not None and np.isfinite(answer).all():
             polished = self._polish(slot, problem, result, answer, x, Z, mw)
             if polished is not None:
                 stats["polished_answers"].append(slot)

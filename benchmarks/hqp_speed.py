@@ -1,0 +1,194 @@
+"""Solve time of every hqp backend on stacks shaped like the paper's.
+
+``python -m benchmarks.hqp_speed [--json PATH] [--count N] [--quick]``
+
+Stages, all measured in this run on this machine:
+
+1. Every backend on a slowly varying sequence of ``count`` (default 1000)
+   problems with n = 27 and the paper's levels: 9 contact equalities, 21
+   joint-limit inequalities, 20 collision inequalities, 6 goal equalities
+   (:mod:`benchmarks.paper_shaped_stacks`). One solver object per backend
+   solves the whole sequence, so stateful backends warm-start. ``pinv`` and
+   ``dls`` take equalities only: they solve the same sequence without its
+   inequality levels. ``proxsuite (every QP)`` is the proxsuite cascade with
+   active-set reuse and polishing off: every QP through proxsuite alone.
+2. A scaling sweep, n = 14, 27, 41, 55 (2 to 7 arms), for the proxsuite cascade
+   and DAQP's native hierarchy.
+3. The stack-build stage of a planner step on three_pa10
+   (:func:`benchmarks.stack_build_speed.measure_stack_build`).
+
+Each solve's residuals are compared with the proxsuite cascade's; the table
+prints the largest difference. Failures are counted, not hidden.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+import hqp
+from benchmarks.paper_shaped_stacks import level_sizes, paper_shaped_stacks
+from benchmarks.stack_build_speed import measure_stack_build
+
+TARGET_MEDIAN_MS = 0.3  # proxsuite at n = 27
+TARGET_RATIO = 2.0  # proxsuite median / daqp-hierarchical median
+
+
+def equality_levels(stack: hqp.Stack) -> hqp.Stack:
+    """The stack without its inequality levels (for pinv and dls)."""
+    return hqp.Stack([level for level in stack.levels if not level.inequalities])
+
+
+def measure(
+    name: str, stacks: Sequence[hqp.Stack], reference: Sequence[np.ndarray] | None, **options
+) -> dict:
+    """Time one solver object over ``stacks``.
+
+    Returns:
+        Median and p95 [ms], failures, largest residual difference with
+        ``reference`` and, for cascades, QPs per solve by where they were solved.
+    """
+    solver = hqp.make_solver(name, **options)
+    times, errors, failures = [], [], 0
+    counts = {"backend_qps": 0, "reused_active_sets": 0, "polished_answers": 0}
+    for k, stack in enumerate(stacks):
+        start = time.perf_counter()
+        try:
+            solution = solver.solve(stack)
+        except hqp.SolverError:
+            failures += 1
+            solver.reset()
+            continue
+        times.append(time.perf_counter() - start)
+        for key in counts:
+            counts[key] += len(solution.extras.get(key, ()))
+        if reference is not None and reference[k] is not None:
+            errors.append(float(np.abs(solution.residuals - reference[k]).max()))
+    samples = np.array(times) * 1e3
+    solved = max(1, len(times))
+    return {
+        "median_ms": float(np.median(samples)) if times else float("nan"),
+        "p95_ms": float(np.percentile(samples, 95)) if times else float("nan"),
+        "failures": failures,
+        "problems": len(stacks),
+        "max_residual_difference": max(errors) if errors else None,
+        **{f"{key}_per_solve": value / solved for key, value in counts.items()},
+    }
+
+
+def backends_stage(count: int) -> dict[str, dict]:
+    stacks = list(paper_shaped_stacks(27, count))
+    # Warm-up (imports, caches, CPU clock) so that the first backend timed is
+    # not penalised; these solves are not counted.
+    for name in ("proxsuite", "daqp-hierarchical"):
+        measure(name, stacks[: min(100, count)], None)
+    reference = []
+    cascade = hqp.make_solver("proxsuite")
+    for stack in stacks:
+        try:
+            reference.append(cascade.solve(stack).residuals)
+        except hqp.SolverError:
+            reference.append(None)
+    equality_stacks = [equality_levels(stack) for stack in stacks]
+    equality_reference = [hqp.solve(s, solver="pinv").residuals for s in equality_stacks]
+    results: dict[str, dict] = {}
+    for name in hqp.available_solvers():
+        if name in ("pinv", "dls"):
+            results[f"{name} (equalities only)"] = measure(
+                name, equality_stacks, equality_reference if name == "pinv" else None
+            )
+        else:
+            results[name] = measure(name, stacks, reference)
+        if name == "proxsuite":
+            results["proxsuite (every QP)"] = measure(
+                name, stacks, reference, reuse_active_set=False, polish=False
+            )
+    return results
+
+
+def scaling_stage(count: int) -> list[dict]:
+    rows = []
+    for n in (14, 27, 41, 55):
+        stacks = list(paper_shaped_stacks(n, count, seed=n))
+        row = {"n": n, "levels": level_sizes(n)}
+        for name in ("proxsuite", "daqp-hierarchical"):
+            row[name] = measure(name, stacks, None)
+        rows.append(row)
+    return rows
+
+
+def print_table(results: dict[str, dict]) -> None:
+    print(f"{'backend':30s} {'median ms':>10s} {'p95 ms':>9s} {'fail':>5s} "
+          f"{'QPs/solve':>9s} {'reused':>7s} {'polished':>8s} {'max |dres|':>11s}")
+    for name, r in results.items():
+        diff = r["max_residual_difference"]
+        print(
+            f"{name:30s} {r['median_ms']:10.3f} {r['p95_ms']:9.3f} {r['failures']:5d} "
+            f"{r['backend_qps_per_solve']:9.2f} {r['reused_active_sets_per_solve']:7.2f} "
+            f"{r['polished_answers_per_solve']:8.2f} "
+            f"{'-' if diff is None else f'{diff:11.1e}':>11s}"
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--count", type=int, default=1000, help="problems per sequence")
+    parser.add_argument("--quick", action="store_true", help="100 problems, short sweep")
+    args = parser.parse_args(argv)
+    count = 100 if args.quick else args.count
+
+    print(f"hqp_speed: {count} slowly varying paper-shaped problems per backend "
+          f"(n = 27: {level_sizes(27)}); medians on this machine, which is shared and noisy.")
+    results = backends_stage(count)
+    print_table(results)
+    proxsuite = results["proxsuite"]["median_ms"]
+    daqp = results["daqp-hierarchical"]["median_ms"]
+    ratio = proxsuite / daqp
+    print(f"\nproxsuite median {proxsuite:.3f} ms (target <= {TARGET_MEDIAN_MS} ms): "
+          f"{'met' if proxsuite <= TARGET_MEDIAN_MS else 'NOT met'}; "
+          f"{ratio:.2f} x daqp-hierarchical (target <= {TARGET_RATIO}): "
+          f"{'met' if ratio <= TARGET_RATIO else 'NOT met'}")
+
+    sweep_count = max(50, count // 5)
+    print(f"\nscaling sweep ({sweep_count} problems each): median [p95] ms")
+    sweep = scaling_stage(sweep_count)
+    print(f"{'n':>4s} {'rows per level':>24s} {'proxsuite':>18s} {'daqp-hierarchical':>20s}")
+    for row in sweep:
+        sizes = "/".join(str(v) for v in row["levels"].values())
+        cells = [f"{row[k]['median_ms']:.3f} [{row[k]['p95_ms']:.3f}]"
+                 for k in ("proxsuite", "daqp-hierarchical")]
+        print(f"{row['n']:4d} {sizes:>24s} {cells[0]:>18s} {cells[1]:>20s}")
+
+    print("\nstack build (configuration.update + build_stack), three_pa10:")
+    build = measure_stack_build(repeats=count, system="three_pa10")
+    print(f"  median {build['median_ms']:.3f} ms, p95 {build['p95_ms']:.3f} ms "
+          f"({build['collision_pairs']} collision pairs, nv {build['nv']}; "
+          f"target <= {build['target_ms']} ms)")
+
+    report = {
+        "machine_note": "2-core shared machine; medians vary by about 30% between runs",
+        "count": count,
+        "backends": results,
+        "targets": {
+            "proxsuite_median_ms": TARGET_MEDIAN_MS,
+            "ratio_to_daqp_hierarchical": TARGET_RATIO,
+            "measured_ratio": ratio,
+        },
+        "scaling": sweep,
+        "stack_build": build,
+    }
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(report, handle, indent=2, default=float)
+        print(f"\nwrote {args.json}")
+    return report
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
