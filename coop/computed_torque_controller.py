@@ -41,7 +41,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from coop.exceptions import ControllerError
-from coop.force_motion_controller import ArmChannel, ArmSignals
+from coop.force_motion_controller import ArmChannel, ArmSignals, solve_small_spd
 from coop.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -265,7 +265,7 @@ class ComputedTorqueController:
         self._p_error_integral = self._p_error_integral + dt * dp_dot
         feedback = -g.kv * dv - g.kp * dq
         if r:
-            pinv = np.linalg.pinv(J)
+            pinv = solve_small_spd(J @ J.T, J).T  # Moore-Penrose J^+ = J^T (J J^T)^-1
             feedback = feedback - pinv @ (J @ feedback)  # P(-K_v dv - K_p dq)
             feedback = feedback + pinv @ (g.kv * dp_dot + g.kp * self._p_error_integral)
             lam_ref = lam_d - g.kf * lam_error - g.kfi * self._force_error_integral

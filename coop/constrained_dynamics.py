@@ -265,8 +265,32 @@ def _solve_schur(
         return KKTSolution(free, np.zeros(0), 0, False, 0, 0.0)
     minv_jt = inverse_mass @ J.T
     delassus = J @ minv_jt
-    delassus = 0.5 * (delassus + delassus.T)
     b = c - J @ free
+    # Fast path: a Cholesky factor with no tiny pivot means G is well inside full rank.
+    try:
+        pivots = np.linalg.cholesky(delassus).diagonal()
+    except np.linalg.LinAlgError:
+        pivots = None
+    if pivots is not None and pivots.min() ** 2 > settings.rcond * delassus.diagonal().max():
+        lam = np.linalg.solve(delassus, b)
+        qddot = free + minv_jt @ lam
+        residual = float(np.abs(J @ qddot - c).max())
+        if residual <= 1e-9 * (1.0 + float(np.abs(c).max())):
+            return KKTSolution(qddot, lam, r, False, 0, residual)
+    return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
+
+
+def _solve_modal(
+    free: Array,
+    minv_jt: Array,
+    delassus: Array,
+    b: Array,
+    J: Array,
+    c: Array,
+    settings: ProximalSettings,
+) -> KKTSolution:
+    """The eigenbasis solve: exact when G has full rank, proximal on its range otherwise."""
+    r = J.shape[0]
     eigenvalues, eigenvectors = np.linalg.eigh(delassus)
     largest = float(eigenvalues[-1])
     iterations = 0
@@ -325,8 +349,7 @@ def compute_constrained_dynamics(
             velocity.
     """
     gains = BaumgarteGains() if baumgarte is None else baumgarte
-    model, data = configuration.model, configuration.data
-    nv = model.nv
+    nv = configuration.model.nv
     tau_array = np.asarray(tau, dtype=float)
     if tau_array.shape != (nv,):
         raise DynamicsError(
@@ -334,6 +357,24 @@ def compute_constrained_dynamics(
         )
     if not np.isfinite(tau_array).all():
         raise DynamicsError("compute_constrained_dynamics: tau contains NaN or inf")
+    return _constrained_dynamics(
+        configuration,
+        contacts,
+        tau_array,
+        gains,
+        ProximalSettings() if proximal is None else proximal,
+    )
+
+
+def _constrained_dynamics(
+    configuration: hqp.Configuration,
+    contacts: Sequence[hqp.ContactTask],
+    tau: Array,
+    gains: BaumgarteGains,
+    proximal: ProximalSettings,
+) -> ConstrainedDynamics:
+    """:func:`compute_constrained_dynamics` without the checks of ``tau``."""
+    model, data = configuration.model, configuration.data
     terms = compute_contact_terms(configuration, contacts)
     q, v = configuration.q, configuration.v
     # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included): three
@@ -344,11 +385,7 @@ def compute_constrained_dynamics(
     phi_dot = terms.jacobian @ v
     u = -gains.kp * terms.phi - gains.kd * phi_dot
     solution = _solve_schur(
-        inverse_mass,
-        tau_array - nonlinear,
-        terms.jacobian,
-        u - terms.drift,
-        ProximalSettings() if proximal is None else proximal,
+        inverse_mass, tau - nonlinear, terms.jacobian, u - terms.drift, proximal
     )
     return ConstrainedDynamics(
         qddot=solution.qddot,

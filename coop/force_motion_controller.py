@@ -107,6 +107,7 @@ unstable. Recompute it from the current configuration (``coop.internal_contact_f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
@@ -362,6 +363,34 @@ def smooth_sign(x: Array, width: float) -> Array:
     return np.sign(x)
 
 
+def _index(indices: IndexArray) -> slice | IndexArray:
+    """A slice when the indices are contiguous (a view, no copy), else the indices."""
+    if indices.size and np.array_equal(indices, np.arange(indices[0], indices[0] + indices.size)):
+        return slice(int(indices[0]), int(indices[0]) + int(indices.size))
+    return indices
+
+
+def solve_small_spd(matrix: Array, rhs: Array) -> Array:
+    """``matrix^-1 rhs`` for the arm's small Gram matrix (r x r, r = 1, 3 or 6 rows).
+
+    Closed forms for 1 and 3 rows (numpy's LAPACK call costs more than the arithmetic at
+    that size); ``numpy.linalg.solve`` otherwise.
+    """
+    r = matrix.shape[0]
+    if r == 1:
+        return rhs / matrix[0, 0]
+    if r == 3:
+        (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
+        cofactors = np.array([
+            [e * i - f * h, c * h - b * i, b * f - c * e],
+            [f * g - d * i, a * i - c * g, c * d - a * f],
+            [d * h - e * g, b * g - a * h, a * e - b * d],
+        ])
+        determinant = a * cofactors[0, 0] + b * cofactors[1, 0] + c * cofactors[2, 0]
+        return (cofactors @ rhs) / determinant
+    return np.linalg.solve(matrix, rhs)
+
+
 @dataclass(frozen=True, eq=False)
 class ArmChannel:
     """Where one arm's signals sit in the whole system's arrays.
@@ -379,6 +408,12 @@ class ArmChannel:
     v_indices: IndexArray
     rows: IndexArray
     other_v: IndexArray
+
+    def __post_init__(self) -> None:
+        # Slices where possible: the per-step reads are then views.
+        object.__setattr__(self, "_q", _index(self.q_indices))
+        object.__setattr__(self, "_v", _index(self.v_indices))
+        object.__setattr__(self, "_rows", _index(self.rows))
 
     @classmethod
     def from_system(cls, system: CooperativeSystem, arm: int) -> ArmChannel:
@@ -408,12 +443,15 @@ class ArmChannel:
 
     def arm_jacobian(self, contact_jacobian: Array) -> Array:
         """The arm's own block ``J_Phi[rows, arm]``, shape (r, n)."""
-        return contact_jacobian[np.ix_(self.rows, self.v_indices)]
+        return np.asarray(contact_jacobian)[self._rows][:, self._v]  # type: ignore[attr-defined]
 
     def signals(
-        self, q: Array, v: Array, lam: Array, contact_jacobian: Array
+        self, q: npt.ArrayLike, v: npt.ArrayLike, lam: npt.ArrayLike, contact_jacobian: Array
     ) -> ArmSignals:
         """The arm's :class:`ArmSignals` from whole-system arrays.
+
+        ``p_dot = J_Phi[rows, others] @ v[others]``, computed as
+        ``J_Phi[rows] @ v - J_Phi[rows, arm] @ v[arm]`` (views only).
 
         Args:
             q: Configuration, shape (nq,).
@@ -424,12 +462,14 @@ class ArmChannel:
         Returns:
             The arm's positions, velocities, multipliers and ``p_dot``.
         """
-        coupling = contact_jacobian[np.ix_(self.rows, self.other_v)]
+        v_array = np.asarray(v, dtype=float)
+        rows = np.asarray(contact_jacobian)[self._rows]  # type: ignore[attr-defined]
+        v_arm = v_array[self._v]  # type: ignore[attr-defined]
         return ArmSignals(
-            q=np.asarray(q, dtype=float)[self.q_indices],
-            v=np.asarray(v, dtype=float)[self.v_indices],
-            lam=np.asarray(lam, dtype=float)[self.rows],
-            p_dot=coupling @ np.asarray(v, dtype=float)[self.other_v],
+            q=np.asarray(q, dtype=float)[self._q],  # type: ignore[attr-defined]
+            v=v_arm,
+            lam=np.asarray(lam, dtype=float)[self._rows],  # type: ignore[attr-defined]
+            p_dot=rows @ v_array - rows[:, self._v] @ v_arm,  # type: ignore[attr-defined]
         )
 
 
@@ -482,17 +522,23 @@ class ForceMotionController:
                 f"ForceMotionController: gains must be ForceMotionGains, got "
                 f"{type(self.gains).__name__}"
             )
-        self.n_joints, self.n_rows = int(n_joints), int(n_rows)
+        self.n_joints, self.n_rows = n, r = int(n_joints), int(n_rows)
         self.name = name
-        self._kd = self.gains.kd_vector(self.n_joints)
-        if channel is not None and (
-            channel.v_indices.size != self.n_joints or channel.rows.size != self.n_rows
-        ):
+        g = self.gains
+        self._kd = g.kd_vector(n)
+        if channel is not None and (channel.v_indices.size != n or channel.rows.size != r):
             raise ControllerError(
                 f"ForceMotionController {name!r}: channel has {channel.v_indices.size} joints "
-                f"and {channel.rows.size} rows, expected {self.n_joints} and {self.n_rows}"
+                f"and {channel.rows.size} rows, expected {n} and {r}"
             )
         self.channel = channel
+        widths = np.concatenate(
+            [np.full(n, g.sgn_width_q), np.full(r, g.sgn_width_f), np.full(r, g.sgn_width_r)]
+        )
+        self._smooth = bool(np.all(widths > 0))  # else width 0 somewhere: the exact sign there
+        self._exact = widths == 0
+        self._inverse_width = np.divide(1.0, widths, out=np.zeros_like(widths), where=~self._exact)
+        self._damping_matrix = g.pinv_damping**2 * np.eye(r)
         self.reset()
 
     @classmethod
@@ -518,6 +564,15 @@ class ForceMotionController:
             name=system.arms[arm].name,
         )
 
+    @property
+    def v_indices(self) -> IndexArray:
+        """Where :attr:`ForceMotionCommand.tau` goes in the system's torques.
+
+        Raises:
+            ControllerError: The controller has no channel.
+        """
+        return self._require_channel("v_indices").v_indices
+
     def reset(self, force_integral: npt.ArrayLike | None = None) -> None:
         r"""Forget the integrals; the next step is ``t0``.
 
@@ -529,45 +584,64 @@ class ForceMotionController:
             ControllerError: ``force_integral`` misshaped or not finite.
         """
         n, r = self.n_joints, self.n_rows
-        if force_integral is None:
-            force = np.zeros(r)
-        else:
-            force = self._vector(force_integral, r, "force_integral")
-        self._state = ForceMotionState(
-            anchored=False,
-            elapsed=0.0,
-            xi_q0=np.zeros(n),
-            xi_f0=np.zeros(r),
-            sgn_a_integral=np.zeros(n),
-            force_error_integral=force,
-            sgn_b_integral=np.zeros(r),
-            p_error_integral=np.zeros(r),
-            sgn_c_integral=np.zeros(r),
+        force = np.zeros(r) if force_integral is None else self._vector(
+            force_integral, r, "force_integral"
         )
+        self._anchored = False
+        self._elapsed = 0.0
+        self._xi_q0 = np.zeros(n)
+        self._xi_f0 = np.zeros(r)
+        self._integrals = np.concatenate([force, np.zeros(r)])  # [Delta F, Delta P]
+        self._sgn_integrals = np.zeros(n + 2 * r)  # [int sgn A, int sgn B, int sgn C]
 
     @property
     def state(self) -> ForceMotionState:
         """The current memory (a snapshot: its arrays are copies)."""
-        s = self._state
+        n, r = self.n_joints, self.n_rows
         return ForceMotionState(
-            s.anchored,
-            s.elapsed,
-            *(np.array(a) for a in s[2:]),
+            anchored=self._anchored,
+            elapsed=self._elapsed,
+            xi_q0=self._xi_q0.copy(),
+            xi_f0=self._xi_f0.copy(),
+            sgn_a_integral=self._sgn_integrals[:n].copy(),
+            force_error_integral=self._integrals[:r].copy(),
+            sgn_b_integral=self._sgn_integrals[n : n + r].copy(),
+            p_error_integral=self._integrals[r:].copy(),
+            sgn_c_integral=self._sgn_integrals[n + r :].copy(),
         )
 
     def set_state(self, state: ForceMotionState) -> None:
         """Restore a memory taken with :attr:`state`.
 
         Raises:
-            ControllerError: Shapes that do not fit the arm.
+            ControllerError: Shapes that do not fit the arm, or non-finite values.
         """
+        if not isinstance(state, ForceMotionState):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: state must be a ForceMotionState, got "
+                f"{type(state).__name__}"
+            )
         n, r = self.n_joints, self.n_rows
-        shapes = (n, r, n, r, r, r, r)
-        arrays = [
-            self._vector(a, size, name)
-            for a, size, name in zip(state[2:], shapes, ForceMotionState._fields[2:], strict=True)
-        ]
-        self._state = ForceMotionState(bool(state.anchored), float(state.elapsed), *arrays)
+        arrays = {
+            name: self._vector(getattr(state, name), size, f"state.{name}")
+            for name, size in (("xi_q0", n), ("xi_f0", r), ("sgn_a_integral", n),
+                               ("force_error_integral", r), ("sgn_b_integral", r),
+                               ("p_error_integral", r), ("sgn_c_integral", r))
+        }
+        elapsed = float(state.elapsed)
+        if not (np.isfinite(elapsed) and elapsed >= 0):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: state.elapsed must be >= 0 [s], got "
+                f"{state.elapsed!r}"
+            )
+        self._anchored, self._elapsed = bool(state.anchored), elapsed
+        self._xi_q0, self._xi_f0 = arrays["xi_q0"].copy(), arrays["xi_f0"].copy()
+        self._integrals = np.concatenate(
+            [arrays["force_error_integral"], arrays["p_error_integral"]]
+        )
+        self._sgn_integrals = np.concatenate(
+            [arrays["sgn_a_integral"], arrays["sgn_b_integral"], arrays["sgn_c_integral"]]
+        )
 
     def step(
         self, measured: ArmSignals, desired: ArmSignals, jacobian: npt.ArrayLike, dt: float
@@ -575,99 +649,26 @@ class ForceMotionController:
         """One control period: torques from the measured and desired signals.
 
         Args:
-            measured: Measured ``q, v`` (n,), ``lam``, ``p_dot`` (r,).
+            measured: Measured ``q, v`` (n,) [rad, rad/s], ``lam`` [N], ``p_dot`` (r,).
             desired: Desired ``q_d, v_d`` (n,), ``lam_d``, ``p_dot_d`` (r,).
             jacobian: The arm's own block of ``J_Phi`` at the measured configuration,
                 shape (r, n).
-            dt: Control period [s], > 0: the integrals advance by it after this step.
+            dt: Control period [s], > 0: the integrals advance by it.
 
         Returns:
             The :class:`ForceMotionCommand`.
 
         Raises:
-            ControllerError: Wrong shapes, NaN or inf in any input, or ``dt <= 0``.
+            ControllerError: Wrong shapes, NaN or inf in any input, or ``dt <= 0``; the
+                state is then left unchanged.
         """
-        n, r = self.n_joints, self.n_rows
-        q, v, lam, p_dot = self._signals(measured, "measured")
-        q_d, v_d, lam_d, p_dot_d = self._signals(desired, "desired")
-        J = np.asarray(jacobian, dtype=float)
-        if J.shape != (r, n) or not np.isfinite(J).all():
-            raise ControllerError(
-                f"ForceMotionController {self.name!r}: jacobian must be finite of shape "
-                f"({r}, {n}), got {J.shape}"
-            )
-        if not (isinstance(dt, int | float | np.floating) and np.isfinite(dt) and dt > 0):
-            raise ControllerError(
-                f"ForceMotionController {self.name!r}: dt must be finite and > 0 [s], got {dt!r}"
-            )
-        g = self.gains
-        state = self._state
-        dq, dv = q - q_d, v - v_d
-        dp_dot = p_dot - p_dot_d
-        # Backward rectangle rule: the latest measurement enters the integrals at once.
-        force_error_integral = state.force_error_integral + dt * (lam - lam_d)  # Delta F
-        p_error_integral = state.p_error_integral + dt * dp_dot  # Delta P
-        if state.anchored:
-            elapsed, xi_q0, xi_f0 = state.elapsed, state.xi_q0, state.xi_f0
-        else:  # t0: put both sliding variables at zero (no reaching phase)
-            elapsed, xi_q0, xi_f0 = 0.0, dv + g.alpha * dq, force_error_integral.copy()
-        xi_q = xi_q0 * np.exp(-g.beta_q * elapsed)
-        xi_f = xi_f0 * np.exp(-g.beta_f * elapsed)
-        xi_f_rate = -g.beta_f * xi_f
-        sliding_q = dv + g.alpha * dq - xi_q  # A
-        sliding_f = force_error_integral - xi_f  # B
-        sgn_a_integral = state.sgn_a_integral + dt * smooth_sign(sliding_q, g.sgn_width_q)
-        sgn_b_integral = state.sgn_b_integral + dt * smooth_sign(sliding_f, g.sgn_width_f)
-        sliding_r = dp_dot + g.alpha_r * p_error_integral  # C
-        sgn_c_integral = state.sgn_c_integral + dt * smooth_sign(sliding_r, g.sgn_width_r)
-        force_velocity = g.gamma_p * sliding_f + g.gamma_i * sgn_b_integral  # s_F
-        kd = self._kd
-        motion = sliding_q + g.ki * sgn_a_integral  # A + K_i int sgn(A)
-        if r:
-            # K_d^-1-weighted damped pseudo-inverse: K_d J^+ x = J^T (J K_d^-1 J^T + rho^2 I)^-1 x
-            # and K_d P y = K_d y - J^T (...)^-1 J y (see the module docstring).
-            gram = (J / kd) @ J.T
-            gram[np.diag_indices(r)] += g.pinv_damping**2
-            constraint_velocity = sliding_r + g.ki_r * sgn_c_integral  # C + K_ir int sgn(C)
-            weights = np.linalg.solve(
-                gram, np.column_stack([J @ motion, force_velocity, constraint_velocity])
-            )
-            tau_motion = J.T @ weights[:, 0] - kd * motion  # -K_d P (A + K_i int sgn A)
-            tau_force = J.T @ (
-                weights[:, 1]  # K_pf B + K_if int sgn(B)
-                - lam_d
-                + np.tanh(g.nu * sliding_f)
-                + g.eta * force_velocity
-                - xi_f_rate
-            )
-            tau_constraint = J.T @ weights[:, 2]  # K_pr dPdot + K_dr dP + K_ir int sgn(C)
-        else:
-            tau_motion = -kd * motion
-            tau_force = np.zeros(n)
-            tau_constraint = np.zeros(n)
-        tau = tau_motion + tau_force + tau_constraint
-
-        self._state = ForceMotionState(
-            anchored=True,
-            elapsed=elapsed + dt,
-            xi_q0=xi_q0,
-            xi_f0=xi_f0,
-            sgn_a_integral=sgn_a_integral,
-            force_error_integral=force_error_integral,
-            sgn_b_integral=sgn_b_integral,
-            p_error_integral=p_error_integral,
-            sgn_c_integral=sgn_c_integral,
-        )
-        return ForceMotionCommand(
-            tau=tau,
-            tau_motion=tau_motion,
-            tau_force=tau_force,
-            tau_constraint=tau_constraint,
-            sliding_q=sliding_q,
-            sliding_f=sliding_f,
-            xi_q=xi_q,
-            xi_f=xi_f,
-        )
+        for which, signals in (("measured", measured), ("desired", desired)):
+            if not isinstance(signals, ArmSignals):
+                raise ControllerError(
+                    f"ForceMotionController {self.name!r}: {which} must be ArmSignals, got "
+                    f"{type(signals).__name__}"
+                )
+        return self._step(*measured, *desired, jacobian, dt)
 
     def step_in_system(
         self,
@@ -683,79 +684,176 @@ class ForceMotionController:
         """:meth:`step` from whole-system arrays, through :attr:`channel`.
 
         Only the arm's slices are read: its ``q, v``, its rows of ``lam``, ``lam_d`` and
-        ``contact_jacobian``, and ``J_Phi[rows, others] @ v[others]`` for ``p_dot``.
+        ``contact_jacobian``, and ``J_Phi[rows, others] @ v[others]`` for ``p_dot`` (and the
+        same with ``v_d`` for ``p_dot_d``).
 
         Args:
             q: Measured configuration, shape (nq,).
-            v: Measured velocity, shape (nv,).
-            lam: Measured stacked contact multipliers, shape (n_contact_rows,).
+            v: Measured velocity, shape (nv,) [rad/s, m/s].
+            lam: Measured stacked contact multipliers, shape (n_contact_rows,) [N].
             q_d: Desired configuration, shape (nq,).
             v_d: Desired velocity, shape (nv,).
-            lam_d: Desired stacked multipliers, shape (n_contact_rows,).
+            lam_d: Desired stacked multipliers, shape (n_contact_rows,) [N].
             contact_jacobian: Stacked ``J_Phi`` at ``q``, shape (n_contact_rows, nv).
             dt: Control period [s].
 
         Returns:
-            The command; put ``command.tau`` at ``channel.v_indices`` of the system's torques.
+            The command; put ``command.tau`` at :attr:`v_indices` of the system's torques.
 
         Raises:
             ControllerError: No channel (use :meth:`for_arm`), or bad shapes or values.
         """
-        channel = self.channel
-        if channel is None:
-            raise ControllerError(
-                f"ForceMotionController {self.name!r}: step_in_system needs a channel; build "
-                "the controller with ForceMotionController.for_arm(system, arm)"
-            )
-        arrays = {
-            name: np.asarray(value, dtype=float)
-            for name, value in (("q", q), ("v", v), ("lam", lam), ("q_d", q_d), ("v_d", v_d),
-                                ("lam_d", lam_d), ("contact_jacobian", contact_jacobian))
-        }
-        J = arrays["contact_jacobian"]
+        channel = self._require_channel("step_in_system")
+        J = np.asarray(contact_jacobian, dtype=float)
+        v, v_d = np.asarray(v, dtype=float), np.asarray(v_d, dtype=float)
+        lam, lam_d = np.asarray(lam, dtype=float), np.asarray(lam_d, dtype=float)
+        q, q_d = np.asarray(q, dtype=float), np.asarray(q_d, dtype=float)
         nv = channel.v_indices.size + channel.other_v.size
+        nq_needed = int(channel.q_indices.max()) + 1
         rows_needed = int(channel.rows.max()) + 1 if channel.rows.size else 0
         if J.ndim != 2 or J.shape[1] != nv or J.shape[0] < rows_needed:
             raise ControllerError(
                 f"ForceMotionController {self.name!r}: contact_jacobian must have shape "
                 f"(n_contact_rows, {nv}), got {J.shape}"
             )
-        for name in ("v", "v_d"):
-            if arrays[name].shape != (nv,):
+        for name, array, shape in (("v", v, (nv,)), ("v_d", v_d, (nv,)),
+                                   ("lam", lam, (J.shape[0],)), ("lam_d", lam_d, (J.shape[0],))):
+            if array.shape != shape:
                 raise ControllerError(
-                    f"ForceMotionController {self.name!r}: {name} must have shape ({nv},), got "
-                    f"{arrays[name].shape}"
+                    f"ForceMotionController {self.name!r}: {name} must have shape {shape} "
+                    f"(contact_jacobian is {J.shape}), got {array.shape}"
                 )
-        for name in ("lam", "lam_d"):
-            if arrays[name].shape != (J.shape[0],):
-                raise ControllerError(
-                    f"ForceMotionController {self.name!r}: {name} must have shape "
-                    f"({J.shape[0]},) like contact_jacobian's rows, got {arrays[name].shape}"
-                )
-        nq_needed = int(channel.q_indices.max()) + 1
-        for name in ("q", "q_d"):
-            if arrays[name].ndim != 1 or arrays[name].shape[0] < nq_needed:
+        for name, array in (("q", q), ("q_d", q_d)):
+            if array.ndim != 1 or array.shape[0] < nq_needed:
                 raise ControllerError(
                     f"ForceMotionController {self.name!r}: {name} must be a configuration "
-                    f"vector (nq,), got shape {arrays[name].shape}"
+                    f"vector (nq,), got shape {array.shape}"
                 )
-        measured = channel.signals(arrays["q"], arrays["v"], arrays["lam"], J)
-        desired = channel.signals(arrays["q_d"], arrays["v_d"], arrays["lam_d"], J)
-        return self.step(measured, desired, channel.arm_jacobian(J), dt)
-
-    def _signals(self, signals: ArmSignals, which: str) -> tuple[Array, Array, Array, Array]:
-        if not isinstance(signals, ArmSignals):
-            raise ControllerError(
-                f"ForceMotionController {self.name!r}: {which} must be ArmSignals, got "
-                f"{type(signals).__name__}"
-            )
-        n, r = self.n_joints, self.n_rows
-        return (
-            self._vector(signals.q, n, f"{which}.q"),
-            self._vector(signals.v, n, f"{which}.v"),
-            self._vector(signals.lam, r, f"{which}.lam"),
-            self._vector(signals.p_dot, r, f"{which}.p_dot"),
+        arm_q, arm_v, arm_rows = channel._q, channel._v, channel._rows  # type: ignore[attr-defined]
+        rows = J[arm_rows]
+        jacobian = rows[:, arm_v]
+        v_arm, v_d_arm = v[arm_v], v_d[arm_v]
+        return self._step(
+            q[arm_q], v_arm, lam[arm_rows], rows @ v - jacobian @ v_arm,
+            q_d[arm_q], v_d_arm, lam_d[arm_rows], rows @ v_d - jacobian @ v_d_arm,
+            jacobian, dt,
         )
+
+    def _step(
+        self,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        lam: npt.ArrayLike,
+        p_dot: npt.ArrayLike,
+        q_d: npt.ArrayLike,
+        v_d: npt.ArrayLike,
+        lam_d: npt.ArrayLike,
+        p_dot_d: npt.ArrayLike,
+        jacobian: npt.ArrayLike,
+        dt: float,
+    ) -> ForceMotionCommand:
+        """The law (module docstring), vectorised; inputs checked by shape, then by result."""
+        n, r = self.n_joints, self.n_rows
+        inputs = [np.asarray(x, dtype=float) for x in (q, v, lam, p_dot, q_d, v_d, lam_d, p_dot_d)]
+        q, v, lam, p_dot, q_d, v_d, lam_d, p_dot_d = inputs
+        J = np.asarray(jacobian, dtype=float)
+        if (
+            q.shape != (n,) or v.shape != (n,) or q_d.shape != (n,) or v_d.shape != (n,)
+            or lam.shape != (r,) or p_dot.shape != (r,) or lam_d.shape != (r,)
+            or p_dot_d.shape != (r,) or J.shape != (r, n)
+        ):
+            self._diagnose(inputs, J, dt)
+        if not (isinstance(dt, int | float | np.floating) and math.isfinite(dt) and dt > 0):
+            self._diagnose(inputs, J, dt)
+        g, kd = self.gains, self._kd
+        dq, dv = q - q_d, v - v_d
+        dp_dot = p_dot - p_dot_d
+        # Backward rectangle rule: the latest measurement enters the integrals at once.
+        integrals = self._integrals + dt * np.concatenate((lam - lam_d, dp_dot))
+        force_error_integral, p_error_integral = integrals[:r], integrals[r:]  # Delta F, P
+        if self._anchored:
+            elapsed, xi_q0, xi_f0 = self._elapsed, self._xi_q0, self._xi_f0
+        else:  # t0: put both sliding variables at zero (no reaching phase)
+            elapsed, xi_q0, xi_f0 = 0.0, dv + g.alpha * dq, force_error_integral.copy()
+        xi_q = xi_q0 * math.exp(-g.beta_q * elapsed)
+        xi_f = xi_f0 * math.exp(-g.beta_f * elapsed)
+        sliding_q = dv + g.alpha * dq - xi_q  # A
+        sliding_f = force_error_integral - xi_f  # B
+        sliding_r = dp_dot + g.alpha_r * p_error_integral  # C
+        sliding = np.concatenate((sliding_q, sliding_f, sliding_r))
+        signs = np.tanh(sliding * self._inverse_width)  # smooth sgn (module docstring)
+        if not self._smooth:
+            signs = np.where(self._exact, np.sign(sliding), signs)
+        sgn_integrals = self._sgn_integrals + dt * signs
+        motion = sliding_q + g.ki * sgn_integrals[:n]  # A + K_i int sgn(A)
+        if r:
+            force_velocity = g.gamma_p * sliding_f + g.gamma_i * sgn_integrals[n : n + r]  # s_F
+            constraint_velocity = sliding_r + g.ki_r * sgn_integrals[n + r :]  # C + K_ir int
+            # K_d^-1-weighted damped pseudo-inverse: K_d J^+ x = J^T (J K_d^-1 J^T + rho^2)^-1 x
+            # and K_d P y = K_d y - J^T (...)^-1 J y (module docstring).
+            gram = (J / kd) @ J.T + self._damping_matrix
+            columns = np.empty((r, 3))
+            columns[:, 0] = J @ motion
+            columns[:, 1] = force_velocity
+            columns[:, 2] = constraint_velocity
+            weights = solve_small_spd(gram, columns)
+            # -(lambda_d - tanh(nu B) - eta s_F) - Xi_f', with Xi_f' = -beta_f Xi_f
+            weights[:, 1] += (
+                np.tanh(g.nu * sliding_f) + g.eta * force_velocity + g.beta_f * xi_f - lam_d
+            )
+            parts = J.T @ weights
+            tau_motion = parts[:, 0] - kd * motion  # -K_d P (A + K_i int sgn A)
+            tau_force, tau_constraint = parts[:, 1], parts[:, 2]
+            tau = tau_motion + tau_force + tau_constraint
+        else:
+            tau_motion = -kd * motion
+            tau_force = tau_constraint = np.zeros(n)
+            tau = tau_motion
+        if not np.isfinite(tau).all():  # every input reaches tau: a NaN or inf came in
+            self._diagnose(inputs, J, dt)
+        self._anchored = True
+        self._elapsed = elapsed + dt
+        self._xi_q0, self._xi_f0 = xi_q0, xi_f0
+        self._integrals, self._sgn_integrals = integrals, sgn_integrals
+        return ForceMotionCommand(
+            tau=tau,
+            tau_motion=tau_motion,
+            tau_force=tau_force,
+            tau_constraint=tau_constraint,
+            sliding_q=sliding_q,
+            sliding_f=sliding_f,
+            xi_q=xi_q,
+            xi_f=xi_f,
+        )
+
+    def _diagnose(self, inputs: list[Array], J: Array, dt: float) -> None:
+        """Raise the error that names the bad input (the slow path of :meth:`_step`)."""
+        n, r = self.n_joints, self.n_rows
+        names = ("measured.q", "measured.v", "measured.lam", "measured.p_dot", "desired.q",
+                 "desired.v", "desired.lam", "desired.p_dot")
+        for name, value, size in zip(names, inputs, (n, n, r, r, n, n, r, r), strict=True):
+            self._vector(value, size, name)
+        if J.shape != (r, n) or not np.isfinite(J).all():
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: jacobian must be finite of shape "
+                f"({r}, {n}), got {J.shape}"
+            )
+        if not (isinstance(dt, int | float | np.floating) and math.isfinite(dt) and dt > 0):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: dt must be finite and > 0 [s], got "
+                f"{dt!r}"
+            )
+        raise ControllerError(
+            f"ForceMotionController {self.name!r}: the torque overflowed (inputs too large)"
+        )
+
+    def _require_channel(self, what: str) -> ArmChannel:
+        if self.channel is None:
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: {what} needs a channel; build the "
+                "controller with ForceMotionController.for_arm(system, arm)"
+            )
+        return self.channel
 
     def _vector(self, value: npt.ArrayLike, size: int, name: str) -> Array:
         array = np.asarray(value, dtype=float)

@@ -30,7 +30,7 @@ from coop.constrained_dynamics import (
     BaumgarteGains,
     ConstrainedDynamics,
     ProximalSettings,
-    compute_constrained_dynamics,
+    _constrained_dynamics,
 )
 from coop.exceptions import DynamicsError
 from coop.system import CooperativeSystem
@@ -171,6 +171,13 @@ class Simulator:
         self.actuated_v = actuated
         self._unactuated = np.setdiff1d(np.arange(nv), actuated)
         limits[self._unactuated] = 0.0
+        unactuated = self._unactuated
+        contiguous = unactuated.size and np.array_equal(
+            unactuated, np.arange(unactuated[0], unactuated[0] + unactuated.size)
+        )
+        self._unactuated_index = (
+            slice(int(unactuated[0]), int(unactuated[-1]) + 1) if contiguous else unactuated
+        )
         self.effort_limit = limits
         self.effort_limit.setflags(write=False)
         self.integrator = integrator
@@ -215,7 +222,7 @@ class Simulator:
             raise DynamicsError(f"Simulator: tau must have shape ({nv},), got {tau_array.shape}")
         if not np.isfinite(tau_array).all():
             raise DynamicsError("Simulator: tau contains NaN or inf")
-        if self._unactuated.size and np.any(tau_array[self._unactuated] != 0.0):
+        if self._unactuated.size and tau_array[self._unactuated_index].any():
             raise DynamicsError(
                 "Simulator: tau must be zero on the unactuated coordinates "
                 f"{self._unactuated.tolist()} (the object), got "
@@ -240,14 +247,13 @@ class Simulator:
         Raises:
             DynamicsError: Bad shapes or values.
         """
-        self._update(q, v)
-        return compute_constrained_dynamics(
-            self._configuration,
-            self.contacts,
-            tau,
-            baumgarte=self.baumgarte,
-            proximal=self.proximal,
-        )
+        nv = self.model.nv
+        tau_array = np.asarray(tau, dtype=float)
+        if tau_array.shape != (nv,) or not np.isfinite(tau_array).all():
+            raise DynamicsError(
+                f"Simulator.dynamics: tau must be finite of shape ({nv},), got {tau_array.shape}"
+            )
+        return self._solve(q, v, tau_array)
 
     def step(
         self, q: npt.ArrayLike, v: npt.ArrayLike, tau: npt.ArrayLike, dt: float
@@ -270,8 +276,8 @@ class Simulator:
         if not (isinstance(dt, int | float | np.floating) and np.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
-        q0, v0 = self._check_state(q, v)
-        first = self.dynamics(q0, v0, applied)
+        first = self._solve(q, v, applied)
+        q0, v0 = self._configuration.q, self._configuration.v  # validated copies
         if self.integrator == "semi_implicit_euler":
             v_next = v0 + dt * first.qddot
             q_next = pin.integrate(self.model, q0, dt * v_next)
@@ -289,6 +295,20 @@ class Simulator:
             dynamics=first,
         )
 
+    def _solve(self, q: npt.ArrayLike, v: npt.ArrayLike, tau: Array) -> ConstrainedDynamics:
+        """Update the workspace at ``(q, v)`` (validating them) and solve Eq. 12."""
+        try:
+            self._configuration.update(q, v)
+        except hqp.TaskDefinitionError as error:
+            model = self.model
+            raise DynamicsError(
+                f"Simulator: bad state (q must have shape ({model.nq},) with unit quaternions, "
+                f"v ({model.nv},), both finite): {error}"
+            ) from None
+        return _constrained_dynamics(
+            self._configuration, self.contacts, tau, self.baumgarte, self.proximal
+        )
+
     def _rk4(
         self, q0: Array, v0: Array, tau: Array, dt: float, first: ConstrainedDynamics
     ) -> tuple[Array, Array, Array]:
@@ -300,7 +320,7 @@ class Simulator:
             delta = fraction * dt * rates[-1]
             velocity = v0 + fraction * dt * accelerations[-1]
             q_stage = pin.integrate(model, q0, delta)
-            stage = self.dynamics(q_stage, velocity, tau)
+            stage = self._solve(q_stage, velocity, tau)
             jr = pin.dIntegrate(model, q0, delta, pin.ArgumentPosition.ARG1)
             rates.append(np.linalg.solve(jr, velocity))
             accelerations.append(stage.qddot)
@@ -310,24 +330,3 @@ class Simulator:
         v_next = v0 + dt * sum(w * a for w, a in zip(weights, accelerations, strict=True))
         lam_mean = sum(w * f for w, f in zip(weights, forces, strict=True))
         return pin.integrate(model, q0, delta), v_next, np.asarray(lam_mean, dtype=float)
-
-    def _check_state(self, q: npt.ArrayLike, v: npt.ArrayLike) -> tuple[Array, Array]:
-        model = self.model
-        q_array = np.asarray(q, dtype=float)
-        v_array = np.asarray(v, dtype=float)
-        if q_array.shape != (model.nq,) or v_array.shape != (model.nv,):
-            raise DynamicsError(
-                f"Simulator: q must have shape ({model.nq},) and v ({model.nv},), got "
-                f"{q_array.shape} and {v_array.shape}"
-            )
-        if not (np.isfinite(q_array).all() and np.isfinite(v_array).all()):
-            raise DynamicsError("Simulator: q or v contains NaN or inf")
-        if not pin.isNormalized(model, q_array, 1e-9):
-            raise DynamicsError(
-                "Simulator: q has a non-unit quaternion; integrate with pin.integrate"
-            )
-        return q_array, v_array
-
-    def _update(self, q: npt.ArrayLike, v: npt.ArrayLike) -> None:
-        q_array, v_array = self._check_state(q, v)
-        self._configuration.update(q_array, v_array)

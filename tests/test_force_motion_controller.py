@@ -311,3 +311,15 @@ def test_bad_input_raises_clear_errors(three_pa10):
     with pytest.raises(ControllerError, match=r"lam_d must have shape \(9,\)"):
         arm.step_in_system(three_pa10.q0, np.zeros(27), np.zeros(9), three_pa10.q0,
                            np.zeros(27), np.zeros(3), J_full, DT)
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3, 6])
+def test_small_spd_solve_matches_numpy(rows):
+    rng = np.random.default_rng(rows)
+    factor = rng.normal(size=(rows, rows))
+    matrix = factor @ factor.T + 0.1 * np.eye(rows)
+    rhs = rng.normal(size=(rows, 3))
+    expected = np.linalg.solve(matrix, rhs)
+    assert np.abs(fmc.solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
+        1 + np.abs(expected).max()
+    )

@@ -236,15 +236,15 @@ def test_bad_input_raises_clear_errors(three_pa10):
     system = three_pa10.system
     simulator = Simulator.for_system(system)
     q, v, tau = three_pa10.q0.copy(), np.zeros(system.nv), np.zeros(system.nv)
-    with pytest.raises(DynamicsError, match=r"q must have shape \(28,\) and v \(27,\)"):
+    with pytest.raises(DynamicsError, match=r"bad state.*q must have shape \(28,\), got \(27,\)"):
         simulator.step(q[:27], v, tau, 1e-3)
     bad_v = v.copy()
     bad_v[0] = np.nan
-    with pytest.raises(DynamicsError, match="q or v contains NaN"):
+    with pytest.raises(DynamicsError, match="bad state.*v contains NaN"):
         simulator.step(q, bad_v, tau, 1e-3)
     bad_q = q.copy()
     bad_q[system.object_q[3]] += 0.1
-    with pytest.raises(DynamicsError, match="non-unit quaternion"):
+    with pytest.raises(DynamicsError, match="bad state.*non-unit quaternion"):
         simulator.step(bad_q, v, tau, 1e-3)
     with pytest.raises(DynamicsError, match=r"tau must have shape \(27,\), got \(21,\)"):
         simulator.step(q, v, tau[:21], 1e-3)
