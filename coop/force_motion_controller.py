@@ -807,7 +807,7 @@ class ForceMotionController:
             tau = tau_motion + tau_force + tau_constraint
         else:
             tau_motion = -kd * motion
-            tau_force = tau_constraint = np.zeros(n)
+            tau_force, tau_constraint = np.zeros(n), np.zeros(n)
             tau = tau_motion
         if not np.isfinite(tau).all():  # every input reaches tau: a NaN or inf came in
             self._diagnose(inputs, J, dt)
