@@ -31,7 +31,6 @@ import pinocchio as pin
 
 import hqp
 from coop.exceptions import ContactForceError
-from coop.specs import CONTACT_KINDS
 from coop.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -40,7 +39,11 @@ DEFAULT_SQUEEZE = 10.0
 """Default normal force per contact of the internal forces [N]."""
 
 
-def grasp_matrix(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
+def grasp_matrix(
+    system: CooperativeSystem,
+    configuration: hqp.Configuration,
+    contact_jacobian: Array | None = None,
+) -> Array:
     """``G = J_Phi[:, object_v].T``, shape (6, n_contact_rows).
 
     Columns of contacts on a static obstacle are zero (they do not touch the object).
@@ -48,6 +51,8 @@ def grasp_matrix(system: CooperativeSystem, configuration: hqp.Configuration) ->
     Args:
         system: A system with an object.
         configuration: The system's configuration, updated.
+        contact_jacobian: ``J_Phi`` at ``configuration`` if the caller has it,
+            shape (n_contact_rows, nv).
 
     Returns:
         ``G``: ``G @ lambda`` is the wrench of the contact forces on the object, LOCAL frame
@@ -57,7 +62,9 @@ def grasp_matrix(system: CooperativeSystem, configuration: hqp.Configuration) ->
         SystemDefinitionError: The system has no object.
     """
     object_v = system.object_v
-    return system.contact_jacobian(configuration)[:, object_v].T
+    if contact_jacobian is None:
+        contact_jacobian = system.contact_jacobian(configuration)
+    return contact_jacobian[:, object_v].T
 
 
 def normal_force_matrix(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
@@ -75,11 +82,7 @@ def normal_force_matrix(system: CooperativeSystem, configuration: hqp.Configurat
     """
     out = np.zeros((len(system.contacts), system.n_contact_rows))
     for i, contact in enumerate(system.contacts):
-        rows = CONTACT_KINDS[contact.kind]
-        unit = np.eye(rows)
-        out[i, contact.rows] = [
-            contact.task.compute_normal_force(configuration, unit[k]) for k in range(rows)
-        ]
+        out[i, contact.rows] = contact.task.compute_normal_force_row(configuration)
     return out
 
 
@@ -100,6 +103,7 @@ def internal_contact_forces(
     system: CooperativeSystem,
     configuration: hqp.Configuration,
     magnitude: npt.ArrayLike = DEFAULT_SQUEEZE,
+    contact_jacobian: Array | None = None,
 ) -> Array:
     r"""Squeezing forces: each contact pushes with ``magnitude``, the object feels nothing.
 
@@ -112,6 +116,7 @@ def internal_contact_forces(
         system: The system.
         configuration: Its configuration, updated.
         magnitude: Normal force per contact [N], > 0: a scalar or shape (n_contacts,).
+        contact_jacobian: ``J_Phi`` at ``configuration`` if the caller has it.
 
     Returns:
         ``lambda_int``, shape (n_contact_rows,) [N, N m].
@@ -126,10 +131,10 @@ def internal_contact_forces(
     rows = [normal]
     target = [forces]
     if system.object is not None:
-        rows.insert(0, grasp_matrix(system, configuration))
+        rows.insert(0, grasp_matrix(system, configuration, contact_jacobian))
         target.insert(0, np.zeros(6))
     matrix, rhs = np.vstack(rows), np.concatenate(target)
-    solution = np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+    solution = _min_norm_solution(matrix, rhs)
     mismatch = float(np.linalg.norm(matrix @ solution - rhs))
     if mismatch > 1e-9 * (1.0 + float(np.linalg.norm(forces))):
         kinds = sorted({c.kind for c in system.contacts})
@@ -141,27 +146,54 @@ def internal_contact_forces(
     return solution
 
 
-def object_gravity_wrench(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
-    """``h_object(q, 0)``: the object's rows of pinocchio's RNEA at rest, shape (6,).
+def _min_norm_solution(matrix: Array, rhs: Array) -> Array:
+    """Least-squares solution of least norm, as ``lstsq``.
+
+    The normal-equations form ``A^T (A A^T)^-1 b`` when ``matrix`` has
+    independent rows, as the contact maps have (the callers check the
+    residual); ``lstsq`` when the Gram matrix is singular.
+    """
+    try:
+        return matrix.T @ np.linalg.solve(matrix @ matrix.T, rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+
+
+def object_gravity_wrench(
+    system: CooperativeSystem, configuration: hqp.Configuration, data: pin.Data | None = None
+) -> Array:
+    """``h_object(q, 0)``: the object's rows of pinocchio's generalised gravity, shape (6,).
 
     It is the wrench (LOCAL frame, [N, N m]) the contacts must apply through ``G`` to hold
-    the object still.
+    the object still (RNEA at rest: ``pin.computeGeneralizedGravity``).
+
+    Args:
+        system: A system with an object.
+        configuration: Its configuration, updated.
+        data: Scratch data of ``system.model`` to compute in (one is created if ``None``).
 
     Raises:
         SystemDefinitionError: The system has no object.
     """
     object_v = system.object_v
     model = system.model
-    zero = np.zeros(model.nv)
-    return pin.rnea(model, model.createData(), configuration.q, zero, zero)[object_v]
+    scratch = model.createData() if data is None else data
+    return pin.computeGeneralizedGravity(model, scratch, configuration.q)[object_v].copy()
 
 
-def load_contact_forces(system: CooperativeSystem, configuration: hqp.Configuration) -> Array:
+def load_contact_forces(
+    system: CooperativeSystem,
+    configuration: hqp.Configuration,
+    contact_jacobian: Array | None = None,
+    data: pin.Data | None = None,
+) -> Array:
     r"""The load share: minimum-norm :math:`\lambda` with :math:`G \lambda = h_{object}(q, 0)`.
 
     Args:
         system: A system with an object.
         configuration: Its configuration, updated.
+        contact_jacobian: ``J_Phi`` at ``configuration`` if the caller has it.
+        data: Scratch data of ``system.model`` for the gravity (created if ``None``).
 
     Returns:
         ``lambda_load``, shape (n_contact_rows,) [N, N m].
@@ -171,9 +203,9 @@ def load_contact_forces(system: CooperativeSystem, configuration: hqp.Configurat
             it, e.g. three frictionless contacts).
         SystemDefinitionError: The system has no object.
     """
-    grasp = grasp_matrix(system, configuration)
-    wrench = object_gravity_wrench(system, configuration)
-    solution = np.linalg.lstsq(grasp, wrench, rcond=None)[0]
+    grasp = grasp_matrix(system, configuration, contact_jacobian)
+    wrench = object_gravity_wrench(system, configuration, data)
+    solution = _min_norm_solution(grasp, wrench)
     mismatch = float(np.linalg.norm(grasp @ solution - wrench))
     if mismatch > 1e-9 * (1.0 + float(np.linalg.norm(wrench))):
         kinds = sorted({c.kind for c in system.contacts})

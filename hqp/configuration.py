@@ -174,6 +174,19 @@ class Configuration:
             pin.computeDistances(self.geometry_model, self.geometry_data)
         self._q = q_new
         self._v = v_new
+        self._distances: Array | None = None
+
+    @property
+    def distances(self) -> Array:
+        """Signed distance of every collision pair at this configuration [m], shape (P,).
+
+        Read once per update from :attr:`distance_results` (in pair order) and
+        kept; empty without a geometry model.
+        """
+        if self._distances is None:
+            self._distances = np.array([r.min_distance for r in self.distance_results])
+            self._distances.setflags(write=False)
+        return self._distances
 
     def get_frame_id(self, frame: str, owner: str = "Configuration") -> int:
         """Index of a frame of the model.

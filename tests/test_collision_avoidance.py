@@ -195,3 +195,31 @@ def test_kinematic_loop_toward_an_obstacle_keeps_the_safety_distance(obstacle_sy
         closest = min(closest, collisions.compute_error(configuration).min())
     assert closest >= d_s
     assert closest < d_s + 0.005  # the goal did press the arm against the safety distance
+
+
+def test_max_rows_keeps_the_nearest_pairs_within_the_influence_distance(box_system):
+    model, geometry = box_system.model, box_system.geometry_model
+    q = rm.random_configuration(model, np.random.default_rng(4))
+    configuration = hqp.Configuration(model, q, geometry_model=geometry)
+    full = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
+    distances = full.compute_error(configuration)
+    k = max(1, distances.size // 3)
+    nearest = np.sort(np.argsort(distances)[:k])
+    limited = hqp.CollisionAvoidance(model, geometry, d_i=10.0, max_rows=k)
+    rows, rows_full = limited.compute_rows(configuration), full.compute_rows(configuration)
+    assert rows.C.shape == (k, model.nv)
+    np.testing.assert_allclose(rows.C, rows_full.C[nearest])
+    np.testing.assert_allclose(rows.lower, rows_full.lower[nearest])
+    assert np.isposinf(rows.upper).all()
+    # Fewer pairs within d_i than rows: the rest stay inactive.
+    close = np.sort(distances)[1] + 1e-6
+    sparse = hqp.CollisionAvoidance(model, geometry, d_s=close / 2, d_i=close, max_rows=k)
+    inactive = sparse.compute_rows(configuration)
+    assert np.isfinite(inactive.lower).sum() == min(2, k)
+    assert not inactive.C[min(2, k):].any()
+
+
+@pytest.mark.parametrize("max_rows", [0, -1, 10**6, 2.5])
+def test_bad_max_rows_is_named(box_system, max_rows):
+    with pytest.raises(hqp.TaskDefinitionError, match="max_rows"):
+        hqp.CollisionAvoidance(box_system.model, box_system.geometry_model, max_rows=max_rows)

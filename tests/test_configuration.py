@@ -155,3 +155,17 @@ def test_frame_helpers(system):
     assert np.allclose(jacobian, reference)
     with pytest.raises(hqp.TaskDefinitionError, match="'nope' is not a frame"):
         configuration.get_frame_id("nope")
+
+
+def test_distances_are_the_coal_results_of_this_update():
+    system = rm.arms_and_box(2)
+    rm.add_collision_pairs(system.geometry_model, rm.BOX_SYSTEM_PAIRS)
+    rng = np.random.default_rng(5)
+    q = rm.random_configuration(system.model, rng)
+    configuration = hqp.Configuration(system.model, q, geometry_model=system.geometry_model)
+    first = configuration.distances
+    np.testing.assert_array_equal(first, [r.min_distance for r in configuration.distance_results])
+    configuration.update(rm.random_configuration(system.model, rng))
+    second = configuration.distances
+    np.testing.assert_array_equal(second, [r.min_distance for r in configuration.distance_results])
+    assert not np.allclose(first, second)

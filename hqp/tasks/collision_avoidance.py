@@ -55,6 +55,8 @@ class CollisionAvoidance(Task):
         d_s: Safety distance of each pair, shape (P,) [m].
         d_i: Influence distance of each pair, shape (P,) [m], > d_s.
         xi: Approach speed allowed at the influence distance [m/s].
+        max_rows: Number of rows when only the nearest pairs get one, or
+            ``None`` for one row per pair.
     """
 
     pairs: tuple[tuple[str, str], ...]
@@ -62,6 +64,7 @@ class CollisionAvoidance(Task):
     d_s: Array
     d_i: Array
     xi: float
+    max_rows: int | None
 
     def __init__(
         self,
@@ -72,6 +75,7 @@ class CollisionAvoidance(Task):
         d_i: npt.ArrayLike = 0.10,
         xi: float = 0.2,
         name: str = "collision_avoidance",
+        max_rows: int | None = None,
     ) -> None:
         """Create the dampers.
 
@@ -85,12 +89,19 @@ class CollisionAvoidance(Task):
             d_i: Influence distance [m], a scalar or shape (P,), > ``d_s``.
             xi: Approach speed allowed at ``d_i`` [m/s], > 0.
             name: Name of the rows.
+            max_rows: Emit this many rows, for the nearest pairs within
+                ``d_i`` (row ``k`` then holds the ``k``-th of them in pair
+                order; the rest are inactive), instead of one row per pair. A
+                system with many pairs far apart (arm against arm) keeps a
+                small, fixed-size stack this way; should more pairs than
+                ``max_rows`` come within ``d_i`` at once, the farthest wait.
 
         Raises:
             TaskDefinitionError: Unknown geometry name, a pair that is not a
                 collision pair of ``geometry_model``, a pair whose two
                 geometries move with the same joint, no pair, ``d_s >= d_i``,
-                distances of the wrong shape, or a non-positive ``xi``.
+                distances of the wrong shape, a non-positive ``xi`` or a
+                ``max_rows`` outside [1, P].
         """
         super().__init__(name)
         owner = f"CollisionAvoidance {self.name!r}"
@@ -135,6 +146,14 @@ class CollisionAvoidance(Task):
             for k in indices
         )
         count = len(indices)
+        if max_rows is not None and not (
+            isinstance(max_rows, int | np.integer) and 1 <= max_rows <= count
+        ):
+            raise TaskDefinitionError(
+                f"{owner}: max_rows must be an integer in [1, {count}] (the pairs), "
+                f"got {max_rows!r}"
+            )
+        self.max_rows = None if max_rows is None else int(max_rows)
         self.d_s = self._distances(d_s, "d_s", count, owner)
         self.d_i = self._distances(d_i, "d_i", count, owner)
         bad = np.flatnonzero(self.d_s >= self.d_i)
@@ -194,6 +213,10 @@ class CollisionAvoidance(Task):
             )
         return [results[k] for k in self._pair_list]
 
+    def _pair_distances(self, configuration: Configuration) -> Array:
+        distances = configuration.distances
+        return distances if self._all_pairs_in_order else distances[self.pair_indices]
+
     def _distance_jacobian(
         self, configuration: Configuration, results: list, distances: Array, rows: Array
     ) -> Array:
@@ -232,7 +255,8 @@ class CollisionAvoidance(Task):
         Raises:
             TaskDefinitionError: The configuration has no geometry model.
         """
-        return np.array([r.min_distance for r in self._results(configuration)])
+        self._results(configuration)  # checks the geometry
+        return np.array(self._pair_distances(configuration))
 
     def compute_jacobian(self, configuration: Configuration) -> Array:
         """Distance Jacobian of every pair at its witness points.
@@ -247,7 +271,7 @@ class CollisionAvoidance(Task):
             TaskDefinitionError: The configuration has no geometry model.
         """
         results = self._results(configuration)
-        distances = np.array([r.min_distance for r in results])
+        distances = self._pair_distances(configuration)
         return self._distance_jacobian(
             configuration, results, distances, np.arange(distances.size)
         )
@@ -255,7 +279,8 @@ class CollisionAvoidance(Task):
     def compute_rows(self, configuration: Configuration) -> Inequality:
         """Rows ``-xi (d - d_s)/(d_i - d_s) <= J_d qdot`` for pairs closer than ``d_i``.
 
-        Pairs at ``d >= d_i`` keep a zero row with bounds ``(-inf, +inf)``.
+        Pairs at ``d >= d_i`` keep a zero row with bounds ``(-inf, +inf)``
+        (with ``max_rows``: the unused rows do).
 
         Args:
             configuration: A configuration updated with a geometry model.
@@ -267,15 +292,28 @@ class CollisionAvoidance(Task):
             TaskDefinitionError: The configuration has no geometry model.
         """
         results = self._results(configuration)
-        distances = np.array([r.min_distance for r in results])
+        distances = self._pair_distances(configuration)
         active = np.flatnonzero(distances < self.d_i)
-        count = distances.size
         damper = -self.xi * (distances - self.d_s) * self._inverse_band
+        nv = configuration.nv
+        if self.max_rows is not None:
+            if active.size > self.max_rows:
+                nearest = np.argpartition(distances[active], self.max_rows - 1)[: self.max_rows]
+                active = np.sort(active[nearest])
+            matrix = np.zeros((self.max_rows, nv))
+            lower = np.full(self.max_rows, -np.inf)
+            if active.size:
+                matrix[: active.size] = self._distance_jacobian(
+                    configuration, results, distances, active
+                )
+                lower[: active.size] = damper[active]
+            return Inequality(matrix, lower, self._upper[: self.max_rows], self.name)
+        count = distances.size
         if active.size == count:
             matrix = self._distance_jacobian(configuration, results, distances, active)
             lower = damper
         else:
-            matrix = np.zeros((count, configuration.nv))
+            matrix = np.zeros((count, nv))
             lower = np.full(count, -np.inf)
             if active.size:
                 matrix[active] = self._distance_jacobian(configuration, results, distances, active)

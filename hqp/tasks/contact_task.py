@@ -309,14 +309,27 @@ class ContactTask(Task):
                 f"ContactTask {self.name!r}: lam must be a finite vector of shape "
                 f"({self.dim},) for a {self.kind} contact, got {np.shape(lam)}"
             )
+        return float(self.compute_normal_force_row(configuration) @ lam_array)
+
+    def compute_normal_force_row(self, configuration: Configuration) -> Array:
+        """The linear map of :meth:`compute_normal_force`: ``row @ lam`` [N].
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            ``row``, shape (dim,).
+        """
         if self.kind == "frictionless":
-            return float(lam_array[0])
+            return np.ones(1)
         normal_world = self.compute_normal_in_world(configuration)
         if self.kind == "point":
-            return float(normal_world @ lam_array)
+            return normal_world
+        # n_w . R_a [Jlog6^T lam]_lin = (Jlog6 [R_a^T n_w; 0]) . lam
         oMa, oMb = configuration.data.oMf[self.frame_a_id], configuration.data.oMf[self.frame_b_id]
-        wrench_in_a = pin.Jlog6(oMb.actInv(oMa)).T @ lam_array
-        return float(normal_world @ (oMa.rotation @ wrench_in_a[:3]))
+        direction = np.zeros(6)
+        direction[:3] = oMa.rotation.T @ normal_world
+        return pin.Jlog6(oMb.actInv(oMa)) @ direction
 
 
 def _cross(a: Array, b: Array) -> Array:
