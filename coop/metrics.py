@@ -1,0 +1,131 @@
+"""Figures of merit of a planner run, computed from its trajectory record alone."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from coop.trajectory import STAGES, Trajectory
+
+CLOSURE_LOSS = 1e-3
+"""A contact counts as lost when its closure error exceeds this [m]."""
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Shared by both methods; the field names are the JSON keys.
+
+    Attributes:
+        converged: The object ended within the goal tolerance.
+        final_position_error_m: Object's distance to the goal at the end [m].
+        final_orientation_error_rad: Its rotation angle to the goal at the end [rad].
+        min_obstacle_distance_m: Smallest signed distance of any pair with a static
+            obstacle [m] (< 0: penetration).
+        min_pair_distance_m: Smallest signed distance of any collision pair [m].
+        collision_steps: Rows with some pair in penetration (distance < 0).
+        contact_loss_steps: Rows where some contact pulls (normal force < 0) or its
+            closure error exceeds :data:`CLOSURE_LOSS`.
+        max_closure_error_m: Largest ``||Phi_c||`` [m].
+        force_rms_error_N: RMS of ``lambda - lambda_d`` over rows and components [N].
+        max_joint_limit_excess_rad: Largest excess of a joint beyond its limits [rad].
+        torque_saturation_steps: Rows with a torque clipped at its effort limit.
+        iterations: Iterations run.
+        wall_time_s: Wall time of the iterations [s].
+        ms_per_iteration: Median wall time of an iteration, bookkeeping included [ms].
+        stage_ms: Median time per stage (:data:`coop.trajectory.STAGES`) [ms].
+    """
+
+    converged: bool
+    final_position_error_m: float
+    final_orientation_error_rad: float
+    min_obstacle_distance_m: float
+    min_pair_distance_m: float
+    collision_steps: int
+    contact_loss_steps: int
+    max_closure_error_m: float
+    force_rms_error_N: float
+    max_joint_limit_excess_rad: float
+    torque_saturation_steps: int
+    iterations: int
+    wall_time_s: float
+    ms_per_iteration: float
+    stage_ms: dict[str, float]
+
+    def as_dict(self) -> dict:
+        """JSON-ready values (NaN becomes ``None``)."""
+
+        def clean(value):
+            if isinstance(value, dict):
+                return {k: clean(v) for k, v in value.items()}
+            if isinstance(value, float) and not math.isfinite(value):
+                return None
+            return value
+
+        return {k: clean(v) for k, v in asdict(self).items()}
+
+
+def _finite_max(values: np.ndarray, empty: float = 0.0) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else empty
+
+
+def _finite_min(values: np.ndarray, empty: float = math.inf) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.min()) if finite.size else empty
+
+
+def compute_metrics(
+    trajectory: Trajectory, goal_tolerance: tuple[float, float] | None = None
+) -> Metrics:
+    """The :class:`Metrics` of a run, from its record alone.
+
+    Args:
+        trajectory: The record.
+        goal_tolerance: ``(position [m], orientation [rad])`` for ``converged``; the
+            run's own verdict (``extras["converged"]``) if ``None``.
+
+    Returns:
+        The metrics.
+    """
+    final_error = trajectory.object_error[-1] if len(trajectory) else np.full(2, np.nan)
+    if goal_tolerance is None:
+        converged = bool(trajectory.extras.get("converged", False))
+    else:
+        converged = bool(
+            np.all(np.isfinite(final_error))
+            and final_error[0] <= goal_tolerance[0]
+            and final_error[1] <= goal_tolerance[1]
+        )
+    commanded = np.isfinite(trajectory.timings).all(axis=1)
+    tension = np.nan_to_num(trajectory.normal_force, nan=np.inf) < 0.0
+    open_contact = np.nan_to_num(trajectory.closure_error, nan=0.0) > CLOSURE_LOSS
+    loss = (tension | open_contact).any(axis=1) if trajectory.normal_force.size else np.zeros(
+        len(trajectory), bool
+    )
+    force_error = trajectory.lam - trajectory.lam_d
+    force_error = force_error[np.isfinite(force_error).all(axis=1)]
+    iteration_s = trajectory.iteration_time[commanded]
+    stage = (
+        np.median(trajectory.timings[commanded], axis=0) * 1e3
+        if commanded.any()
+        else np.full(len(STAGES), np.nan)
+    )
+    return Metrics(
+        converged=converged,
+        final_position_error_m=float(final_error[0]),
+        final_orientation_error_rad=float(final_error[1]),
+        min_obstacle_distance_m=_finite_min(trajectory.min_obstacle_distance),
+        min_pair_distance_m=_finite_min(trajectory.min_distance),
+        collision_steps=int(np.sum(np.nan_to_num(trajectory.min_distance, nan=np.inf) < 0.0)),
+        contact_loss_steps=int(loss.sum()),
+        max_closure_error_m=_finite_max(trajectory.closure_error),
+        force_rms_error_N=float(np.sqrt(np.mean(force_error**2))) if force_error.size else 0.0,
+        max_joint_limit_excess_rad=_finite_max(trajectory.joint_limit_excess),
+        torque_saturation_steps=int(trajectory.saturated.sum()),
+        iterations=trajectory.iterations,
+        wall_time_s=float(iteration_s.sum()),
+        ms_per_iteration=float(np.median(iteration_s) * 1e3) if iteration_s.size else math.nan,
+        stage_ms={name: float(value) for name, value in zip(STAGES, stage, strict=True)},
+    )

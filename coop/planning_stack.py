@@ -1,0 +1,270 @@
+"""The paper's task stack (Section IV.A) for a scenario, shared by both planners.
+
+In decreasing priority:
+
+1. contacts between each arm tip and the object (``J_Phi qdot = -k Phi``);
+2. joint limits (position limits as velocity bounds, with the velocity limits);
+3. collision avoidance (velocity dampers on every collision pair);
+4. move the object to its next waypoint (via points, then the goal), at a
+   bounded speed.
+
+The decision variable is the velocity of the whole system, ``qdot``
+(``nv``, the object's 6 included).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.contact_forces import (
+    internal_contact_forces,
+    load_contact_forces,
+    normal_force_matrix,
+)
+from coop.exceptions import CoopError
+from coop.force_motion_controller import ForceMotionGains
+from coop.scenarios import Scenario
+
+Array = npt.NDArray[np.float64]
+
+
+class PlannerError(CoopError, ValueError):
+    """A planner was given a bad setting or scenario."""
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Settings shared by :class:`~coop.IterativePlanner` and :class:`~coop.TwoStagePlanner`.
+
+    ``None`` takes the scenario's suggestion.
+
+    Attributes:
+        solver: hqp backend of the stack (any of ``hqp.available_solvers()``).
+        dt: Planner, controller and simulation step [s].
+        max_iterations: Iteration budget.
+        contact_gain: ``k`` of the contact rows ``J_Phi qdot = -k Phi`` [1/s].
+        joint_limit_gain: Fraction of the distance to a position limit that one
+            step may cover, in (0, 1].
+        goal_gain: Decay rate of the object's pose error to its waypoint [1/s].
+        max_linear_speed: Cap on the object's commanded speed [m/s].
+        max_angular_speed: Cap on its commanded angular speed [rad/s].
+        safety_distance: ``d_s`` of the velocity dampers [m].
+        influence_distance: ``d_i`` [m], > ``d_s``.
+        damper_gain: ``xi`` of the dampers [m/s].
+        collision_rows: Rows of the collision level: the nearest pairs within
+            ``influence_distance`` (``None``: one row per pair). The paper's
+            stack has 20; three_pa10 has 279 pairs, most of them arm against
+            arm and far apart.
+        via_tolerance: ``(position [m], orientation [rad])`` at which a via
+            point counts as passed.
+        integrator: ``"semi_implicit_euler"`` or ``"rk4"`` for the plant.
+        controller_gains: Gains of the force-motion controllers (their
+            defaults if ``None``).
+    """
+
+    solver: str = "proxsuite"
+    dt: float | None = None
+    max_iterations: int | None = None
+    contact_gain: float = 20.0
+    joint_limit_gain: float = 0.5
+    goal_gain: float = 2.0
+    max_linear_speed: float = 0.1
+    max_angular_speed: float = 0.5
+    safety_distance: float | None = None
+    influence_distance: float | None = None
+    damper_gain: float = 0.05
+    collision_rows: int | None = 20
+    via_tolerance: tuple[float, float] = (0.01, float(np.deg2rad(5.0)))
+    integrator: str = "semi_implicit_euler"
+    controller_gains: ForceMotionGains | None = None
+
+    def __post_init__(self) -> None:
+        if self.solver not in hqp.available_solvers():
+            raise PlannerError(
+                f"PlannerSettings: solver={self.solver!r} is not one of {hqp.available_solvers()}"
+            )
+        for name in ("contact_gain", "goal_gain", "max_linear_speed", "max_angular_speed",
+                     "damper_gain"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise PlannerError(f"PlannerSettings: {name} must be > 0, got {value!r}")
+        if not 0 < self.joint_limit_gain <= 1:
+            raise PlannerError(
+                f"PlannerSettings: joint_limit_gain must be in (0, 1], got {self.joint_limit_gain}"
+            )
+        if self.dt is not None and not (np.isfinite(self.dt) and self.dt > 0):
+            raise PlannerError(f"PlannerSettings: dt must be > 0 [s], got {self.dt!r}")
+        if self.max_iterations is not None and self.max_iterations < 1:
+            raise PlannerError(
+                f"PlannerSettings: max_iterations must be >= 1, got {self.max_iterations!r}"
+            )
+
+    def resolved(self, scenario: Scenario) -> PlannerSettings:
+        """These settings with the scenario's suggestions filled in."""
+        values = {
+            "dt": scenario.dt if self.dt is None else self.dt,
+            "max_iterations": (
+                scenario.max_iterations if self.max_iterations is None else self.max_iterations
+            ),
+            "safety_distance": (
+                scenario.safety_distance if self.safety_distance is None else self.safety_distance
+            ),
+            "influence_distance": (
+                scenario.influence_distance
+                if self.influence_distance is None
+                else self.influence_distance
+            ),
+        }
+        if values["safety_distance"] >= values["influence_distance"]:
+            raise PlannerError(
+                f"PlannerSettings: safety_distance {values['safety_distance']} m must be below "
+                f"influence_distance {values['influence_distance']} m"
+            )
+        return PlannerSettings(**{**self.__dict__, **values})
+
+
+def pose_error(current: pin.SE3, target: pin.SE3) -> tuple[float, float]:
+    """Position [m] and orientation [rad] distance between two poses."""
+    position = float(np.linalg.norm(current.translation - target.translation))
+    rotation = float(np.linalg.norm(pin.log3(target.rotation.T @ current.rotation)))
+    return position, rotation
+
+
+class PlanningStack:
+    """The four levels of Section IV.A for one scenario, evaluated at a configuration.
+
+    Attributes:
+        scenario: The problem.
+        settings: Resolved settings.
+        contacts: Contact tasks with the planner's gain, in the system's order.
+        joint_limits: The joint-limit task.
+        collisions: The collision-avoidance task (every pair of the system).
+        goal: The object's frame task (``None`` without an object).
+        waypoints: Via points then the goal.
+        waypoint: Index of the waypoint the goal task pulls to.
+    """
+
+    LEVEL_NAMES = ("contacts", "joint_limits", "collision_avoidance", "object_goal")
+
+    def __init__(self, scenario: Scenario, settings: PlannerSettings) -> None:
+        system = scenario.system
+        model = system.model
+        self.scenario = scenario
+        self.settings = settings
+        self.contacts = tuple(
+            hqp.ContactTask(
+                model, t.frame_a, t.frame_b, t.kind, t.normal, settings.contact_gain, t.name
+            )
+            for t in system.contact_tasks
+        )
+        self.joint_limits = hqp.JointLimits(model, settings.dt, gain=settings.joint_limit_gain)
+        self.collisions = hqp.CollisionAvoidance(
+            model,
+            system.collision_model,
+            d_s=settings.safety_distance,
+            d_i=settings.influence_distance,
+            xi=settings.damper_gain,
+            max_rows=(
+                None
+                if settings.collision_rows is None
+                else min(settings.collision_rows, len(system.collision_model.collisionPairs))
+            ),
+        )
+        self._gravity_data = model.createData()
+        self.waypoints = scenario.waypoints
+        self.waypoint = 0
+        self.goal = None
+        if system.object is not None and self.waypoints:
+            self.goal = hqp.FrameTask(model, "object", self.waypoints[0], settings.goal_gain)
+
+    def reset(self) -> None:
+        """Start again from the first waypoint."""
+        self.waypoint = 0
+        if self.goal is not None:
+            self.goal.set_target(self.waypoints[0])
+
+    def advance_waypoint(self, object_pose: pin.SE3) -> bool:
+        """Move on to the next waypoint once a via point is passed.
+
+        Returns:
+            Whether the goal task now pulls to the final goal.
+        """
+        if self.goal is None:
+            return True
+        last = len(self.waypoints) - 1
+        while self.waypoint < last:
+            position, rotation = pose_error(object_pose, self.waypoints[self.waypoint])
+            position_tolerance, rotation_tolerance = self.settings.via_tolerance
+            if position > position_tolerance or rotation > rotation_tolerance:
+                break
+            self.waypoint += 1
+            self.goal.set_target(self.waypoints[self.waypoint])
+        return self.waypoint == last
+
+    def goal_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
+        """``J qdot = -k e``, the commanded twist capped at the speed limits."""
+        error = self.goal.compute_error(configuration)
+        jacobian = self.goal.compute_jacobian(configuration)
+        target = -self.settings.goal_gain * error
+        for part, cap in ((slice(0, 3), self.settings.max_linear_speed),
+                          (slice(3, 6), self.settings.max_angular_speed)):
+            norm = float(np.linalg.norm(target[part]))
+            if norm > cap:
+                target[part] *= cap / norm
+        return hqp.Equality(jacobian, target, self.goal.name)
+
+    def build(self, configuration: hqp.Configuration) -> hqp.Stack:
+        """The stack at ``configuration`` (updated, with geometry)."""
+        levels: list = [
+            list(self.contacts),
+            self.joint_limits,
+            self.collisions,
+        ]
+        if self.goal is not None:
+            levels.append(self.goal_rows(configuration))
+        return hqp.build_stack(configuration, levels, level_names=self.LEVEL_NAMES[: len(levels)])
+
+    def force_reference(
+        self, configuration: hqp.Configuration, contact_jacobian: Array | None = None
+    ) -> ForceReference:
+        """``lambda_d``: the squeeze plus the load share, at ``configuration``.
+
+        Recomputed at each configuration: a squeeze computed once stops being
+        internal when the object turns (see :mod:`coop.force_motion_controller`).
+
+        Args:
+            configuration: The system's configuration, updated.
+            contact_jacobian: ``J_Phi`` there, if the caller has it (the
+                stack's first level holds it).
+
+        Returns:
+            The reference and the normal-force map at ``configuration``.
+        """
+        system = self.scenario.system
+        reference = internal_contact_forces(
+            system, configuration, self.scenario.contact_force, contact_jacobian
+        )
+        if system.object is not None:
+            reference = reference + load_contact_forces(
+                system, configuration, contact_jacobian, self._gravity_data
+            )
+        return ForceReference(reference, normal_force_matrix(system, configuration))
+
+
+class ForceReference(NamedTuple):
+    """Desired contact forces at a configuration.
+
+    Attributes:
+        lam_d: Squeeze plus load share, shape (n_contact_rows,) [N, N m].
+        normal_matrix: ``N``: ``N @ lam`` are the contacts' normal forces [N],
+            shape (n_contacts, n_contact_rows).
+    """
+
+    lam_d: Array
+    normal_matrix: Array
