@@ -147,16 +147,13 @@ def internal_contact_forces(
 
 
 def _min_norm_solution(matrix: Array, rhs: Array) -> Array:
-    """Least-squares solution of least norm, as ``lstsq``.
+    """Least-squares solution of least norm.
 
-    The normal-equations form ``A^T (A A^T)^-1 b`` when ``matrix`` has
-    independent rows, as the contact maps have (the callers check the
-    residual); ``lstsq`` when the Gram matrix is singular.
+    Contact maps can have dependent rows (two grasps facing each other: a
+    normal-force row is a combination of the grasp matrix's), so this is
+    ``lstsq``'s SVD, not the normal equations.
     """
-    try:
-        return matrix.T @ np.linalg.solve(matrix @ matrix.T, rhs)
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+    return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
 
 
 def object_gravity_wrench(

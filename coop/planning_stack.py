@@ -54,6 +54,10 @@ class PlannerSettings:
         goal_gain: Decay rate of the object's pose error to its waypoint [1/s].
         max_linear_speed: Cap on the object's commanded speed [m/s].
         max_angular_speed: Cap on its commanded angular speed [rad/s].
+        max_linear_acceleration: Cap on the change of the commanded speed
+            [m/s^2]: a step in the object's desired velocity (at the start, at
+            a via point) would need an impulse the contacts cannot give.
+        max_angular_acceleration: The same for the angular speed [rad/s^2].
         safety_distance: ``d_s`` of the velocity dampers [m].
         influence_distance: ``d_i`` [m], > ``d_s``.
         damper_gain: ``xi`` of the dampers [m/s].
@@ -66,6 +70,8 @@ class PlannerSettings:
         integrator: ``"semi_implicit_euler"`` or ``"rk4"`` for the plant.
         controller_gains: Gains of the force-motion controllers (their
             defaults if ``None``).
+        hold_time: The grasp is held this long before a run [s] (see
+            :meth:`coop.closed_loop.ClosedLoop.hold`).
     """
 
     solver: str = "proxsuite"
@@ -76,6 +82,8 @@ class PlannerSettings:
     goal_gain: float = 2.0
     max_linear_speed: float = 0.1
     max_angular_speed: float = 0.5
+    max_linear_acceleration: float = 0.5
+    max_angular_acceleration: float = 2.5
     safety_distance: float | None = None
     influence_distance: float | None = None
     damper_gain: float = 0.05
@@ -83,6 +91,7 @@ class PlannerSettings:
     via_tolerance: tuple[float, float] = (0.01, float(np.deg2rad(5.0)))
     integrator: str = "semi_implicit_euler"
     controller_gains: ForceMotionGains | None = None
+    hold_time: float = 0.3
 
     def __post_init__(self) -> None:
         if self.solver not in hqp.available_solvers():
@@ -90,7 +99,7 @@ class PlannerSettings:
                 f"PlannerSettings: solver={self.solver!r} is not one of {hqp.available_solvers()}"
             )
         for name in ("contact_gain", "goal_gain", "max_linear_speed", "max_angular_speed",
-                     "damper_gain"):
+                     "max_linear_acceleration", "max_angular_acceleration", "damper_gain"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise PlannerError(f"PlannerSettings: {name} must be > 0, got {value!r}")
@@ -100,6 +109,10 @@ class PlannerSettings:
             )
         if self.dt is not None and not (np.isfinite(self.dt) and self.dt > 0):
             raise PlannerError(f"PlannerSettings: dt must be > 0 [s], got {self.dt!r}")
+        if not (np.isfinite(self.hold_time) and self.hold_time >= 0):
+            raise PlannerError(
+                f"PlannerSettings: hold_time must be >= 0 [s], got {self.hold_time!r}"
+            )
         if self.max_iterations is not None and self.max_iterations < 1:
             raise PlannerError(
                 f"PlannerSettings: max_iterations must be >= 1, got {self.max_iterations!r}"
@@ -179,13 +192,20 @@ class PlanningStack:
         self._gravity_data = model.createData()
         self.waypoints = scenario.waypoints
         self.waypoint = 0
+        self._commanded = np.zeros(6)  # last commanded object twist (LOCAL) [m/s, rad/s]
         self.goal = None
         if system.object is not None and self.waypoints:
             self.goal = hqp.FrameTask(model, "object", self.waypoints[0], settings.goal_gain)
 
+    @property
+    def level_names(self) -> tuple[str, ...]:
+        """Names of the stack's levels (no goal level without an object)."""
+        return self.LEVEL_NAMES[: 3 + (self.goal is not None)]
+
     def reset(self) -> None:
         """Start again from the first waypoint."""
         self.waypoint = 0
+        self._commanded = np.zeros(6)
         if self.goal is not None:
             self.goal.set_target(self.waypoints[0])
 
@@ -208,15 +228,30 @@ class PlanningStack:
         return self.waypoint == last
 
     def goal_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
-        """``J qdot = -k e``, the commanded twist capped at the speed limits."""
+        """``J qdot = -k e``, the commanded twist capped in speed and in its change.
+
+        Each call is one planner step: the twist moves toward ``-k e`` by at
+        most the acceleration caps times ``dt``.
+        """
+        settings = self.settings
         error = self.goal.compute_error(configuration)
         jacobian = self.goal.compute_jacobian(configuration)
-        target = -self.settings.goal_gain * error
-        for part, cap in ((slice(0, 3), self.settings.max_linear_speed),
-                          (slice(3, 6), self.settings.max_angular_speed)):
+        target = -settings.goal_gain * error
+        commanded = self._commanded
+        limits = (
+            (slice(0, 3), settings.max_linear_speed, settings.max_linear_acceleration),
+            (slice(3, 6), settings.max_angular_speed, settings.max_angular_acceleration),
+        )
+        for part, speed, acceleration in limits:
             norm = float(np.linalg.norm(target[part]))
-            if norm > cap:
-                target[part] *= cap / norm
+            if norm > speed:
+                target[part] *= speed / norm
+            change = target[part] - commanded[part]
+            step = float(np.linalg.norm(change))
+            largest = acceleration * settings.dt
+            if step > largest:
+                target[part] = commanded[part] + change * (largest / step)
+        self._commanded = target
         return hqp.Equality(jacobian, target, self.goal.name)
 
     def build(self, configuration: hqp.Configuration) -> hqp.Stack:

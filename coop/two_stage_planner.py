@@ -1,0 +1,347 @@
+"""The two-stage baseline the paper compares with (Section V).
+
+Stage 1 plans the whole motion kinematically with the same stack (by
+default the paper's Algorithm 1 with damping, inequalities handled by an
+active set); stage 2 executes it through the same controllers and dynamics,
+without replanning. Execution can break constraints the kinematic plan kept
+(residual collisions, lost contacts), so the strategy iterates: from the
+executed state where the first violation happened, it plans again and
+executes again, up to a number of rounds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.closed_loop import ClosedLoop
+from coop.metrics import CLOSURE_LOSS
+from coop.planning_stack import PlannerError, PlannerSettings, PlanningStack, pose_error
+from coop.plant_monitor import PlantMonitor
+from coop.scenarios import Scenario
+from coop.trajectory import Trajectory, TrajectoryRecorder
+
+Array = npt.NDArray[np.float64]
+
+EQUALITY_ONLY = frozenset({"pinv", "dls"})
+
+
+def as_active_equalities(
+    stack: hqp.Stack, solver: hqp.HierarchicalSolver, passes: int = 4
+) -> hqp.Solution:
+    """Algorithm 1 with inequalities as an active set (paper Section II.A).
+
+    The inequality rows that the current solution violates become equalities
+    at the violated bound, in their level, and the equality stack is solved
+    again; rows once active stay active. Stops when nothing is violated or
+    after ``passes`` solves.
+
+    Args:
+        stack: A stack with inequality levels.
+        solver: An equality-only backend (``"pinv"`` or ``"dls"``).
+        passes: Largest number of solves.
+
+    Returns:
+        The last solution, with the residuals of the equality stack solved.
+    """
+    active = [np.zeros(level.C.shape[0], dtype=bool) for level in stack.levels]
+    target = [np.zeros(level.C.shape[0]) for level in stack.levels]
+    solution = None
+    for _ in range(passes):
+        levels = []
+        for level, on, value in zip(stack.levels, active, target, strict=True):
+            tasks = list(level.equalities)
+            if on.any():
+                tasks.append(hqp.Equality(level.C[on], value[on], f"{level.name}:active"))
+            levels.append(hqp.Level(tasks, level.name))
+        solution = solver.solve(hqp.Stack(levels))
+        changed = False
+        for level, on, value in zip(stack.levels, active, target, strict=True):
+            if not level.C.shape[0]:
+                continue
+            y = level.C @ solution.x
+            above, below = y > level.upper, y < level.lower
+            new = (above | below) & ~on
+            if new.any():
+                value[new & above] = level.upper[new & above]
+                value[new & below] = level.lower[new & below]
+                on |= new
+                changed = True
+        if not changed:
+            break
+    assert solution is not None
+    return solution
+
+
+@dataclass(frozen=True)
+class Round:
+    """One plan-then-execute round.
+
+    Attributes:
+        index: Round number, from 0.
+        start_time: Time of the executed state the round planned from [s].
+        planned_iterations: Steps of the kinematic plan.
+        planning_time_s: Wall time of stage 1 [s].
+        plan_reached_goal: Whether the kinematic plan ends at the goal.
+        plan_min_distance_m: Smallest pair distance along the plan [m].
+        plan_max_closure_error_m: Largest contact closure error along the plan [m].
+        executed_iterations: Steps executed before the round ended.
+        execution_time_s: Wall time of stage 2 [s].
+        violation: ``None``, or what ended it: ``"collision"``, ``"contact_loss"``,
+            ``"joint_limit"`` or ``"goal_missed"``.
+        violation_time: Time of the violation [s], or ``None``.
+        final_position_error_m: Object's distance to the goal at the round's end [m].
+    """
+
+    index: int
+    start_time: float
+    planned_iterations: int
+    planning_time_s: float
+    plan_reached_goal: bool
+    plan_min_distance_m: float
+    plan_max_closure_error_m: float
+    executed_iterations: int
+    execution_time_s: float
+    violation: str | None
+    violation_time: float | None
+    final_position_error_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class TwoStageResult:
+    """The executed motion of every round, joined, and the rounds.
+
+    Attributes:
+        trajectory: The executed trajectory (method ``"two_stage"``).
+        rounds: One :class:`Round` per round.
+        plans: The kinematic plan of each round (method ``"kinematic"``).
+    """
+
+    trajectory: Trajectory
+    rounds: tuple[Round, ...]
+    plans: tuple[Trajectory, ...]
+
+
+class TwoStagePlanner:
+    """Kinematic plan, then open execution, repeated from the first violation.
+
+    Attributes:
+        scenario: The problem.
+        settings: Resolved settings (the same as the iterative planner's).
+        kinematic_solver: Backend of stage 1 (``"dls"``: Algorithm 1 with the
+            damping of Section IV.C, as the paper; any hqp backend).
+        max_rounds: Largest number of rounds.
+    """
+
+    method = "two_stage"
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        settings: PlannerSettings | None = None,
+        kinematic_solver: str = "dls",
+        max_rounds: int = 3,
+    ) -> None:
+        if kinematic_solver not in hqp.available_solvers():
+            raise PlannerError(
+                f"TwoStagePlanner: kinematic_solver={kinematic_solver!r} is not one of "
+                f"{hqp.available_solvers()}"
+            )
+        if not (isinstance(max_rounds, int) and max_rounds >= 1):
+            raise PlannerError(f"TwoStagePlanner: max_rounds must be >= 1, got {max_rounds!r}")
+        self.scenario = scenario
+        self.settings = (settings or PlannerSettings()).resolved(scenario)
+        self.kinematic_solver = kinematic_solver
+        self.max_rounds = max_rounds
+        self.planning = PlanningStack(scenario, self.settings)
+        self.loop = ClosedLoop(scenario, self.settings, self.planning)
+        self.monitor = PlantMonitor(scenario, self.planning)
+
+    # -- stage 1 ----------------------------------------------------------------
+
+    def plan(self, q_start: Array, budget: int) -> Trajectory:
+        """Stage 1: integrate the stack's velocity kinematically until the goal.
+
+        Args:
+            q_start: Configuration to plan from, shape (nq,).
+            budget: Largest number of steps.
+
+        Returns:
+            The kinematic trajectory (``q``, ``v``; no forces).
+        """
+        scenario, settings = self.scenario, self.settings
+        system = scenario.system
+        options = {"error_gain": settings.goal_gain} if self.kinematic_solver == "dls" else {}
+        solver = hqp.make_solver(self.kinematic_solver, **options)
+        equality_only = self.kinematic_solver in EQUALITY_ONLY
+        self.planning.reset()
+        configuration = system.configuration(q_start)
+        recorder = TrajectoryRecorder(
+            budget, system.nq, system.nv, system.n_contact_rows, len(system.contacts),
+            self.planning.level_names,
+        )
+        q = np.array(q_start, dtype=float)
+        clock = time.perf_counter
+        reached = False
+        k = 0
+        for k in range(budget):
+            if self._arrived(q):
+                reached = True
+                break
+            if k:
+                configuration.update(q)
+            start = clock()
+            stack = self.planning.build(configuration)
+            built = clock()
+            solution = as_active_equalities(stack, solver) if equality_only else solver.solve(stack)
+            solved = clock()
+            recorder.t[k] = k * settings.dt
+            recorder.q[k], recorder.v[k] = q, solution.x
+            recorder.level_residuals[k] = solution.residuals[: len(self.planning.level_names)]
+            recorder.waypoint[k] = self.planning.waypoint
+            recorder.timings[k] = (built - start, solved - built, 0.0, 0.0)
+            recorder.iteration_time[k] = solved - start
+            self.monitor.record_state(
+                recorder, k, configuration, self.monitor.closure_errors(stack.levels[0])
+            )
+            q = pin.integrate(system.model, q, solution.x * settings.dt)
+        else:
+            k = budget
+            reached = self._arrived(q)
+        configuration.update(q)
+        self.monitor.record_final(recorder, k, configuration, self.planning.waypoint)
+        return recorder.finish("kinematic", settings.dt, {"converged": reached})
+
+    # -- stage 2 ----------------------------------------------------------------
+
+    def run(self) -> TwoStageResult:
+        """Hold the grasp, then plan and execute, round after round.
+
+        Returns:
+            The joined executed trajectory, the rounds and the plans.
+        """
+        scenario, settings = self.scenario, self.settings
+        system = scenario.system
+        budget = settings.max_iterations
+        self.loop.reset()
+        held = self.loop.hold(scenario.q0, settings.hold_time)
+        q, v, lam = held.q, held.v, held.lam
+        recorder = TrajectoryRecorder(
+            budget, system.nq, system.nv, system.n_contact_rows, len(system.contacts),
+            self.planning.level_names,
+        )
+        configuration = system.configuration(q)
+        rounds: list[Round] = []
+        plans: list[Trajectory] = []
+        row = 0
+        clock = time.perf_counter
+        for index in range(self.max_rounds):
+            if row >= budget:
+                break
+            planning_start = clock()
+            plan = self.plan(q, budget - row)
+            planning_time = clock() - planning_start
+            plans.append(plan)
+            execution_start = clock()
+            start_row = row
+            violation = None
+            steps = plan.iterations
+            for j in range(steps):
+                start = clock()
+                if row:
+                    configuration.update(q)
+                jacobian = system.contact_jacobian(configuration)
+                lam_d, normal_matrix = self.planning.force_reference(configuration, jacobian)
+                built = clock()
+                # Open execution: the plan's next configuration and its velocity.
+                q_d, v_d = plan.q[j + 1], plan.v[j]
+                step = self.loop.step(q, v, lam, q_d, v_d, lam_d, jacobian)
+                plant = step.plant
+                recorder.t[row] = row * settings.dt
+                recorder.q[row], recorder.v[row] = q, v
+                recorder.q_d[row], recorder.v_d[row] = q_d, v_d
+                recorder.tau[row], recorder.lam[row], recorder.lam_d[row] = (
+                    plant.tau, plant.lam, lam_d
+                )
+                recorder.level_residuals[row] = plan.level_residuals[j]
+                recorder.waypoint[row] = plan.waypoint[j]
+                recorder.saturated[row] = bool(plant.saturated.any())
+                recorder.timings[row] = (built - start, 0.0, step.controller_time,
+                                         step.dynamics_time)
+                closure = self._closure(configuration)
+                self.monitor.record_state(recorder, row, configuration, closure)
+                recorder.normal_force[row] = normal_matrix @ plant.lam
+                recorder.iteration_time[row] = clock() - start
+                violation = self._violation(recorder, row)
+                q, v, lam = plant.q, plant.v, plant.lam
+                row += 1
+                if violation is not None:
+                    break
+            configuration.update(q)
+            position = self.monitor.object_error(q)[0]
+            if violation is None and not self._arrived(q):
+                violation = "goal_missed"
+            rounds.append(
+                Round(
+                    index=index,
+                    start_time=start_row * settings.dt,
+                    planned_iterations=plan.iterations,
+                    planning_time_s=planning_time,
+                    plan_reached_goal=bool(plan.extras["converged"]),
+                    plan_min_distance_m=float(np.nanmin(plan.min_distance)),
+                    plan_max_closure_error_m=float(np.nanmax(plan.closure_error)),
+                    executed_iterations=row - start_row,
+                    execution_time_s=clock() - execution_start,
+                    violation=violation,
+                    violation_time=None if violation is None else (row - 1) * settings.dt,
+                    final_position_error_m=float(position),
+                )
+            )
+            if violation is None:
+                break
+        self.monitor.record_final(recorder, row, configuration, self.planning.waypoint)
+        converged = rounds[-1].violation is None if rounds else False
+        extras = {
+            "converged": converged and self._arrived(q),
+            "scenario": scenario.name,
+            "kinematic_solver": self.kinematic_solver,
+            "rounds": [r.__dict__ for r in rounds],
+            "planning_time_s": sum(r.planning_time_s for r in rounds),
+            "hold": {"steps": held.steps, "min_normal_force": held.min_normal_force},
+        }
+        trajectory = recorder.finish(self.method, settings.dt, extras)
+        return TwoStageResult(trajectory, tuple(rounds), tuple(plans))
+
+    # -- checks -------------------------------------------------------------------
+
+    def _closure(self, configuration: hqp.Configuration) -> Array:
+        return np.array(
+            [np.linalg.norm(c.compute_error(configuration)) for c in self.planning.contacts]
+        )
+
+    @staticmethod
+    def _violation(recorder: TrajectoryRecorder, row: int) -> str | None:
+        if recorder.min_distance[row] < 0.0:
+            return "collision"
+        forces = recorder.normal_force[row]
+        if forces.size and (forces.min() < 0.0 or recorder.closure_error[row].max() > CLOSURE_LOSS):
+            return "contact_loss"
+        if recorder.joint_limit_excess[row] > 0.0:
+            return "joint_limit"
+        return None
+
+    def _arrived(self, q: Array) -> bool:
+        """Advance the plan's waypoint; whether the object is within the goal tolerance."""
+        scenario = self.scenario
+        if scenario.object_goal is None:
+            return False
+        pose = scenario.system.object_placement(q)
+        if not self.planning.advance_waypoint(pose):
+            return False
+        position, rotation = pose_error(pose, scenario.object_goal)
+        return position <= scenario.goal_tolerance[0] and rotation <= scenario.goal_tolerance[1]
