@@ -1,5 +1,7 @@
-"""The controlled plant both planners drive: one force-motion controller per arm and the
-constrained dynamics, with the hold that establishes the grasp before a run.
+"""The controlled plant both planners drive.
+
+One force-motion controller per arm and the constrained dynamics, with the
+hold that establishes the grasp before a run.
 """
 
 from __future__ import annotations
