@@ -104,6 +104,7 @@ def internal_contact_forces(
     configuration: hqp.Configuration,
     magnitude: npt.ArrayLike = DEFAULT_SQUEEZE,
     contact_jacobian: Array | None = None,
+    normal_matrix: Array | None = None,
 ) -> Array:
     r"""Squeezing forces: each contact pushes with ``magnitude``, the object feels nothing.
 
@@ -117,6 +118,8 @@ def internal_contact_forces(
         configuration: Its configuration, updated.
         magnitude: Normal force per contact [N], > 0: a scalar or shape (n_contacts,).
         contact_jacobian: ``J_Phi`` at ``configuration`` if the caller has it.
+        normal_matrix: :func:`normal_force_matrix` at ``configuration`` if the
+            caller has it.
 
     Returns:
         ``lambda_int``, shape (n_contact_rows,) [N, N m].
@@ -127,7 +130,7 @@ def internal_contact_forces(
             cannot balance each other).
     """
     forces = _magnitudes(system, magnitude)
-    normal = normal_force_matrix(system, configuration)
+    normal = normal_force_matrix(system, configuration) if normal_matrix is None else normal_matrix
     rows = [normal]
     target = [forces]
     if system.object is not None:

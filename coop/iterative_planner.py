@@ -132,7 +132,7 @@ class IterativePlanner:
             k = settings.max_iterations
             converged = self._arrived(q, tolerance)
         configuration.update(q)
-        self.monitor.record_final(recorder, k, configuration, self.planning.waypoint)
+        self.monitor.record_final(recorder, k, configuration, v, self.planning.waypoint)
         extras = {
             "converged": converged,
             "scenario": scenario.name,

@@ -282,14 +282,15 @@ class PlanningStack:
             The reference and the normal-force map at ``configuration``.
         """
         system = self.scenario.system
+        normal_matrix = normal_force_matrix(system, configuration)
         reference = internal_contact_forces(
-            system, configuration, self.scenario.contact_force, contact_jacobian
+            system, configuration, self.scenario.contact_force, contact_jacobian, normal_matrix
         )
         if system.object is not None:
             reference = reference + load_contact_forces(
                 system, configuration, contact_jacobian, self._gravity_data
             )
-        return ForceReference(reference, normal_force_matrix(system, configuration))
+        return ForceReference(reference, normal_matrix)
 
 
 class ForceReference(NamedTuple):

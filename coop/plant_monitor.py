@@ -75,13 +75,13 @@ class PlantMonitor:
         recorder: TrajectoryRecorder,
         row: int,
         configuration: hqp.Configuration,
+        v: Array,
         waypoint: int,
     ) -> None:
-        """The final state as the last row (no command), and close the record."""
+        """The final state ``(configuration.q, v)`` as the last row (no command); close."""
         recorder.t[row] = row * self.planning.settings.dt
         recorder.q[row] = configuration.q
-        if configuration.v is not None:
-            recorder.v[row] = configuration.v
+        recorder.v[row] = v
         recorder.waypoint[row] = waypoint
         closure = np.array(
             [np.linalg.norm(c.compute_error(configuration)) for c in self.planning.contacts]

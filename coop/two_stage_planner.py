@@ -214,7 +214,9 @@ class TwoStagePlanner:
             k = budget
             reached = self._arrived(q)
         configuration.update(q)
-        self.monitor.record_final(recorder, k, configuration, self.planning.waypoint)
+        # A kinematic plan ends where it stops: no velocity after the last step.
+        self.monitor.record_final(recorder, k, configuration, np.zeros(system.nv),
+                                  self.planning.waypoint)
         return recorder.finish("kinematic", settings.dt, {"converged": reached})
 
     # -- stage 2 ----------------------------------------------------------------
@@ -304,7 +306,7 @@ class TwoStagePlanner:
             )
             if violation is None:
                 break
-        self.monitor.record_final(recorder, row, configuration, self.planning.waypoint)
+        self.monitor.record_final(recorder, row, configuration, v, self.planning.waypoint)
         converged = rounds[-1].violation is None if rounds else False
         extras = {
             "converged": converged and self._arrived(q),

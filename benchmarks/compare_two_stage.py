@@ -1,0 +1,217 @@
+"""The paper's experiment: Algorithm 2 against the two-stage strategy, side by side.
+
+``python -m benchmarks.compare_two_stage [--scenario three_pa10|two_panda]
+[--solver NAME] [--json PATH] [--plots DIR] [--html PATH]``
+
+Both methods run on the same scenario with the same stack, controllers and
+plant, in this run, on this machine; the table has a row per metric and a
+column per method (:class:`coop.Metrics`). Every figure comes from the
+methods' trajectory records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import hqp
+from coop.iterative_planner import IterativePlanner
+from coop.metrics import Metrics, compute_metrics
+from coop.planning_stack import PlannerSettings
+from coop.scenarios import three_pa10, two_panda
+from coop.two_stage_planner import TwoStagePlanner
+
+SCENARIOS = {"three_pa10": three_pa10, "two_panda": two_panda}
+
+ROWS = (
+    ("converged", "converged", "{}"),
+    ("final_position_error_m", "final position error [mm]", "{:.2f}", 1e3),
+    ("final_orientation_error_rad", "final orientation error [deg]", "{:.2f}", 57.29577951308232),
+    ("min_obstacle_distance_m", "min distance to an obstacle [mm]", "{:.1f}", 1e3),
+    ("min_pair_distance_m", "min distance of any pair [mm]", "{:.1f}", 1e3),
+    ("collision_steps", "steps in collision", "{}"),
+    ("contact_loss_steps", "contact-loss steps", "{}"),
+    ("max_closure_error_m", "max |Phi| [mm]", "{:.4f}", 1e3),
+    ("force_rms_error_N", "RMS contact-force error [N]", "{:.3f}"),
+    ("max_joint_limit_excess_rad", "max joint-limit excess [rad]", "{:.2e}"),
+    ("torque_saturation_steps", "torque-saturation steps", "{}"),
+    ("iterations", "iterations (executed)", "{}"),
+    ("wall_time_s", "wall time of the iterations [s]", "{:.2f}"),
+    ("ms_per_iteration", "median ms per iteration", "{:.3f}"),
+)
+
+
+class ProgressBar:
+    """A one-line bar on a terminal; silent when the output is not one."""
+
+    def __init__(self, label: str, stream=sys.stderr) -> None:
+        self.label = label
+        self.stream = stream
+        self.enabled = stream.isatty()
+        self._last = -1
+
+    def __call__(self, done: int, total: int, error: float) -> None:
+        """Redraw for ``done`` of ``total`` iterations, object error [m]."""
+        if not self.enabled:
+            return
+        percent = int(100 * done / max(1, total))
+        if percent == self._last and done != total:
+            return
+        self._last = percent
+        bar = "#" * (percent // 4)
+        self.stream.write(
+            f"\r{self.label:12s} [{bar:<25s}] {done:6d}/{total}  object error {1e3 * error:7.1f} mm"
+        )
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line."""
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def format_table(
+    metrics: dict[str, Metrics], extra: dict[str, dict[str, str]] | None = None
+) -> str:
+    """The metrics as a table, a row per metric and a column per method.
+
+    Args:
+        metrics: Per method.
+        extra: More rows: label -> {method: cell}.
+    """
+    names = list(metrics)
+    lines = [f"{'metric':36s}" + "".join(f"{name:>16s}" for name in names)]
+    for key, label, fmt, *scale in ROWS:
+        cells = []
+        for name in names:
+            value = getattr(metrics[name], key)
+            if scale and isinstance(value, float):
+                value = value * scale[0]
+            cells.append(fmt.format(value))
+        lines.append(f"{label:36s}" + "".join(f"{cell:>16s}" for cell in cells))
+    stages = list(next(iter(metrics.values())).stage_ms)
+    for stage in stages:
+        cells = [f"{metrics[name].stage_ms[stage]:.3f}" for name in names]
+        lines.append(f"{'  median ms: ' + stage:36s}" + "".join(f"{c:>16s}" for c in cells))
+    for label, row in (extra or {}).items():
+        lines.append(f"{label:36s}" + "".join(f"{row.get(name, '-'):>16s}" for name in names))
+    return "\n".join(lines)
+
+
+def run(
+    scenario_name: str,
+    solver: str,
+    max_iterations: int | None = None,
+    kinematic_solver: str = "dls",
+    rounds: int = 3,
+    show_progress: bool = True,
+) -> dict:
+    """Run both methods and return the report (also what ``--json`` writes)."""
+    if scenario_name not in SCENARIOS:
+        raise SystemExit(f"unknown scenario {scenario_name!r}; choose from {sorted(SCENARIOS)}")
+    if solver not in hqp.available_solvers():
+        raise SystemExit(f"unknown solver {solver!r}; available: {hqp.available_solvers()}")
+    scenario = SCENARIOS[scenario_name]()
+    settings = PlannerSettings(solver=solver, max_iterations=max_iterations)
+
+    bar = ProgressBar("iterative") if show_progress else None
+    start = time.perf_counter()
+    iterative = IterativePlanner(scenario, settings).run(progress=bar)
+    iterative_wall = time.perf_counter() - start
+    if bar:
+        bar.close()
+    start = time.perf_counter()
+    two_stage = TwoStagePlanner(scenario, settings, kinematic_solver, rounds).run()
+    two_stage_wall = time.perf_counter() - start
+
+    metrics = {
+        "iterative": compute_metrics(iterative),
+        "two_stage": compute_metrics(two_stage.trajectory),
+    }
+    report = {
+        "scenario": scenario_name,
+        "machine": {
+            "note": "2-core shared machine; timings vary by about 30% between runs",
+            "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(),
+        },
+        "settings": {
+            "solver": solver,
+            "kinematic_solver": kinematic_solver,
+            "dt_s": iterative.dt,
+            "max_iterations": IterativePlanner(scenario, settings).settings.max_iterations,
+            "max_rounds": rounds,
+        },
+        "methods": {
+            "iterative": {
+                **metrics["iterative"].as_dict(),
+                "total_wall_time_s": iterative_wall,
+            },
+            "two_stage": {
+                **metrics["two_stage"].as_dict(),
+                "total_wall_time_s": two_stage_wall,
+                "planning_time_s": two_stage.trajectory.extras["planning_time_s"],
+                "rounds": [dict(r.__dict__) for r in two_stage.rounds],
+            },
+        },
+    }
+    return {"report": report, "metrics": metrics, "scenario": scenario,
+            "trajectories": {"iterative": iterative, "two_stage": two_stage.trajectory}}
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="three_pa10", choices=sorted(SCENARIOS))
+    parser.add_argument("--solver", default="proxsuite", help="hqp backend of both stacks")
+    parser.add_argument("--json", help="write the report to this file")
+    parser.add_argument("--plots", help="write PNG figures to this directory")
+    parser.add_argument("--html", help="write an HTML animation of both motions to this file")
+    parser.add_argument("--max-iterations", type=int, help="iteration budget (scenario's if unset)")
+    parser.add_argument("--kinematic-solver", default="dls",
+                        help="backend of the two-stage kinematic plan (Algorithm 1 + DLS)")
+    parser.add_argument("--rounds", type=int, default=3, help="two-stage plan/execute rounds")
+    args = parser.parse_args(argv)
+
+    print(f"compare_two_stage: {args.scenario}, stack solver {args.solver}, two-stage kinematic "
+          f"plan with {args.kinematic_solver}; timings on this shared 2-core machine.")
+    result = run(args.scenario, args.solver, args.max_iterations, args.kinematic_solver,
+                 args.rounds)
+    report, metrics = result["report"], result["metrics"]
+    methods = report["methods"]
+    extra = {
+        "kinematic planning [s]": {"two_stage": f"{methods['two_stage']['planning_time_s']:.2f}"},
+        "total wall time [s]": {
+            name: f"{methods[name]['total_wall_time_s']:.2f}" for name in methods
+        },
+    }
+    print(format_table(metrics, extra))
+    for r in report["methods"]["two_stage"]["rounds"]:
+        print(f"two-stage round {r['index']}: planned {r['planned_iterations']} steps in "
+              f"{r['planning_time_s']:.2f} s (reached goal: {r['plan_reached_goal']}), executed "
+              f"{r['executed_iterations']}, ended by {r['violation'] or 'success'}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.json, "w") as handle:
+            json.dump(report, handle, indent=2)
+        print(f"wrote {args.json}")
+    if args.plots:
+        from coop.plots import plot_trajectories
+
+        written = plot_trajectories(result["scenario"], result["trajectories"], args.plots)
+        print(f"wrote {len(written)} figures to {args.plots}")
+    if args.html:
+        from coop.animation import write_html_animation
+
+        path = write_html_animation(result["scenario"], result["trajectories"], args.html)
+        print(f"wrote {path}")
+    return report
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

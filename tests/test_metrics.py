@@ -1,0 +1,79 @@
+"""Metrics from hand-made trajectory records with known answers."""
+
+import numpy as np
+import pytest
+
+from coop.metrics import CLOSURE_LOSS, compute_metrics
+from coop.trajectory import STAGES, TrajectoryRecorder
+
+
+def record(rows: int = 5):
+    recorder = TrajectoryRecorder(rows - 1, nq=3, nv=2, n_rows=2, n_contacts=2,
+                                  level_names=("a", "b"))
+    recorder.count = rows
+    recorder.t[:rows] = np.arange(rows) * 0.01
+    recorder.lam[:rows] = [[1.0, 2.0]] * rows
+    recorder.lam_d[:rows] = [[1.0, 2.0]] * rows
+    recorder.normal_force[:rows] = 10.0
+    recorder.closure_error[:rows] = 1e-6
+    recorder.min_distance[:rows] = 0.05
+    recorder.min_obstacle_distance[:rows] = 0.08
+    recorder.object_error[:rows] = [[0.1, 0.2]] * rows
+    recorder.timings[: rows - 1] = 1e-4
+    recorder.iteration_time[: rows - 1] = [1e-3, 2e-3, 3e-3, 4e-3][: rows - 1]
+    return recorder
+
+
+def test_a_clean_run():
+    recorder = record()
+    recorder.object_error[4] = [0.004, 0.01]
+    trajectory = recorder.finish("iterative", 0.01, {"converged": True})
+    m = compute_metrics(trajectory, goal_tolerance=(0.005, np.deg2rad(2)))
+    assert m.converged
+    assert m.final_position_error_m == pytest.approx(0.004)
+    assert m.final_orientation_error_rad == pytest.approx(0.01)
+    assert m.collision_steps == 0 and m.contact_loss_steps == 0
+    assert m.force_rms_error_N == 0.0
+    assert m.min_pair_distance_m == pytest.approx(0.05)
+    assert m.min_obstacle_distance_m == pytest.approx(0.08)
+    assert m.iterations == 4
+    assert m.ms_per_iteration == pytest.approx(2.5)  # median of 1, 2, 3, 4 ms
+    assert m.wall_time_s == pytest.approx(0.010)
+    assert set(m.stage_ms) == set(STAGES)
+
+
+def test_counts_collisions_losses_saturation_and_excess():
+    recorder = record()
+    recorder.min_distance[1] = -0.002
+    recorder.min_distance[3] = -0.001
+    recorder.normal_force[2, 1] = -0.5  # tension
+    recorder.closure_error[3, 0] = 2 * CLOSURE_LOSS  # open contact (same row as a collision)
+    recorder.lam[:5, 0] += 3.0  # every row off by 3 N in one of two components
+    recorder.saturated[[0, 2]] = True
+    recorder.joint_limit_excess[2] = 0.03
+    m = compute_metrics(recorder.finish("two_stage", 0.01))
+    assert m.collision_steps == 2
+    assert m.min_pair_distance_m == pytest.approx(-0.002)
+    assert m.contact_loss_steps == 2
+    assert m.max_closure_error_m == pytest.approx(2 * CLOSURE_LOSS)
+    assert m.force_rms_error_N == pytest.approx(np.sqrt(9 / 2))
+    assert m.torque_saturation_steps == 2
+    assert m.max_joint_limit_excess_rad == pytest.approx(0.03)
+    assert not m.converged  # the record's own verdict is missing
+
+
+def test_converged_follows_the_tolerance_when_given():
+    recorder = record()
+    recorder.object_error[4] = [0.006, 0.0]
+    trajectory = recorder.finish("iterative", 0.01, {"converged": True})
+    assert not compute_metrics(trajectory, goal_tolerance=(0.005, 0.1)).converged
+    assert compute_metrics(trajectory).converged
+
+
+def test_json_values_have_no_nan():
+    recorder = record()
+    recorder.object_error[:] = np.nan  # no object
+    values = compute_metrics(recorder.finish("iterative", 0.01)).as_dict()
+    assert values["final_position_error_m"] is None
+    assert all(v is not None for k, v in values.items() if k != "final_position_error_m"
+               and k != "final_orientation_error_rad")

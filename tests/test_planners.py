@@ -1,0 +1,158 @@
+"""Algorithm 2 and the two-stage baseline: short runs, the acceptance runs, bad input."""
+
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import coop
+import hqp
+from coop.iterative_planner import IterativePlanner
+from coop.metrics import compute_metrics
+from coop.planning_stack import PlannerError, PlannerSettings
+from coop.two_stage_planner import TwoStagePlanner, as_active_equalities
+
+
+@pytest.fixture(scope="module")
+def two_panda():
+    return coop.two_panda()
+
+
+@pytest.fixture(scope="module")
+def near_goal(two_panda):
+    """two_panda with the goal 2 cm back and 3 cm up, no via point: a short run."""
+    start = two_panda.system.object_placement(two_panda.q0)
+    goal = pin.SE3(start.rotation, start.translation + np.array([-0.02, 0.0, 0.03]))
+    return replace(two_panda, object_goal=goal, via_points=(), max_iterations=3000)
+
+
+@pytest.fixture(scope="module")
+def near_run(near_goal):
+    return IterativePlanner(near_goal).run()
+
+
+def test_iterative_planner_reaches_a_near_goal_keeping_every_constraint(near_goal, near_run):
+    metrics = compute_metrics(near_run, near_goal.goal_tolerance)
+    assert metrics.converged and near_run.extras["converged"]
+    assert metrics.final_position_error_m <= near_goal.goal_tolerance[0]
+    assert metrics.collision_steps == 0 and metrics.contact_loss_steps == 0
+    assert metrics.max_closure_error_m <= 1e-3
+    assert metrics.max_joint_limit_excess_rad == 0.0
+    assert metrics.iterations < near_goal.max_iterations
+
+
+def test_recorded_forces_and_states_are_the_plants(near_goal, near_run):
+    """Replay rows through an independent simulator: same forces, same next state."""
+    simulator = coop.Simulator.for_system(near_goal.system)
+    for k in (0, near_run.iterations // 2, near_run.iterations - 1):
+        step = simulator.step(near_run.q[k], near_run.v[k], near_run.tau[k], near_run.dt)
+        np.testing.assert_allclose(step.lam, near_run.lam[k], atol=1e-8)
+        np.testing.assert_allclose(step.q, near_run.q[k + 1], atol=1e-12)
+        np.testing.assert_allclose(step.v, near_run.v[k + 1], atol=1e-12)
+
+
+def test_desired_configuration_is_one_step_of_the_stack_velocity(near_goal, near_run):
+    """Line 3 of Algorithm 2: q_d = q + qdot_d dt on the manifold."""
+    model = near_goal.system.model
+    for k in (0, near_run.iterations - 1):
+        expected = pin.integrate(model, near_run.q[k], near_run.v_d[k] * near_run.dt)
+        np.testing.assert_allclose(near_run.q_d[k], expected, atol=1e-14)
+
+
+def test_force_reference_is_squeeze_plus_load_at_the_state(near_goal, near_run):
+    system = near_goal.system
+    k = near_run.iterations // 2
+    configuration = system.configuration(near_run.q[k], geometry=False)
+    expected = coop.internal_contact_forces(
+        system, configuration, near_goal.contact_force
+    ) + coop.load_contact_forces(system, configuration)
+    np.testing.assert_allclose(near_run.lam_d[k], expected, atol=1e-9)
+
+
+def test_via_points_are_passed_in_order(two_panda):
+    start = two_panda.system.object_placement(two_panda.q0)
+    via = pin.SE3(start.rotation, start.translation + np.array([0.0, 0.0, 0.02]))
+    goal = pin.SE3(start.rotation, start.translation + np.array([-0.02, 0.0, 0.02]))
+    scenario = replace(two_panda, object_goal=goal, via_points=(via,), max_iterations=4000)
+    run = IterativePlanner(scenario).run()
+    assert run.extras["converged"]
+    assert np.all(np.diff(run.waypoint) >= 0) and run.waypoint[0] == 0 and run.waypoint[-1] == 1
+    switch = int(np.argmax(run.waypoint == 1))
+    passed = scenario.system.object_placement(run.q[switch])
+    assert np.linalg.norm(passed.translation - via.translation) <= 0.01
+
+
+def test_two_stage_plans_then_executes_the_plan(near_goal):
+    result = TwoStagePlanner(near_goal, max_rounds=2).run()
+    first = result.rounds[0]
+    assert first.plan_reached_goal and first.index == 0
+    plan, executed = result.plans[0], result.trajectory
+    # Open execution: the desired states are the plan's, row by row.
+    for j in (0, first.executed_iterations // 2):
+        np.testing.assert_array_equal(executed.q_d[j], plan.q[j + 1])
+        np.testing.assert_array_equal(executed.v_d[j], plan.v[j])
+    metrics = compute_metrics(executed, near_goal.goal_tolerance)
+    if first.violation is None:
+        assert metrics.converged and len(result.rounds) == 1
+    else:  # a violation starts another round from the executed state
+        assert len(result.rounds) == 2
+        assert result.rounds[1].start_time == pytest.approx(first.violation_time + executed.dt)
+
+
+def test_active_set_turns_violated_inequalities_into_equalities():
+    """Algorithm 1 + active set: x1 + x2 = 2 (L0) while x1 <= 0.5 (L1), x = 0 wish (L2)."""
+    stack = hqp.Stack(
+        [
+            hqp.Level([hqp.Equality([[1.0, 1.0]], [2.0])]),
+            hqp.Level([hqp.Inequality([[1.0, 0.0]], [-np.inf], [0.5])]),
+            hqp.Level([hqp.Equality(np.eye(2), [0.0, 0.0])]),
+        ]
+    )
+    plain = hqp.solve(hqp.Stack([stack.levels[0], stack.levels[2]]), solver="pinv").x
+    assert plain[0] > 0.5  # the equality-only recursion alone breaks the limit
+    solution = as_active_equalities(stack, hqp.make_solver("pinv"))
+    np.testing.assert_allclose(solution.x, [0.5, 1.5], atol=1e-12)
+    np.testing.assert_allclose(solution.x, hqp.solve(stack).x, atol=1e-8)
+
+
+@pytest.mark.parametrize(
+    ("settings", "match"),
+    [
+        (dict(solver="gurobi"), "solver"),
+        (dict(goal_gain=0.0), "goal_gain"),
+        (dict(max_linear_speed=-1.0), "max_linear_speed"),
+        (dict(joint_limit_gain=1.5), "joint_limit_gain"),
+        (dict(dt=0.0), "dt"),
+        (dict(max_iterations=0), "max_iterations"),
+        (dict(hold_time=-0.1), "hold_time"),
+    ],
+)
+def test_bad_settings_are_named(settings, match):
+    with pytest.raises(PlannerError, match=match):
+        PlannerSettings(**settings)
+
+
+def test_safety_distance_must_be_below_the_influence_distance(near_goal):
+    with pytest.raises(PlannerError, match="safety_distance"):
+        IterativePlanner(near_goal, PlannerSettings(safety_distance=0.1, influence_distance=0.05))
+
+
+def test_two_stage_bad_arguments_are_named(near_goal):
+    with pytest.raises(PlannerError, match="kinematic_solver"):
+        TwoStagePlanner(near_goal, kinematic_solver="nope")
+    with pytest.raises(PlannerError, match="max_rounds"):
+        TwoStagePlanner(near_goal, max_rounds=0)
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_acceptance_algorithm_2_reaches_the_goal_within_5mm_and_2deg(name):
+    """Issue 6 acceptance: the paper's experiment and the Panda pair, whole runs."""
+    scenario = getattr(coop, name)()
+    run = IterativePlanner(scenario).run()
+    metrics = compute_metrics(run, (0.005, np.deg2rad(2.0)))
+    assert metrics.converged
+    assert metrics.collision_steps == 0 and metrics.min_pair_distance_m > 0.0
+    assert metrics.contact_loss_steps == 0
+    assert metrics.max_closure_error_m <= 1e-3
+    assert metrics.max_joint_limit_excess_rad == 0.0
