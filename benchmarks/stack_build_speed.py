@@ -192,8 +192,13 @@ class Case:
     levels: list
 
 
-def three_pa10_case(all_pairs_active: bool = False) -> Case:
-    """``coop.scenarios.three_pa10()`` with the scenario's own settings."""
+def three_pa10_case(all_pairs_active: bool = False, collision_rows: int | None = 20) -> Case:
+    """``coop.scenarios.three_pa10()`` with the scenario's own settings.
+
+    ``collision_rows`` rows for the nearest pairs within ``d_i``, as the
+    planner builds its stack (``coop.PlannerSettings.collision_rows``); ``None``
+    for one row per pair.
+    """
     from coop.scenarios import three_pa10  # benchmarks may use coop; hqp never does
 
     scenario = three_pa10()
@@ -205,10 +210,12 @@ def three_pa10_case(all_pairs_active: bool = False) -> Case:
         [hqp.CollisionAvoidance(
             model, system.collision_model, d_s=scenario.safety_distance,
             d_i=10.0 if all_pairs_active else scenario.influence_distance,
+            max_rows=collision_rows,
         )],
         [hqp.FrameTask(model, "object", target=scenario.object_goal)],
     ]
-    return Case("coop.scenarios.three_pa10(): 3 PA10-7C + box + shelf, point contacts",
+    rows = "one row per pair" if collision_rows is None else f"{collision_rows} nearest-pair rows"
+    return Case(f"coop.scenarios.three_pa10(): 3 PA10-7C + box + shelf, point contacts, {rows}",
                 model, system.collision_model, scenario.q0, levels)
 
 
@@ -220,7 +227,11 @@ def three_panda_case(all_pairs_active: bool = False) -> Case:
                 build_levels(system, d_i=10.0 if all_pairs_active else 0.2))
 
 
-SYSTEMS = {"three_pa10": three_pa10_case, "three_panda": three_panda_case}
+SYSTEMS = {
+    "three_pa10": three_pa10_case,
+    "three_pa10_all_rows": lambda all_pairs_active=False: three_pa10_case(all_pairs_active, None),
+    "three_panda": three_panda_case,
+}
 """The benchmark's systems, by name."""
 
 
