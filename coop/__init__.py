@@ -9,8 +9,11 @@ and :func:`load_contact_forces` give the desired contact forces; :func:`three_pa
 :func:`compute_constrained_dynamics` solves the constrained dynamics (paper Eq. 12) and
 :class:`Simulator` integrates them; :class:`ForceMotionController` is the model-free
 force-motion law (Eq. 13) and :class:`ComputedTorqueController` the model-based baseline.
+:func:`plot_trajectories` draws planner runs as PNG figures and :func:`write_html_animation`
+writes them as one self-contained HTML animation.
 """
 
+from coop.animation import animation_html, write_html_animation
 from coop.arms import PANDA_READY, ArmSpec, LoadedArm, load_arm, merge_capsules, pa10_arm, panda_arm
 from coop.computed_torque_controller import (
     ComputedTorqueCommand,
@@ -43,6 +46,7 @@ from coop.exceptions import (
     InitialConfigurationError,
     ModelLoadError,
     SystemDefinitionError,
+    VisualizationError,
 )
 from coop.force_motion_controller import (
     ArmChannel,
@@ -56,6 +60,7 @@ from coop.force_motion_controller import (
 )
 from coop.initial_configuration import solve_initial_configuration
 from coop.pa10 import PA10_ARMATURE, PA10_JOINTS, PA10_TIP_FRAME, load_pa10, pa10_urdf_path
+from coop.plots import plot_trajectories
 from coop.scenarios import Scenario, pa10_planar_posture, pa10_wall, three_pa10, two_panda
 from coop.simulator import INTEGRATORS, SimulationStep, Simulator
 from coop.specs import CONTACT_KINDS, ContactKind, ContactSpec, ObjectSpec, ObstacleSpec
@@ -116,6 +121,10 @@ __all__ = [
     "ObstacleSpec",
     "Scenario",
     "SystemDefinitionError",
+    "VisualizationError",
+    "animation_html",
+    "plot_trajectories",
+    "write_html_animation",
     "build_system",
     "grasp_matrix",
     "internal_contact_forces",

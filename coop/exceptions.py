@@ -56,3 +56,11 @@ class DynamicsError(CoopError, ValueError):
 
 class ControllerError(CoopError, ValueError):
     """A controller got bad input: wrong shapes, NaN in the measured state, bad gains."""
+
+
+class VisualizationError(CoopError, ValueError):
+    """Figures or an animation cannot be made from the given input.
+
+    Examples: no trajectories or an empty one, a record that does not match the scenario's
+    system, a bad option, an output path that cannot be written.
+    """

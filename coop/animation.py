@@ -1,0 +1,441 @@
+"""One self-contained HTML animation of several runs of a scenario: :func:`write_html_animation`.
+
+The scene is built with meshcat's Python API (``meshcat.Visualizer``, its geometry and
+materials, ``meshcat.animation.Animation`` and ``set_animation``) and pinocchio's meshcat
+helpers for the coal shapes (``pinocchio.visualize.meshcat_visualizer.loadPrimitive``: boxes,
+spheres, cylinders, capsules as triangle meshes). meshcat 0.3.2's own ``static_html()`` asks a
+zmq/websocket server subprocess for the scene; here the visualizer is given a window that
+records its commands in process instead, so no server, port or subprocess is involved, and
+:func:`animation_html` packs the recorded commands into one HTML page the way that server
+does: meshcat's viewer bundle (three.js included) inline in a ``<script>``, then the commands
+as base64 msgpack blobs, decoded synchronously in order. The page loads nothing from a
+network or a server and opens from a ``file://`` path.
+
+Each run is a copy of the whole system (arms, object, obstacles, the object's goal and via
+points as translucent boxes) in its own colour; the copies stand side by side along the world
+y axis (or all in one place with ``layout="overlay"``) and move in sync: frame ``i`` shows
+every run at ``t = i / fps``, at the last record row at or before that time (a finished run
+holds its final pose).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Literal
+
+import coal
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from coop.exceptions import VisualizationError
+from coop.plots import METHOD_COLORS, check_trajectories, method_slug
+from coop.scenarios import Scenario
+from coop.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    import meshcat
+
+Array = npt.NDArray[np.float64]
+
+Layout = Literal["side_by_side", "overlay"]
+
+OBSTACLE_COLOR = 0x8C8C8C
+OBJECT_COLOR = 0xD4A017
+GOAL_COLOR = 0x2CA02C
+MAX_FRAMES = 20000
+"""Frames per animation at most (``duration * fps``), to keep the file in the megabytes."""
+
+
+class _RecordingWindow:
+    """A meshcat ``ViewerWindow`` stand-in that keeps the commands instead of sending them.
+
+    ``meshcat.Visualizer(window=...)`` talks to its window through ``send(command)`` and
+    ``get_scene()`` only (``static_html()`` calls the latter).
+
+    Attributes:
+        commands: Each command sent, msgpack-packed (floats in single precision), in order.
+        title: The page's title.
+        caption: HTML shown over the scene (already escaped).
+    """
+
+    def __init__(self, title: str = "MeshCat", caption: str = "") -> None:
+        self.commands: list[bytes] = []
+        self.title = title
+        self.caption = caption
+        self.web_url = ""
+
+    def send(self, command: object) -> None:
+        import umsgpack
+
+        self.commands.append(
+            umsgpack.packb(command.lower(), force_float_precision="single")  # type: ignore[attr-defined]
+        )
+
+    def get_scene(self) -> str:
+        return _page(self.commands, self.title, self.caption)
+
+
+def _meshcat() -> ModuleType:
+    """``import meshcat`` (its server module warns of a pyzmq deprecation on import)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import meshcat
+        import meshcat.animation
+        import meshcat.geometry
+    return meshcat
+
+
+def viewer_bundle() -> str:
+    """The text of meshcat's viewer bundle (``main.min.js``, three.js included).
+
+    Raises:
+        VisualizationError: The installed meshcat has no bundle.
+    """
+    # Where meshcat's server reads it from (meshcat.servers.zmqserver.VIEWER_ROOT).
+    path = Path(_meshcat().__file__).parent / "viewer" / "dist" / "main.min.js"
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise VisualizationError(f"meshcat's viewer bundle {str(path)!r} is missing") from error
+
+
+def _page(commands: list[bytes], title: str, caption: str) -> str:
+    blobs = ",\n".join(f'"{base64.b64encode(c).decode("ascii")}"' for c in commands)
+    return f"""<!DOCTYPE html>
+<html>
+<head>
+<meta charset="utf-8">
+<title>{html.escape(title)}</title>
+<style>
+body {{ margin: 0; }}
+#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+#caption {{ position: absolute; top: 8px; left: 8px; padding: 6px 10px; font: 13px sans-serif;
+  background: rgba(255, 255, 255, 0.85); border-radius: 4px; pointer-events: none; }}
+#caption .swatch {{ display: inline-block; width: 12px; height: 12px; margin-right: 4px;
+  vertical-align: middle; }}
+</style>
+</head>
+<body>
+<div id="meshcat-pane"></div>
+<div id="caption">{caption}<div id="clock"></div></div>
+<script>
+{viewer_bundle()}
+</script>
+<script>
+var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+(function () {{
+  function bytes(text) {{
+    var raw = atob(text), out = new Uint8Array(raw.length);
+    for (var i = 0; i < raw.length; i++) {{ out[i] = raw.charCodeAt(i); }}
+    return out;
+  }}
+  var commands = [
+{blobs}
+  ];
+  for (var i = 0; i < commands.length; i++) {{
+    viewer.handle_command_bytearray(bytes(commands[i]));
+  }}
+  var clock = document.getElementById("clock");
+  setInterval(function () {{
+    if (viewer.animator) {{ clock.textContent = "t = " + viewer.animator.time.toFixed(2) + " s"; }}
+  }}, 100);
+}})();
+</script>
+</body>
+</html>
+"""
+
+
+def _shape_object(geometry: pin.GeometryObject) -> object:
+    """The meshcat geometry of a coal shape (pinocchio's conversions)."""
+    _meshcat()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from pinocchio.visualize.meshcat_visualizer import loadMesh, loadPrimitive
+
+    shape = geometry.geometry
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # unsupported shapes: raised below
+        if isinstance(shape, coal.ShapeBase):
+            converted = loadPrimitive(geometry)
+        elif isinstance(shape, coal.BVHModelBase | coal.ConvexBase):
+            converted = loadMesh(shape)
+        else:
+            converted = None
+    if converted is None:
+        raise VisualizationError(
+            f"write_html_animation: geometry {geometry.name!r} is a {type(shape).__name__}, "
+            "which cannot be drawn (boxes, spheres, cylinders, capsules, cones, meshes can)"
+        )
+    return converted
+
+
+def _material(color: int, opacity: float = 1.0) -> object:
+    mg = _meshcat().geometry
+    if opacity < 1.0:
+        return mg.MeshPhongMaterial(color=color, transparent=True, opacity=opacity)
+    return mg.MeshPhongMaterial(color=color)
+
+
+def _lighter(color: str, amount: float) -> int:
+    """``#rrggbb`` mixed with white by ``amount`` in [0, 1], as an int."""
+    rgb = np.array([int(color[i : i + 2], 16) for i in (1, 3, 5)], dtype=float)
+    mixed = np.round(rgb + (255.0 - rgb) * amount).astype(int)
+    return int(mixed[0]) << 16 | int(mixed[1]) << 8 | int(mixed[2])
+
+
+def frame_rows(trajectory: Trajectory, times: npt.ArrayLike) -> npt.NDArray[np.intp]:
+    """The last row of a record at or before each time (the first row before it starts).
+
+    Args:
+        trajectory: The record (``t`` non-decreasing).
+        times: Frame times, shape (F,) [s].
+
+    Returns:
+        Row indices, shape (F,).
+    """
+    index = np.searchsorted(trajectory.t, np.asarray(times, dtype=float) + 1e-12, side="right")
+    return np.clip(index - 1, 0, len(trajectory) - 1).astype(np.intp)
+
+
+def _scene_extent(scenario: Scenario, runs: Mapping[str, Trajectory]) -> tuple[Array, Array]:
+    """Lower and upper corners [m] of the geometry origins over the runs' rows, padded."""
+    system = scenario.system
+    model, collision = system.model, system.collision_model
+    data, geometry_data = model.createData(), pin.GeometryData(collision)
+    points = [o.placement.translation for o in system.obstacles]
+    for trajectory in runs.values():
+        for k in np.unique(np.linspace(0, len(trajectory) - 1, 5).astype(np.intp)):
+            pin.updateGeometryPlacements(model, data, collision, geometry_data, trajectory.q[k])
+            points.extend(m.translation for m in geometry_data.oMg)
+    cloud = np.array(points)
+    return cloud.min(axis=0) - 0.2, cloud.max(axis=0) + 0.2
+
+
+def animation_html(
+    scenario: Scenario,
+    trajectories: Mapping[str, Trajectory],
+    *,
+    fps: float = 30.0,
+    layout: Layout = "side_by_side",
+    spacing: float | None = None,
+    loop: bool = True,
+) -> str:
+    """The HTML page of :func:`write_html_animation`, as a string.
+
+    Args:
+        scenario: The scenario the runs were made on.
+        trajectories: Method name -> record; the ``i``-th run gets ``METHOD_COLORS[i]``.
+        fps: Frames per second of the animation [1/s], in (0, 1000]; the records are sampled
+            at these times (one second of animation is one second of motion).
+        layout: ``"side_by_side"``: one copy of the system per run, ``spacing`` apart along
+            the world y axis (the first run at the most negative y, on the left as first
+            seen); ``"overlay"``: all runs in one place, the obstacles drawn once (under
+            ``_scene``).
+        spacing: Distance between the copies' origins [m]; by default the scene's width
+            along y plus 0.4 m.
+        loop: Replay the animation without end (else once, holding the final frame).
+
+    Returns:
+        The page.
+
+    Raises:
+        VisualizationError: Bad runs (see :func:`coop.plots.check_trajectories`), a bad
+            ``fps``, ``layout`` or ``spacing``, too many frames, or a shape that cannot
+            be drawn.
+    """
+    owner = "write_html_animation"
+    runs = check_trajectories(scenario, trajectories, owner)
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not 0 < fps <= 1000:
+        raise VisualizationError(f"{owner}: fps must be in (0, 1000] [1/s], got {fps!r}")
+    if layout not in ("side_by_side", "overlay"):
+        raise VisualizationError(
+            f"{owner}: layout must be 'side_by_side' or 'overlay', got {layout!r}"
+        )
+    if spacing is not None and (
+        not isinstance(spacing, int | float) or not math.isfinite(spacing) or spacing <= 0
+    ):
+        raise VisualizationError(f"{owner}: spacing must be > 0 [m], got {spacing!r}")
+    start = min(float(tr.t[0]) for tr in runs.values())
+    duration = max(float(tr.t[-1]) for tr in runs.values()) - start
+    n_frames = int(math.floor(duration * fps + 1e-9)) + 1
+    if n_frames > MAX_FRAMES:
+        raise VisualizationError(
+            f"{owner}: {duration:.4g} s at fps={fps:g} is {n_frames} frames, more than "
+            f"{MAX_FRAMES}; lower fps"
+        )
+    frames = np.arange(n_frames, dtype=float)
+    if frames[-1] / fps < duration - 1e-9:  # show the final state too
+        frames = np.append(frames, duration * fps)
+    times = start + frames / fps
+
+    meshcat = _meshcat()
+
+    system = scenario.system
+    model, collision = system.model, system.collision_model
+    lower, upper = _scene_extent(scenario, runs)
+    centre = 0.5 * (lower + upper)
+    width = float(upper[1] - lower[1])
+    gap = (width + 0.4) if spacing is None else float(spacing)
+    count = len(runs)
+    offsets = np.zeros((count, 3))
+    offsets[:, :2] = -centre[:2]  # the scene's middle at the origin, where the camera looks
+    if layout == "side_by_side":
+        offsets[:, 1] += (np.arange(count) - 0.5 * (count - 1)) * gap
+
+    colors = {name: METHOD_COLORS[i % len(METHOD_COLORS)] for i, name in enumerate(runs)}
+    caption = _caption(scenario, runs, colors, layout, fps)
+    window = _RecordingWindow(f"{scenario.name}: {' vs '.join(runs)}", caption)
+    viewer = meshcat.Visualizer(window=window)
+    shapes = {g: _shape_object(collision.geometryObjects[g]) for g in range(collision.ngeoms)}
+    obstacle_ids = {o.geometry_id for o in system.obstacles}
+    object_id = system.object.geometry_id if system.object is not None else None
+
+    def add_static(root: meshcat.Visualizer, offset: Array) -> None:
+        """Obstacles and the object's goal and via points, under ``root``."""
+        root.set_transform(pin.SE3(np.eye(3), offset).homogeneous)
+        for obstacle in system.obstacles:
+            node = root[obstacle.name]
+            node.set_object(shapes[obstacle.geometry_id], _material(OBSTACLE_COLOR, 0.7))
+            node.set_transform(obstacle.placement.homogeneous)
+        if object_id is not None:
+            for k, pose in enumerate(scenario.waypoints):
+                last = k == len(scenario.waypoints) - 1
+                node = root["goal" if last else f"via{k}"]
+                node.set_object(shapes[object_id], _material(GOAL_COLOR, 0.3 if last else 0.15))
+                node.set_transform(pose.homogeneous)
+
+    if layout == "overlay":
+        add_static(viewer["_scene"], offsets[0])  # no run's slug starts with "_"
+    animation = meshcat.animation.Animation(default_framerate=fps)
+    data, geometry_data = model.createData(), pin.GeometryData(collision)
+    for (name, trajectory), offset in zip(runs.items(), offsets, strict=True):
+        root = viewer[method_slug(name)]
+        if layout == "side_by_side":
+            add_static(root, offset)
+        else:
+            root.set_transform(pin.SE3(np.eye(3), offset).homogeneous)
+        arm_color = int(colors[name][1:], 16)
+        moving = []
+        pin.updateGeometryPlacements(model, data, collision, geometry_data, trajectory.q[0])
+        for g, geometry in enumerate(collision.geometryObjects):
+            if g in obstacle_ids:
+                continue
+            if g == object_id:  # told apart by its arms' colour when overlaid
+                material = _material(
+                    OBJECT_COLOR if layout == "side_by_side" else _lighter(colors[name], 0.45)
+                )
+            else:
+                material = _material(arm_color)
+            node = root[geometry.name]
+            node.set_object(shapes[g], material)
+            node.set_transform(geometry_data.oMg[g].homogeneous)
+            if geometry.parentJoint != 0:
+                moving.append(g)
+        rows = frame_rows(trajectory, times)
+        for frame, k in zip(frames, rows, strict=True):
+            pin.updateGeometryPlacements(model, data, collision, geometry_data, trajectory.q[k])
+            keyframe = animation.at_frame(root, float(frame))
+            for g in moving:
+                xyzquat = pin.SE3ToXYZQUAT(geometry_data.oMg[g])
+                node = keyframe[collision.geometryObjects[g].name]
+                node.set_property("position", "vector3", xyzquat[:3].tolist())
+                node.set_property("quaternion", "quaternion", xyzquat[3:].tolist())
+    _set_camera(viewer, lower, upper, offsets, layout)
+    viewer.set_animation(animation, play=True, repetitions=1_000_000 if loop else 1)
+    return viewer.static_html()
+
+
+def _set_camera(
+    viewer: meshcat.Visualizer, lower: Array, upper: Array, offsets: Array, layout: Layout
+) -> None:
+    """Look at the copies from +x, a little to the -y side and above."""
+    extent = upper - lower
+    span_y = float(extent[1] + np.ptp(offsets[:, 1]))
+    reach = 0.5 * max(span_y, float(extent[0]), float(extent[2])) + 0.5
+    position = np.array([reach, -0.3 * reach, 0.5 * (lower[2] + upper[2]) + 0.6 * reach])
+    # The camera node's frame is three.js's y-up one: world (x, y, z) is (x, z, -y) there.
+    viewer["/Cameras/default/rotated/<object>"].set_property(
+        "position", [float(position[0]), float(position[2]), float(-position[1])]
+    )
+
+
+def _caption(
+    scenario: Scenario,
+    runs: Mapping[str, Trajectory],
+    colors: Mapping[str, str],
+    layout: Layout,
+    fps: float,
+) -> str:
+    rows = []
+    for i, (name, trajectory) in enumerate(runs.items()):
+        where = ("left" if i == 0 else "right" if i == len(runs) - 1 else "middle") if (
+            layout == "side_by_side" and len(runs) > 1
+        ) else ""
+        converged = trajectory.extras.get("converged")
+        status = "" if converged is None else (", converged" if converged else ", not converged")
+        rows.append(
+            f'<div><span class="swatch" style="background:{colors[name]}"></span>'
+            f"{html.escape(name)}{f' ({where})' if where else ''}: "
+            f"{trajectory.iterations} iterations, {trajectory.t[-1] - trajectory.t[0]:.3g} s"
+            f"{status}</div>"
+        )
+    return (
+        f"<b>{html.escape(scenario.name)}</b> at {fps:g} frames/s, real time"
+        f"{''.join(rows)}<div>grey: obstacles; translucent green: the object's via points "
+        "and goal</div>"
+    )
+
+
+def write_html_animation(
+    scenario: Scenario,
+    trajectories: Mapping[str, Trajectory],
+    path: str | Path,
+    *,
+    fps: float = 30.0,
+    layout: Layout = "side_by_side",
+    spacing: float | None = None,
+    loop: bool = True,
+) -> Path:
+    """Write one self-contained HTML animation of the runs of a scenario.
+
+    The file needs no server and no network: open it in a browser from disk. Its panel
+    (meshcat's controls, top right) plays, pauses, scrubs and changes the speed.
+
+    Args:
+        scenario: The scenario the runs were made on.
+        trajectories: Method name -> record (e.g. ``{"iterative": ..., "two_stage": ...}``).
+        path: The HTML file to write; its parent directories are created if missing.
+        fps: Frames per second [1/s] (see :func:`animation_html`).
+        layout: ``"side_by_side"`` or ``"overlay"`` (see :func:`animation_html`).
+        spacing: Distance between the copies [m] (see :func:`animation_html`).
+        loop: Replay without end.
+
+    Returns:
+        The path written.
+
+    Raises:
+        VisualizationError: Bad runs or options (see :func:`animation_html`), or ``path``
+            cannot be written (a directory, a read-only place).
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise VisualizationError(f"write_html_animation: path {str(target)!r} is a directory")
+    page = animation_html(
+        scenario, trajectories, fps=fps, layout=layout, spacing=spacing, loop=loop
+    )
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(page, encoding="utf-8")
+    except OSError as error:
+        raise VisualizationError(
+            f"write_html_animation: path {str(target)!r} cannot be written: {error}"
+        ) from error
+    return target
