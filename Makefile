@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test
 
 demo: $(STAMP)
-	$(PY) -m benchmarks.hqp_speed
+	$(PY) -m benchmarks.compare_two_stage --json out/compare_two_stage.json --plots out/plots --html out/compare_two_stage.html
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -59,7 +59,10 @@ from coop.force_motion_controller import (
     smooth_sign,
 )
 from coop.initial_configuration import solve_initial_configuration
+from coop.iterative_planner import IterativePlanner
+from coop.metrics import Metrics, compute_metrics
 from coop.pa10 import PA10_ARMATURE, PA10_JOINTS, PA10_TIP_FRAME, load_pa10, pa10_urdf_path
+from coop.planning_stack import PlannerError, PlannerSettings, PlanningStack
 from coop.plots import plot_trajectories
 from coop.scenarios import Scenario, pa10_planar_posture, pa10_wall, three_pa10, two_panda
 from coop.simulator import INTEGRATORS, SimulationStep, Simulator
@@ -72,8 +75,20 @@ from coop.system import (
     Obstacle,
     build_system,
 )
+from coop.trajectory import Trajectory
+from coop.two_stage_planner import Round, TwoStagePlanner, TwoStageResult
 
 __all__ = [
+    "IterativePlanner",
+    "Metrics",
+    "PlannerError",
+    "PlannerSettings",
+    "PlanningStack",
+    "Round",
+    "Trajectory",
+    "TwoStagePlanner",
+    "TwoStageResult",
+    "compute_metrics",
     "ArmChannel",
     "ArmSignals",
     "BaumgarteGains",
