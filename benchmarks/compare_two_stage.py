@@ -126,9 +126,12 @@ def run(
     iterative_wall = time.perf_counter() - start
     if bar:
         bar.close()
+    bar = ProgressBar("two-stage") if show_progress else None
     start = time.perf_counter()
-    two_stage = TwoStagePlanner(scenario, settings, kinematic_solver, rounds).run()
+    two_stage = TwoStagePlanner(scenario, settings, kinematic_solver, rounds).run(progress=bar)
     two_stage_wall = time.perf_counter() - start
+    if bar:
+        bar.close()
 
     metrics = {
         "iterative": compute_metrics(iterative),

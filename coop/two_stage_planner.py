@@ -20,6 +20,7 @@ import pinocchio as pin
 
 import hqp
 from coop.closed_loop import ClosedLoop
+from coop.iterative_planner import Progress
 from coop.metrics import CLOSURE_LOSS
 from coop.planning_stack import PlannerError, PlannerSettings, PlanningStack, pose_error
 from coop.plant_monitor import PlantMonitor
@@ -221,8 +222,11 @@ class TwoStagePlanner:
 
     # -- stage 2 ----------------------------------------------------------------
 
-    def run(self) -> TwoStageResult:
+    def run(self, progress: Progress | None = None) -> TwoStageResult:
         """Hold the grasp, then plan and execute, round after round.
+
+        Args:
+            progress: Called after each executed step (for a progress bar).
 
         Returns:
             The joined executed trajectory, the rounds and the plans.
@@ -282,6 +286,8 @@ class TwoStagePlanner:
                 violation = self._violation(recorder, row)
                 q, v, lam = plant.q, plant.v, plant.lam
                 row += 1
+                if progress is not None:
+                    progress(row, budget, float(recorder.object_error[row - 1, 0]))
                 if violation is not None:
                     break
             configuration.update(q)
