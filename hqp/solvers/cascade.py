@@ -415,6 +415,15 @@ class CascadeSolver:
                 )
             )
         candidates += [self._rows_at_bounds(problem, answer, t) for t in (1e-7, 1e-5, 1e-3)]
+        return self._first_optimal(slot, problem, candidates, center)
+
+    def _first_optimal(
+        self, slot: int, problem: LevelQP, candidates: list[_ActiveSet], center: Array
+    ) -> Array | None:
+        """The optimum on the first candidate active set that passes the KKT test.
+
+        The set that passes becomes the slot's guess for its next call.
+        """
         for active in candidates:
             y = self._solve_on_active_set(problem, active, center)
             if y is not None:
@@ -442,18 +451,15 @@ class CascadeSolver:
         tie-break will pick (``min ||x + Z z||``), so the tie-break's active set
         is a good guess for a level whose optimum is not unique.
         """
-        center = self._center(slot, problem, x, Z, mw)
-        tried: list[_ActiveSet] = []
+        candidates: list[_ActiveSet] = []
         for key in (slot, TIE_BREAK_SLOT):
             active = self._active.get(key)
-            if active is None or active.rows != problem.C.shape[0] or active in tried:
-                continue
-            tried.append(active)
-            y = self._solve_on_active_set(problem, active, center)
-            if y is not None:
-                self._active[slot] = active
-                return y
-        return None
+            fits = active is not None and active.rows == problem.C.shape[0]
+            if fits and active not in candidates:
+                candidates.append(active)
+        if not candidates:
+            return None
+        return self._first_optimal(slot, problem, candidates, self._center(slot, problem, x, Z, mw))
 
     @staticmethod
     def _center(slot: int, problem: LevelQP, x: Array, Z: Array | None, mw: int) -> Array:
