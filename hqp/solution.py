@@ -94,8 +94,7 @@ def bound_violation(stack: Stack, x: Array) -> float:
     """``||viol(x)||`` of the stack's hard bounds."""
     if stack.lb is None and stack.ub is None:
         return 0.0
-    lb = stack.lb if stack.lb is not None else np.full(stack.n, -np.inf)
-    ub = stack.ub if stack.ub is not None else np.full(stack.n, np.inf)
+    lb, ub = stack.full_bounds()
     v = violation(x, lb, ub)
     return math.sqrt(v @ v)
 

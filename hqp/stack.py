@@ -286,7 +286,8 @@ class Stack:
             v is not None and np.isfinite(v).any() for v in (self.lb, self.ub)
         )
 
-    @property
-    def has_inequalities(self) -> bool:
-        """Whether any level holds an inequality task."""
-        return any(level.inequalities for level in self.levels)
+    def full_bounds(self) -> tuple[Array, Array]:
+        """``(lb, ub)`` as arrays of shape (n,), infinite where absent."""
+        lb = self.lb if self.lb is not None else np.full(self.n, -np.inf)
+        ub = self.ub if self.ub is not None else np.full(self.n, np.inf)
+        return lb, ub

@@ -340,3 +340,80 @@ def test_random_stacks_match_the_reference(qp_solver, stack):
     # QP accuracy is relative to the data: integer products reach the hundreds.
     tol = 10 * solver_tolerance(qp_solver) * (1 + data_scale(stack))
     np.testing.assert_allclose(solution.residuals, residuals_at(stack, x_ref), rtol=tol, atol=tol)
+
+
+def test_proxsuite_holds_a_slowly_varying_stack_with_large_multipliers():
+    """A vertex with multipliers near 1e4: the polish must not reject the right active set."""
+    rng = np.random.default_rng(0)
+    n = 8
+    A0, b0 = rng.standard_normal((2, n)), rng.standard_normal(2)
+    C1, C2 = rng.standard_normal((5, n)), rng.standard_normal((4, n))
+    A3, b3 = rng.standard_normal((6, n)), 3 * rng.standard_normal(6)
+
+    def stack(t):
+        s = 0.05 * t
+        return hqp.Stack(
+            [
+                hqp.Level([hqp.Equality(A0, b0 * np.cos(s))]),
+                hqp.Level([hqp.Inequality(C1 + 0.3 * np.sin(s) * np.eye(5, n),
+                                          np.full(5, -0.3 + 0.2 * np.cos(s)), np.full(5, 0.4))]),
+                hqp.Level([hqp.Inequality(C2, np.full(4, 0.5 * np.sin(2 * s)), np.inf)]),
+                hqp.Level([hqp.Equality(A3, b3 + np.sin(s))]),
+            ],
+            lb=-np.full(n, 1.5),
+            ub=np.full(n, 1.5),
+        )
+
+    solver = hqp.make_solver("proxsuite")
+    for t in range(120):
+        solution = solver.solve(stack(t))
+        if t in (0, 83, 119):
+            x_ref = reference_cascade(stack(t))
+            np.testing.assert_allclose(solution.residuals, residuals_at(stack(t), x_ref),
+                                       rtol=1e-6, atol=1e-6)
+
+
+def test_failed_fallbacks_leave_a_nominal_workspace():
+    from hqp.solvers.level_qp import LevelQP
+    from hqp.solvers.proxsuite_backend import ProxsuiteBackend
+
+    backend = ProxsuiteBackend(eps_abs=1e-9, max_iter=1)  # one iteration: every attempt fails
+    rng = np.random.default_rng(1)
+    C = rng.standard_normal((6, 3))
+    problem = LevelQP(np.eye(3), rng.standard_normal(3), C, -np.ones(6), 0.1 * np.ones(6), None)
+    result = backend.solve(0, problem)
+    assert result.y is None and result.candidate is not None
+    settings = backend._workspaces[0].settings
+    assert settings.eps_abs == 1e-9 and not settings.primal_infeasibility_solving
+
+
+@pytest.mark.parametrize(
+    ("name", "options"),
+    [
+        ("proxsuite", {"rank_tolerance": np.nan}),
+        ("proxsuite", {"freeze_margin": -1.0}),
+        ("proxsuite", {"eps_abs": 0.0}),
+        ("proxsuite", {"reuse_active_set": "yes"}),
+        ("dls", {"bias": np.nan}),
+        ("dls", {"error_gain": np.nan}),
+        ("dls", {"error_gain": 0.0}),
+        ("pinv", {"rcond": np.nan}),
+        ("daqp-hierarchical", {"rho_sof": 1e-9}),
+        ("qpsolvers:quadprog", {"definite_shift": -1.0}),
+    ],
+)
+def test_bad_solver_options_raise_value_errors_naming_them(name, options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        hqp.make_solver(name, **options)
+
+
+def test_dls_error_gain_per_level():
+    """W_i = ||b_i|| / k_i + W_bar level by level; inf gain leaves the bias only."""
+    rng = np.random.default_rng(8)
+    A1, b1 = rng.standard_normal((2, 5)), rng.standard_normal(2)
+    stack = hqp.Stack([hqp.Level([hqp.Equality(A1, b1)])])
+    x = hqp.solve(stack, solver="dls", error_gain=(np.inf,)).x
+    expected = np.linalg.solve(A1.T @ A1 + 1e-3 * np.eye(5), A1.T @ b1)
+    np.testing.assert_allclose(x, expected, atol=1e-12)
+    with pytest.raises(ValueError, match="2 entries for a stack of 1 levels"):
+        hqp.solve(stack, solver="dls", error_gain=(1.0, 2.0))

@@ -116,15 +116,19 @@ def test_contacts_at_top_priority_hold_while_the_object_moves(box_system, kind, 
     assert np.linalg.norm(goal.compute_error(configuration)) < 0.8 * initial_error
 
 
-@pytest.mark.parametrize(("system", "contact_rows"), [("three_pa10", 9), ("three_panda", 3)])
-def test_benchmark_stage_builds_the_27_dof_paper_stack(system, contact_rows):
+@pytest.mark.parametrize(
+    ("system", "contact_rows", "collision_rows"),
+    [("three_pa10", 9, 20), ("three_pa10_all_rows", 9, None), ("three_panda", 3, None)],
+)
+def test_benchmark_stage_builds_the_27_dof_paper_stack(system, contact_rows, collision_rows):
     """The benchmark's systems: nv 27, >= 30 pairs, rows per level, some pairs active."""
     from benchmarks.stack_build_speed import measure_stack_build
 
     result = measure_stack_build(repeats=3, system=system)
     assert result["nv"] == 27
     assert result["collision_pairs"] >= 30
-    assert result["rows_per_level"] == [contact_rows, 21, result["collision_pairs"], 6]
+    rows = result["collision_pairs"] if collision_rows is None else collision_rows
+    assert result["rows_per_level"] == [contact_rows, 21, rows, 6]
     assert 0 < result["active_pairs"] < result["collision_pairs"]
     assert result["median_ms"] > 0.0 and result["p95_ms"] >= result["median_ms"]
 

@@ -18,7 +18,7 @@ import qpsolvers
 
 from hqp.solution import Solution
 from hqp.solvers.cascade import CascadeOptions, CascadeSolver
-from hqp.solvers.daqp_hierarchy import DaqpHierarchicalSolver
+from hqp.solvers.daqp_hierarchy import DAQP_SETTINGS, DaqpHierarchicalSolver
 from hqp.solvers.proxsuite_backend import ProxsuiteBackend
 from hqp.solvers.pseudoinverse import PseudoinverseSolver
 from hqp.solvers.qpsolvers_backend import QpsolversBackend
@@ -89,6 +89,7 @@ def make_solver(name: str, **options: Any) -> HierarchicalSolver:
         backend = QpsolversBackend(name[len(QPSOLVERS_PREFIX) :], **rest)
         return CascadeSolver(name, backend, cascade)
     if name == "daqp-hierarchical":
+        _reject_unknown(name, options, {"residual_tolerance", *DAQP_SETTINGS})
         return DaqpHierarchicalSolver(**options)
     if name in ("pinv", "dls"):
         allowed = {"rcond", "residual_tolerance"}

@@ -43,6 +43,7 @@ rows ``A_k`` are frozen (the trap of OpenSoT issue 159).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -93,6 +94,18 @@ class CascadeOptions:
     regularization: float = 0.0
     reuse_active_set: bool = True
     polish: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("rank_tolerance", "feasibility_tolerance", "freeze_margin",
+                     "residual_tolerance", "regularization"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"cascade option {name} must be a finite number >= 0, got {value!r}"
+                )
+        for name in ("reuse_active_set", "polish"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"cascade option {name} must be True or False")
 
 
 class _Frozen:
@@ -247,9 +260,9 @@ class CascadeSolver:
             else:
                 AZ, null_basis, x_try = A, None, x
             level_ok = _widened(lower, upper, opt.feasibility_tolerance) if C.shape[0] else None
-            if not (
-                (level_ok is None or _within(C @ x_try, *level_ok)) and frozen.admits(x_try)
-            ):
+            if (level_ok is None or _within(C @ x_try, *level_ok)) and frozen.admits(x_try):
+                self._previous[k] = (x_try, np.zeros(C.shape[0]))  # the next warm start
+            else:
                 x_try = self._solve_level_qp(
                     k, x, Z, AZ, residual, C, lower, upper, frozen, stats, iterations
                 )
@@ -286,8 +299,7 @@ class CascadeSolver:
         if not stack.has_bounds:
             return
         n = stack.n
-        lb = stack.lb if stack.lb is not None else np.full(n, -np.inf)
-        ub = stack.ub if stack.ub is not None else np.full(n, np.inf)
+        lb, ub = stack.full_bounds()
         rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
         frozen.add(np.eye(n)[rows], lb[rows], ub[rows])
 
@@ -482,8 +494,8 @@ class CascadeSolver:
         term ``delta ||y - center||^2`` (``delta`` 1e-10 of the Hessian's scale)
         keeps the KKT matrix regular where the Hessian is singular and picks a
         point of the optimal face; a 1e-12 dual term does the same for
-        linearly dependent active rows. Both are far below the test's
-        tolerance.
+        linearly dependent active rows, and one step of iterative refinement
+        against the system without it removes its bias.
 
         At a degenerate vertex (more active rows than freedom) the multipliers
         are not unique, the regularised ones may have wrong signs, and forcing
@@ -531,10 +543,18 @@ class CascadeSolver:
         kkt[ny:, :ny] = C_w
         diagonal = kkt.reshape(-1)[:: ny + na + 1]  # a view
         diagonal[:ny] += delta
-        diagonal[ny:] -= 1e-12
-        _, _, solution, info = lapack.dgesv(kkt, np.concatenate([delta * center - g, targets]))
+        rhs = np.concatenate([delta * center - g, targets])
+        regular = kkt.copy()
+        regular.reshape(-1)[ny * (ny + na + 1) :: ny + na + 1] -= 1e-12
+        lu, pivots, solution, info = lapack.dgesv(regular, rhs)
         if info != 0 or not np.isfinite(solution).all():
             return None, False, None
+        # The dual term moves each active row off its bound by 1e-12 |mu|, which
+        # large multipliers make visible: one refinement step against the
+        # system without it removes that (and converges at dependent rows).
+        correction, info = lapack.dgetrs(lu, pivots, rhs - kkt @ solution)
+        if info == 0 and np.isfinite(correction).all():
+            solution = solution + correction
         y, mu = solution[:ny], solution[ny:]
         tol = self.options.feasibility_tolerance
         scale = tol * (1.0 + np.abs(g).max(initial=0.0) + np.abs(mu).max(initial=0.0))

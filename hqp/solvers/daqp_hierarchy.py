@@ -45,6 +45,9 @@ Array = npt.NDArray[np.float64]
 
 _INF = 1e30  # DAQP's infinity
 
+DAQP_SETTINGS = frozenset(daqp.Model().settings)
+"""Names of the settings DAQP takes (``daqp.Model().settings``)."""
+
 
 @lru_cache(maxsize=16)
 def _hadamard(order: int) -> Array:
@@ -147,8 +150,7 @@ class DaqpHierarchicalSolver:
         break_points: list[int] = []
         count = 0
         if stack.has_bounds:
-            lb = stack.lb if stack.lb is not None else np.full(n, -np.inf)
-            ub = stack.ub if stack.ub is not None else np.full(n, np.inf)
+            lb, ub = stack.full_bounds()
             blocks_up.append(ub)
             blocks_lo.append(lb)
             count = n

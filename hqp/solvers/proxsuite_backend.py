@@ -40,6 +40,10 @@ class ProxsuiteBackend:
     name = "proxsuite"
 
     def __init__(self, eps_abs: float = 1e-9, max_iter: int = 1000) -> None:
+        if not (isinstance(eps_abs, int | float) and 0 < eps_abs < 1):
+            raise ValueError(f"proxsuite: eps_abs must be in (0, 1), got {eps_abs!r}")
+        if not (isinstance(max_iter, int) and max_iter >= 1):
+            raise ValueError(f"proxsuite: max_iter must be an integer >= 1, got {max_iter!r}")
         self.eps_abs = eps_abs
         self.max_iter = max_iter
         self._workspaces: dict[int, _PQ.dense.QP] = {}
@@ -88,8 +92,13 @@ class ProxsuiteBackend:
             qp.solve(np.zeros(ny), None, np.zeros(nc))
             if qp.results.info.status in _SOLVED:
                 break
+        result = self._result(qp)
+        # The kept workspace warm-starts the next calls with the nominal settings.
+        settings = qp.settings
+        settings.eps_abs = settings.eps_duality_gap_abs = self.eps_abs
+        settings.primal_infeasibility_solving = False
         self._workspaces[slot] = qp
-        return self._result(qp)
+        return result
 
     @staticmethod
     def _result(qp: _PQ.dense.QP) -> LevelQPResult:

@@ -16,7 +16,8 @@ pseudoinverse by the damped mixed minimisation of Section IV.C,
 ``(Jhat^T Jhat + W)^-1 Jhat^T`` with ``W = ||e_i|| I + W_bar``,
 ``W_bar = 1e-3 I``. The rows only carry the level's target ``b_i = edot_i``
 (for a task ``edot = -k e``), so ``||e_i||`` is taken as ``||b_i|| / k`` with
-``error_gain = k`` (default 1, as in the paper). Line 8 keeps the exact
+``error_gain = k`` (default 1, as in the paper; one per level where the
+levels' gains differ, ``inf`` for rows that are not errors). Line 8 keeps the exact
 projector, so damping never lets a lower level disturb a higher one. Both
 take equality rows only.
 """
@@ -54,7 +55,8 @@ class PseudoinverseSolver:
         name: ``"pinv"`` or ``"dls"``.
         damped: Whether line 6 uses the damped mixed minimisation.
         bias: The diagonal ``W_bar`` of the damping [same units as J^T J].
-        error_gain: ``k`` in ``b_i = -k e_i``, to recover ``||e_i||``.
+        error_gain: ``k`` in ``b_i = -k e_i``, to recover ``||e_i||``: a scalar,
+            or one per level, shape (levels,).
         rcond: Cut-off of the Moore-Penrose pseudoinverse, relative to the
             largest singular value of the level's own rows ``J_i``.
         residual_tolerance: A level whose residual is at most this counts as met.
@@ -64,16 +66,24 @@ class PseudoinverseSolver:
         self,
         damped: bool,
         bias: float = 1e-3,
-        error_gain: float = 1.0,
+        error_gain: float | tuple[float, ...] = 1.0,
         rcond: float = 1e-10,
         residual_tolerance: float = 1e-6,
     ) -> None:
-        if bias < 0.0 or error_gain <= 0.0:
-            raise ValueError(f"dls: need bias >= 0 and error_gain > 0, got {bias=}, {error_gain=}")
+        gains = np.atleast_1d(np.asarray(error_gain, dtype=float))
+        if not (np.isfinite(bias) and bias >= 0.0):
+            raise ValueError(f"dls: bias must be finite and >= 0, got {bias!r}")
+        if gains.ndim != 1 or np.isnan(gains).any() or (gains <= 0.0).any():
+            raise ValueError(
+                "dls: error_gain must be > 0 (inf allowed: no error damping), a scalar or one "
+                f"per level, got {error_gain!r}"
+            )
+        if not (np.isfinite(rcond) and 0.0 < rcond < 1.0):
+            raise ValueError(f"pinv/dls: rcond must be in (0, 1), got {rcond!r}")
         self.damped = damped
         self.name = "dls" if damped else "pinv"
         self.bias = bias
-        self.error_gain = error_gain
+        self.error_gain = gains
         self.rcond = rcond
         self.residual_tolerance = residual_tolerance
 
@@ -98,11 +108,17 @@ class PseudoinverseSolver:
             UnsupportedTask: The stack holds inequalities or hard bounds.
         """
         self._check(stack)
+        gains = self.error_gain
+        if gains.size not in (1, len(stack.levels)):
+            raise ValueError(
+                f"dls: error_gain has {gains.size} entries for a stack of "
+                f"{len(stack.levels)} levels"
+            )
         start = time.perf_counter()
         n = stack.n
         P = np.eye(n)  # line 1
         qdot = np.zeros(n)  # line 2
-        for level in stack.levels:
+        for k, level in enumerate(stack.levels):
             J, edot = level.A, level.b  # line 3
             if J.shape[0] == 0:
                 continue
@@ -110,7 +126,8 @@ class PseudoinverseSolver:
             J_hat_pinv = _pinv(J_hat, self.rcond * max(1.0, np.linalg.norm(J, 2)))  # line 5
             if self.damped:
                 # (Jh^T Jh + w I)^-1 Jh^T == Jh^T (Jh Jh^T + w I)^-1: the m x m form.
-                w = float(np.linalg.norm(edot)) / self.error_gain + self.bias
+                gain = gains[0] if gains.size == 1 else gains[k]
+                w = float(np.linalg.norm(edot)) / gain + self.bias
                 gram = J_hat @ J_hat.T + w * np.eye(J.shape[0])
                 qdot_i = J_hat.T @ np.linalg.solve(gram, edot - J @ qdot)  # line 6, IV.C
             else:

@@ -38,15 +38,18 @@ class QpsolversBackend:
     Attributes:
         name: ``"qpsolvers:<backend>"``.
         backend: The qpsolvers backend name.
-        regularization: Added to the Hessian's diagonal for backends that need it
-            positive definite (objective only, never frozen).
+        definite_shift: Added to the Hessian's diagonal (relative to its largest
+            entry) for backends that need it positive definite; objective only,
+            never frozen.
         solver_options: Passed through to the backend.
     """
 
-    def __init__(self, backend: str, regularization: float = 1e-10, **solver_options: Any) -> None:
+    def __init__(self, backend: str, definite_shift: float = 1e-10, **solver_options: Any) -> None:
+        if not (isinstance(definite_shift, int | float) and 0 <= definite_shift < 1):
+            raise ValueError(f"qpsolvers: definite_shift must be in [0, 1), got {definite_shift!r}")
         self.backend = backend
         self.name = f"qpsolvers:{backend}"
-        self.regularization = regularization if backend in _NEEDS_DEFINITE else 0.0
+        self.definite_shift = definite_shift if backend in _NEEDS_DEFINITE else 0.0
         self.solver_options = {**DEFAULT_OPTIONS.get(backend, {}), **solver_options}
         # Sparse-only backends convert dense input themselves, with a warning.
         self._sparse = backend not in qpsolvers.dense_solvers
@@ -57,8 +60,8 @@ class QpsolversBackend:
     def solve(self, slot: int, problem: LevelQP) -> LevelQPResult:
         """Solve ``problem`` (``slot`` is unused: the backend is stateless)."""
         H, g, C, lower, upper, y0 = problem
-        if self.regularization:
-            H = H + self.regularization * max(1.0, float(np.abs(np.diag(H)).max())) * np.eye(
+        if self.definite_shift:
+            H = H + self.definite_shift * max(1.0, float(np.abs(np.diag(H)).max())) * np.eye(
                 g.size
             )
         equal = np.isfinite(lower) & (lower == upper)
