@@ -36,13 +36,15 @@ ROWS = (
     ("min_pair_distance_m", "min distance of any pair [mm]", "{:.1f}", 1e3),
     ("collision_steps", "steps in collision", "{}"),
     ("contact_loss_steps", "contact-loss steps", "{}"),
-    ("max_closure_error_m", "max |Phi| [mm]", "{:.4f}", 1e3),
+    ("max_closure_error_m", "max |Phi| (linear) [mm]", "{:.4f}", 1e3),
     ("force_rms_error_N", "RMS contact-force error [N]", "{:.3f}"),
     ("max_joint_limit_excess_rad", "max joint-limit excess [rad]", "{:.2e}"),
     ("torque_saturation_steps", "torque-saturation steps", "{}"),
+    ("max_closure_angle_rad", "max rigid-grasp angle error [rad]", "{:.2e}"),
+    ("torque_rms_error_Nm", "RMS contact-torque error [N m]", "{:.3f}"),
     ("iterations", "iterations (executed)", "{}"),
-    ("wall_time_s", "wall time of the iterations [s]", "{:.2f}"),
-    ("ms_per_iteration", "median ms per iteration", "{:.3f}"),
+    ("wall_time_s", "wall time of the executed iterations [s]", "{:.2f}"),
+    ("ms_per_iteration", "median ms per executed iteration", "{:.3f}"),
 )
 
 
@@ -148,7 +150,7 @@ def run(
             "solver": solver,
             "kinematic_solver": kinematic_solver,
             "dt_s": iterative.dt,
-            "max_iterations": IterativePlanner(scenario, settings).settings.max_iterations,
+            "max_iterations": settings.resolved(scenario).max_iterations,
             "max_rounds": rounds,
         },
         "methods": {
@@ -160,6 +162,7 @@ def run(
                 **metrics["two_stage"].as_dict(),
                 "total_wall_time_s": two_stage_wall,
                 "planning_time_s": two_stage.trajectory.extras["planning_time_s"],
+                "planned_iterations": two_stage.trajectory.extras["planned_iterations"],
                 "rounds": [dict(r.__dict__) for r in two_stage.rounds],
             },
         },
@@ -187,8 +190,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
                  args.rounds)
     report, metrics = result["report"], result["metrics"]
     methods = report["methods"]
+    two = methods["two_stage"]
     extra = {
-        "kinematic planning [s]": {"two_stage": f"{methods['two_stage']['planning_time_s']:.2f}"},
+        "kinematic planning [s]": {"two_stage": f"{two['planning_time_s']:.2f}"},
+        "planning ms per planned step": {
+            "two_stage": f"{1e3 * two['planning_time_s'] / max(1, two['planned_iterations']):.3f}"
+        },
         "total wall time [s]": {
             name: f"{methods[name]['total_wall_time_s']:.2f}" for name in methods
         },

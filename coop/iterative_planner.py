@@ -17,10 +17,10 @@ import pinocchio as pin
 
 import hqp
 from coop.closed_loop import ClosedLoop
-from coop.planning_stack import PlannerSettings, PlanningStack, pose_error
+from coop.planning_stack import PlannerSettings, PlanningStack, solve_stack
 from coop.plant_monitor import PlantMonitor
 from coop.scenarios import Scenario
-from coop.trajectory import Trajectory, TrajectoryRecorder
+from coop.trajectory import Trajectory
 
 Array = npt.NDArray[np.float64]
 
@@ -71,15 +71,7 @@ class IterativePlanner:
         held = self.loop.hold(scenario.q0, settings.hold_time)
         q, v, lam = held.q, held.v, held.lam
         configuration = system.configuration(q)
-        recorder = TrajectoryRecorder(
-            settings.max_iterations,
-            system.nq,
-            system.nv,
-            system.n_contact_rows,
-            len(system.contacts),
-            self.planning.level_names,
-        )
-        tolerance = scenario.goal_tolerance
+        recorder = self.monitor.recorder(settings.max_iterations)
         converged = False
         clock = time.perf_counter
         error: hqp.SolverError | None = None
@@ -87,7 +79,7 @@ class IterativePlanner:
         for k in range(settings.max_iterations):
             start = clock()
             # Lines 1 and 7: evaluate E(q_c); while E(q_c) >= tol.
-            if self._arrived(q, tolerance):
+            if self.planning.arrived(q):
                 converged = True
                 break
             if k:
@@ -98,7 +90,7 @@ class IterativePlanner:
             built = clock()
             # Line 2: qdot_c^d from the stack (the HQP in place of Algorithm 1).
             try:
-                solution = self.solver.solve(stack)
+                solution = solve_stack(settings.solver, self.solver, stack)
             except hqp.SolverError as failure:
                 error = failure
                 break
@@ -106,23 +98,17 @@ class IterativePlanner:
             # Line 3: q_c^d = q_c + qdot_c^d dt, on the manifold.
             q_d = pin.integrate(model, q, v_d * dt)
             solved = clock()
-            # Lines 4-6: per arm the controller's torques; the dynamics (Eq. 12).
+            # Lines 4-5: per arm, the controller's torques from its slices of the
+            # state, the desired state and the forces. The measured lambda is the
+            # one the dynamics gave at the previous step (a force sensor's
+            # reading); line 6: Eq. 12 gives the real motion and the new forces.
             step = self.loop.step(q, v, lam, q_d, v_d, lam_d, contact_jacobian)
             plant = step.plant
-
-            recorder.t[k] = k * dt
-            recorder.q[k], recorder.v[k] = q, v
-            recorder.q_d[k], recorder.v_d[k] = q_d, v_d
-            recorder.tau[k], recorder.lam[k], recorder.lam_d[k] = plant.tau, plant.lam, lam_d
-            recorder.level_residuals[k] = solution.residuals
-            recorder.waypoint[k] = self.planning.waypoint
-            recorder.saturated[k] = bool(plant.saturated.any())
-            recorder.timings[k] = (built - start, solved - built, step.controller_time,
-                                   step.dynamics_time)
-            self.monitor.record_state(
-                recorder, k, configuration, self.monitor.closure_errors(stack.levels[0])
+            self.monitor.record_step(
+                recorder, k, configuration, v, q_d, v_d, lam_d, normal_matrix, plant,
+                self.monitor.contact_error_from_rows(stack.levels[0]), solution.residuals,
+                (built - start, solved - built, step.controller_time, step.dynamics_time),
             )
-            recorder.normal_force[k] = normal_matrix @ plant.lam
             # Line 7: the new state, fed back to the planner.
             q, v, lam = plant.q, plant.v, plant.lam
             if progress is not None:
@@ -130,7 +116,7 @@ class IterativePlanner:
             recorder.iteration_time[k] = clock() - start
         else:
             k = settings.max_iterations
-            converged = self._arrived(q, tolerance)
+            converged = self.planning.arrived(q)
         configuration.update(q)
         self.monitor.record_final(recorder, k, configuration, v, self.planning.waypoint)
         extras = {
@@ -142,13 +128,3 @@ class IterativePlanner:
         if error is not None:
             extras["solver_error"] = str(error)
         return recorder.finish(self.method, dt, extras)
-
-    def _arrived(self, q: Array, tolerance: tuple[float, float]) -> bool:
-        """Advance the waypoint; whether the object is within tolerance of the goal."""
-        if self.scenario.object_goal is None:
-            return False
-        pose = self.scenario.system.object_placement(q)
-        if not self.planning.advance_waypoint(pose):
-            return False
-        position, rotation = pose_error(pose, self.scenario.object_goal)
-        return position <= tolerance[0] and rotation <= tolerance[1]

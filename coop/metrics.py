@@ -27,8 +27,11 @@ class Metrics:
         collision_steps: Rows with some pair in penetration (distance < 0).
         contact_loss_steps: Rows where some contact pulls (normal force < 0) or its
             closure error exceeds :data:`CLOSURE_LOSS`.
-        max_closure_error_m: Largest ``||Phi_c||`` [m].
-        force_rms_error_N: RMS of ``lambda - lambda_d`` over rows and components [N].
+        max_closure_error_m: Largest linear closure error ``||Phi_c||`` [m].
+        max_closure_angle_rad: Largest angular closure error of a rigid grasp [rad].
+        force_rms_error_N: RMS of ``lambda - lambda_d`` over rows and force components [N].
+        torque_rms_error_Nm: The same over a rigid grasp's torque components [N m]
+            (0 without).
         max_joint_limit_excess_rad: Largest excess of a joint beyond its limits [rad].
         torque_saturation_steps: Rows with a torque clipped at its effort limit.
         iterations: Iterations run.
@@ -45,7 +48,9 @@ class Metrics:
     collision_steps: int
     contact_loss_steps: int
     max_closure_error_m: float
+    max_closure_angle_rad: float
     force_rms_error_N: float
+    torque_rms_error_Nm: float
     max_joint_limit_excess_rad: float
     torque_saturation_steps: int
     iterations: int
@@ -104,8 +109,10 @@ def compute_metrics(
     loss = (tension | open_contact).any(axis=1) if trajectory.normal_force.size else np.zeros(
         len(trajectory), bool
     )
-    force_error = trajectory.lam - trajectory.lam_d
-    force_error = force_error[np.isfinite(force_error).all(axis=1)]
+    error = trajectory.lam - trajectory.lam_d
+    error = error[np.isfinite(error).all(axis=1)]
+    force_error = error[:, trajectory.linear_rows]
+    torque_error = error[:, ~trajectory.linear_rows]
     iteration_s = trajectory.iteration_time[commanded]
     stage = (
         np.median(trajectory.timings[commanded], axis=0) * 1e3
@@ -121,7 +128,11 @@ def compute_metrics(
         collision_steps=int(np.sum(np.nan_to_num(trajectory.min_distance, nan=np.inf) < 0.0)),
         contact_loss_steps=int(loss.sum()),
         max_closure_error_m=_finite_max(trajectory.closure_error),
+        max_closure_angle_rad=_finite_max(trajectory.closure_angle),
         force_rms_error_N=float(np.sqrt(np.mean(force_error**2))) if force_error.size else 0.0,
+        torque_rms_error_Nm=(
+            float(np.sqrt(np.mean(torque_error**2))) if torque_error.size else 0.0
+        ),
         max_joint_limit_excess_rad=_finite_max(trajectory.joint_limit_excess),
         torque_saturation_steps=int(trajectory.saturated.sum()),
         iterations=trajectory.iterations,

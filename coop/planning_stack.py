@@ -4,7 +4,8 @@ In decreasing priority:
 
 1. contacts between each arm tip and the object (``J_Phi qdot = -k Phi``);
 2. joint limits (position limits as velocity bounds, with the velocity limits);
-3. collision avoidance (velocity dampers on every collision pair);
+3. collision avoidance (velocity dampers on the nearest collision pairs
+   within the influence distance);
 4. move the object to its next waypoint (via points, then the goal), at a
    bounded speed.
 
@@ -45,7 +46,9 @@ class PlannerSettings:
     ``None`` takes the scenario's suggestion.
 
     Attributes:
-        solver: hqp backend of the stack (any of ``hqp.available_solvers()``).
+        solver: hqp backend of the stack (any of ``hqp.available_solvers()``;
+            ``pinv`` and ``dls`` solve it with the inequality levels as an
+            active set, :func:`as_active_equalities`).
         dt: Planner, controller and simulation step [s].
         max_iterations: Iteration budget.
         contact_gain: ``k`` of the contact rows ``J_Phi qdot = -k Phi`` [1/s].
@@ -62,9 +65,11 @@ class PlannerSettings:
         influence_distance: ``d_i`` [m], > ``d_s``.
         damper_gain: ``xi`` of the dampers [m/s].
         collision_rows: Rows of the collision level: the nearest pairs within
-            ``influence_distance`` (``None``: one row per pair). The paper's
-            stack has 20; three_pa10 has 279 pairs, most of them arm against
-            arm and far apart.
+            ``influence_distance`` (``None``: one row per pair); a fixed count
+            keeps the QPs small and their dimensions fixed. 20 is the collision
+            level of the hqp benchmark's paper-shaped stack (issue 2);
+            three_pa10 has 279 pairs, most of them arm against arm and far
+            apart.
         via_tolerance: ``(position [m], orientation [rad])`` at which a via
             point counts as passed.
         integrator: ``"semi_implicit_euler"`` or ``"rk4"`` for the plant.
@@ -113,9 +118,26 @@ class PlannerSettings:
             raise PlannerError(
                 f"PlannerSettings: hold_time must be >= 0 [s], got {self.hold_time!r}"
             )
-        if self.max_iterations is not None and self.max_iterations < 1:
+        if self.max_iterations is not None and not (
+            isinstance(self.max_iterations, int | np.integer) and self.max_iterations >= 1
+        ):
             raise PlannerError(
-                f"PlannerSettings: max_iterations must be >= 1, got {self.max_iterations!r}"
+                f"PlannerSettings: max_iterations must be an integer >= 1, "
+                f"got {self.max_iterations!r}"
+            )
+        if self.collision_rows is not None and not (
+            isinstance(self.collision_rows, int | np.integer) and self.collision_rows >= 1
+        ):
+            raise PlannerError(
+                f"PlannerSettings: collision_rows must be an integer >= 1 or None, "
+                f"got {self.collision_rows!r}"
+            )
+        if len(self.via_tolerance) != 2 or not all(
+            np.isfinite(value) and value > 0 for value in self.via_tolerance
+        ):
+            raise PlannerError(
+                "PlannerSettings: via_tolerance must be (position > 0 [m], orientation > 0 "
+                f"[rad]), got {self.via_tolerance!r}"
             )
 
     def resolved(self, scenario: Scenario) -> PlannerSettings:
@@ -227,6 +249,42 @@ class PlanningStack:
             self.goal.set_target(self.waypoints[self.waypoint])
         return self.waypoint == last
 
+    def arrived(self, q: Array) -> bool:
+        """Advance the waypoint; whether the object is within tolerance of the goal.
+
+        Algorithm 2's test ``E(q_c) < tol`` on its lowest level, with the
+        scenario's ``goal_tolerance``; never true without an object goal.
+        """
+        scenario = self.scenario
+        if scenario.object_goal is None:
+            return False
+        pose = scenario.system.object_placement(q)
+        if not self.advance_waypoint(pose):
+            return False
+        position, rotation = pose_error(pose, scenario.object_goal)
+        return position <= scenario.goal_tolerance[0] and rotation <= scenario.goal_tolerance[1]
+
+    def continue_from(self, q: Array, v: Array, waypoint: int) -> None:
+        """Carry on from an executed state instead of starting over.
+
+        The goal task pulls to ``waypoint`` (the one the executed state was
+        heading to) and advances from there, never back to the first; the
+        object's twist there becomes the last commanded one, so that a replan
+        does not restart from rest.
+
+        Args:
+            q: Executed configuration, shape (nq,).
+            v: Executed velocity, shape (nv,).
+            waypoint: Index of the waypoint it was heading to.
+        """
+        system = self.scenario.system
+        if system.object is None or self.goal is None:
+            return
+        self.waypoint = min(max(int(waypoint), 0), len(self.waypoints) - 1)
+        self.goal.set_target(self.waypoints[self.waypoint])
+        self.advance_waypoint(system.object_placement(q))
+        self._commanded = np.array(v[system.object_v], dtype=float)
+
     def goal_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
         """``J qdot = -k e``, the commanded twist capped in speed and in its change.
 
@@ -291,6 +349,62 @@ class PlanningStack:
                 system, configuration, contact_jacobian, self._gravity_data
             )
         return ForceReference(reference, normal_matrix)
+
+
+EQUALITY_ONLY = frozenset({"pinv", "dls"})
+"""Backends that take equalities only (the paper's Algorithm 1)."""
+
+
+def as_active_equalities(
+    stack: hqp.Stack, solver: hqp.HierarchicalSolver, passes: int = 4
+) -> hqp.Solution:
+    """Algorithm 1 with inequalities as an active set (paper Section II.A).
+
+    The inequality rows that the current solution violates become equalities
+    at the violated bound, in their level, and the equality stack is solved
+    again; rows once active stay active. Stops when nothing is violated or
+    after ``passes`` solves.
+
+    Args:
+        stack: A stack with inequality levels.
+        solver: An equality-only backend (``"pinv"`` or ``"dls"``).
+        passes: Largest number of solves.
+
+    Returns:
+        The last solution, with the residuals of the equality stack it solved.
+    """
+    active = [np.zeros(level.C.shape[0], dtype=bool) for level in stack.levels]
+    target = [np.zeros(level.C.shape[0]) for level in stack.levels]
+    solution = None
+    for _ in range(passes):
+        levels = []
+        for level, on, value in zip(stack.levels, active, target, strict=True):
+            tasks = list(level.equalities)
+            if on.any():
+                tasks.append(hqp.Equality(level.C[on], value[on], f"{level.name}:active"))
+            levels.append(hqp.Level(tasks, level.name))
+        solution = solver.solve(hqp.Stack(levels))
+        changed = False
+        for level, on, value in zip(stack.levels, active, target, strict=True):
+            if not level.C.shape[0]:
+                continue
+            y = level.C @ solution.x
+            above, below = y > level.upper, y < level.lower
+            new = (above | below) & ~on
+            if new.any():
+                value[new & above] = level.upper[new & above]
+                value[new & below] = level.lower[new & below]
+                on |= new
+                changed = True
+        if not changed:
+            break
+    assert solution is not None
+    return solution
+
+
+def solve_stack(name: str, solver: hqp.HierarchicalSolver, stack: hqp.Stack) -> hqp.Solution:
+    """``solver.solve(stack)``, through :func:`as_active_equalities` for pinv/dls."""
+    return as_active_equalities(stack, solver) if name in EQUALITY_ONLY else solver.solve(stack)
 
 
 class ForceReference(NamedTuple):

@@ -30,7 +30,11 @@ class Trajectory:
         lam_d: Desired contact forces, shape (N, r).
         level_residuals: Per-level residual of the stack, shape (N, L).
         level_names: Names of the ``L`` levels.
-        closure_error: ``||Phi_c||`` per contact, shape (N, n_contacts) [m, rad].
+        closure_error: Norm of the linear part of ``Phi_c`` per contact (the
+            whole ``Phi_c`` but for a rigid grasp's angular rows), shape
+            (N, n_contacts) [m].
+        closure_angle: Norm of the angular part (rigid grasps; 0 otherwise),
+            shape (N, n_contacts) [rad].
         normal_force: Normal force per contact (> 0 compression), shape (N, n_contacts) [N].
         object_error: Object's position [m] and orientation [rad] distance to the
             final goal, shape (N, 2) (NaN without an object).
@@ -40,6 +44,8 @@ class Trajectory:
         joint_limit_excess: Largest excess of a joint beyond its position limits,
             shape (N,) [rad] (0 within them).
         saturated: Whether any torque was clipped at its effort limit, shape (N,).
+        linear_rows: Which rows of ``lam`` are forces [N] (the others are a rigid
+            grasp's torques [N m]), shape (r,).
         timings: Wall time of each stage (:data:`STAGES`), shape (N, 4) [s].
         iteration_time: Wall time of the whole iteration, bookkeeping included,
             shape (N,) [s].
@@ -59,6 +65,7 @@ class Trajectory:
     level_residuals: Array
     level_names: tuple[str, ...]
     closure_error: Array
+    closure_angle: Array
     normal_force: Array
     object_error: Array
     waypoint: npt.NDArray[np.int_]
@@ -66,6 +73,7 @@ class Trajectory:
     min_obstacle_distance: Array
     joint_limit_excess: Array
     saturated: npt.NDArray[np.bool_]
+    linear_rows: npt.NDArray[np.bool_]
     timings: Array
     iteration_time: Array
     extras: dict = field(default_factory=dict)
@@ -90,8 +98,10 @@ class TrajectoryRecorder:
         n_rows: int,
         n_contacts: int,
         level_names: tuple[str, ...],
+        linear_rows: npt.NDArray[np.bool_] | None = None,
     ) -> None:
         n = capacity + 1
+        self.linear_rows = np.ones(n_rows, bool) if linear_rows is None else linear_rows
         self.level_names = level_names
         self.count = 0
         nan = np.nan
@@ -105,6 +115,7 @@ class TrajectoryRecorder:
         self.lam_d = np.full((n, n_rows), nan)
         self.level_residuals = np.full((n, len(level_names)), nan)
         self.closure_error = np.full((n, n_contacts), nan)
+        self.closure_angle = np.full((n, n_contacts), nan)
         self.normal_force = np.full((n, n_contacts), nan)
         self.object_error = np.full((n, 2), nan)
         self.waypoint = np.zeros(n, dtype=int)
@@ -132,6 +143,7 @@ class TrajectoryRecorder:
             level_residuals=self.level_residuals[:k].copy(),
             level_names=self.level_names,
             closure_error=self.closure_error[:k].copy(),
+            closure_angle=self.closure_angle[:k].copy(),
             normal_force=self.normal_force[:k].copy(),
             object_error=self.object_error[:k].copy(),
             waypoint=self.waypoint[:k].copy(),
@@ -139,6 +151,7 @@ class TrajectoryRecorder:
             min_obstacle_distance=self.min_obstacle_distance[:k].copy(),
             joint_limit_excess=self.joint_limit_excess[:k].copy(),
             saturated=self.saturated[:k].copy(),
+            linear_rows=self.linear_rows.copy(),
             timings=self.timings[:k].copy(),
             iteration_time=self.iteration_time[:k].copy(),
             extras=dict(extras or {}),

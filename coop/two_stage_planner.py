@@ -22,62 +22,17 @@ import hqp
 from coop.closed_loop import ClosedLoop
 from coop.iterative_planner import Progress
 from coop.metrics import CLOSURE_LOSS
-from coop.planning_stack import PlannerError, PlannerSettings, PlanningStack, pose_error
+from coop.planning_stack import (
+    PlannerError,
+    PlannerSettings,
+    PlanningStack,
+    solve_stack,
+)
 from coop.plant_monitor import PlantMonitor
 from coop.scenarios import Scenario
 from coop.trajectory import Trajectory, TrajectoryRecorder
 
 Array = npt.NDArray[np.float64]
-
-EQUALITY_ONLY = frozenset({"pinv", "dls"})
-
-
-def as_active_equalities(
-    stack: hqp.Stack, solver: hqp.HierarchicalSolver, passes: int = 4
-) -> hqp.Solution:
-    """Algorithm 1 with inequalities as an active set (paper Section II.A).
-
-    The inequality rows that the current solution violates become equalities
-    at the violated bound, in their level, and the equality stack is solved
-    again; rows once active stay active. Stops when nothing is violated or
-    after ``passes`` solves.
-
-    Args:
-        stack: A stack with inequality levels.
-        solver: An equality-only backend (``"pinv"`` or ``"dls"``).
-        passes: Largest number of solves.
-
-    Returns:
-        The last solution, with the residuals of the equality stack solved.
-    """
-    active = [np.zeros(level.C.shape[0], dtype=bool) for level in stack.levels]
-    target = [np.zeros(level.C.shape[0]) for level in stack.levels]
-    solution = None
-    for _ in range(passes):
-        levels = []
-        for level, on, value in zip(stack.levels, active, target, strict=True):
-            tasks = list(level.equalities)
-            if on.any():
-                tasks.append(hqp.Equality(level.C[on], value[on], f"{level.name}:active"))
-            levels.append(hqp.Level(tasks, level.name))
-        solution = solver.solve(hqp.Stack(levels))
-        changed = False
-        for level, on, value in zip(stack.levels, active, target, strict=True):
-            if not level.C.shape[0]:
-                continue
-            y = level.C @ solution.x
-            above, below = y > level.upper, y < level.lower
-            new = (above | below) & ~on
-            if new.any():
-                value[new & above] = level.upper[new & above]
-                value[new & below] = level.lower[new & below]
-                on |= new
-                changed = True
-        if not changed:
-            break
-    assert solution is not None
-    return solution
-
 
 @dataclass(frozen=True)
 class Round:
@@ -165,33 +120,47 @@ class TwoStagePlanner:
 
     # -- stage 1 ----------------------------------------------------------------
 
-    def plan(self, q_start: Array, budget: int) -> Trajectory:
+    def plan(
+        self,
+        q_start: Array,
+        budget: int,
+        v_start: Array | None = None,
+        waypoint: int = 0,
+    ) -> Trajectory:
         """Stage 1: integrate the stack's velocity kinematically until the goal.
 
         Args:
             q_start: Configuration to plan from, shape (nq,).
             budget: Largest number of steps.
+            v_start: The executed velocity there when replanning, shape (nv,):
+                the plan then carries on (from ``waypoint``, with the object's
+                twist) instead of starting over from the first waypoint at rest.
+            waypoint: Waypoint the executed state was heading to (replanning).
 
         Returns:
             The kinematic trajectory (``q``, ``v``; no forces).
         """
         scenario, settings = self.scenario, self.settings
         system = scenario.system
-        options = {"error_gain": settings.goal_gain} if self.kinematic_solver == "dls" else {}
-        solver = hqp.make_solver(self.kinematic_solver, **options)
-        equality_only = self.kinematic_solver in EQUALITY_ONLY
-        self.planning.reset()
+        name = self.kinematic_solver
+        options = {}
+        if name == "dls":
+            # ||e_i|| = ||b_i|| / k_i per level; active inequality rows are not errors.
+            gains = (settings.contact_gain, np.inf, np.inf, settings.goal_gain)
+            options["error_gain"] = gains[: len(self.planning.level_names)]
+        solver = hqp.make_solver(name, **options)
+        if v_start is None:
+            self.planning.reset()
+        else:
+            self.planning.continue_from(q_start, v_start, waypoint)
         configuration = system.configuration(q_start)
-        recorder = TrajectoryRecorder(
-            budget, system.nq, system.nv, system.n_contact_rows, len(system.contacts),
-            self.planning.level_names,
-        )
+        recorder = self.monitor.recorder(budget)
         q = np.array(q_start, dtype=float)
         clock = time.perf_counter
         reached = False
         k = 0
         for k in range(budget):
-            if self._arrived(q):
+            if self.planning.arrived(q):
                 reached = True
                 break
             if k:
@@ -199,7 +168,7 @@ class TwoStagePlanner:
             start = clock()
             stack = self.planning.build(configuration)
             built = clock()
-            solution = as_active_equalities(stack, solver) if equality_only else solver.solve(stack)
+            solution = solve_stack(name, solver, stack)
             solved = clock()
             recorder.t[k] = k * settings.dt
             recorder.q[k], recorder.v[k] = q, solution.x
@@ -208,12 +177,12 @@ class TwoStagePlanner:
             recorder.timings[k] = (built - start, solved - built, 0.0, 0.0)
             recorder.iteration_time[k] = solved - start
             self.monitor.record_state(
-                recorder, k, configuration, self.monitor.closure_errors(stack.levels[0])
+                recorder, k, configuration, self.monitor.contact_error_from_rows(stack.levels[0])
             )
             q = pin.integrate(system.model, q, solution.x * settings.dt)
         else:
             k = budget
-            reached = self._arrived(q)
+            reached = self.planning.arrived(q)
         configuration.update(q)
         # A kinematic plan ends where it stops: no velocity after the last step.
         self.monitor.record_final(recorder, k, configuration, np.zeros(system.nv),
@@ -237,10 +206,7 @@ class TwoStagePlanner:
         self.loop.reset()
         held = self.loop.hold(scenario.q0, settings.hold_time)
         q, v, lam = held.q, held.v, held.lam
-        recorder = TrajectoryRecorder(
-            budget, system.nq, system.nv, system.n_contact_rows, len(system.contacts),
-            self.planning.level_names,
-        )
+        recorder = self.monitor.recorder(budget)
         configuration = system.configuration(q)
         rounds: list[Round] = []
         plans: list[Trajectory] = []
@@ -250,14 +216,16 @@ class TwoStagePlanner:
             if row >= budget:
                 break
             planning_start = clock()
-            plan = self.plan(q, budget - row)
+            if index == 0:
+                plan = self.plan(q, budget - row)
+            else:
+                plan = self.plan(q, budget - row, v, int(recorder.waypoint[row - 1]))
             planning_time = clock() - planning_start
             plans.append(plan)
             execution_start = clock()
             start_row = row
             violation = None
-            steps = plan.iterations
-            for j in range(steps):
+            for j in range(plan.iterations):
                 start = clock()
                 if row:
                     configuration.update(q)
@@ -268,20 +236,12 @@ class TwoStagePlanner:
                 q_d, v_d = plan.q[j + 1], plan.v[j]
                 step = self.loop.step(q, v, lam, q_d, v_d, lam_d, jacobian)
                 plant = step.plant
-                recorder.t[row] = row * settings.dt
-                recorder.q[row], recorder.v[row] = q, v
-                recorder.q_d[row], recorder.v_d[row] = q_d, v_d
-                recorder.tau[row], recorder.lam[row], recorder.lam_d[row] = (
-                    plant.tau, plant.lam, lam_d
+                self.monitor.record_step(
+                    recorder, row, configuration, v, q_d, v_d, lam_d, normal_matrix, plant,
+                    self.monitor.contact_error_at(configuration), plan.level_residuals[j],
+                    (built - start, 0.0, step.controller_time, step.dynamics_time),
                 )
-                recorder.level_residuals[row] = plan.level_residuals[j]
                 recorder.waypoint[row] = plan.waypoint[j]
-                recorder.saturated[row] = bool(plant.saturated.any())
-                recorder.timings[row] = (built - start, 0.0, step.controller_time,
-                                         step.dynamics_time)
-                closure = self._closure(configuration)
-                self.monitor.record_state(recorder, row, configuration, closure)
-                recorder.normal_force[row] = normal_matrix @ plant.lam
                 recorder.iteration_time[row] = clock() - start
                 violation = self._violation(recorder, row)
                 q, v, lam = plant.q, plant.v, plant.lam
@@ -292,7 +252,7 @@ class TwoStagePlanner:
                     break
             configuration.update(q)
             position = self.monitor.object_error(q)[0]
-            if violation is None and not self._arrived(q):
+            if violation is None and not self.planning.arrived(q):
                 violation = "goal_missed"
             rounds.append(
                 Round(
@@ -312,14 +272,16 @@ class TwoStagePlanner:
             )
             if violation is None:
                 break
-        self.monitor.record_final(recorder, row, configuration, v, self.planning.waypoint)
+        final_waypoint = int(recorder.waypoint[row - 1]) if row else 0
+        self.monitor.record_final(recorder, row, configuration, v, final_waypoint)
         converged = rounds[-1].violation is None if rounds else False
         extras = {
-            "converged": converged and self._arrived(q),
+            "converged": converged and self.planning.arrived(q),
             "scenario": scenario.name,
             "kinematic_solver": self.kinematic_solver,
             "rounds": [r.__dict__ for r in rounds],
             "planning_time_s": sum(r.planning_time_s for r in rounds),
+            "planned_iterations": sum(r.planned_iterations for r in rounds),
             "hold": {"steps": held.steps, "min_normal_force": held.min_normal_force},
         }
         trajectory = recorder.finish(self.method, settings.dt, extras)
@@ -327,29 +289,14 @@ class TwoStagePlanner:
 
     # -- checks -------------------------------------------------------------------
 
-    def _closure(self, configuration: hqp.Configuration) -> Array:
-        return np.array(
-            [np.linalg.norm(c.compute_error(configuration)) for c in self.planning.contacts]
-        )
-
     @staticmethod
     def _violation(recorder: TrajectoryRecorder, row: int) -> str | None:
         if recorder.min_distance[row] < 0.0:
             return "collision"
         forces = recorder.normal_force[row]
-        if forces.size and (forces.min() < 0.0 or recorder.closure_error[row].max() > CLOSURE_LOSS):
+        closure = recorder.closure_error[row]
+        if forces.size and (forces.min() < 0.0 or closure.max() > CLOSURE_LOSS):
             return "contact_loss"
         if recorder.joint_limit_excess[row] > 0.0:
             return "joint_limit"
         return None
-
-    def _arrived(self, q: Array) -> bool:
-        """Advance the plan's waypoint; whether the object is within the goal tolerance."""
-        scenario = self.scenario
-        if scenario.object_goal is None:
-            return False
-        pose = scenario.system.object_placement(q)
-        if not self.planning.advance_waypoint(pose):
-            return False
-        position, rotation = pose_error(pose, scenario.object_goal)
-        return position <= scenario.goal_tolerance[0] and rotation <= scenario.goal_tolerance[1]

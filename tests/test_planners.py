@@ -10,8 +10,8 @@ import coop
 import hqp
 from coop.iterative_planner import IterativePlanner
 from coop.metrics import compute_metrics
-from coop.planning_stack import PlannerError, PlannerSettings
-from coop.two_stage_planner import TwoStagePlanner, as_active_equalities
+from coop.planning_stack import PlannerError, PlannerSettings, as_active_equalities
+from coop.two_stage_planner import TwoStagePlanner
 
 
 @pytest.fixture(scope="module")
@@ -156,3 +156,35 @@ def test_acceptance_algorithm_2_reaches_the_goal_within_5mm_and_2deg(name):
     assert metrics.contact_loss_steps == 0
     assert metrics.max_closure_error_m <= 1e-3
     assert metrics.max_joint_limit_excess_rad == 0.0
+
+
+def test_two_stage_replans_from_the_violation_and_keeps_the_waypoint(two_panda, monkeypatch):
+    """A violation past the via point: the next round plans on to the goal, not back."""
+    start = two_panda.system.object_placement(two_panda.q0)
+    via = pin.SE3(start.rotation, start.translation + np.array([0.0, 0.0, 0.02]))
+    goal = pin.SE3(start.rotation, start.translation + np.array([-0.02, 0.0, 0.02]))
+    scenario = replace(two_panda, object_goal=goal, via_points=(via,), max_iterations=6000)
+    planner = TwoStagePlanner(scenario, max_rounds=3)
+    first_plan = planner.plan(scenario.q0, 6000)
+    # An executed row well past the via point (1.5 cm, beyond its 1 cm tolerance):
+    # a replan that started over would head back to it.
+    positions = np.array([scenario.system.object_placement(q).translation for q in first_plan.q])
+    far = np.linalg.norm(positions - via.translation, axis=1) > 0.015
+    beyond = (first_plan.waypoint == 1) & far
+    forced = int(np.argmax(beyond))
+    original = TwoStagePlanner._violation
+
+    def violation(recorder, row):
+        return "collision" if row == forced else original(recorder, row)
+
+    monkeypatch.setattr(TwoStagePlanner, "_violation", staticmethod(violation))
+    result = planner.run()
+    assert result.rounds[0].violation == "collision"
+    assert result.rounds[0].executed_iterations == forced + 1
+    second = result.plans[1]
+    assert second.waypoint[0] == result.trajectory.waypoint[forced] == 1
+    np.testing.assert_array_equal(second.q[0], result.trajectory.q[forced + 1])
+    assert result.rounds[1].violation is None and result.trajectory.extras["converged"]
+    # The replan carries on toward the goal: the object never heads back to the via point.
+    errors = result.trajectory.object_error[forced + 1 :, 0]
+    assert errors[-1] < errors[0]
