@@ -188,3 +188,12 @@ def test_two_stage_replans_from_the_violation_and_keeps_the_waypoint(two_panda, 
     # The replan carries on toward the goal: the object never heads back to the via point.
     errors = result.trajectory.object_error[forced + 1 :, 0]
     assert errors[-1] < errors[0]
+
+
+@pytest.mark.parametrize("solver", ["pinv", "dls"])
+def test_equality_only_backends_plan_through_the_active_set(near_goal, solver):
+    run = IterativePlanner(near_goal, PlannerSettings(solver=solver, max_iterations=300)).run()
+    metrics = compute_metrics(run)
+    assert "solver_error" not in run.extras and metrics.iterations == 300
+    assert metrics.contact_loss_steps == 0 and metrics.collision_steps == 0
+    assert run.object_error[-1, 0] < run.object_error[0, 0]  # it moves toward the goal
