@@ -94,7 +94,9 @@ class ClosedLoop:
             q_d: Desired configuration, shape (nq,).
             v_d: Desired velocity, shape (nv,).
             lam_d: Desired contact forces, shape (r,).
-            contact_jacobian: ``J_Phi`` at ``q``, shape (r, nv).
+            contact_jacobian: ``J_Phi`` at ``q``, shape (r, nv): read by the controllers and
+                reused by the dynamics step (exactly the Jacobian the plant would compute,
+                which saves computing it twice).
 
         Returns:
             The plant's step and the time each part took.
@@ -108,7 +110,7 @@ class ClosedLoop:
             command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
             tau[controller.channel.v_indices] = command.tau
         controlled = clock()
-        plant = self.simulator.step(q, v, tau, dt)
+        plant = self.simulator.step(q, v, tau, dt, contact_jacobian=contact_jacobian)
         return LoopStep(plant, controlled - start, clock() - controlled)
 
     def hold(self, q0: Array, duration: float) -> HoldResult:

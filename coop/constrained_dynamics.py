@@ -45,11 +45,14 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+from scipy.linalg import lapack
 
 import hqp
 from coop.exceptions import DynamicsError
 
 Array = npt.NDArray[np.float64]
+
+_cholesky_solve = lapack.dposv  # (factor, x, info) of a @ x = b, a symmetric positive definite
 
 
 @dataclass(frozen=True)
@@ -161,32 +164,72 @@ class ContactTerms(NamedTuple):
 
 
 def compute_contact_terms(
-    configuration: hqp.Configuration, contacts: Sequence[hqp.ContactTask]
+    configuration: hqp.Configuration,
+    contacts: Sequence[hqp.ContactTask],
+    contact_jacobian: npt.ArrayLike | None = None,
 ) -> ContactTerms:
     """Stack ``Phi``, ``J_Phi`` and the drift of the contacts, in their order.
 
     Args:
         configuration: Updated with a velocity, ``configuration.update(q, v)``.
         contacts: The contact tasks.
+        contact_jacobian: ``J_Phi`` of these contacts at ``configuration.q``, in their order,
+            if the caller already has it, shape (r, nv); it is copied and used as given (only
+            its shape and finiteness are checked), so only ``Phi`` and the drift are computed
+            here. ``None``: computed here too.
 
     Returns:
         The stacked terms (``r = 0`` rows without contacts).
 
     Raises:
-        DynamicsError: The configuration has no velocity.
+        DynamicsError: The configuration has no velocity, or ``contact_jacobian`` is not
+            finite of shape (r, nv).
     """
-    nv = configuration.nv
-    if configuration.v is None:
-        raise DynamicsError(
-            "compute_contact_terms: the configuration has no velocity; call "
-            "configuration.update(q, v) first"
+    _require_velocity(configuration, "compute_contact_terms")
+    jacobian = None
+    if contact_jacobian is not None:
+        jacobian = _given_jacobian(
+            contact_jacobian, sum(c.dim for c in contacts), configuration.nv,
+            "compute_contact_terms",
         )
+    return _contact_terms(configuration, contacts, jacobian)
+
+
+def _contact_terms(
+    configuration: hqp.Configuration,
+    contacts: Sequence[hqp.ContactTask],
+    jacobian: Array | None,
+) -> ContactTerms:
+    """:func:`compute_contact_terms` without its checks (``jacobian``: checked, or ``None``)."""
     if not contacts:
-        return ContactTerms(np.zeros(0), np.zeros((0, nv)), np.zeros(0))
-    phi = np.concatenate([c.compute_error(configuration) for c in contacts])
-    jacobian = np.vstack([c.compute_jacobian(configuration) for c in contacts])
+        return ContactTerms(np.zeros(0), np.zeros((0, configuration.nv)), np.zeros(0))
+    if jacobian is None:
+        # One pass over each contact's frames for Phi and J_Phi.
+        pairs = [c.compute_error_and_jacobian(configuration) for c in contacts]
+        phi = np.concatenate([pair[0] for pair in pairs])
+        jacobian = np.concatenate([pair[1] for pair in pairs])
+    else:
+        phi = np.concatenate([c.compute_error(configuration) for c in contacts])
     drift = np.concatenate([c.compute_drift(configuration) for c in contacts])
     return ContactTerms(phi, jacobian, drift)
+
+
+def _require_velocity(configuration: hqp.Configuration, owner: str) -> None:
+    if configuration.v is None:
+        raise DynamicsError(
+            f"{owner}: the configuration has no velocity; call configuration.update(q, v) first"
+        )
+
+
+def _given_jacobian(jacobian: npt.ArrayLike, rows: int, nv: int, owner: str) -> Array:
+    """A copy of a caller's ``J_Phi``, checked: finite, of shape (rows, nv)."""
+    copy = np.array(jacobian, dtype=float)
+    if copy.shape != (rows, nv) or not _all_finite(copy):
+        raise DynamicsError(
+            f"{owner}: contact_jacobian must be finite of shape ({rows}, {nv}), got "
+            f"{copy.shape}"
+        )
+    return copy
 
 
 def solve_kkt(
@@ -260,24 +303,35 @@ def _solve_schur(
 ) -> KKTSolution:
     """The range-space solve from ``M^-1`` (see the module docstring)."""
     r = J.shape[0]
-    free = inverse_mass @ f
+    free = inverse_mass.dot(f)
     if r == 0:
         return KKTSolution(free, np.zeros(0), 0, False, 0, 0.0)
-    minv_jt = inverse_mass @ J.T
-    delassus = J @ minv_jt
-    b = c - J @ free
+    minv_jt = inverse_mass.dot(J.T)
+    delassus = J.dot(minv_jt)
+    b = c - J.dot(free)
     # Fast path: a Cholesky factor with no tiny pivot means G is well inside full rank.
-    try:
-        pivots = np.linalg.cholesky(delassus).diagonal()
-    except np.linalg.LinAlgError:
-        pivots = None
-    if pivots is not None and pivots.min() ** 2 > settings.rcond * delassus.diagonal().max():
-        lam = np.linalg.solve(delassus, b)
-        qddot = free + minv_jt @ lam
-        residual = float(np.abs(J @ qddot - c).max())
-        if residual <= 1e-9 * (1.0 + float(np.abs(c).max())):
+    # LAPACK's dposv factors and solves in one call (numpy's cholesky and solve spend about
+    # 15 us in their wrappers at this size); a NaN that gets through fails the residual test.
+    factor, lam, info = _cholesky_solve(delassus, b)
+    if info == 0 and min(factor.diagonal().tolist()) ** 2 > settings.rcond * max(
+        delassus.diagonal().tolist()
+    ):
+        qddot = free + minv_jt.dot(lam)
+        residual = _max_abs(J.dot(qddot) - c)
+        # max |c| in Python (cheaper); a NaN it would miss makes the residual NaN anyway.
+        if residual <= 1e-9 * (1.0 + max(map(abs, c.tolist()))):
             return KKTSolution(qddot, lam, r, False, 0, residual)
     return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
+
+
+def _all_finite(array: Array) -> bool:
+    """No NaN or inf in ``array`` (half the cost of ``np.isfinite(array).all()`` here)."""
+    return int(np.count_nonzero(np.isfinite(array))) == array.size
+
+
+def _max_abs(x: Array) -> float:
+    """``max |x_i|`` of a non-empty vector, NaN if it holds one (cheaper than ``abs().max()``)."""
+    return float(np.maximum.reduce(np.abs(x)))
 
 
 def _solve_modal(
@@ -328,6 +382,7 @@ def compute_constrained_dynamics(
     *,
     baumgarte: BaumgarteGains | None = None,
     proximal: ProximalSettings | None = None,
+    contact_jacobian: npt.ArrayLike | None = None,
 ) -> ConstrainedDynamics:
     """Accelerations and contact forces of the whole system (paper Eq. 12).
 
@@ -340,13 +395,16 @@ def compute_constrained_dynamics(
             :class:`coop.Simulator`).
         baumgarte: Stabiliser gains; :class:`BaumgarteGains` defaults if ``None``.
         proximal: Settings of the rank-deficient solve; defaults if ``None``.
+        contact_jacobian: ``J_Phi`` of ``contacts`` at ``configuration.q`` if the caller
+            already has it, shape (r, nv): see :func:`compute_contact_terms`. The result is
+            the same when it is exactly the contacts' Jacobian.
 
     Returns:
         The :class:`ConstrainedDynamics` (``qddot``, ``lam`` and the contact terms).
 
     Raises:
-        DynamicsError: ``tau`` of the wrong shape or not finite, or a configuration without
-            velocity.
+        DynamicsError: ``tau`` of the wrong shape or not finite, a configuration without
+            velocity, or a ``contact_jacobian`` that is not finite of shape (r, nv).
     """
     gains = BaumgarteGains() if baumgarte is None else baumgarte
     nv = configuration.model.nv
@@ -357,12 +415,19 @@ def compute_constrained_dynamics(
         )
     if not np.isfinite(tau_array).all():
         raise DynamicsError("compute_constrained_dynamics: tau contains NaN or inf")
+    _require_velocity(configuration, "compute_contact_terms")
+    jacobian = None
+    if contact_jacobian is not None:
+        jacobian = _given_jacobian(
+            contact_jacobian, sum(c.dim for c in contacts), nv, "compute_constrained_dynamics"
+        )
     return _constrained_dynamics(
         configuration,
         contacts,
         tau_array,
         gains,
         ProximalSettings() if proximal is None else proximal,
+        jacobian,
     )
 
 
@@ -372,31 +437,25 @@ def _constrained_dynamics(
     tau: Array,
     gains: BaumgarteGains,
     proximal: ProximalSettings,
+    jacobian: Array | None = None,
 ) -> ConstrainedDynamics:
-    """:func:`compute_constrained_dynamics` without the checks of ``tau``."""
+    """:func:`compute_constrained_dynamics` without its checks (``jacobian``: checked)."""
     model, data = configuration.model, configuration.data
-    terms = compute_contact_terms(configuration, contacts)
+    terms = _contact_terms(configuration, contacts, jacobian)
     q, v = configuration.q, configuration.v
     # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included): three
     # times cheaper than factorising crba's M in numpy. pinocchio 4 returns it full and
     # symmetric to Python (the tests check both against inv(crba)).
     inverse_mass = pin.computeMinverse(model, data, q)
     nonlinear = pin.nonLinearEffects(model, data, q, v)
-    phi_dot = terms.jacobian @ v
+    phi_dot = terms.jacobian.dot(v)
     u = -gains.kp * terms.phi - gains.kd * phi_dot
     solution = _solve_schur(
         inverse_mass, tau - nonlinear, terms.jacobian, u - terms.drift, proximal
     )
+    qddot, lam, rank, used, iterations, residual = solution
+    # Positional: keyword construction of a NamedTuple costs about 1 us more.
     return ConstrainedDynamics(
-        qddot=solution.qddot,
-        lam=solution.lam,
-        phi=terms.phi,
-        phi_dot=phi_dot,
-        jacobian=terms.jacobian,
-        drift=terms.drift,
-        baumgarte=u,
-        rank=solution.rank,
-        proximal=solution.proximal,
-        iterations=solution.iterations,
-        residual=solution.residual,
+        qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, rank, used,
+        iterations, residual,
     )

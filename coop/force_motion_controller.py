@@ -109,10 +109,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import NamedTuple
+from typing import NamedTuple, NoReturn
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 from coop.exceptions import ControllerError
 from coop.pa10 import PA10_ARMATURE
@@ -120,6 +121,11 @@ from coop.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]
+
+_cholesky_solve = lapack.dposv  # (factor, x, info) of a @ x = b, a symmetric positive definite
+_NUMBER = (int, float, np.floating)  # a tuple: ``int | float | ..`` is rebuilt at each call
+_INF = math.inf
+_UNREAD = object()  # no channel read yet
 
 CONTROL_PERIOD = 1e-3
 """Control period [s] the default gains are designed for (the scenarios' ``dt``)."""
@@ -373,12 +379,25 @@ def _index(indices: IndexArray) -> slice | IndexArray:
 def solve_small_spd(matrix: Array, rhs: Array) -> Array:
     """``matrix^-1 rhs`` for the arm's small Gram matrix (r x r, r = 1, 3 or 6 rows).
 
-    Closed forms for 1 and 3 rows (numpy's LAPACK call costs more than the arithmetic at
-    that size); ``numpy.linalg.solve`` otherwise.
+    A division for 1 row; otherwise LAPACK's Cholesky solve ``dposv`` called directly (numpy's
+    ``solve`` spends about 4 us in its wrapper, a closed form 3 us in Python at 3 rows). A
+    matrix that is not numerically positive definite (a singular posture without damping)
+    falls back to the closed form at 3 rows and ``numpy.linalg.solve`` otherwise, whose inf or
+    NaN (or LinAlgError) the callers report.
+
+    Args:
+        matrix: Symmetric, positive definite for the fast path, shape (r, r).
+        rhs: Right-hand sides, shape (r,) or (r, k).
+
+    Returns:
+        The solution, shaped like ``rhs`` (a new array).
     """
     r = matrix.shape[0]
     if r == 1:
         return rhs / matrix[0, 0]
+    _, solution, info = _cholesky_solve(matrix, rhs)
+    if info == 0:
+        return solution
     if r == 3:
         (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
         cofactors = np.array([
@@ -522,24 +541,80 @@ class ForceMotionController:
                 f"ForceMotionController: gains must be ForceMotionGains, got "
                 f"{type(self.gains).__name__}"
             )
-        self.n_joints, self.n_rows = n, r = int(n_joints), int(n_rows)
+        self.n_joints, self.n_rows = n, _ = int(n_joints), int(n_rows)
         self.name = name
         g = self.gains
         self._kd = g.kd_vector(n)
-        if channel is not None and (channel.v_indices.size != n or channel.rows.size != r):
-            raise ControllerError(
-                f"ForceMotionController {name!r}: channel has {channel.v_indices.size} joints "
-                f"and {channel.rows.size} rows, expected {n} and {r}"
-            )
+        self._channel_reads: tuple = (_UNREAD,)
+        if channel is not None:
+            self._read_channel(channel)
         self.channel = channel
+        self._build_workspace()
+        self.reset()
+
+    def _read_channel(self, channel: ArmChannel) -> tuple:
+        """``(channel, (q, v, rows) indices, (nv, nq needed, rows needed))``, kept.
+
+        Read once per channel object (an :class:`ArmChannel` is frozen), not at every step.
+
+        Raises:
+            ControllerError: The channel's sizes are not the controller's.
+        """
+        n, r = self.n_joints, self.n_rows
+        if channel.v_indices.size != n or channel.rows.size != r:
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: channel has {channel.v_indices.size} "
+                f"joints and {channel.rows.size} rows, expected {n} and {r}"
+            )
+        self._channel_reads = (
+            channel,
+            (channel._q, channel._v, channel._rows),  # type: ignore[attr-defined]
+            (
+                channel.v_indices.size + channel.other_v.size,  # nv
+                int(channel.q_indices.max()) + 1,  # q must reach the arm's coordinates
+                int(channel.rows.max()) + 1 if channel.rows.size else 0,  # and lam its rows
+            ),
+        )
+        return self._channel_reads
+
+    def _build_workspace(self) -> None:
+        """The constants and scratch buffers of :meth:`_law`.
+
+        The per-step vectors are laid out [B part (r), C part (r), A part (n)] so that each
+        stage is one numpy call over one buffer: at these sizes numpy's cost per call, not
+        the arithmetic, is what a step spends.
+        """
+        g, n, r = self.gains, self.n_joints, self.n_rows
+        m = n + 2 * r
         widths = np.concatenate(
-            [np.full(n, g.sgn_width_q), np.full(r, g.sgn_width_f), np.full(r, g.sgn_width_r)]
+            [np.full(r, g.sgn_width_f), np.full(r, g.sgn_width_r), np.full(n, g.sgn_width_q)]
         )
         self._smooth = bool(np.all(widths > 0))  # else width 0 somewhere: the exact sign there
         self._exact = widths == 0
-        self._inverse_width = np.divide(1.0, widths, out=np.zeros_like(widths), where=~self._exact)
-        self._damping_matrix = g.pinv_damping**2 * np.eye(r)
-        self.reset()
+        inverse_width = np.divide(1.0, widths, out=np.zeros_like(widths), where=~self._exact)
+        # tanh of [B, C, A] / width for the sgn terms, and of nu B for the force term.
+        tanh_scale = np.concatenate([inverse_width, np.full(r, g.nu)])
+        # [s_F, C + K_ir int sgn C, A + K_i int sgn A] = sliding * unit + int sgn * gain.
+        sliding_gain = np.concatenate([np.full(r, g.gamma_p), np.ones(r + n)])
+        sgn_gain = np.concatenate([np.full(r, g.gamma_i), np.full(r, g.ki_r), np.full(n, g.ki)])
+        # sliding = [B, C, A, B] (the last B for tanh(nu B)).
+        sliding = np.empty(m + r)
+        # velocities = [J (A + K_i int sgn A), s_F, C + K_ir int sgn C, A + K_i int sgn A]:
+        # its first 3 r entries, as (3, r), are the right-hand sides of the Gram solve.
+        velocities = np.empty(r + m)
+        # [J K_d^-1/2, rho I]: its product with its transpose is J K_d^-1 J^T + rho^2 I.
+        augmented = np.zeros((r, n + r))
+        augmented[:, n:] = g.pinv_damping * np.eye(r)
+        self._errors = np.empty(2 * r)  # [lambda - lambda_d, Delta Pdot], filled by the caller
+        self._lam_error, self._p_dot_error = self._errors[:r], self._errors[r:]
+        self._hot = (
+            n, r, m, np.float64(g.alpha), np.float64(g.alpha_r), g.beta_q, np.float64(g.beta_f),
+            np.float64(g.eta), self._kd, 1.0 / np.sqrt(self._kd), augmented[:, :n], augmented,
+            tanh_scale, sliding_gain, sgn_gain, sliding, sliding[2 * r : m], sliding[:r],
+            sliding[r : 2 * r], sliding[m:], sliding[:m], velocities[r:], velocities[3 * r :],
+            velocities[:r], velocities[r : 2 * r], velocities[: 3 * r].reshape(3, r).T,
+            self._errors, self._p_dot_error,
+        )
 
     @classmethod
     def for_arm(
@@ -592,22 +667,22 @@ class ForceMotionController:
         self._xi_q0 = np.zeros(n)
         self._xi_f0 = np.zeros(r)
         self._integrals = np.concatenate([force, np.zeros(r)])  # [Delta F, Delta P]
-        self._sgn_integrals = np.zeros(n + 2 * r)  # [int sgn A, int sgn B, int sgn C]
+        self._sgn_integrals = np.zeros(n + 2 * r)  # [int sgn B, int sgn C, int sgn A]
 
     @property
     def state(self) -> ForceMotionState:
         """The current memory (a snapshot: its arrays are copies)."""
-        n, r = self.n_joints, self.n_rows
+        r = self.n_rows
         return ForceMotionState(
             anchored=self._anchored,
             elapsed=self._elapsed,
             xi_q0=self._xi_q0.copy(),
             xi_f0=self._xi_f0.copy(),
-            sgn_a_integral=self._sgn_integrals[:n].copy(),
+            sgn_a_integral=self._sgn_integrals[2 * r :].copy(),
             force_error_integral=self._integrals[:r].copy(),
-            sgn_b_integral=self._sgn_integrals[n : n + r].copy(),
+            sgn_b_integral=self._sgn_integrals[:r].copy(),
             p_error_integral=self._integrals[r:].copy(),
-            sgn_c_integral=self._sgn_integrals[n + r :].copy(),
+            sgn_c_integral=self._sgn_integrals[r : 2 * r].copy(),
         )
 
     def set_state(self, state: ForceMotionState) -> None:
@@ -640,7 +715,7 @@ class ForceMotionController:
             [arrays["force_error_integral"], arrays["p_error_integral"]]
         )
         self._sgn_integrals = np.concatenate(
-            [arrays["sgn_a_integral"], arrays["sgn_b_integral"], arrays["sgn_c_integral"]]
+            [arrays["sgn_b_integral"], arrays["sgn_c_integral"], arrays["sgn_a_integral"]]
         )
 
     def step(
@@ -703,14 +778,56 @@ class ForceMotionController:
         Raises:
             ControllerError: No channel (use :meth:`for_arm`), or bad shapes or values.
         """
-        channel = self._require_channel("step_in_system")
+        reads = self._channel_reads
+        if reads[0] is not self.channel:
+            reads = self._read_channel(self._require_channel("step_in_system"))
+        _, (arm_q, arm_v, arm_rows), (nv, nq_needed, rows_needed) = reads
         J = np.asarray(contact_jacobian, dtype=float)
         v, v_d = np.asarray(v, dtype=float), np.asarray(v_d, dtype=float)
         lam, lam_d = np.asarray(lam, dtype=float), np.asarray(lam_d, dtype=float)
         q, q_d = np.asarray(q, dtype=float), np.asarray(q_d, dtype=float)
-        nv = channel.v_indices.size + channel.other_v.size
-        nq_needed = int(channel.q_indices.max()) + 1
-        rows_needed = int(channel.rows.max()) + 1 if channel.rows.size else 0
+        shape = J.shape
+        if (
+            len(shape) != 2 or shape[1] != nv or shape[0] < rows_needed
+            or v.shape != (nv,) or v_d.shape != (nv,)
+            or lam.shape != shape[:1] or lam_d.shape != shape[:1]
+            or q.ndim != 1 or q.shape[0] < nq_needed or q_d.ndim != 1 or q_d.shape[0] < nq_needed
+        ):
+            self._system_shape_error(q, v, lam, q_d, v_d, lam_d, J, nv, nq_needed, rows_needed)
+        rows = J[arm_rows]
+        jacobian = rows[:, arm_v]
+        lam_d_arm = lam_d[arm_rows]
+        velocity_error = v - v_d
+        velocity_error_arm = velocity_error[arm_v]
+        np.subtract(lam[arm_rows], lam_d_arm, out=self._lam_error)
+        # Delta Pdot = p_dot - p_dot_d = J_Phi[rows, others] (v - v_d)[others], from views.
+        np.subtract(
+            rows.dot(velocity_error), jacobian.dot(velocity_error_arm), out=self._p_dot_error
+        )
+        command = self._law((q - q_d)[arm_q], velocity_error_arm, lam_d_arm, jacobian, dt)
+        if command is None:  # the slow path: the arm's signals as step() sees them
+            v_arm, v_d_arm = v[arm_v], v_d[arm_v]
+            self._diagnose(
+                [q[arm_q], v_arm, lam[arm_rows], rows @ v - jacobian @ v_arm, q_d[arm_q],
+                 v_d_arm, lam_d_arm, rows @ v_d - jacobian @ v_d_arm],
+                jacobian, dt,
+            )
+        return command
+
+    def _system_shape_error(
+        self,
+        q: Array,
+        v: Array,
+        lam: Array,
+        q_d: Array,
+        v_d: Array,
+        lam_d: Array,
+        J: Array,
+        nv: int,
+        nq_needed: int,
+        rows_needed: int,
+    ) -> NoReturn:
+        """Raise the error that names the misshaped whole-system array."""
         if J.ndim != 2 or J.shape[1] != nv or J.shape[0] < rows_needed:
             raise ControllerError(
                 f"ForceMotionController {self.name!r}: contact_jacobian must have shape "
@@ -729,15 +846,7 @@ class ForceMotionController:
                     f"ForceMotionController {self.name!r}: {name} must be a configuration "
                     f"vector (nq,), got shape {array.shape}"
                 )
-        arm_q, arm_v, arm_rows = channel._q, channel._v, channel._rows  # type: ignore[attr-defined]
-        rows = J[arm_rows]
-        jacobian = rows[:, arm_v]
-        v_arm, v_d_arm = v[arm_v], v_d[arm_v]
-        return self._step(
-            q[arm_q], v_arm, lam[arm_rows], rows @ v - jacobian @ v_arm,
-            q_d[arm_q], v_d_arm, lam_d[arm_rows], rows @ v_d - jacobian @ v_d_arm,
-            jacobian, dt,
-        )
+        raise AssertionError("unreachable: every shape fits")  # pragma: no cover
 
     def _step(
         self,
@@ -752,7 +861,7 @@ class ForceMotionController:
         jacobian: npt.ArrayLike,
         dt: float,
     ) -> ForceMotionCommand:
-        """The law (module docstring), vectorised; inputs checked by shape, then by result."""
+        """:meth:`step` from the arm's signals: inputs checked by shape, then by result."""
         n, r = self.n_joints, self.n_rows
         inputs = [np.asarray(x, dtype=float) for x in (q, v, lam, p_dot, q_d, v_d, lam_d, p_dot_d)]
         q, v, lam, p_dot, q_d, v_d, lam_d, p_dot_d = inputs
@@ -763,70 +872,101 @@ class ForceMotionController:
             or p_dot_d.shape != (r,) or J.shape != (r, n)
         ):
             self._diagnose(inputs, J, dt)
-        if not (isinstance(dt, int | float | np.floating) and math.isfinite(dt) and dt > 0):
+        np.subtract(lam, lam_d, out=self._lam_error)
+        np.subtract(p_dot, p_dot_d, out=self._p_dot_error)
+        command = self._law(q - q_d, v - v_d, lam_d, J, dt)
+        if command is None:
             self._diagnose(inputs, J, dt)
-        g, kd = self.gains, self._kd
-        dq, dv = q - q_d, v - v_d
-        dp_dot = p_dot - p_dot_d
+        return command
+
+    def _law(
+        self, dq: Array, dv: Array, lam_d: Array, J: Array, dt: float
+    ) -> ForceMotionCommand | None:
+        """The law (module docstring) from the arm's errors.
+
+        Args:
+            dq: ``q - q_d``, shape (n,).
+            dv: ``v - v_d``, shape (n,).
+            lam_d: Desired multipliers, shape (r,).
+            J: The arm's block of ``J_Phi``, shape (r, n).
+            dt: Control period [s].
+
+        ``lambda - lambda_d`` and ``Delta Pdot`` are read from ``self._errors``, which the
+        caller fills.
+
+        Returns:
+            The command, or ``None`` with the state unchanged when ``dt`` is not a finite
+            positive number or the torque is not finite (every input reaches it: a NaN or
+            inf came in); the caller then names the bad input.
+        """
+        if not (
+            (dt.__class__ is float and 0.0 < dt < _INF)  # the common case: one type test
+            or (isinstance(dt, _NUMBER) and math.isfinite(dt) and dt > 0)
+        ):
+            return None
+        # Everything the step reads, unpacked at once (attribute loads cost more than the
+        # small-array arithmetic here).
+        (n, r, m, alpha, alpha_r, beta_q, beta_f, eta, kd, inverse_sqrt_kd, weighted, augmented,
+         tanh_scale, sliding_gain, sgn_gain, sliding, sliding_q_slot, sliding_f_slot,
+         sliding_r_slot, sliding_nu_slot, sliding_sgn, feedback, motion, j_motion,
+         force_velocity, rhs, errors, p_dot_error) = self._hot
         # Backward rectangle rule: the latest measurement enters the integrals at once.
-        integrals = self._integrals + dt * np.concatenate((lam - lam_d, dp_dot))
+        integrals = self._integrals + errors * dt
         force_error_integral, p_error_integral = integrals[:r], integrals[r:]  # Delta F, P
+        surface = dv + dq * alpha
         if self._anchored:
             elapsed, xi_q0, xi_f0 = self._elapsed, self._xi_q0, self._xi_f0
         else:  # t0: put both sliding variables at zero (no reaching phase)
-            elapsed, xi_q0, xi_f0 = 0.0, dv + g.alpha * dq, force_error_integral.copy()
-        xi_q = xi_q0 * math.exp(-g.beta_q * elapsed)
-        xi_f = xi_f0 * math.exp(-g.beta_f * elapsed)
-        sliding_q = dv + g.alpha * dq - xi_q  # A
+            elapsed, xi_q0, xi_f0 = 0.0, surface, force_error_integral.copy()
+        xi_q = xi_q0 * math.exp(-beta_q * elapsed)
+        xi_f = xi_f0 * math.exp(-beta_f * elapsed)
+        sliding_q = surface - xi_q  # A
         sliding_f = force_error_integral - xi_f  # B
-        sliding_r = dp_dot + g.alpha_r * p_error_integral  # C
-        sliding = np.concatenate((sliding_q, sliding_f, sliding_r))
-        signs = np.tanh(sliding * self._inverse_width)  # smooth sgn (module docstring)
+        # sliding = [B, C, A, B], C = Delta Pdot + alpha_r Delta P
+        sliding_q_slot[...] = sliding_q
+        sliding_f_slot[...] = sliding_f
+        sliding_nu_slot[...] = sliding_f
+        np.multiply(p_error_integral, alpha_r, out=sliding_r_slot)
+        sliding_r_slot += p_dot_error
+        # One tanh: the smooth sgn of [B, C, A] (module docstring) and tanh(nu B).
+        tanh = np.tanh(sliding * tanh_scale)
+        signs = tanh[:m]
         if not self._smooth:
-            signs = np.where(self._exact, np.sign(sliding), signs)
-        sgn_integrals = self._sgn_integrals + dt * signs
-        motion = sliding_q + g.ki * sgn_integrals[:n]  # A + K_i int sgn(A)
+            signs = np.where(self._exact, np.sign(sliding_sgn), signs)
+        sgn_integrals = self._sgn_integrals + signs * dt
+        # [s_F, C + K_ir int sgn C, A + K_i int sgn A]
+        np.multiply(sliding_sgn, sliding_gain, out=feedback)
+        feedback += sgn_integrals * sgn_gain
         if r:
-            force_velocity = g.gamma_p * sliding_f + g.gamma_i * sgn_integrals[n : n + r]  # s_F
-            constraint_velocity = sliding_r + g.ki_r * sgn_integrals[n + r :]  # C + K_ir int
             # K_d^-1-weighted damped pseudo-inverse: K_d J^+ x = J^T (J K_d^-1 J^T + rho^2)^-1 x
-            # and K_d P y = K_d y - J^T (...)^-1 J y (module docstring).
-            gram = (J / kd) @ J.T + self._damping_matrix
-            columns = np.empty((r, 3))
-            columns[:, 0] = J @ motion
-            columns[:, 1] = force_velocity
-            columns[:, 2] = constraint_velocity
-            weights = solve_small_spd(gram, columns)
+            # and K_d P y = K_d y - J^T (...)^-1 J y (module docstring); the right-hand sides
+            # (columns J motion, s_F, C + ..) are views of the velocities buffer.
+            # J K_d^-1 J^T + rho^2 I = W W^T with W = [J K_d^-1/2, rho I] (one product).
+            np.multiply(J, inverse_sqrt_kd, out=weighted)
+            gram = augmented.dot(augmented.T)
+            np.dot(J, motion, out=j_motion)
+            weights = solve_small_spd(gram, rhs)
             # -(lambda_d - tanh(nu B) - eta s_F) - Xi_f', with Xi_f' = -beta_f Xi_f
-            weights[:, 1] += (
-                np.tanh(g.nu * sliding_f) + g.eta * force_velocity + g.beta_f * xi_f - lam_d
-            )
-            parts = J.T @ weights
-            tau_motion = parts[:, 0] - kd * motion  # -K_d P (A + K_i int sgn A)
-            tau_force, tau_constraint = parts[:, 1], parts[:, 2]
+            weights[:, 1] += tanh[m:] + force_velocity * eta + xi_f * beta_f - lam_d
+            parts = weights.T.dot(J)  # rows J^T w_k: contiguous
+            tau_motion = parts[0] - kd * motion  # -K_d P (A + K_i int sgn A)
+            tau_force, tau_constraint = parts[1], parts[2]
             tau = tau_motion + tau_force + tau_constraint
         else:
             tau_motion = -kd * motion
             tau_force, tau_constraint = np.zeros(n), np.zeros(n)
             tau = tau_motion
-        if not np.isfinite(tau).all():  # every input reaches tau: a NaN or inf came in
-            self._diagnose(inputs, J, dt)
+        if np.count_nonzero(np.isfinite(tau)) != n:  # (np.isfinite(tau).all() costs more)
+            return None
         self._anchored = True
         self._elapsed = elapsed + dt
         self._xi_q0, self._xi_f0 = xi_q0, xi_f0
         self._integrals, self._sgn_integrals = integrals, sgn_integrals
         return ForceMotionCommand(
-            tau=tau,
-            tau_motion=tau_motion,
-            tau_force=tau_force,
-            tau_constraint=tau_constraint,
-            sliding_q=sliding_q,
-            sliding_f=sliding_f,
-            xi_q=xi_q,
-            xi_f=xi_f,
+            tau, tau_motion, tau_force, tau_constraint, sliding_q, sliding_f, xi_q, xi_f
         )
 
-    def _diagnose(self, inputs: list[Array], J: Array, dt: float) -> None:
+    def _diagnose(self, inputs: list[Array], J: Array, dt: float) -> NoReturn:
         """Raise the error that names the bad input (the slow path of :meth:`_step`)."""
         n, r = self.n_joints, self.n_rows
         names = ("measured.q", "measured.v", "measured.lam", "measured.p_dot", "desired.q",

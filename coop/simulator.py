@@ -18,6 +18,7 @@ must receive zero torque.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal, NamedTuple
 
@@ -30,7 +31,9 @@ from coop.constrained_dynamics import (
     BaumgarteGains,
     ConstrainedDynamics,
     ProximalSettings,
+    _all_finite,
     _constrained_dynamics,
+    _given_jacobian,
 )
 from coop.exceptions import DynamicsError
 from coop.system import CooperativeSystem
@@ -42,6 +45,8 @@ Integrator = Literal["semi_implicit_euler", "rk4"]
 """The integration schemes of :class:`Simulator`."""
 
 INTEGRATORS: tuple[str, ...] = ("semi_implicit_euler", "rk4")
+
+_NUMBER = (int, float, np.floating)  # a tuple: ``int | float | ..`` is rebuilt at each call
 
 
 class SimulationStep(NamedTuple):
@@ -180,6 +185,7 @@ class Simulator:
         )
         self.effort_limit = limits
         self.effort_limit.setflags(write=False)
+        self._lower_limit = -limits  # np.clip costs 1.5 us more than maximum then minimum
         self.integrator = integrator
         self.baumgarte = BaumgarteGains() if baumgarte is None else baumgarte
         self.proximal = ProximalSettings() if proximal is None else proximal
@@ -190,6 +196,7 @@ class Simulator:
                 "Simulator: baumgarte must be a BaumgarteGains and proximal a ProximalSettings"
             )
         self._configuration = hqp.Configuration(model)
+        self._contact_rows = sum(c.dim for c in self.contacts)
 
     @classmethod
     def for_system(cls, system: CooperativeSystem, **options: object) -> Simulator:
@@ -220,15 +227,15 @@ class Simulator:
         tau_array = np.asarray(tau, dtype=float)
         if tau_array.shape != (nv,):
             raise DynamicsError(f"Simulator: tau must have shape ({nv},), got {tau_array.shape}")
-        if not np.isfinite(tau_array).all():
+        if not _all_finite(tau_array):
             raise DynamicsError("Simulator: tau contains NaN or inf")
-        if self._unactuated.size and tau_array[self._unactuated_index].any():
+        if self._unactuated.size and np.count_nonzero(tau_array[self._unactuated_index]):
             raise DynamicsError(
                 "Simulator: tau must be zero on the unactuated coordinates "
                 f"{self._unactuated.tolist()} (the object), got "
                 f"{tau_array[self._unactuated].tolist()}"
             )
-        applied = np.clip(tau_array, -self.effort_limit, self.effort_limit)
+        applied = np.minimum(np.maximum(tau_array, self._lower_limit), self.effort_limit)
         return applied, applied != tau_array
 
     def dynamics(
@@ -256,7 +263,13 @@ class Simulator:
         return self._solve(q, v, tau_array)
 
     def step(
-        self, q: npt.ArrayLike, v: npt.ArrayLike, tau: npt.ArrayLike, dt: float
+        self,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        tau: npt.ArrayLike,
+        dt: float,
+        *,
+        contact_jacobian: npt.ArrayLike | None = None,
     ) -> SimulationStep:
         """Advance the state by ``dt`` under the (saturated) torques.
 
@@ -265,37 +278,42 @@ class Simulator:
             v: Velocity, shape (nv,) [rad/s, m/s].
             tau: Requested torques, shape (nv,) [N m]; zero on unactuated coordinates.
             dt: Step [s], > 0.
+            contact_jacobian: ``J_Phi`` of :attr:`contacts` at ``q``, in their order, if the
+                caller already has it (the planner's contact rows at the same ``q``), shape
+                (r, nv); it is copied and used as given (only its shape and finiteness are
+                checked), which saves computing it here: the step is the same when it is
+                exactly the contacts' Jacobian. Only the start state uses it (the other RK4
+                stages compute their own). ``None``: computed here.
 
         Returns:
             The :class:`SimulationStep`: next state, forces, applied torques, saturation.
 
         Raises:
-            DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, or a
-                non-positive ``dt``.
+            DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, a
+                non-positive ``dt``, or a ``contact_jacobian`` not finite of shape (r, nv).
         """
-        if not (isinstance(dt, int | float | np.floating) and np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, _NUMBER) and math.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
-        first = self._solve(q, v, applied)
+        first = self._solve(q, v, applied, contact_jacobian)
         q0, v0 = self._configuration.q, self._configuration.v  # validated copies
         if self.integrator == "semi_implicit_euler":
-            v_next = v0 + dt * first.qddot
-            q_next = pin.integrate(self.model, q0, dt * v_next)
+            v_next = v0 + first.qddot * dt
+            q_next = pin.integrate(self.model, q0, v_next * dt)
             lam_mean = first.lam
         else:
             q_next, v_next, lam_mean = self._rk4(q0, v0, applied, dt, first)
         return SimulationStep(
-            q=q_next,
-            v=v_next,
-            qddot=first.qddot,
-            lam=first.lam,
-            lam_mean=lam_mean,
-            tau=applied,
-            saturated=saturated,
-            dynamics=first,
+            q_next, v_next, first.qddot, first.lam, lam_mean, applied, saturated, first
         )
 
-    def _solve(self, q: npt.ArrayLike, v: npt.ArrayLike, tau: Array) -> ConstrainedDynamics:
+    def _solve(
+        self,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        tau: Array,
+        contact_jacobian: npt.ArrayLike | None = None,
+    ) -> ConstrainedDynamics:
         """Update the workspace at ``(q, v)`` (validating them) and solve Eq. 12."""
         try:
             self._configuration.update(q, v)
@@ -305,8 +323,13 @@ class Simulator:
                 f"Simulator: bad state (q must have shape ({model.nq},) with unit quaternions, "
                 f"v ({model.nv},), both finite): {error}"
             ) from None
+        jacobian = None
+        if contact_jacobian is not None:
+            jacobian = _given_jacobian(
+                contact_jacobian, self._contact_rows, self.model.nv, "Simulator"
+            )
         return _constrained_dynamics(
-            self._configuration, self.contacts, tau, self.baumgarte, self.proximal
+            self._configuration, self.contacts, tau, self.baumgarte, self.proximal, jacobian
         )
 
     def _rk4(

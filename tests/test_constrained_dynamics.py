@@ -301,3 +301,58 @@ def test_bad_input_raises_clear_errors(three_pa10):
         solve_kkt(np.eye(3), np.zeros(3), np.zeros((2, 4)), np.zeros(2))
     with pytest.raises(DynamicsError, match="mass_matrix of shape"):
         solve_kkt(np.full((2, 2), np.inf), np.zeros(2), np.zeros((1, 2)), np.zeros(1))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_one_pass_error_and_jacobian_equal_the_separate_ones(box_system, kind):
+    """ContactTask.compute_error_and_jacobian is compute_error and compute_jacobian at once."""
+    model = box_system.model
+    rng = np.random.default_rng(7)
+    configuration = hqp.Configuration(model, rm.random_configuration(model, rng))
+    for tip, frame, normal in zip(
+        box_system.tips, box_system.contacts, box_system.normals, strict=True
+    ):
+        contact = hqp.ContactTask(model, tip, frame, kind=kind, normal=normal)
+        phi, jacobian = contact.compute_error_and_jacobian(configuration)
+        assert phi.shape == (contact.dim,) and jacobian.shape == (contact.dim, model.nv)
+        assert np.abs(phi - contact.compute_error(configuration)).max() <= 1e-12
+        assert np.abs(jacobian - contact.compute_jacobian(configuration)).max() <= 1e-12
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_contact_terms_from_a_given_jacobian_are_the_computed_ones(box_system, kind):
+    """A caller's exact J_Phi gives the same terms and the same dynamics, bit for bit."""
+    model = box_system.model
+    rng = np.random.default_rng(8)
+    q, v = rm.random_configuration(model, rng), rm.random_velocity(model, rng)
+    contacts = [
+        hqp.ContactTask(model, tip, frame, kind=kind, normal=normal)
+        for tip, frame, normal in zip(
+            box_system.tips, box_system.contacts, box_system.normals, strict=True
+        )
+    ]
+    configuration = hqp.Configuration(model, q, v)
+    computed = coop.compute_contact_terms(configuration, contacts)
+    separate = np.vstack([c.compute_jacobian(configuration) for c in contacts])
+    assert np.array_equal(computed.jacobian, separate)
+    given = coop.compute_contact_terms(configuration, contacts, contact_jacobian=separate)
+    assert all(np.array_equal(a, b) for a, b in zip(computed, given, strict=True))
+    assert given.jacobian is not separate  # a copy: the caller may reuse its buffer
+    tau = rng.normal(0, 5.0, model.nv)
+    plain = compute_constrained_dynamics(configuration, contacts, tau)
+    reused = compute_constrained_dynamics(configuration, contacts, tau, contact_jacobian=separate)
+    assert np.array_equal(plain.qddot, reused.qddot) and np.array_equal(plain.lam, reused.lam)
+
+
+def test_a_bad_given_jacobian_raises(three_pa10):
+    system = three_pa10.system
+    configuration = system.configuration(three_pa10.q0, np.zeros(system.nv), geometry=False)
+    contacts = system.contact_tasks
+    with pytest.raises(DynamicsError, match=r"contact_jacobian must be finite of shape \(9, 27\)"):
+        coop.compute_contact_terms(configuration, contacts, contact_jacobian=np.zeros((9, 26)))
+    bad = system.contact_jacobian(configuration)
+    bad[4, 10] = np.inf
+    with pytest.raises(DynamicsError, match="contact_jacobian must be finite"):
+        compute_constrained_dynamics(
+            configuration, contacts, np.zeros(system.nv), contact_jacobian=bad
+        )

@@ -58,9 +58,9 @@ def eq13_torque(gains, state, measured, desired, J, dt):
     A = dv + gains.alpha * dq - xi_q
     B = force_integral - xi_f
     C = dpdot + gains.alpha_r * p_integral
-    int_sgn_a = state.sgn_a_integral + dt * np.tanh(A / gains.sgn_width_q)
-    int_sgn_b = state.sgn_b_integral + dt * np.tanh(B / gains.sgn_width_f)
-    int_sgn_c = state.sgn_c_integral + dt * np.tanh(C / gains.sgn_width_r)
+    int_sgn_a = state.sgn_a_integral + dt * smooth_sign(A, gains.sgn_width_q)
+    int_sgn_b = state.sgn_b_integral + dt * smooth_sign(B, gains.sgn_width_f)
+    int_sgn_c = state.sgn_c_integral + dt * smooth_sign(C, gains.sgn_width_r)
     K_v, K_p, K_i = Kd @ P, Kd @ P * gains.alpha, Kd @ P * gains.ki
     K_pf, K_if = Kd @ pinv * gains.gamma_p, Kd @ pinv * gains.gamma_i
     K_pr, K_dr, K_ir = Kd @ pinv, Kd @ pinv * gains.alpha_r, Kd @ pinv * gains.ki_r
@@ -75,10 +75,13 @@ def eq13_torque(gains, state, measured, desired, J, dt):
     )
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_torque_is_every_term_of_eq13(seed):
+EXACT_SIGN = {"sgn_width_q": 0.0, "sgn_width_r": 0.0}  # sgn of A and C exact, of B smooth
+
+
+@pytest.mark.parametrize(("seed", "options"), [(0, {}), (1, {}), (2, {}), (3, EXACT_SIGN)])
+def test_torque_is_every_term_of_eq13(seed, options):
     rng = np.random.default_rng(seed)
-    gains = ForceMotionGains()
+    gains = ForceMotionGains(**options)
     controller = ForceMotionController(N, R, gains)
     state = random_state(rng)
     controller.set_state(state)
@@ -323,3 +326,43 @@ def test_small_spd_solve_matches_numpy(rows):
     assert np.abs(fmc.solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
         1 + np.abs(expected).max()
     )
+
+
+@pytest.mark.parametrize("rows", [2, 3, 6])
+def test_small_spd_solve_falls_back_when_the_cholesky_factor_fails(rows):
+    """Not positive definite (here indefinite but invertible): the Cholesky solve reports it
+    and the fallback (closed form at 3 rows, LU otherwise) still solves exactly."""
+    rng = np.random.default_rng(10 + rows)
+    basis, _ = np.linalg.qr(rng.normal(size=(rows, rows)))
+    eigenvalues = np.linspace(1.0, 2.0, rows) * np.where(np.arange(rows) % 2, -1.0, 1.0)
+    matrix = basis @ np.diag(eigenvalues) @ basis.T
+    matrix = 0.5 * (matrix + matrix.T)
+    rhs = rng.normal(size=(rows, 3))
+    expected = np.linalg.solve(matrix, rhs)
+    assert np.abs(fmc.solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
+        1 + np.abs(expected).max()
+    )
+
+
+def test_a_channel_set_after_construction_is_read(three_pa10):
+    system = three_pa10.system
+    configuration = system.configuration(three_pa10.q0, geometry=False)
+    J = system.contact_jacobian(configuration)
+    rng = np.random.default_rng(12)
+    v, v_d, lam = rng.normal(size=system.nv), rng.normal(size=system.nv), rng.normal(size=9)
+    arguments = (three_pa10.q0, v, lam, three_pa10.q0, v_d, three_pa10.lambda_reference, J, DT)
+    late = ForceMotionController(N, R)
+    late.channel = coop.ArmChannel.from_system(system, 2)
+    direct = ForceMotionController.for_arm(system, 2)
+    assert np.array_equal(late.step_in_system(*arguments).tau,
+                          direct.step_in_system(*arguments).tau)
+    late.channel = coop.ArmChannel.from_system(system, 0)  # a new channel is read again
+    late.reset()
+    assert np.abs(late.step_in_system(*arguments).tau).max() > 1.0
+    late.reset()
+    assert np.array_equal(late.step_in_system(*arguments).tau,
+                          ForceMotionController.for_arm(system, 0).step_in_system(*arguments).tau)
+    wrong = ForceMotionController(N, 1)
+    wrong.channel = late.channel
+    with pytest.raises(ControllerError, match="channel has 7 joints and 3 rows, expected 7 and 1"):
+        wrong.step_in_system(*arguments)

@@ -10,6 +10,7 @@ import pytest
 
 import coop
 from coop import BaumgarteGains, DynamicsError, Simulator, damping_for_sampling
+from coop.iterative_planner import IterativePlanner
 
 
 @pytest.fixture(scope="module")
@@ -276,3 +277,40 @@ def test_without_baumgarte_the_loops_drift_open(three_pa10):
         worst = max(worst, float(np.abs(step.dynamics.phi).max()))
         q, v = step.q, step.v
     assert worst > 1e-6
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+def test_a_step_with_the_callers_contact_jacobian_is_the_same_step(three_pa10, integrator):
+    """contact_jacobian only saves computing J_Phi at q: the step is the same, bit for bit."""
+    system = three_pa10.system
+    rng = np.random.default_rng(3)
+    q = pin.integrate(system.model, three_pa10.q0, 0.01 * rng.normal(size=system.nv))
+    v = 0.1 * rng.normal(size=system.nv)
+    tau = np.zeros(system.nv)
+    tau[system.actuated_v] = rng.normal(scale=20.0, size=system.actuated_v.size)
+    J = system.contact_jacobian(system.configuration(q, geometry=False))
+    own = Simulator.for_system(system, integrator=integrator).step(q, v, tau, 1e-3)
+    simulator = Simulator.for_system(system, integrator=integrator)
+    given = simulator.step(q, v, tau, 1e-3, contact_jacobian=J)
+    for name in ("q", "v", "qddot", "lam", "lam_mean", "tau", "saturated"):
+        assert np.array_equal(getattr(own, name), getattr(given, name)), name
+    assert np.array_equal(given.dynamics.jacobian, J) and given.dynamics.jacobian is not J
+    with pytest.raises(DynamicsError, match=r"contact_jacobian must be finite of shape \(9, 27\)"):
+        simulator.step(q, v, tau, 1e-3, contact_jacobian=J[:6])
+    J[0, 0] = np.nan
+    with pytest.raises(DynamicsError, match="contact_jacobian must be finite"):
+        simulator.step(q, v, tau, 1e-3, contact_jacobian=J)
+
+
+def test_the_planners_contact_rows_are_the_plants_contact_jacobian(three_pa10):
+    """ClosedLoop.step hands the stack's J_Phi (its contact level's A) to the dynamics step:
+    that is exact only while it is bit for bit the Jacobian the plant computes at q."""
+    system = three_pa10.system
+    planner = IterativePlanner(three_pa10)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        q = pin.integrate(system.model, three_pa10.q0, 0.02 * rng.normal(size=system.nv))
+        stack = planner.planning.build(system.configuration(q))
+        v, tau = rng.normal(size=system.nv), np.zeros(system.nv)
+        step = planner.loop.simulator.step(q, v, tau, three_pa10.dt)
+        assert np.array_equal(stack.levels[0].A, step.dynamics.jacobian)

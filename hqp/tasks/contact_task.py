@@ -183,6 +183,20 @@ class ContactTask(Task):
         phi, jacobian = self._evaluate(configuration)
         return equality_rows(jacobian, phi, self.gain, self.name)
 
+    def compute_error_and_jacobian(self, configuration: Configuration) -> tuple[Array, Array]:
+        """``Phi(q)`` and ``J_Phi`` in one pass over the frames.
+
+        The same values as :meth:`compute_error` and :meth:`compute_jacobian`,
+        without reading the frame placements twice.
+
+        Args:
+            configuration: The updated robot configuration.
+
+        Returns:
+            ``(Phi, J_Phi)``: shapes (dim,) [m, rad] and (dim, nv).
+        """
+        return self._evaluate(configuration)
+
     def _evaluate(self, configuration: Configuration) -> tuple[Array, Array]:
         """``(Phi, J_Phi)`` in one pass over the frames."""
         model, data = configuration.model, configuration.data
