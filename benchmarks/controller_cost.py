@@ -7,10 +7,13 @@ The three arms hold the box still (the closed loop of tests/test_controller_scen
 force reference = squeeze + load share at the measured configuration), so every timed call
 sees a new state. Each step times, on the same inputs: the three force-motion controllers
 (``step_in_system``, whose torques drive the plant), the three computed-torque controllers
-(timed only), and ``Simulator.step`` with semi-implicit Euler (the plant) and with RK4
-(timed only). Medians and 90th percentiles are over the steps, single thread; the machine
-is shared, so expect +-30 %. Run ``python -m benchmarks.controller_cost [--steps N]
-[--json PATH]``.
+(timed only), and ``Simulator.step`` with semi-implicit Euler (the plant), the same step
+given the caller's ``J_Phi`` at ``q`` (what ``coop.ClosedLoop`` does with the planner's
+contact rows; the result is the same) and with RK4 (timed only). Medians and 90th
+percentiles are over the steps, single thread; the machine is shared, so expect +-30 %.
+Inside the planner loop every stage costs more than here (the stack build and the HQP evict
+the caches between control steps; the first arm's controller pays most of it). Run
+``python -m benchmarks.controller_cost [--steps N] [--json PATH]``.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ STAGES = {
     "computed_torque_arm": "computed-torque baseline, one arm",
     "computed_torque_3_arms": "computed-torque baselines, three arms",
     "dynamics_step_euler": "dynamics step, semi-implicit Euler (1 solve)",
+    "dynamics_step_euler_given_jacobian": "the same, given the caller's J_Phi",
     "dynamics_step_rk4": "dynamics step, RK4 (4 solves)",
 }
 
@@ -56,7 +60,7 @@ def measure(steps: int = 2000) -> dict[str, object]:
     configuration = system.configuration(q, v, geometry=False)
     samples: dict[str, list[float]] = {name: [] for name in STAGES}
     clock = time.perf_counter
-    for _ in range(steps):
+    for k in range(steps):
         configuration.update(q, v)
         J = system.contact_jacobian(configuration)
         lam_d = coop.internal_contact_forces(system, configuration, scenario.contact_force)
@@ -80,9 +84,16 @@ def measure(steps: int = 2000) -> dict[str, object]:
         start = clock()
         rk4.step(q, v, tau, dt)
         samples["dynamics_step_rk4"].append(clock() - start)
-        start = clock()
-        step = plant.step(q, v, tau, dt)
-        samples["dynamics_step_euler"].append(clock() - start)
+        # Both Euler variants (the same step), in alternating order: neither always runs
+        # second, on warm caches.
+        for given in (False, True) if k % 2 else (True, False):
+            start = clock()
+            if given:
+                plant.step(q, v, tau, dt, contact_jacobian=J)
+                samples["dynamics_step_euler_given_jacobian"].append(clock() - start)
+            else:
+                step = plant.step(q, v, tau, dt)
+                samples["dynamics_step_euler"].append(clock() - start)
         q, v, lam = step.q, step.v, step.lam
     return {
         "scenario": "three_pa10",

@@ -318,8 +318,9 @@ def _solve_schur(
     ):
         qddot = free + minv_jt.dot(lam)
         residual = _max_abs(J.dot(qddot) - c)
-        # max |c| in Python (cheaper); a NaN it would miss makes the residual NaN anyway.
-        if residual <= 1e-9 * (1.0 + max(map(abs, c.tolist()))):
+        # residual <= 1e-9 (1 + max |c|); max |c| (in Python: a NaN it would miss makes the
+        # residual NaN anyway) is only needed above 1e-9.
+        if residual <= 1e-9 or residual <= 1e-9 * (1.0 + max(map(abs, c.tolist()))):
             return KKTSolution(qddot, lam, r, False, 0, residual)
     return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
 

@@ -125,6 +125,7 @@ IndexArray = npt.NDArray[np.intp]
 _cholesky_solve = lapack.dposv  # (factor, x, info) of a @ x = b, a symmetric positive definite
 _NUMBER = (int, float, np.floating)  # a tuple: ``int | float | ..`` is rebuilt at each call
 _INF = math.inf
+_FLOAT = np.dtype(np.float64)  # a dtype object: ``dtype=float`` is parsed at each call
 _UNREAD = object()  # no channel read yet
 
 CONTROL_PERIOD = 1e-3
@@ -546,6 +547,7 @@ class ForceMotionController:
         g = self.gains
         self._kd = g.kd_vector(n)
         self._channel_reads: tuple = (_UNREAD,)
+        self._valid_shapes: tuple = ()
         if channel is not None:
             self._read_channel(channel)
         self.channel = channel
@@ -566,6 +568,7 @@ class ForceMotionController:
                 f"ForceMotionController {self.name!r}: channel has {channel.v_indices.size} "
                 f"joints and {channel.rows.size} rows, expected {n} and {r}"
             )
+        self._valid_shapes: tuple = ()  # the whole-system shapes last checked for it
         self._channel_reads = (
             channel,
             (channel._q, channel._v, channel._rows),  # type: ignore[attr-defined]
@@ -782,18 +785,25 @@ class ForceMotionController:
         if reads[0] is not self.channel:
             reads = self._read_channel(self._require_channel("step_in_system"))
         _, (arm_q, arm_v, arm_rows), (nv, nq_needed, rows_needed) = reads
-        J = np.asarray(contact_jacobian, dtype=float)
-        v, v_d = np.asarray(v, dtype=float), np.asarray(v_d, dtype=float)
-        lam, lam_d = np.asarray(lam, dtype=float), np.asarray(lam_d, dtype=float)
-        q, q_d = np.asarray(q, dtype=float), np.asarray(q_d, dtype=float)
-        shape = J.shape
-        if (
-            len(shape) != 2 or shape[1] != nv or shape[0] < rows_needed
-            or v.shape != (nv,) or v_d.shape != (nv,)
-            or lam.shape != shape[:1] or lam_d.shape != shape[:1]
-            or q.ndim != 1 or q.shape[0] < nq_needed or q_d.ndim != 1 or q_d.shape[0] < nq_needed
-        ):
-            self._system_shape_error(q, v, lam, q_d, v_d, lam_d, J, nv, nq_needed, rows_needed)
+        J = np.asarray(contact_jacobian, _FLOAT)
+        v, v_d = np.asarray(v, _FLOAT), np.asarray(v_d, _FLOAT)
+        lam, lam_d = np.asarray(lam, _FLOAT), np.asarray(lam_d, _FLOAT)
+        q, q_d = np.asarray(q, _FLOAT), np.asarray(q_d, _FLOAT)
+        # The checks depend on the shapes only: the last shapes that passed are kept.
+        shapes = (J.shape, v.shape, v_d.shape, lam.shape, lam_d.shape, q.shape, q_d.shape)
+        if shapes != self._valid_shapes:
+            shape = J.shape
+            if (
+                len(shape) != 2 or shape[1] != nv or shape[0] < rows_needed
+                or v.shape != (nv,) or v_d.shape != (nv,)
+                or lam.shape != shape[:1] or lam_d.shape != shape[:1]
+                or q.ndim != 1 or q.shape[0] < nq_needed
+                or q_d.ndim != 1 or q_d.shape[0] < nq_needed
+            ):
+                self._system_shape_error(
+                    q, v, lam, q_d, v_d, lam_d, J, nv, nq_needed, rows_needed
+                )
+            self._valid_shapes = shapes
         rows = J[arm_rows]
         jacobian = rows[:, arm_v]
         lam_d_arm = lam_d[arm_rows]

@@ -47,6 +47,7 @@ Integrator = Literal["semi_implicit_euler", "rk4"]
 INTEGRATORS: tuple[str, ...] = ("semi_implicit_euler", "rk4")
 
 _NUMBER = (int, float, np.floating)  # a tuple: ``int | float | ..`` is rebuilt at each call
+_FLOAT = np.dtype(np.float64)  # a dtype object: ``dtype=float`` is parsed at each call
 
 
 class SimulationStep(NamedTuple):
@@ -197,6 +198,7 @@ class Simulator:
             )
         self._configuration = hqp.Configuration(model)
         self._contact_rows = sum(c.dim for c in self.contacts)
+        self._nv = nv  # a Python int: model.nv is a pinocchio property read per call
 
     @classmethod
     def for_system(cls, system: CooperativeSystem, **options: object) -> Simulator:
@@ -223,8 +225,8 @@ class Simulator:
         Raises:
             DynamicsError: Wrong shape, NaN or inf, or torque on an unactuated coordinate.
         """
-        nv = self.model.nv
-        tau_array = np.asarray(tau, dtype=float)
+        nv = self._nv
+        tau_array = np.asarray(tau, _FLOAT)
         if tau_array.shape != (nv,):
             raise DynamicsError(f"Simulator: tau must have shape ({nv},), got {tau_array.shape}")
         if not _all_finite(tau_array):
@@ -326,7 +328,7 @@ class Simulator:
         jacobian = None
         if contact_jacobian is not None:
             jacobian = _given_jacobian(
-                contact_jacobian, self._contact_rows, self.model.nv, "Simulator"
+                contact_jacobian, self._contact_rows, self._nv, "Simulator"
             )
         return _constrained_dynamics(
             self._configuration, self.contacts, tau, self.baumgarte, self.proximal, jacobian
