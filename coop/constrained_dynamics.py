@@ -25,11 +25,12 @@ The solve is the Schur complement (range space) form of the KKT system:
 Delassus system :math:`G \lambda = b`, :math:`G = J_\Phi M^{-1} J_\Phi^T`,
 :math:`b = u - \dot J_\Phi \dot q - J_\Phi a_0`. When :math:`J_\Phi` is rank deficient
 (redundant loops: :math:`G` singular), the plain solve would give NaN or garbage; the solve
-then switches to the proximal method of pinocchio's ``ProximalSettings``
+then takes the limit of the proximal method of pinocchio's ``ProximalSettings``
 (:math:`(G + \mu I) \lambda_{k+1} = b + \mu \lambda_k` from :math:`\lambda_0 = 0`, which
-converges to the minimum-norm multipliers), run in the eigenbasis of :math:`G` with the
-directions of :math:`\ker G = \ker J_\Phi^T` left at zero, so that a right-hand side with a
-component there (inconsistent redundant constraints) cannot make :math:`\lambda` grow
+converges to the minimum-norm multipliers) in closed form: in the eigenbasis of :math:`G` that
+iteration is diagonal, its limit is :math:`b_i / w_i` on the range of :math:`G`, and it
+leaves the directions of :math:`\ker G = \ker J_\Phi^T` at zero, so that a right-hand side
+with a component there (inconsistent redundant constraints) cannot make :math:`\lambda` grow
 without bound. The result says which path was taken.
 
 pinocchio's own ``constraintDynamics`` has no 1-row (frictionless) constraint, which is one
@@ -86,33 +87,20 @@ class BaumgarteGains:
 
 @dataclass(frozen=True)
 class ProximalSettings:
-    r"""When and how the rank-deficient (proximal) solve runs.
+    r"""When the rank-deficient (minimum-norm) solve runs.
 
     Attributes:
         rcond: The Delassus matrix :math:`G` is treated as singular when its smallest
             eigenvalue is below ``rcond`` times its largest; eigen-directions below that
             threshold get no multiplier (minimum norm).
-        mu: Proximal damping relative to the largest eigenvalue of :math:`G`, > 0.
-        accuracy: Stop when :math:`\|G\lambda - b\|_\infty` (on the range of :math:`G`) is
-            at most ``accuracy * max(1, |b|_inf)``.
-        max_iterations: Iteration cap of the proximal loop, >= 1.
     """
 
     rcond: float = 1e-10
-    mu: float = 1e-8
-    accuracy: float = 1e-12
-    max_iterations: int = 100
 
     def __post_init__(self) -> None:
-        for name in ("rcond", "mu", "accuracy"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise DynamicsError(
-                    f"ProximalSettings: {name} must be finite and > 0, got {value!r}"
-                )
-        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+        if not (np.isfinite(self.rcond) and 0.0 < self.rcond < 1.0):
             raise DynamicsError(
-                f"ProximalSettings: max_iterations must be an int >= 1, got {self.max_iterations!r}"
+                f"ProximalSettings: rcond must be finite and in (0, 1), got {self.rcond!r}"
             )
 
 
@@ -130,8 +118,8 @@ class ConstrainedDynamics(NamedTuple):
         baumgarte: ``u = -kp Phi - kd J_Phi qdot``, shape (r,), the target of
             ``J_Phi qddot + drift``.
         rank: Numerical rank of ``J_Phi`` (of the Delassus matrix), ``<= r``.
-        proximal: ``True`` when ``J_Phi`` was rank deficient and the proximal solve ran.
-        iterations: Proximal iterations (0 for the direct solve).
+        proximal: ``True`` when ``J_Phi`` was rank deficient and the minimum-norm
+            (proximal-limit) solve ran.
         residual: ``|J_Phi qddot + drift - u|_inf`` achieved (near 0 when the constraints
             are consistent; what is left of an inconsistent redundant set otherwise).
     """
@@ -145,7 +133,6 @@ class ConstrainedDynamics(NamedTuple):
     baumgarte: Array
     rank: int
     proximal: bool
-    iterations: int
     residual: float
 
 
@@ -285,8 +272,7 @@ class KKTSolution(NamedTuple):
         qddot: Accelerations, shape (nv,).
         lam: Multipliers, shape (r,).
         rank: Numerical rank of the Delassus matrix ``J M^-1 J^T`` (of ``J``).
-        proximal: ``True`` when it was rank deficient and the proximal solve ran.
-        iterations: Proximal iterations (0 for the direct solve).
+        proximal: ``True`` when it was rank deficient and the minimum-norm solve ran.
         residual: ``|J qddot - c|_inf``.
     """
 
@@ -294,7 +280,6 @@ class KKTSolution(NamedTuple):
     lam: Array
     rank: int
     proximal: bool
-    iterations: int
     residual: float
 
 
@@ -305,7 +290,7 @@ def _solve_schur(
     r = J.shape[0]
     free = inverse_mass.dot(f)
     if r == 0:
-        return KKTSolution(free, np.zeros(0), 0, False, 0, 0.0)
+        return KKTSolution(free, np.zeros(0), 0, False, 0.0)
     minv_jt = inverse_mass.dot(J.T)
     delassus = J.dot(minv_jt)
     b = c - J.dot(free)
@@ -321,7 +306,7 @@ def _solve_schur(
         # residual <= 1e-9 (1 + max |c|); max |c| (in Python: a NaN it would miss makes the
         # residual NaN anyway) is only needed above 1e-9.
         if residual <= 1e-9 or residual <= 1e-9 * (1.0 + max(map(abs, c.tolist()))):
-            return KKTSolution(qddot, lam, r, False, 0, residual)
+            return KKTSolution(qddot, lam, r, False, residual)
     return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
 
 
@@ -348,32 +333,20 @@ def _solve_modal(
     r = J.shape[0]
     eigenvalues, eigenvectors = np.linalg.eigh(delassus)
     largest = float(eigenvalues[-1])
-    iterations = 0
     if largest <= 0.0:  # J == 0: no row constrains anything
         lam, rank, used = np.zeros(r), 0, True
     else:
         in_range = eigenvalues > settings.rcond * largest
         rank = int(np.count_nonzero(in_range))
-        if rank == r:
-            lam = eigenvectors @ ((eigenvectors.T @ b) / eigenvalues)
-            used = False
-        else:
-            # Proximal point iterations (G + mu I) lam+ = b + mu lam, diagonal in G's
-            # eigenbasis, on the range of G only: kernel directions (J^T z = 0) carry no force.
-            mu = settings.mu * largest
-            w = np.where(in_range, eigenvalues, 0.0)
-            b_modal = np.where(in_range, eigenvectors.T @ b, 0.0)
-            lam_modal = np.zeros(r)
-            tolerance = settings.accuracy * max(1.0, float(np.abs(b).max()))
-            for iterations in range(1, settings.max_iterations + 1):  # noqa: B007
-                lam_modal = (b_modal + mu * lam_modal) / (w + mu)
-                if float(np.abs(w * lam_modal - b_modal).max()) <= tolerance:
-                    break
-            lam = eigenvectors @ lam_modal
-            used = True
+        # On the range, the proximal iteration's limit b_i / w_i; kernel directions
+        # (J^T z = 0) carry no force.
+        modal = np.zeros(r)
+        modal[in_range] = (eigenvectors[:, in_range].T @ b) / eigenvalues[in_range]
+        lam = eigenvectors @ modal
+        used = rank < r
     qddot = free + minv_jt @ lam
     residual = float(np.abs(J @ qddot - c).max())
-    return KKTSolution(qddot, lam, rank, used, iterations, residual)
+    return KKTSolution(qddot, lam, rank, used, residual)
 
 
 def compute_constrained_dynamics(
@@ -454,9 +427,8 @@ def _constrained_dynamics(
     solution = _solve_schur(
         inverse_mass, tau - nonlinear, terms.jacobian, u - terms.drift, proximal
     )
-    qddot, lam, rank, used, iterations, residual = solution
+    qddot, lam, rank, used, residual = solution
     # Positional: keyword construction of a NamedTuple costs about 1 us more.
     return ConstrainedDynamics(
-        qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, rank, used,
-        iterations, residual,
+        qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, rank, used, residual
     )

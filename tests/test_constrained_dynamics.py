@@ -101,7 +101,7 @@ def test_point_contacts_match_pinocchio_off_the_manifold(three_pa10, gains, seed
     qddot, lam = pinocchio_dynamics(system, constraints, q, v, tau)
     assert np.abs(result.qddot - qddot).max() < 1e-8
     assert np.abs(result.lam - lam).max() < 1e-8
-    assert (result.rank, result.proximal, result.iterations) == (9, False, 0)
+    assert (result.rank, result.proximal) == (9, False)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -222,7 +222,7 @@ def test_duplicated_contact_uses_the_proximal_solve_like_pinocchio(three_pa10):
         system.configuration(q, v, geometry=False), contacts, tau, baumgarte=gains
     )
     assert np.isfinite(result.qddot).all() and np.isfinite(result.lam).all()
-    assert result.proximal and result.rank == 9 and result.iterations >= 1
+    assert result.proximal and result.rank == 9
     assert result.residual < 1e-9
     assert np.abs(result.lam[0:3] - result.lam[9:12]).max() < 1e-9  # equal halves
 
@@ -293,10 +293,8 @@ def test_bad_input_raises_clear_errors(three_pa10):
         compute_constrained_dynamics(without_velocity, system.contact_tasks, np.zeros(system.nv))
     with pytest.raises(DynamicsError, match="kp must be finite and >= 0"):
         BaumgarteGains(kp=-1.0)
-    with pytest.raises(DynamicsError, match="mu must be finite and > 0"):
-        ProximalSettings(mu=0.0)
-    with pytest.raises(DynamicsError, match="max_iterations"):
-        ProximalSettings(max_iterations=0)
+    with pytest.raises(DynamicsError, match="rcond must be finite"):
+        ProximalSettings(rcond=0.0)
     with pytest.raises(DynamicsError, match=r"jacobian \(r, nv\).*\(3, 3\), \(3,\), \(2, 4\)"):
         solve_kkt(np.eye(3), np.zeros(3), np.zeros((2, 4)), np.zeros(2))
     with pytest.raises(DynamicsError, match="mass_matrix of shape"):
@@ -356,3 +354,15 @@ def test_a_bad_given_jacobian_raises(three_pa10):
         compute_constrained_dynamics(
             configuration, contacts, np.zeros(system.nv), contact_jacobian=bad
         )
+
+
+def test_rank_deficient_solve_is_the_minimum_norm_one_even_near_the_threshold():
+    """A redundant pair plus a row weakly independent of it (singular value 3e-5)."""
+    J = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 3e-5, 0.0]])
+    c = np.array([1.0, 1.0, 1.0 + 3e-5])  # consistent: qddot = (1, 1, 0)
+    result = solve_kkt(np.eye(3), np.zeros(3), J, c)
+    assert result.proximal and result.rank == 2
+    # qddot_1 is set through the 3e-5 direction only: round-off grows by 1/3e-5 there.
+    np.testing.assert_allclose(result.qddot, [1.0, 1.0, 0.0], atol=1e-6)
+    assert result.residual < 1e-9
+
