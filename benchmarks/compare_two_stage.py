@@ -152,6 +152,7 @@ def run(
             "dt_s": iterative.dt,
             "max_iterations": settings.resolved(scenario).max_iterations,
             "max_rounds": rounds,
+            "two_stage_budget_factor": 3,
         },
         "methods": {
             "iterative": {

@@ -92,6 +92,11 @@ class TwoStagePlanner:
         kinematic_solver: Backend of stage 1 (``"dls"``: Algorithm 1 with the
             damping of Section IV.C, as the paper; any hqp backend).
         max_rounds: Largest number of rounds.
+        budget_factor: The executed steps of all rounds together may reach
+            ``budget_factor * settings.max_iterations`` (and a plan as many):
+            Algorithm 1 with the paper's damping moves the object slower than
+            the HQP, so the baseline gets more steps rather than fail on the
+            iterative method's budget.
     """
 
     method = "two_stage"
@@ -102,6 +107,7 @@ class TwoStagePlanner:
         settings: PlannerSettings | None = None,
         kinematic_solver: str = "dls",
         max_rounds: int = 3,
+        budget_factor: int = 3,
     ) -> None:
         if kinematic_solver not in hqp.available_solvers():
             raise PlannerError(
@@ -114,6 +120,11 @@ class TwoStagePlanner:
         self.settings = (settings or PlannerSettings()).resolved(scenario)
         self.kinematic_solver = kinematic_solver
         self.max_rounds = max_rounds
+        if not (isinstance(budget_factor, int) and budget_factor >= 1):
+            raise PlannerError(
+                f"TwoStagePlanner: budget_factor must be an integer >= 1, got {budget_factor!r}"
+            )
+        self.budget_factor = budget_factor
         self.planning = PlanningStack(scenario, self.settings)
         self.loop = ClosedLoop(scenario, self.settings, self.planning)
         self.monitor = PlantMonitor(scenario, self.planning)
@@ -202,7 +213,7 @@ class TwoStagePlanner:
         """
         scenario, settings = self.scenario, self.settings
         system = scenario.system
-        budget = settings.max_iterations
+        budget = self.budget_factor * settings.max_iterations
         self.loop.reset()
         held = self.loop.hold(scenario.q0, settings.hold_time)
         q, v, lam = held.q, held.v, held.lam

@@ -197,3 +197,10 @@ def test_equality_only_backends_plan_through_the_active_set(near_goal, solver):
     assert "solver_error" not in run.extras and metrics.iterations == 300
     assert metrics.contact_loss_steps == 0 and metrics.collision_steps == 0
     assert run.object_error[-1, 0] < run.object_error[0, 0]  # it moves toward the goal
+
+
+def test_two_stage_budget_is_a_multiple_of_the_iterative_one(near_goal):
+    planner = TwoStagePlanner(near_goal, budget_factor=2)
+    assert planner.budget_factor == 2
+    with pytest.raises(PlannerError, match="budget_factor"):
+        TwoStagePlanner(near_goal, budget_factor=0)
