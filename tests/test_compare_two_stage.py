@@ -53,9 +53,10 @@ def test_json_has_the_schema_of_the_issue(outputs):
     assert written == json.loads(json.dumps(report))
     assert written["scenario"] == "two_panda"
     assert set(written["methods"]) == {"iterative", "two_stage"}
-    for method in written["methods"].values():
+    factor = written["settings"]["two_stage_budget_factor"]
+    for name, method in written["methods"].items():
         assert METRIC_KEYS <= set(method)
-        assert method["iterations"] <= 150
+        assert method["iterations"] <= 150 * (factor if name == "two_stage" else 1)
         assert isinstance(method["converged"], bool)
         assert set(method["stage_ms"]) == {"stack_build", "hqp", "controller", "dynamics"}
     rounds = written["methods"]["two_stage"]["rounds"]
