@@ -130,7 +130,8 @@ def run(
         bar.close()
     bar = ProgressBar("two-stage") if show_progress else None
     start = time.perf_counter()
-    two_stage = TwoStagePlanner(scenario, settings, kinematic_solver, rounds).run(progress=bar)
+    baseline = TwoStagePlanner(scenario, settings, kinematic_solver, rounds)
+    two_stage = baseline.run(progress=bar)
     two_stage_wall = time.perf_counter() - start
     if bar:
         bar.close()
@@ -152,7 +153,7 @@ def run(
             "dt_s": iterative.dt,
             "max_iterations": settings.resolved(scenario).max_iterations,
             "max_rounds": rounds,
-            "two_stage_budget_factor": 3,
+            "two_stage_budget_factor": baseline.budget_factor,
         },
         "methods": {
             "iterative": {
