@@ -5,11 +5,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import proxsuite
 import qpsolvers
 import scipy.sparse
 
 from hqp.solvers.level_qp import LevelQP, LevelQPResult
+
+Array = npt.NDArray[np.float64]
 
 # Backends that factor the Hessian and need it positive definite.
 _NEEDS_DEFINITE = frozenset({"quadprog", "cvxopt", "qpswift", "hpipm", "qpalm"})
@@ -91,5 +94,35 @@ class QpsolversBackend:
         x = solution.x
         finite = x is not None and np.isfinite(x).all()
         if solution.found and finite:
-            return LevelQPResult(x, "found", -1)
+            duals = self._row_duals(solution, equal, has_upper, has_lower)
+            return LevelQPResult(x, "found", -1, duals)
         return LevelQPResult(None, "not found", -1, candidate=x if finite else None)
+
+    @staticmethod
+    def _row_duals(
+        solution: qpsolvers.Solution,
+        equal: npt.NDArray[np.bool_],
+        has_upper: npt.NDArray[np.bool_],
+        has_lower: npt.NDArray[np.bool_],
+    ) -> Array | None:
+        """Multipliers per original row (``+`` at an upper bound), when the backend gives them.
+
+        ``G`` stacked the upper rows, then the negated lower rows, so a row's
+        multiplier is its upper one minus its lower one; rows with ``l == u``
+        take the equality multiplier.
+        """
+        z = None if solution.z is None else np.asarray(solution.z, dtype=float)
+        y = None if solution.y is None else np.asarray(solution.y, dtype=float)
+        n_upper = int(has_upper.sum())
+        n_rows = n_upper + int(has_lower.sum())
+        if n_rows and (z is None or z.size != n_rows):
+            return None
+        if equal.any() and (y is None or y.size != equal.sum()):
+            return None
+        duals = np.zeros(equal.size)
+        if z is not None and z.size:
+            duals[has_upper] += z[:n_upper]
+            duals[has_lower] -= z[n_upper:]
+        if equal.any():
+            duals[equal] = y
+        return duals if np.isfinite(duals).all() else None
