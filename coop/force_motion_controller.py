@@ -505,7 +505,6 @@ class ForceMotionController:
         name: Label for error messages.
     """
 
-    gains: ForceMotionGains
     n_joints: int
     n_rows: int
     channel: ArmChannel | None
@@ -536,23 +535,31 @@ class ForceMotionController:
             raise ControllerError(f"ForceMotionController: n_joints must be >= 1, got {n_joints!r}")
         if not (isinstance(n_rows, int | np.integer) and n_rows >= 0):
             raise ControllerError(f"ForceMotionController: n_rows must be >= 0, got {n_rows!r}")
-        self.gains = ForceMotionGains() if gains is None else gains
-        if not isinstance(self.gains, ForceMotionGains):
-            raise ControllerError(
-                f"ForceMotionController: gains must be ForceMotionGains, got "
-                f"{type(self.gains).__name__}"
-            )
-        self.n_joints, self.n_rows = n, _ = int(n_joints), int(n_rows)
+        self.n_joints, self.n_rows = int(n_joints), int(n_rows)
         self.name = name
-        g = self.gains
-        self._kd = g.kd_vector(n)
+        self.gains = ForceMotionGains() if gains is None else gains  # builds the workspace
         self._channel_reads: tuple = (_UNREAD,)
         self._valid_shapes: tuple = ()
         if channel is not None:
             self._read_channel(channel)
         self.channel = channel
-        self._build_workspace()
         self.reset()
+
+    @property
+    def gains(self) -> ForceMotionGains:
+        """The gains; assigning new ones rebuilds the workspace and keeps the state."""
+        return self._gains
+
+    @gains.setter
+    def gains(self, gains: ForceMotionGains) -> None:
+        if not isinstance(gains, ForceMotionGains):
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: gains must be ForceMotionGains, got "
+                f"{type(gains).__name__}"
+            )
+        kd = gains.kd_vector(self.n_joints)  # raises before anything changes
+        self._gains, self._kd = gains, kd
+        self._build_workspace()
 
     def _read_channel(self, channel: ArmChannel) -> tuple:
         """``(channel, (q, v, rows) indices, (nv, nq needed, rows needed))``, kept.
@@ -792,17 +799,7 @@ class ForceMotionController:
         # The checks depend on the shapes only: the last shapes that passed are kept.
         shapes = (J.shape, v.shape, v_d.shape, lam.shape, lam_d.shape, q.shape, q_d.shape)
         if shapes != self._valid_shapes:
-            shape = J.shape
-            if (
-                len(shape) != 2 or shape[1] != nv or shape[0] < rows_needed
-                or v.shape != (nv,) or v_d.shape != (nv,)
-                or lam.shape != shape[:1] or lam_d.shape != shape[:1]
-                or q.ndim != 1 or q.shape[0] < nq_needed
-                or q_d.ndim != 1 or q_d.shape[0] < nq_needed
-            ):
-                self._system_shape_error(
-                    q, v, lam, q_d, v_d, lam_d, J, nv, nq_needed, rows_needed
-                )
+            self._check_system_shapes(q, v, lam, q_d, v_d, lam_d, J, nv, nq_needed, rows_needed)
             self._valid_shapes = shapes
         rows = J[arm_rows]
         jacobian = rows[:, arm_v]
@@ -814,7 +811,7 @@ class ForceMotionController:
         np.subtract(
             rows.dot(velocity_error), jacobian.dot(velocity_error_arm), out=self._p_dot_error
         )
-        command = self._law((q - q_d)[arm_q], velocity_error_arm, lam_d_arm, jacobian, dt)
+        command = self._law(q[arm_q] - q_d[arm_q], velocity_error_arm, lam_d_arm, jacobian, dt)
         if command is None:  # the slow path: the arm's signals as step() sees them
             v_arm, v_d_arm = v[arm_v], v_d[arm_v]
             self._diagnose(
@@ -824,7 +821,7 @@ class ForceMotionController:
             )
         return command
 
-    def _system_shape_error(
+    def _check_system_shapes(
         self,
         q: Array,
         v: Array,
@@ -836,8 +833,8 @@ class ForceMotionController:
         nv: int,
         nq_needed: int,
         rows_needed: int,
-    ) -> NoReturn:
-        """Raise the error that names the misshaped whole-system array."""
+    ) -> None:
+        """Raise an error that names the first misshaped whole-system array, if any."""
         if J.ndim != 2 or J.shape[1] != nv or J.shape[0] < rows_needed:
             raise ControllerError(
                 f"ForceMotionController {self.name!r}: contact_jacobian must have shape "
@@ -856,7 +853,6 @@ class ForceMotionController:
                     f"ForceMotionController {self.name!r}: {name} must be a configuration "
                     f"vector (nq,), got shape {array.shape}"
                 )
-        raise AssertionError("unreachable: every shape fits")  # pragma: no cover
 
     def _step(
         self,

@@ -245,6 +245,51 @@ def test_step_in_system_reads_only_the_arms_slices(three_pa10):
     assert np.abs(command.tau - direct.tau).max() < 1e-12
 
 
+def test_step_in_system_uses_the_arms_position_error(three_pa10):
+    """A desired configuration that differs from the measured one on the arm's joints only."""
+    system = three_pa10.system
+    rng = np.random.default_rng(10)
+    configuration = system.configuration(three_pa10.q0, geometry=False)
+    J = system.contact_jacobian(configuration)
+    q, lam_d = three_pa10.q0.copy(), three_pa10.lambda_reference
+    controller = ForceMotionController.for_arm(system, 2)
+    channel = controller.channel
+    q_d = q.copy()
+    q_d[channel.q_indices] += rng.normal(size=7) * 0.05
+    zero_v = np.zeros(system.nv)
+    controller.step_in_system(q, zero_v, lam_d, q_d, zero_v, lam_d, J, DT)
+    second = controller.step_in_system(q, zero_v, lam_d, q_d, zero_v, lam_d, J, DT)
+    reference = ForceMotionController(7, 3)
+    arm_J = J[channel.rows][:, channel.v_indices]
+    measured = ArmSignals(q[channel.q_indices], np.zeros(7), lam_d[channel.rows], np.zeros(3))
+    desired = ArmSignals(q_d[channel.q_indices], np.zeros(7), lam_d[channel.rows], np.zeros(3))
+    reference.step(measured, desired, arm_J, DT)
+    expected = reference.step(measured, desired, arm_J, DT)
+    assert np.abs(expected.tau).max() > 1e-3  # the position error does act
+    assert np.abs(second.tau - expected.tau).max() < 1e-12
+
+
+def test_assigned_gains_take_effect_and_keep_the_state():
+    rng = np.random.default_rng(11)
+    J = rng.normal(size=(R, N))
+    state = random_state(rng)
+    measured, desired = random_signals(rng), random_signals(rng)
+    stiffer = ForceMotionGains(kd=np.linspace(40.0, 90.0, N), alpha=4.0, eta=0.3)
+    controller = ForceMotionController(N, R)
+    controller.set_state(state)
+    controller.gains = stiffer
+    reference = ForceMotionController(N, R, stiffer)
+    reference.set_state(state)
+    assert np.array_equal(
+        controller.step(measured, desired, J, DT).tau, reference.step(measured, desired, J, DT).tau
+    )
+    with pytest.raises(ControllerError, match="gains must be ForceMotionGains"):
+        controller.gains = {"kd": 1.0}
+    with pytest.raises(ControllerError, match="kd has 2 entries"):
+        controller.gains = ForceMotionGains(kd=[1.0, 2.0])
+    assert controller.gains is stiffer
+
+
 @pytest.mark.parametrize("scale", [0.5, 1.0, 2.0, 5.0])
 def test_damping_for_sampling_bounds_the_sampled_velocity_loop(scale):
     """eig(dt M^-1 K_d) <= ratio for any configuration and any link masses (pinocchio's M)."""
