@@ -46,7 +46,7 @@ class IterativePlanner:
         self.scenario = scenario
         self.settings = (settings or PlannerSettings()).resolved(scenario)
         self.planning = PlanningStack(scenario, self.settings)
-        self.solver = hqp.make_solver(self.settings.solver)
+        self.solver = self.planning.make_solver(self.settings.solver)
         self.loop = ClosedLoop(scenario, self.settings, self.planning)
         self.monitor = PlantMonitor(scenario, self.planning)
 

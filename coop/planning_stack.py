@@ -106,7 +106,7 @@ class PlannerSettings:
         for name in ("contact_gain", "goal_gain", "max_linear_speed", "max_angular_speed",
                      "max_linear_acceleration", "max_angular_acceleration", "damper_gain"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
+            if not _is_positive(value):
                 raise PlannerError(f"PlannerSettings: {name} must be > 0, got {value!r}")
         if not 0 < self.joint_limit_gain <= 1:
             raise PlannerError(
@@ -118,22 +118,21 @@ class PlannerSettings:
             raise PlannerError(
                 f"PlannerSettings: hold_time must be >= 0 [s], got {self.hold_time!r}"
             )
-        if self.max_iterations is not None and not (
-            isinstance(self.max_iterations, int | np.integer) and self.max_iterations >= 1
-        ):
+        if self.max_iterations is not None and not is_count(self.max_iterations):
             raise PlannerError(
                 f"PlannerSettings: max_iterations must be an integer >= 1, "
                 f"got {self.max_iterations!r}"
             )
-        if self.collision_rows is not None and not (
-            isinstance(self.collision_rows, int | np.integer) and self.collision_rows >= 1
-        ):
+        if self.collision_rows is not None and not is_count(self.collision_rows):
             raise PlannerError(
                 f"PlannerSettings: collision_rows must be an integer >= 1 or None, "
                 f"got {self.collision_rows!r}"
             )
-        if len(self.via_tolerance) != 2 or not all(
-            np.isfinite(value) and value > 0 for value in self.via_tolerance
+        tolerance = self.via_tolerance
+        if not (
+            isinstance(tolerance, tuple | list | np.ndarray)
+            and len(tolerance) == 2
+            and all(_is_positive(value) for value in tolerance)
         ):
             raise PlannerError(
                 "PlannerSettings: via_tolerance must be (position > 0 [m], orientation > 0 "
@@ -162,6 +161,22 @@ class PlannerSettings:
                 f"influence_distance {values['influence_distance']} m"
             )
         return PlannerSettings(**{**self.__dict__, **values})
+
+
+def _is_positive(value: object) -> bool:
+    """A finite real number > 0 (not a bool)."""
+    return (
+        isinstance(value, int | float | np.integer | np.floating)
+        and not isinstance(value, bool)
+        and bool(np.isfinite(value) and value > 0)
+    )
+
+
+def is_count(value: object, minimum: int = 1) -> bool:
+    """An integer (not a bool) >= ``minimum``."""
+    return (
+        isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= minimum
+    )
 
 
 def pose_error(current: pin.SE3, target: pin.SE3) -> tuple[float, float]:
@@ -214,7 +229,7 @@ class PlanningStack:
         self._gravity_data = model.createData()
         self.waypoints = scenario.waypoints
         self.waypoint = 0
-        self._commanded = np.zeros(6)  # last commanded object twist (LOCAL) [m/s, rad/s]
+        self._commanded = np.zeros(6)  # last commanded goal-error rate, J_goal qdot [m/s, rad/s]
         self.goal = None
         if system.object is not None and self.waypoints:
             self.goal = hqp.FrameTask(model, "object", self.waypoints[0], settings.goal_gain)
@@ -264,16 +279,16 @@ class PlanningStack:
         position, rotation = pose_error(pose, scenario.object_goal)
         return position <= scenario.goal_tolerance[0] and rotation <= scenario.goal_tolerance[1]
 
-    def continue_from(self, q: Array, v: Array, waypoint: int) -> None:
+    def continue_from(self, configuration: hqp.Configuration, v: Array, waypoint: int) -> None:
         """Carry on from an executed state instead of starting over.
 
         The goal task pulls to ``waypoint`` (the one the executed state was
-        heading to) and advances from there, never back to the first; the
-        object's twist there becomes the last commanded one, so that a replan
-        does not restart from rest.
+        heading to) and advances from there, never back to the first; the rate
+        of the goal's error coordinates there, ``J_goal v``, becomes the last
+        commanded one, so that a replan does not restart from rest.
 
         Args:
-            q: Executed configuration, shape (nq,).
+            configuration: The executed configuration (updated).
             v: Executed velocity, shape (nv,).
             waypoint: Index of the waypoint it was heading to.
         """
@@ -282,8 +297,21 @@ class PlanningStack:
             return
         self.waypoint = min(max(int(waypoint), 0), len(self.waypoints) - 1)
         self.goal.set_target(self.waypoints[self.waypoint])
-        self.advance_waypoint(system.object_placement(q))
-        self._commanded = np.array(v[system.object_v], dtype=float)
+        self.advance_waypoint(system.object_placement(configuration.q))
+        # After the target is final: the goal rows are in its error's coordinates.
+        self._commanded = self.goal.compute_jacobian(configuration) @ np.asarray(v, dtype=float)
+
+    def make_solver(self, name: str) -> hqp.HierarchicalSolver:
+        """The hqp backend ``name`` for this stack.
+
+        For ``"dls"`` the per-level ``error_gain`` is this stack's: the contact
+        and goal gains, and no error damping on the inequality levels (their
+        active rows are not errors).
+        """
+        if name != "dls":
+            return hqp.make_solver(name)
+        gains = (self.settings.contact_gain, np.inf, np.inf, self.settings.goal_gain)
+        return hqp.make_solver(name, error_gain=gains[: len(self.level_names)])
 
     def goal_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
         """``J qdot = -k e``, the commanded twist capped in speed and in its change.

@@ -26,6 +26,7 @@ from coop.planning_stack import (
     PlannerError,
     PlannerSettings,
     PlanningStack,
+    is_count,
     solve_stack,
 )
 from coop.plant_monitor import PlantMonitor
@@ -114,13 +115,13 @@ class TwoStagePlanner:
                 f"TwoStagePlanner: kinematic_solver={kinematic_solver!r} is not one of "
                 f"{hqp.available_solvers()}"
             )
-        if not (isinstance(max_rounds, int) and max_rounds >= 1):
+        if not is_count(max_rounds):
             raise PlannerError(f"TwoStagePlanner: max_rounds must be >= 1, got {max_rounds!r}")
         self.scenario = scenario
         self.settings = (settings or PlannerSettings()).resolved(scenario)
         self.kinematic_solver = kinematic_solver
         self.max_rounds = max_rounds
-        if not (isinstance(budget_factor, int) and budget_factor >= 1):
+        if not is_count(budget_factor):
             raise PlannerError(
                 f"TwoStagePlanner: budget_factor must be an integer >= 1, got {budget_factor!r}"
             )
@@ -154,17 +155,12 @@ class TwoStagePlanner:
         scenario, settings = self.scenario, self.settings
         system = scenario.system
         name = self.kinematic_solver
-        options = {}
-        if name == "dls":
-            # ||e_i|| = ||b_i|| / k_i per level; active inequality rows are not errors.
-            gains = (settings.contact_gain, np.inf, np.inf, settings.goal_gain)
-            options["error_gain"] = gains[: len(self.planning.level_names)]
-        solver = hqp.make_solver(name, **options)
+        solver = self.planning.make_solver(name)
+        configuration = system.configuration(q_start)
         if v_start is None:
             self.planning.reset()
         else:
-            self.planning.continue_from(q_start, v_start, waypoint)
-        configuration = system.configuration(q_start)
+            self.planning.continue_from(configuration, v_start, waypoint)
         recorder = self.monitor.recorder(budget)
         q = np.array(q_start, dtype=float)
         clock = time.perf_counter

@@ -393,6 +393,8 @@ def test_failed_fallbacks_leave_a_nominal_workspace():
         ("proxsuite", {"rank_tolerance": np.nan}),
         ("proxsuite", {"freeze_margin": -1.0}),
         ("proxsuite", {"eps_abs": 0.0}),
+        ("proxsuite", {"max_iter": True}),
+        ("proxsuite", {"max_iter": 2.5}),
         ("proxsuite", {"reuse_active_set": "yes"}),
         ("dls", {"bias": np.nan}),
         ("dls", {"error_gain": np.nan}),
@@ -405,6 +407,12 @@ def test_failed_fallbacks_leave_a_nominal_workspace():
 def test_bad_solver_options_raise_value_errors_naming_them(name, options):
     with pytest.raises(ValueError, match=next(iter(options))):
         hqp.make_solver(name, **options)
+
+
+def test_numpy_scalar_options_are_accepted():
+    solver = hqp.make_solver("proxsuite", max_iter=np.int64(50), eps_abs=np.float32(1e-8))
+    x = solver.solve(hqp.Stack([hqp.Level([hqp.Equality(np.eye(2), [1.0, 2.0])])])).x
+    np.testing.assert_allclose(x, [1.0, 2.0], atol=1e-7)
 
 
 def test_dls_error_gain_per_level():

@@ -10,7 +10,12 @@ import coop
 import hqp
 from coop.iterative_planner import IterativePlanner
 from coop.metrics import compute_metrics
-from coop.planning_stack import PlannerError, PlannerSettings, as_active_equalities
+from coop.planning_stack import (
+    PlannerError,
+    PlannerSettings,
+    PlanningStack,
+    as_active_equalities,
+)
 from coop.two_stage_planner import TwoStagePlanner
 
 
@@ -126,6 +131,11 @@ def test_active_set_turns_violated_inequalities_into_equalities():
         (dict(dt=0.0), "dt"),
         (dict(max_iterations=0), "max_iterations"),
         (dict(hold_time=-0.1), "hold_time"),
+        (dict(max_iterations=True), "max_iterations"),
+        (dict(collision_rows=2.0), "collision_rows"),
+        (dict(via_tolerance=0.01), "via_tolerance"),
+        (dict(via_tolerance=(0.01, "5deg")), "via_tolerance"),
+        (dict(goal_gain="fast"), "goal_gain"),
     ],
 )
 def test_bad_settings_are_named(settings, match):
@@ -202,5 +212,35 @@ def test_equality_only_backends_plan_through_the_active_set(near_goal, solver):
 def test_two_stage_budget_is_a_multiple_of_the_iterative_one(near_goal):
     planner = TwoStagePlanner(near_goal, budget_factor=2)
     assert planner.budget_factor == 2
-    with pytest.raises(PlannerError, match="budget_factor"):
-        TwoStagePlanner(near_goal, budget_factor=0)
+    for bad in (0, True, 2.0):
+        with pytest.raises(PlannerError, match="budget_factor"):
+            TwoStagePlanner(near_goal, budget_factor=bad)
+
+
+def test_a_continued_plan_starts_from_the_goal_error_rate_of_the_executed_velocity(near_goal):
+    """continue_from seeds the goal rows with J_goal v: checked by finite differences."""
+    settings = PlannerSettings(max_linear_acceleration=1e-9, max_angular_acceleration=1e-9)
+    planning = PlanningStack(near_goal, settings.resolved(near_goal))
+    system = near_goal.system
+    rng = np.random.default_rng(12)
+    q = near_goal.q0
+    v = rng.normal(size=system.nv) * 0.01
+    configuration = system.configuration(q)
+    planning.continue_from(configuration, v, waypoint=0)
+    commanded = planning.goal_rows(configuration).b  # the caps keep it where it was seeded
+    h = 1e-7
+    forward = system.configuration(pin.integrate(system.model, q, v * h))
+    backward = system.configuration(pin.integrate(system.model, q, -v * h))
+    rate = (planning.goal.compute_error(forward) - planning.goal.compute_error(backward)) / (2 * h)
+    np.testing.assert_allclose(commanded, rate, atol=1e-6)
+    assert np.linalg.norm(rate) > 1e-3
+
+
+def test_both_planners_give_dls_the_stacks_per_level_error_gains(near_goal):
+    settings = PlannerSettings(solver="dls")
+    iterative = IterativePlanner(near_goal, settings)
+    two_stage = TwoStagePlanner(near_goal, kinematic_solver="dls")
+    resolved = iterative.settings
+    expected = [resolved.contact_gain, np.inf, np.inf, resolved.goal_gain]
+    np.testing.assert_array_equal(iterative.solver.error_gain, expected)
+    np.testing.assert_array_equal(two_stage.planning.make_solver("dls").error_gain, expected)

@@ -40,12 +40,17 @@ class ProxsuiteBackend:
     name = "proxsuite"
 
     def __init__(self, eps_abs: float = 1e-9, max_iter: int = 1000) -> None:
-        if not (isinstance(eps_abs, int | float) and 0 < eps_abs < 1):
+        real = int | float | np.integer | np.floating
+        if not (isinstance(eps_abs, real) and not isinstance(eps_abs, bool) and 0 < eps_abs < 1):
             raise ValueError(f"proxsuite: eps_abs must be in (0, 1), got {eps_abs!r}")
-        if not (isinstance(max_iter, int) and max_iter >= 1):
+        if not (
+            isinstance(max_iter, int | np.integer)
+            and not isinstance(max_iter, bool)
+            and max_iter >= 1
+        ):
             raise ValueError(f"proxsuite: max_iter must be an integer >= 1, got {max_iter!r}")
-        self.eps_abs = eps_abs
-        self.max_iter = max_iter
+        self.eps_abs = float(eps_abs)
+        self.max_iter = int(max_iter)
         self._workspaces: dict[int, _PQ.dense.QP] = {}
         # (eps_abs, closest-feasible mode) of the fresh attempts, in order.
         self._fallbacks = ((eps_abs, False), (eps_abs, True), (100.0 * eps_abs, False))
