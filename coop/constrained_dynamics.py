@@ -389,7 +389,7 @@ def compute_constrained_dynamics(
         )
     if not np.isfinite(tau_array).all():
         raise DynamicsError("compute_constrained_dynamics: tau contains NaN or inf")
-    _require_velocity(configuration, "compute_contact_terms")
+    _require_velocity(configuration, "compute_constrained_dynamics")
     jacobian = None
     if contact_jacobian is not None:
         jacobian = _given_jacobian(

@@ -99,8 +99,6 @@ class Simulator:
 
     model: pin.Model
     contacts: tuple[hqp.ContactTask, ...]
-    actuated_v: IndexArray
-    effort_limit: Array
     integrator: Integrator
     baumgarte: BaumgarteGains
     proximal: ProximalSettings
@@ -174,7 +172,8 @@ class Simulator:
                 "Simulator: every actuated coordinate needs an effort limit > 0 [N m] "
                 f"(inf for none), got {limits[actuated].tolist()}"
             )
-        self.actuated_v = actuated
+        actuated.setflags(write=False)
+        self._actuated_v = actuated
         self._unactuated = np.setdiff1d(np.arange(nv), actuated)
         limits[self._unactuated] = 0.0
         unactuated = self._unactuated
@@ -184,8 +183,8 @@ class Simulator:
         self._unactuated_index = (
             slice(int(unactuated[0]), int(unactuated[-1]) + 1) if contiguous else unactuated
         )
-        self.effort_limit = limits
-        self.effort_limit.setflags(write=False)
+        limits.setflags(write=False)
+        self._effort_limit = limits
         self._lower_limit = -limits  # np.clip costs 1.5 us more than maximum then minimum
         self.integrator = integrator
         self.baumgarte = BaumgarteGains() if baumgarte is None else baumgarte
@@ -199,6 +198,16 @@ class Simulator:
         self._configuration = hqp.Configuration(model)
         self._contact_rows = sum(c.dim for c in self.contacts)
         self._nv = nv  # a Python int: model.nv is a pinocchio property read per call
+
+    @property
+    def actuated_v(self) -> IndexArray:
+        """Velocity indices of the actuated joints (read-only: fixed at construction)."""
+        return self._actuated_v
+
+    @property
+    def effort_limit(self) -> Array:
+        """Torque bounds [N m], shape (nv,); read-only (others: a new simulator)."""
+        return self._effort_limit
 
     @classmethod
     def for_system(cls, system: CooperativeSystem, **options: object) -> Simulator:
@@ -237,7 +246,7 @@ class Simulator:
                 f"{self._unactuated.tolist()} (the object), got "
                 f"{tau_array[self._unactuated].tolist()}"
             )
-        applied = np.minimum(np.maximum(tau_array, self._lower_limit), self.effort_limit)
+        applied = np.minimum(np.maximum(tau_array, self._lower_limit), self._effort_limit)
         return applied, applied != tau_array
 
     def dynamics(

@@ -289,7 +289,7 @@ def test_bad_input_raises_clear_errors(three_pa10):
     with pytest.raises(DynamicsError, match="tau contains NaN"):
         compute_constrained_dynamics(configuration, system.contact_tasks, tau)
     without_velocity = system.configuration(three_pa10.q0, geometry=False)
-    with pytest.raises(DynamicsError, match="no velocity"):
+    with pytest.raises(DynamicsError, match="compute_constrained_dynamics.*no velocity"):
         compute_constrained_dynamics(without_velocity, system.contact_tasks, np.zeros(system.nv))
     with pytest.raises(DynamicsError, match="kp must be finite and >= 0"):
         BaumgarteGains(kp=-1.0)

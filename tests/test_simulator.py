@@ -203,6 +203,14 @@ def test_torques_saturate_at_the_effort_limits(three_pa10):
     clipped = simulator.step(three_pa10.q0, np.zeros(system.nv), step.tau, 1e-3)
     assert not clipped.any_saturated
     assert np.array_equal(clipped.q, step.q) and np.array_equal(clipped.lam, step.lam)
+    # The bounds are fixed at construction: nothing can make them disagree with the clip.
+    with pytest.raises(AttributeError):
+        simulator.effort_limit = limits * 2
+    with pytest.raises(ValueError, match="read-only"):
+        simulator.effort_limit[0] = 1.0
+    lower = Simulator.for_system(system, effort_limit=limits / 2)
+    halved = lower.step(three_pa10.q0, np.zeros(system.nv), tau, 1e-3)
+    assert np.all(np.abs(halved.tau) <= limits / 2 + 1e-12)
 
 
 def test_the_object_is_not_actuated(three_pa10):
