@@ -169,7 +169,7 @@ class ContactTask(Task):
         Returns:
             ``J_Phi``, shape (dim, nv).
         """
-        return self._evaluate(configuration)[1]
+        return self.compute_error_and_jacobian(configuration)[1]
 
     def compute_rows(self, configuration: Configuration) -> Equality:
         """Rows ``J_Phi qdot = -gain * Phi``.
@@ -180,7 +180,7 @@ class ContactTask(Task):
         Returns:
             The equality rows, shape (dim, nv).
         """
-        phi, jacobian = self._evaluate(configuration)
+        phi, jacobian = self.compute_error_and_jacobian(configuration)
         return equality_rows(jacobian, phi, self.gain, self.name)
 
     def compute_error_and_jacobian(self, configuration: Configuration) -> tuple[Array, Array]:
@@ -195,10 +195,6 @@ class ContactTask(Task):
         Returns:
             ``(Phi, J_Phi)``: shapes (dim,) [m, rad] and (dim, nv).
         """
-        return self._evaluate(configuration)
-
-    def _evaluate(self, configuration: Configuration) -> tuple[Array, Array]:
-        """``(Phi, J_Phi)`` in one pass over the frames."""
         model, data = configuration.model, configuration.data
         oMa, oMb = data.oMf[self.frame_a_id], data.oMf[self.frame_b_id]
         if self.kind == "rigid":
