@@ -400,7 +400,16 @@ def as_active_equalities(
 
     Returns:
         The last solution, with the residuals of the equality stack it solved.
+
+    Raises:
+        hqp.UnsupportedTask: The stack has hard bounds ``lb``/``ub`` (they are
+            not rows of a level, and the equality backends cannot keep them).
     """
+    if stack.has_bounds:
+        raise hqp.UnsupportedTask(
+            f"as_active_equalities: the stack has hard bounds lb/ub, which "
+            f"{type(solver).__name__} cannot keep; use a QP backend"
+        )
     active = [np.zeros(level.C.shape[0], dtype=bool) for level in stack.levels]
     target = [np.zeros(level.C.shape[0]) for level in stack.levels]
     solution = None

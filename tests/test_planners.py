@@ -119,6 +119,9 @@ def test_active_set_turns_violated_inequalities_into_equalities():
     solution = as_active_equalities(stack, hqp.make_solver("pinv"))
     np.testing.assert_allclose(solution.x, [0.5, 1.5], atol=1e-12)
     np.testing.assert_allclose(solution.x, hqp.solve(stack).x, atol=1e-8)
+    bounded = hqp.Stack(stack.levels, lb=[-1.0, -1.0], ub=[1.0, 1.0])
+    with pytest.raises(hqp.UnsupportedTask, match="hard bounds"):
+        as_active_equalities(bounded, hqp.make_solver("pinv"))
 
 
 @pytest.mark.parametrize(
