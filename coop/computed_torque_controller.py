@@ -40,8 +40,9 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from coop._fast_numerics import solve_small_spd
 from coop.exceptions import ControllerError
-from coop.force_motion_controller import ArmChannel, ArmSignals, solve_small_spd
+from coop.force_motion_controller import ArmChannel, ArmSignals
 from coop.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -266,6 +267,12 @@ class ComputedTorqueController:
         feedback = -g.kv * dv - g.kp * dq
         if r:
             pinv = solve_small_spd(J @ J.T, J).T  # Moore-Penrose J^+ = J^T (J J^T)^-1
+            if not np.isfinite(pinv).all():
+                raise ControllerError(
+                    f"ComputedTorqueController {self.name!r}: the contact rows are rank "
+                    f"deficient (J J^T singular, J of shape {J.shape}); the projection needs "
+                    "independent rows"
+                )
             feedback = feedback - pinv @ (J @ feedback)  # P(-K_v dv - K_p dq)
             feedback = feedback + pinv @ (g.kv * dp_dot + g.kp * self._p_error_integral)
             lam_ref = lam_d - g.kf * lam_error - g.kfi * self._force_error_integral

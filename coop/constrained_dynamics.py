@@ -46,15 +46,12 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
-from scipy.linalg import lapack
 
 import hqp
+from coop._fast_numerics import all_finite, cholesky_solve, max_abs
 from coop.exceptions import DynamicsError
 
 Array = npt.NDArray[np.float64]
-
-_cholesky_solve = lapack.dposv  # (factor, x, info) of a @ x = b, a symmetric positive definite
-
 
 @dataclass(frozen=True)
 class BaumgarteGains:
@@ -211,7 +208,7 @@ def _require_velocity(configuration: hqp.Configuration, owner: str) -> None:
 def _given_jacobian(jacobian: npt.ArrayLike, rows: int, nv: int, owner: str) -> Array:
     """A copy of a caller's ``J_Phi``, checked: finite, of shape (rows, nv)."""
     copy = np.array(jacobian, dtype=float)
-    if copy.shape != (rows, nv) or not _all_finite(copy):
+    if copy.shape != (rows, nv) or not all_finite(copy):
         raise DynamicsError(
             f"{owner}: contact_jacobian must be finite of shape ({rows}, {nv}), got "
             f"{copy.shape}"
@@ -297,27 +294,17 @@ def _solve_schur(
     # Fast path: a Cholesky factor with no tiny pivot means G is well inside full rank.
     # LAPACK's dposv factors and solves in one call (numpy's cholesky and solve spend about
     # 15 us in their wrappers at this size); a NaN that gets through fails the residual test.
-    factor, lam, info = _cholesky_solve(delassus, b)
+    factor, lam, info = cholesky_solve(delassus, b)
     if info == 0 and min(factor.diagonal().tolist()) ** 2 > settings.rcond * max(
         delassus.diagonal().tolist()
     ):
         qddot = free + minv_jt.dot(lam)
-        residual = _max_abs(J.dot(qddot) - c)
+        residual = max_abs(J.dot(qddot) - c)
         # residual <= 1e-9 (1 + max |c|); max |c| (in Python: a NaN it would miss makes the
         # residual NaN anyway) is only needed above 1e-9.
         if residual <= 1e-9 or residual <= 1e-9 * (1.0 + max(map(abs, c.tolist()))):
             return KKTSolution(qddot, lam, r, False, residual)
     return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
-
-
-def _all_finite(array: Array) -> bool:
-    """No NaN or inf in ``array`` (half the cost of ``np.isfinite(array).all()`` here)."""
-    return int(np.count_nonzero(np.isfinite(array))) == array.size
-
-
-def _max_abs(x: Array) -> float:
-    """``max |x_i|`` of a non-empty vector, NaN if it holds one (cheaper than ``abs().max()``)."""
-    return float(np.maximum.reduce(np.abs(x)))
 
 
 def _solve_modal(

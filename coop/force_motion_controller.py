@@ -113,8 +113,8 @@ from typing import NamedTuple, NoReturn
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
 
+from coop._fast_numerics import FLOAT64, REAL_TYPES, solve_small_spd
 from coop.exceptions import ControllerError
 from coop.pa10 import PA10_ARMATURE
 from coop.system import CooperativeSystem
@@ -122,10 +122,7 @@ from coop.system import CooperativeSystem
 Array = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]
 
-_cholesky_solve = lapack.dposv  # (factor, x, info) of a @ x = b, a symmetric positive definite
-_NUMBER = (int, float, np.floating)  # a tuple: ``int | float | ..`` is rebuilt at each call
 _INF = math.inf
-_FLOAT = np.dtype(np.float64)  # a dtype object: ``dtype=float`` is parsed at each call
 _UNREAD = object()  # no channel read yet
 
 CONTROL_PERIOD = 1e-3
@@ -375,40 +372,6 @@ def _index(indices: IndexArray) -> slice | IndexArray:
     if indices.size and np.array_equal(indices, np.arange(indices[0], indices[0] + indices.size)):
         return slice(int(indices[0]), int(indices[0]) + int(indices.size))
     return indices
-
-
-def solve_small_spd(matrix: Array, rhs: Array) -> Array:
-    """``matrix^-1 rhs`` for the arm's small Gram matrix (r x r, r = 1, 3 or 6 rows).
-
-    A division for 1 row; otherwise LAPACK's Cholesky solve ``dposv`` called directly (numpy's
-    ``solve`` spends about 4 us in its wrapper, a closed form 3 us in Python at 3 rows). A
-    matrix that is not numerically positive definite (a singular posture without damping)
-    falls back to the closed form at 3 rows and ``numpy.linalg.solve`` otherwise, whose inf or
-    NaN (or LinAlgError) the callers report.
-
-    Args:
-        matrix: Symmetric, positive definite for the fast path, shape (r, r).
-        rhs: Right-hand sides, shape (r,) or (r, k).
-
-    Returns:
-        The solution, shaped like ``rhs`` (a new array).
-    """
-    r = matrix.shape[0]
-    if r == 1:
-        return rhs / matrix[0, 0]
-    _, solution, info = _cholesky_solve(matrix, rhs)
-    if info == 0:
-        return solution
-    if r == 3:
-        (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
-        cofactors = np.array([
-            [e * i - f * h, c * h - b * i, b * f - c * e],
-            [f * g - d * i, a * i - c * g, c * d - a * f],
-            [d * h - e * g, b * g - a * h, a * e - b * d],
-        ])
-        determinant = a * cofactors[0, 0] + b * cofactors[1, 0] + c * cofactors[2, 0]
-        return (cofactors @ rhs) / determinant
-    return np.linalg.solve(matrix, rhs)
 
 
 @dataclass(frozen=True, eq=False)
@@ -792,10 +755,10 @@ class ForceMotionController:
         if reads[0] is not self.channel:
             reads = self._read_channel(self._require_channel("step_in_system"))
         _, (arm_q, arm_v, arm_rows), (nv, nq_needed, rows_needed) = reads
-        J = np.asarray(contact_jacobian, _FLOAT)
-        v, v_d = np.asarray(v, _FLOAT), np.asarray(v_d, _FLOAT)
-        lam, lam_d = np.asarray(lam, _FLOAT), np.asarray(lam_d, _FLOAT)
-        q, q_d = np.asarray(q, _FLOAT), np.asarray(q_d, _FLOAT)
+        J = np.asarray(contact_jacobian, FLOAT64)
+        v, v_d = np.asarray(v, FLOAT64), np.asarray(v_d, FLOAT64)
+        lam, lam_d = np.asarray(lam, FLOAT64), np.asarray(lam_d, FLOAT64)
+        q, q_d = np.asarray(q, FLOAT64), np.asarray(q_d, FLOAT64)
         # The checks depend on the shapes only: the last shapes that passed are kept.
         shapes = (J.shape, v.shape, v_d.shape, lam.shape, lam_d.shape, q.shape, q_d.shape)
         if shapes != self._valid_shapes:
@@ -907,7 +870,7 @@ class ForceMotionController:
         """
         if not (
             (dt.__class__ is float and 0.0 < dt < _INF)  # the common case: one type test
-            or (isinstance(dt, _NUMBER) and math.isfinite(dt) and dt > 0)
+            or (isinstance(dt, REAL_TYPES) and math.isfinite(dt) and dt > 0)
         ):
             return None
         # Everything the step reads, unpacked at once (attribute loads cost more than the
@@ -990,7 +953,8 @@ class ForceMotionController:
                 f"{dt!r}"
             )
         raise ControllerError(
-            f"ForceMotionController {self.name!r}: the torque overflowed (inputs too large)"
+            f"ForceMotionController {self.name!r}: the torque is not finite: inputs too large, "
+            "or J K_d^-1 J^T + rho^2 I singular (pinv_damping = 0 at a singular posture)"
         )
 
     def _require_channel(self, what: str) -> ArmChannel:

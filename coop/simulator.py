@@ -27,11 +27,11 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop._fast_numerics import FLOAT64, REAL_TYPES, all_finite
 from coop.constrained_dynamics import (
     BaumgarteGains,
     ConstrainedDynamics,
     ProximalSettings,
-    _all_finite,
     _constrained_dynamics,
     _given_jacobian,
 )
@@ -46,8 +46,6 @@ Integrator = Literal["semi_implicit_euler", "rk4"]
 
 INTEGRATORS: tuple[str, ...] = ("semi_implicit_euler", "rk4")
 
-_NUMBER = (int, float, np.floating)  # a tuple: ``int | float | ..`` is rebuilt at each call
-_FLOAT = np.dtype(np.float64)  # a dtype object: ``dtype=float`` is parsed at each call
 
 
 class SimulationStep(NamedTuple):
@@ -235,10 +233,10 @@ class Simulator:
             DynamicsError: Wrong shape, NaN or inf, or torque on an unactuated coordinate.
         """
         nv = self._nv
-        tau_array = np.asarray(tau, _FLOAT)
+        tau_array = np.asarray(tau, FLOAT64)
         if tau_array.shape != (nv,):
             raise DynamicsError(f"Simulator: tau must have shape ({nv},), got {tau_array.shape}")
-        if not _all_finite(tau_array):
+        if not all_finite(tau_array):
             raise DynamicsError("Simulator: tau contains NaN or inf")
         if self._unactuated.size and np.count_nonzero(tau_array[self._unactuated_index]):
             raise DynamicsError(
@@ -303,7 +301,7 @@ class Simulator:
             DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, a
                 non-positive ``dt``, or a ``contact_jacobian`` not finite of shape (r, nv).
         """
-        if not (isinstance(dt, _NUMBER) and math.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, REAL_TYPES) and math.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
         first = self._solve(q, v, applied, contact_jacobian)

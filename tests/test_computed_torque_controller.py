@@ -109,3 +109,6 @@ def test_bad_input_raises_clear_errors(wall):
                                   np.zeros(7), np.zeros(1), J, 0.0)
     with pytest.raises(ControllerError, match="model must be a pinocchio.Model"):
         ComputedTorqueController("model", controller.channel)  # type: ignore[arg-type]
+    with pytest.raises(ControllerError, match="rank deficient"):  # a zero contact row
+        controller.step_in_system(wall.q0, np.zeros(7), np.zeros(1), wall.q0,
+                                  np.zeros(7), np.zeros(1), J, 1e-3)

@@ -17,6 +17,7 @@ from coop import (
     damping_for_sampling,
     smooth_sign,
 )
+from coop._fast_numerics import solve_small_spd
 
 N, R, DT = 7, 3, 1e-3
 
@@ -368,7 +369,7 @@ def test_small_spd_solve_matches_numpy(rows):
     matrix = factor @ factor.T + 0.1 * np.eye(rows)
     rhs = rng.normal(size=(rows, 3))
     expected = np.linalg.solve(matrix, rhs)
-    assert np.abs(fmc.solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
+    assert np.abs(solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
         1 + np.abs(expected).max()
     )
 
@@ -384,9 +385,38 @@ def test_small_spd_solve_falls_back_when_the_cholesky_factor_fails(rows):
     matrix = 0.5 * (matrix + matrix.T)
     rhs = rng.normal(size=(rows, 3))
     expected = np.linalg.solve(matrix, rhs)
-    assert np.abs(fmc.solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
+    assert np.abs(solve_small_spd(matrix, rhs) - expected).max() < 1e-10 * (
         1 + np.abs(expected).max()
     )
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3, 6])
+@pytest.mark.parametrize("kind", ["zero_row", "indefinite"])
+def test_small_spd_solve_of_a_singular_matrix_gives_nan(rows, kind):
+    """No exception: the callers check their result and name the cause."""
+    rng = np.random.default_rng(20 + rows)
+    if kind == "zero_row":  # a contact row of zeros: a zero row and column
+        factor = rng.normal(size=(rows, rows))
+        factor[-1] = 0.0
+        matrix = factor @ factor.T
+    else:  # rotated diag(1, -1, .., 0): not positive definite, rank r - 1 in floating point
+        basis, _ = np.linalg.qr(rng.normal(size=(rows, rows)))
+        eigenvalues = np.where(np.arange(rows) % 2, -1.0, 1.0)
+        eigenvalues[-1] = 0.0
+        matrix = basis @ np.diag(eigenvalues) @ basis.T
+        matrix = 0.5 * (matrix + matrix.T)
+    result = solve_small_spd(matrix, rng.normal(size=(rows, 2)))
+    assert result.shape == (rows, 2) and np.isnan(result).all()
+
+
+def test_a_singular_undamped_gram_matrix_is_named():
+    gains = ForceMotionGains(pinv_damping=0.0)
+    controller = ForceMotionController(N, R, gains)
+    J = np.zeros((R, N))
+    J[0, 0] = J[1, 0] = 1.0  # two equal rows and a zero one: J K_d^-1 J^T is singular
+    rng = np.random.default_rng(21)
+    with pytest.raises(ControllerError, match="singular"):
+        controller.step(random_signals(rng), random_signals(rng), J, DT)
 
 
 def test_a_channel_set_after_construction_is_read(three_pa10):

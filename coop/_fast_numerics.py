@@ -1,0 +1,81 @@
+"""Small numeric helpers of the hot path: controllers, dynamics and simulator share them.
+
+At the sizes of one planner iteration (vectors of 3 to 27 entries) numpy's cost per call,
+not the arithmetic, is what a step spends: these are the cheaper forms measured for it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import lapack
+
+Array = npt.NDArray[np.float64]
+
+FLOAT64 = np.dtype(np.float64)
+"""A dtype object: ``dtype=float`` is parsed again at each call."""
+
+REAL_TYPES = (int, float, np.integer, np.floating)
+"""For ``isinstance``: a tuple, where ``int | float | ..`` would be rebuilt at each call."""
+
+cholesky_solve = lapack.dposv
+"""``(factor, x, info)`` of ``a @ x = b`` for a symmetric positive definite ``a``."""
+
+
+def all_finite(array: Array) -> bool:
+    """No NaN or inf in ``array`` (half the cost of ``np.isfinite(array).all()`` here)."""
+    return int(np.count_nonzero(np.isfinite(array))) == array.size
+
+
+def max_abs(x: Array) -> float:
+    """``max |x_i|`` of a non-empty vector, NaN if it holds one (cheaper than ``abs().max()``)."""
+    return float(np.maximum.reduce(np.abs(x)))
+
+
+SINGULAR_RATIO = 1e-12
+"""A matrix whose ``|det|`` is below this times the product of its row norms (Hadamard's
+bound) is singular to working precision."""
+
+
+def solve_small_spd(matrix: Array, rhs: Array) -> Array:
+    """``matrix^-1 rhs`` for a small Gram matrix (r x r, r = 1, 3 or 6 contact rows).
+
+    A division for 1 row; otherwise LAPACK's Cholesky solve ``dposv`` called directly (numpy's
+    ``solve`` spends about 4 us in its wrapper, a closed form 3 us in Python at 3 rows). A
+    matrix that is not numerically positive definite falls back to the closed form at 3 rows
+    and to ``numpy.linalg.solve`` otherwise, unless it is singular to working precision
+    (:data:`SINGULAR_RATIO`): then, as for a zero 1 x 1 matrix, the result is all NaN, never an
+    exception, and the callers, which check their result, name the cause. A positive definite
+    but ill-conditioned matrix is solved as it is.
+
+    Args:
+        matrix: Symmetric, positive definite for the fast path, shape (r, r).
+        rhs: Right-hand sides, shape (r,) or (r, k).
+
+    Returns:
+        The solution, shaped like ``rhs`` (a new array).
+    """
+    r = matrix.shape[0]
+    if r == 1:
+        pivot = matrix[0, 0]
+        return rhs / pivot if pivot != 0 else np.full(np.shape(rhs), np.nan)
+    _, solution, info = cholesky_solve(matrix, rhs)
+    if info == 0:
+        return solution
+    # The slow path (not positive definite): rare, so the singularity test may cost.
+    hadamard = float(np.prod(np.linalg.norm(matrix, axis=1)))
+    if r == 3:
+        (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
+        cofactors = np.array([
+            [e * i - f * h, c * h - b * i, b * f - c * e],
+            [f * g - d * i, a * i - c * g, c * d - a * f],
+            [d * h - e * g, b * g - a * h, a * e - b * d],
+        ])
+        determinant = a * cofactors[0, 0] + b * cofactors[1, 0] + c * cofactors[2, 0]
+    else:
+        determinant = float(np.linalg.det(matrix))
+    if not abs(determinant) > SINGULAR_RATIO * hadamard:  # also NaN
+        return np.full(np.shape(rhs), np.nan)
+    if r == 3:
+        return (cofactors @ rhs) / determinant
+    return np.linalg.solve(matrix, rhs)
