@@ -108,6 +108,7 @@ class IterativePlanner:
                 recorder, k, configuration, v, q_d, v_d, lam_d, normal_matrix, plant,
                 self.monitor.contact_error_from_rows(stack.levels[0]), solution.residuals,
                 (built - start, solved - built, step.controller_time, step.dynamics_time),
+                self.planning.waypoint,
             )
             # Line 7: the new state, fed back to the planner.
             q, v, lam = plant.q, plant.v, plant.lam

@@ -106,14 +106,18 @@ class PlantMonitor:
         phi: Array,
         residuals: Array,
         timings: tuple[float, float, float, float],
+        waypoint: int,
     ) -> None:
-        """One iteration's row: the state at its start, its commands, the plant's answer."""
+        """One iteration's row: the state at its start, its commands, the plant's answer.
+
+        ``waypoint`` is the one the commands pulled to (the plan's, when executing one).
+        """
         recorder.t[row] = row * self.planning.settings.dt
         recorder.q[row], recorder.v[row] = configuration.q, v
         recorder.q_d[row], recorder.v_d[row] = q_d, v_d
         recorder.tau[row], recorder.lam[row], recorder.lam_d[row] = plant.tau, plant.lam, lam_d
         recorder.level_residuals[row] = residuals
-        recorder.waypoint[row] = self.planning.waypoint
+        recorder.waypoint[row] = waypoint
         recorder.saturated[row] = bool(plant.saturated.any())
         recorder.timings[row] = timings
         recorder.normal_force[row] = normal_matrix @ plant.lam

@@ -98,10 +98,31 @@ class TrajectoryRecorder:
         n_rows: int,
         n_contacts: int,
         level_names: tuple[str, ...],
-        linear_rows: npt.NDArray[np.bool_] | None = None,
+        linear_rows: npt.ArrayLike,
     ) -> None:
+        """Allocate ``capacity + 1`` rows (the last for the final state).
+
+        Args:
+            capacity: Largest number of iterations.
+            nq: Configuration size.
+            nv: Velocity size.
+            n_rows: Contact rows (of ``lam``).
+            n_contacts: Contacts.
+            level_names: Names of the stack's levels.
+            linear_rows: Which of the ``n_rows`` rows are forces [N] (the others a rigid
+                grasp's torques [N m]), shape (n_rows,).
+
+        Raises:
+            ValueError: ``linear_rows`` is not a boolean mask of shape (n_rows,).
+        """
+        mask = np.asarray(linear_rows)
+        if mask.dtype != np.bool_ or mask.shape != (n_rows,):
+            raise ValueError(
+                f"TrajectoryRecorder: linear_rows must be a boolean mask of shape ({n_rows},), "
+                f"got {mask.dtype} of shape {mask.shape}"
+            )
         n = capacity + 1
-        self.linear_rows = np.ones(n_rows, bool) if linear_rows is None else linear_rows
+        self.linear_rows = mask.copy()
         self.level_names = level_names
         self.count = 0
         nan = np.nan

@@ -247,8 +247,8 @@ class TwoStagePlanner:
                     recorder, row, configuration, v, q_d, v_d, lam_d, normal_matrix, plant,
                     self.monitor.contact_error_at(configuration), plan.level_residuals[j],
                     (built - start, 0.0, step.controller_time, step.dynamics_time),
+                    int(plan.waypoint[j]),
                 )
-                recorder.waypoint[row] = plan.waypoint[j]
                 recorder.iteration_time[row] = clock() - start
                 violation = self._violation(recorder, row)
                 q, v, lam = plant.q, plant.v, plant.lam

@@ -8,8 +8,9 @@ from coop.trajectory import STAGES, TrajectoryRecorder
 
 
 def record(rows: int = 5):
+    """Two frictionless contacts (one force row each)."""
     recorder = TrajectoryRecorder(rows - 1, nq=3, nv=2, n_rows=2, n_contacts=2,
-                                  level_names=("a", "b"))
+                                  level_names=("a", "b"), linear_rows=np.ones(2, bool))
     recorder.count = rows
     recorder.t[:rows] = np.arange(rows) * 0.01
     recorder.lam[:rows] = [[1.0, 2.0]] * rows
@@ -77,3 +78,35 @@ def test_json_values_have_no_nan():
     assert values["final_position_error_m"] is None
     assert all(v is not None for k, v in values.items() if k != "final_position_error_m"
                and k != "final_orientation_error_rad")
+
+
+def test_a_rigid_grasp_splits_forces_from_torques():
+    """One rigid contact: rows [f_x, f_y, f_z, m_x, m_y, m_z], RMS per kind, closure angle."""
+    rows = 4
+    linear = np.array([True, True, True, False, False, False])
+    recorder = TrajectoryRecorder(rows - 1, nq=3, nv=2, n_rows=6, n_contacts=1,
+                                  level_names=("a",), linear_rows=linear)
+    recorder.count = rows
+    recorder.t[:rows] = np.arange(rows) * 0.01
+    recorder.lam_d[:rows] = 1.0
+    recorder.lam[:rows] = 1.0
+    recorder.lam[:rows, 1] += 2.0  # f_y off by 2 N
+    recorder.lam[:rows, 3:5] -= 0.3  # m_x, m_y off by 0.3 N m
+    recorder.lam[rows - 1] = np.nan  # the final row has no command
+    recorder.normal_force[:rows] = 5.0
+    recorder.closure_error[:rows] = 1e-5
+    recorder.closure_angle[:rows] = [[1e-4], [3e-4], [2e-4], [0.0]]
+    m = compute_metrics(recorder.finish("iterative", 0.01))
+    assert m.force_rms_error_N == pytest.approx(np.sqrt(4.0 / 3.0))
+    assert m.torque_rms_error_Nm == pytest.approx(np.sqrt(2 * 0.09 / 3.0))
+    assert m.max_closure_angle_rad == pytest.approx(3e-4)
+    assert m.max_closure_error_m == pytest.approx(1e-5)
+
+
+def test_the_row_kinds_must_be_a_mask_of_the_rows():
+    with pytest.raises(ValueError, match=r"linear_rows must be a boolean mask of shape \(6,\)"):
+        TrajectoryRecorder(3, nq=3, nv=2, n_rows=6, n_contacts=1, level_names=("a",),
+                           linear_rows=np.ones(3, bool))
+    with pytest.raises(ValueError, match="linear_rows"):
+        TrajectoryRecorder(3, nq=3, nv=2, n_rows=2, n_contacts=1, level_names=("a",),
+                           linear_rows=[1, 1])

@@ -43,6 +43,7 @@ def test_iterative_planner_reaches_a_near_goal_keeping_every_constraint(near_goa
     assert metrics.final_position_error_m <= near_goal.goal_tolerance[0]
     assert metrics.collision_steps == 0 and metrics.contact_loss_steps == 0
     assert metrics.max_closure_error_m <= 1e-3
+    assert metrics.max_closure_angle_rad <= 1e-3  # the Panda pair's rigid grasps
     assert metrics.max_joint_limit_excess_rad == 0.0
     assert metrics.iterations < near_goal.max_iterations
 
@@ -168,6 +169,7 @@ def test_acceptance_algorithm_2_reaches_the_goal_within_5mm_and_2deg(name):
     assert metrics.collision_steps == 0 and metrics.min_pair_distance_m > 0.0
     assert metrics.contact_loss_steps == 0
     assert metrics.max_closure_error_m <= 1e-3
+    assert metrics.max_closure_angle_rad <= 1e-3  # the Panda pair's rigid grasps
     assert metrics.max_joint_limit_excess_rad == 0.0
 
 
@@ -218,6 +220,13 @@ def test_two_stage_budget_is_a_multiple_of_the_iterative_one(near_goal):
     for bad in (0, True, 2.0):
         with pytest.raises(PlannerError, match="budget_factor"):
             TwoStagePlanner(near_goal, budget_factor=bad)
+    # Too short to converge: the executed steps use the larger budget, and no more.
+    result = TwoStagePlanner(
+        near_goal, PlannerSettings(max_iterations=100), budget_factor=2
+    ).run()
+    assert not result.trajectory.extras["converged"]
+    assert 100 < result.trajectory.iterations <= 200
+    assert sum(r.executed_iterations for r in result.rounds) == result.trajectory.iterations
 
 
 def test_a_continued_plan_starts_from_the_goal_error_rate_of_the_executed_velocity(near_goal):
