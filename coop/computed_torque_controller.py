@@ -40,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from coop._controller_checks import checked_vector
 from coop._fast_numerics import solve_small_spd
 from coop.exceptions import ControllerError
 from coop.force_motion_controller import ArmChannel, ArmSignals
@@ -367,14 +368,4 @@ class ComputedTorqueController:
         )
 
     def _vector(self, value: npt.ArrayLike, size: int, name: str) -> Array:
-        array = np.asarray(value, dtype=float)
-        if array.shape != (size,):
-            raise ControllerError(
-                f"ComputedTorqueController {self.name!r}: {name} must have shape ({size},), "
-                f"got {array.shape}"
-            )
-        if not np.isfinite(array).all():
-            raise ControllerError(
-                f"ComputedTorqueController {self.name!r}: {name} contains NaN or inf"
-            )
-        return array
+        return checked_vector(value, size, f"ComputedTorqueController {self.name!r}: {name}")

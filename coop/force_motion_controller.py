@@ -114,6 +114,7 @@ from typing import NamedTuple, NoReturn
 import numpy as np
 import numpy.typing as npt
 
+from coop._controller_checks import checked_vector
 from coop._fast_numerics import FLOAT64, REAL_TYPES, solve_small_spd
 from coop.exceptions import ControllerError
 from coop.pa10 import PA10_ARMATURE
@@ -966,14 +967,4 @@ class ForceMotionController:
         return self.channel
 
     def _vector(self, value: npt.ArrayLike, size: int, name: str) -> Array:
-        array = np.asarray(value, dtype=float)
-        if array.shape != (size,):
-            raise ControllerError(
-                f"ForceMotionController {self.name!r}: {name} must have shape ({size},), got "
-                f"{array.shape}"
-            )
-        if not np.isfinite(array).all():
-            raise ControllerError(
-                f"ForceMotionController {self.name!r}: {name} contains NaN or inf"
-            )
-        return array
+        return checked_vector(value, size, f"ForceMotionController {self.name!r}: {name}")
