@@ -33,8 +33,9 @@ def max_abs(x: Array) -> float:
 
 
 SINGULAR_RATIO = 1e-12
-"""A matrix whose ``|det|`` is below this times the product of its row norms (Hadamard's
-bound) is singular to working precision."""
+"""Singular to working precision: a Cholesky pivot whose square is below this times the
+largest diagonal entry, or a ``|det|`` below this times the product of the row norms
+(Hadamard's bound)."""
 
 
 def solve_small_spd(matrix: Array, rhs: Array) -> Array:
@@ -42,11 +43,12 @@ def solve_small_spd(matrix: Array, rhs: Array) -> Array:
 
     A division for 1 row; otherwise LAPACK's Cholesky solve ``dposv`` called directly (numpy's
     ``solve`` spends about 4 us in its wrapper, a closed form 3 us in Python at 3 rows). A
-    matrix that is not numerically positive definite falls back to the closed form at 3 rows
-    and to ``numpy.linalg.solve`` otherwise, unless it is singular to working precision
-    (:data:`SINGULAR_RATIO`): then, as for a zero 1 x 1 matrix, the result is all NaN, never an
-    exception, and the callers, which check their result, name the cause. A positive definite
-    but ill-conditioned matrix is solved as it is.
+    matrix that is not numerically positive definite (the factorisation fails, or a pivot's
+    square is below :data:`SINGULAR_RATIO` times the largest diagonal entry) falls back to the
+    closed form at 3 rows and to ``numpy.linalg.solve`` otherwise, unless it is singular to
+    working precision (:data:`SINGULAR_RATIO` of Hadamard's bound): then, as for a zero 1 x 1
+    matrix, the result is all NaN, never an exception, and the callers, which check their
+    result, name the cause.
 
     Args:
         matrix: Symmetric, positive definite for the fast path, shape (r, r).
@@ -59,8 +61,11 @@ def solve_small_spd(matrix: Array, rhs: Array) -> Array:
     if r == 1:
         pivot = matrix[0, 0]
         return rhs / pivot if pivot != 0 else np.full(np.shape(rhs), np.nan)
-    _, solution, info = cholesky_solve(matrix, rhs)
-    if info == 0:
+    factor, solution, info = cholesky_solve(matrix, rhs)
+    # A tiny pivot means rounding, not the matrix, made the factor: take the slow path.
+    if info == 0 and min(factor.diagonal().tolist()) ** 2 > SINGULAR_RATIO * max(
+        matrix.diagonal().tolist()
+    ):
         return solution
     # The slow path (not positive definite): rare, so the singularity test may cost.
     hadamard = float(np.prod(np.linalg.norm(matrix, axis=1)))

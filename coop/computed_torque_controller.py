@@ -41,7 +41,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from coop._controller_checks import checked_vector
-from coop._fast_numerics import solve_small_spd
+from coop._fast_numerics import REAL_TYPES, solve_small_spd
 from coop.exceptions import ControllerError
 from coop.force_motion_controller import ArmChannel, ArmSignals
 from coop.system import CooperativeSystem
@@ -242,7 +242,8 @@ class ComputedTorqueController:
             The :class:`ComputedTorqueCommand`.
 
         Raises:
-            ControllerError: Wrong shapes, NaN or inf, or ``dt <= 0``.
+            ControllerError: Wrong shapes, NaN or inf, ``dt <= 0``, or rank-deficient
+                contact rows (the state is then unchanged).
         """
         n, r = self.n_joints, self.n_rows
         q, v, lam, p_dot = self._signals(measured, "measured")
@@ -253,12 +254,20 @@ class ComputedTorqueController:
                 f"ComputedTorqueController {self.name!r}: jacobian must be finite of shape "
                 f"({r}, {n}), got {J.shape}"
             )
-        if not (isinstance(dt, int | float | np.floating) and np.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, REAL_TYPES) and np.isfinite(dt) and dt > 0):
             raise ControllerError(
                 f"ComputedTorqueController {self.name!r}: dt must be finite and > 0 [s], "
                 f"got {dt!r}"
             )
         acceleration = np.zeros(n) if a_d is None else self._vector(a_d, n, "a_d")
+        if r:  # before any state changes
+            pinv = solve_small_spd(J @ J.T, J).T  # Moore-Penrose J^+ = J^T (J J^T)^-1
+            if not np.isfinite(pinv).all():
+                raise ControllerError(
+                    f"ComputedTorqueController {self.name!r}: the contact rows are rank "
+                    f"deficient (J J^T singular, J of shape {J.shape}); the projection needs "
+                    "independent rows"
+                )
         g = self.gains
         dq, dv = q - q_d, v - v_d
         lam_error = lam - lam_d
@@ -267,13 +276,6 @@ class ComputedTorqueController:
         self._p_error_integral = self._p_error_integral + dt * dp_dot
         feedback = -g.kv * dv - g.kp * dq
         if r:
-            pinv = solve_small_spd(J @ J.T, J).T  # Moore-Penrose J^+ = J^T (J J^T)^-1
-            if not np.isfinite(pinv).all():
-                raise ControllerError(
-                    f"ComputedTorqueController {self.name!r}: the contact rows are rank "
-                    f"deficient (J J^T singular, J of shape {J.shape}); the projection needs "
-                    "independent rows"
-                )
             feedback = feedback - pinv @ (J @ feedback)  # P(-K_v dv - K_p dq)
             feedback = feedback + pinv @ (g.kv * dp_dot + g.kp * self._p_error_integral)
             lam_ref = lam_d - g.kf * lam_error - g.kfi * self._force_error_integral

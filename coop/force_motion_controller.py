@@ -817,6 +817,11 @@ class ForceMotionController:
                     f"ForceMotionController {self.name!r}: {name} must be a configuration "
                     f"vector (nq,), got shape {array.shape}"
                 )
+        if q_d.shape != q.shape:
+            raise ControllerError(
+                f"ForceMotionController {self.name!r}: q_d must have the shape of q "
+                f"{q.shape}, got {q_d.shape}"
+            )
 
     def _step(
         self,
@@ -948,14 +953,21 @@ class ForceMotionController:
                 f"ForceMotionController {self.name!r}: jacobian must be finite of shape "
                 f"({r}, {n}), got {J.shape}"
             )
-        if not (isinstance(dt, int | float | np.floating) and math.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, REAL_TYPES) and math.isfinite(dt) and dt > 0):
             raise ControllerError(
                 f"ForceMotionController {self.name!r}: dt must be finite and > 0 [s], got "
                 f"{dt!r}"
             )
+        if r:
+            weighted = J / np.sqrt(self._kd)
+            gram = weighted @ weighted.T + self.gains.pinv_damping**2 * np.eye(r)
+            if not np.isfinite(solve_small_spd(gram, np.eye(r))).all():
+                raise ControllerError(
+                    f"ForceMotionController {self.name!r}: J K_d^-1 J^T + rho^2 I is singular "
+                    "(dependent contact rows with pinv_damping = 0)"
+                )
         raise ControllerError(
-            f"ForceMotionController {self.name!r}: the torque is not finite: inputs too large, "
-            "or J K_d^-1 J^T + rho^2 I singular (pinv_damping = 0 at a singular posture)"
+            f"ForceMotionController {self.name!r}: the torque overflowed (inputs too large)"
         )
 
     def _require_channel(self, what: str) -> ArmChannel:

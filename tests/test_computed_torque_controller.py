@@ -112,3 +112,27 @@ def test_bad_input_raises_clear_errors(wall):
     with pytest.raises(ControllerError, match="rank deficient"):  # a zero contact row
         controller.step_in_system(wall.q0, np.zeros(7), np.zeros(1), wall.q0,
                                   np.zeros(7), np.zeros(1), J, 1e-3)
+
+
+@pytest.fixture(scope="module")
+def three_pa10() -> coop.Scenario:
+    return coop.three_pa10()
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_dependent_contact_rows_are_named_and_leave_the_state(three_pa10, seed):
+    """A repeated row makes J J^T singular, whatever rounding gives the Cholesky factor."""
+    rng = np.random.default_rng(seed)
+    system = three_pa10.system
+    controller = ComputedTorqueController.for_arm(system, 0)
+    fresh = ComputedTorqueController.for_arm(system, 0)
+    q = three_pa10.q0[controller.channel.q_indices]
+    measured = ArmSignals(q, rng.normal(size=7), rng.normal(size=3), rng.normal(size=3))
+    desired = ArmSignals(q, np.zeros(7), np.zeros(3), np.zeros(3))
+    dependent = rng.normal(size=(3, 7))
+    dependent[2] = dependent[0]
+    with pytest.raises(ControllerError, match="rank deficient"):
+        controller.step(measured, desired, dependent, 1e-3)
+    independent = rng.normal(size=(3, 7))
+    after = controller.step(measured, desired, independent, 1e-3)
+    np.testing.assert_array_equal(after.tau, fresh.step(measured, desired, independent, 1e-3).tau)

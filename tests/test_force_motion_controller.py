@@ -391,13 +391,14 @@ def test_small_spd_solve_falls_back_when_the_cholesky_factor_fails(rows):
 
 
 @pytest.mark.parametrize("rows", [1, 2, 3, 6])
-@pytest.mark.parametrize("kind", ["zero_row", "indefinite"])
-def test_small_spd_solve_of_a_singular_matrix_gives_nan(rows, kind):
+@pytest.mark.parametrize("kind", ["zero_row", "repeated_row", "indefinite"])
+@pytest.mark.parametrize("seed", range(5))
+def test_small_spd_solve_of_a_singular_matrix_gives_nan(rows, kind, seed):
     """No exception: the callers check their result and name the cause."""
-    rng = np.random.default_rng(20 + rows)
-    if kind == "zero_row":  # a contact row of zeros: a zero row and column
-        factor = rng.normal(size=(rows, rows))
-        factor[-1] = 0.0
+    rng = np.random.default_rng(20 + rows + 100 * seed)
+    if kind in ("zero_row", "repeated_row"):  # J J^T of a J with a zero or a repeated row
+        factor = rng.normal(size=(rows, 7))
+        factor[-1] = 0.0 if kind == "zero_row" or rows == 1 else factor[0]
         matrix = factor @ factor.T
     else:  # rotated diag(1, -1, .., 0): not positive definite, rank r - 1 in floating point
         basis, _ = np.linalg.qr(rng.normal(size=(rows, rows)))
@@ -409,14 +410,16 @@ def test_small_spd_solve_of_a_singular_matrix_gives_nan(rows, kind):
     assert result.shape == (rows, 2) and np.isnan(result).all()
 
 
-def test_a_singular_undamped_gram_matrix_is_named():
-    gains = ForceMotionGains(pinv_damping=0.0)
-    controller = ForceMotionController(N, R, gains)
-    J = np.zeros((R, N))
-    J[0, 0] = J[1, 0] = 1.0  # two equal rows and a zero one: J K_d^-1 J^T is singular
-    rng = np.random.default_rng(21)
-    with pytest.raises(ControllerError, match="singular"):
+@pytest.mark.parametrize("seed", range(10))
+def test_a_singular_undamped_gram_matrix_is_named(seed):
+    """Dependent contact rows without damping: named, and the state is unchanged."""
+    rng = np.random.default_rng(21 + seed)
+    controller = ForceMotionController(N, R, ForceMotionGains(pinv_damping=0.0))
+    J = rng.normal(size=(R, N))
+    J[2] = J[0]  # a repeated row: J K_d^-1 J^T is singular
+    with pytest.raises(ControllerError, match="J K_d\\^-1 J\\^T \\+ rho\\^2 I is singular"):
         controller.step(random_signals(rng), random_signals(rng), J, DT)
+    assert not controller.state.anchored
 
 
 def test_a_channel_set_after_construction_is_read(three_pa10):
