@@ -53,6 +53,7 @@ from coop.exceptions import DynamicsError
 
 Array = npt.NDArray[np.float64]
 
+
 @dataclass(frozen=True)
 class BaumgarteGains:
     r"""Gains of the Baumgarte stabiliser :math:`u = -K_p \Phi - K_d J_\Phi \dot q`.

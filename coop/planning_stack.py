@@ -108,13 +108,14 @@ class PlannerSettings:
             value = getattr(self, name)
             if not _is_positive(value):
                 raise PlannerError(f"PlannerSettings: {name} must be > 0, got {value!r}")
-        if not 0 < self.joint_limit_gain <= 1:
+        if not (_is_positive(self.joint_limit_gain) and self.joint_limit_gain <= 1):
             raise PlannerError(
-                f"PlannerSettings: joint_limit_gain must be in (0, 1], got {self.joint_limit_gain}"
+                f"PlannerSettings: joint_limit_gain must be in (0, 1], got "
+                f"{self.joint_limit_gain!r}"
             )
-        if self.dt is not None and not (np.isfinite(self.dt) and self.dt > 0):
+        if self.dt is not None and not _is_positive(self.dt):
             raise PlannerError(f"PlannerSettings: dt must be > 0 [s], got {self.dt!r}")
-        if not (np.isfinite(self.hold_time) and self.hold_time >= 0):
+        if not (_is_finite_real(self.hold_time) and self.hold_time >= 0):
             raise PlannerError(
                 f"PlannerSettings: hold_time must be >= 0 [s], got {self.hold_time!r}"
             )
@@ -163,13 +164,18 @@ class PlannerSettings:
         return PlannerSettings(**{**self.__dict__, **values})
 
 
-def _is_positive(value: object) -> bool:
-    """A finite real number > 0 (not a bool)."""
+def _is_finite_real(value: object) -> bool:
+    """A finite real number (not a bool)."""
     return (
         isinstance(value, int | float | np.integer | np.floating)
         and not isinstance(value, bool)
-        and bool(np.isfinite(value) and value > 0)
+        and bool(np.isfinite(value))
     )
+
+
+def _is_positive(value: object) -> bool:
+    """A finite real number > 0 (not a bool)."""
+    return _is_finite_real(value) and value > 0  # type: ignore[operator]
 
 
 def is_count(value: object, minimum: int = 1) -> bool:
@@ -314,10 +320,12 @@ class PlanningStack:
         return hqp.make_solver(name, error_gain=gains[: len(self.level_names)])
 
     def goal_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
-        """``J qdot = -k e``, the commanded twist capped in speed and in its change.
+        """``J qdot = -k e``, the commanded error rate capped in speed and in its change.
 
-        Each call is one planner step: the twist moves toward ``-k e`` by at
-        most the acceleration caps times ``dt``.
+        ``e`` is the goal task's pose error (``log6``, linear then angular
+        parts), ``J`` its Jacobian. Each call is one planner step: the
+        commanded rate moves toward ``-k e`` by at most the acceleration caps
+        times ``dt``, each part's norm within its speed cap.
         """
         settings = self.settings
         error = self.goal.compute_error(configuration)

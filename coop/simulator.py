@@ -47,7 +47,6 @@ Integrator = Literal["semi_implicit_euler", "rk4"]
 INTEGRATORS: tuple[str, ...] = ("semi_implicit_euler", "rk4")
 
 
-
 class SimulationStep(NamedTuple):
     """The outcome of one :meth:`Simulator.step`.
 

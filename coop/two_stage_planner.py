@@ -145,8 +145,9 @@ class TwoStagePlanner:
             q_start: Configuration to plan from, shape (nq,).
             budget: Largest number of steps.
             v_start: The executed velocity there when replanning, shape (nv,):
-                the plan then carries on (from ``waypoint``, with the object's
-                twist) instead of starting over from the first waypoint at rest.
+                the plan then carries on (from ``waypoint``, with the goal-error
+                rate ``J_goal v`` as the last commanded one) instead of starting
+                over from the first waypoint at rest.
             waypoint: Waypoint the executed state was heading to (replanning).
 
         Returns:

@@ -7,6 +7,7 @@ import pinocchio as pin
 import pytest
 
 import coop
+import coop.two_stage_planner
 import hqp
 from coop.iterative_planner import IterativePlanner
 from coop.metrics import compute_metrics
@@ -140,6 +141,10 @@ def test_active_set_turns_violated_inequalities_into_equalities():
         (dict(via_tolerance=0.01), "via_tolerance"),
         (dict(via_tolerance=(0.01, "5deg")), "via_tolerance"),
         (dict(goal_gain="fast"), "goal_gain"),
+        (dict(dt=True), "dt"),
+        (dict(dt="0.01"), "dt"),
+        (dict(hold_time=False), "hold_time"),
+        (dict(joint_limit_gain=True), "joint_limit_gain"),
     ],
 )
 def test_bad_settings_are_named(settings, match):
@@ -248,11 +253,22 @@ def test_a_continued_plan_starts_from_the_goal_error_rate_of_the_executed_veloci
     assert np.linalg.norm(rate) > 1e-3
 
 
-def test_both_planners_give_dls_the_stacks_per_level_error_gains(near_goal):
+def test_both_planners_give_dls_the_stacks_per_level_error_gains(near_goal, monkeypatch):
     settings = PlannerSettings(solver="dls")
     iterative = IterativePlanner(near_goal, settings)
-    two_stage = TwoStagePlanner(near_goal, kinematic_solver="dls")
     resolved = iterative.settings
     expected = [resolved.contact_gain, np.inf, np.inf, resolved.goal_gain]
     np.testing.assert_array_equal(iterative.solver.error_gain, expected)
-    np.testing.assert_array_equal(two_stage.planning.make_solver("dls").error_gain, expected)
+    # The two-stage plan: the solver it actually solves with.
+    used = []
+    original = coop.two_stage_planner.solve_stack
+
+    def spy(name, solver, stack):
+        used.append(solver)
+        return original(name, solver, stack)
+
+    monkeypatch.setattr(coop.two_stage_planner, "solve_stack", spy)
+    TwoStagePlanner(near_goal, kinematic_solver="dls").plan(near_goal.q0, 3)
+    assert used and all(solver.name == "dls" for solver in used)
+    for solver in used:
+        np.testing.assert_array_equal(solver.error_gain, expected)

@@ -53,7 +53,8 @@ class ProxsuiteBackend:
         self.max_iter = int(max_iter)
         self._workspaces: dict[int, _PQ.dense.QP] = {}
         # (eps_abs, closest-feasible mode) of the fresh attempts, in order.
-        self._fallbacks = ((eps_abs, False), (eps_abs, True), (100.0 * eps_abs, False))
+        eps = self.eps_abs
+        self._fallbacks = ((eps, False), (eps, True), (100.0 * eps, False))
 
     def reset(self) -> None:
         """Drop every workspace."""
