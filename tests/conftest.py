@@ -1,9 +1,10 @@
-"""Shared fixtures: every hqp backend, with tolerances per solver family."""
+"""Shared fixtures: every hqp backend, with tolerances per solver family; the scenarios."""
 
 from __future__ import annotations
 
 import pytest
 
+import coop
 import hqp
 
 ALL_SOLVERS = hqp.available_solvers()
@@ -28,3 +29,19 @@ def qp_solver(request: pytest.FixtureRequest) -> str:
 def exact_solver(request: pytest.FixtureRequest) -> str:
     """Every backend that computes the exact lexicographic optimum (dls is damped)."""
     return request.param
+
+
+# The scenarios, one per test module (module scope: a module's tests share it, modules do not).
+@pytest.fixture(scope="module")
+def three_pa10() -> coop.Scenario:
+    return coop.three_pa10()
+
+
+@pytest.fixture(scope="module")
+def two_panda() -> coop.Scenario:
+    return coop.two_panda()
+
+
+@pytest.fixture(scope="module")
+def wall() -> coop.Scenario:
+    return coop.pa10_wall()

@@ -19,11 +19,6 @@ from coop import (
 
 
 @pytest.fixture(scope="module")
-def wall() -> coop.Scenario:
-    return coop.pa10_wall()
-
-
-@pytest.fixture(scope="module")
 def free_arm() -> coop.CooperativeSystem:
     base = pin.SE3(np.eye(3), np.zeros(3))
     return coop.build_system([coop.pa10_arm(base, coop.pa10_planar_posture(0.6, 0.4))])
@@ -113,10 +108,6 @@ def test_bad_input_raises_clear_errors(wall):
         controller.step_in_system(wall.q0, np.zeros(7), np.zeros(1), wall.q0,
                                   np.zeros(7), np.zeros(1), J, 1e-3)
 
-
-@pytest.fixture(scope="module")
-def three_pa10() -> coop.Scenario:
-    return coop.three_pa10()
 
 
 @pytest.mark.parametrize("seed", range(20))

@@ -22,14 +22,6 @@ LOCAL, LWA = pin.ReferenceFrame.LOCAL, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 KINDS = ["frictionless", "point", "rigid"]
 
 
-@pytest.fixture(scope="module")
-def three_pa10() -> coop.Scenario:
-    return coop.three_pa10()
-
-
-@pytest.fixture(scope="module")
-def two_panda() -> coop.Scenario:
-    return coop.two_panda()
 
 
 @pytest.fixture(scope="module")

@@ -31,14 +31,6 @@ DURATION = 2.0  # [s]
 RATE_FLOOR = 5.0  # [1/s] alpha / 2: on the sliding surface the error decays at alpha = 10
 
 
-@pytest.fixture(scope="module")
-def wall() -> coop.Scenario:
-    return coop.pa10_wall()
-
-
-@pytest.fixture(scope="module")
-def three_pa10() -> coop.Scenario:
-    return coop.three_pa10()
 
 
 def heavier_arms(system: coop.CooperativeSystem, scale: float = 2.0) -> coop.CooperativeSystem:

@@ -22,10 +22,6 @@ from coop._fast_numerics import solve_small_spd
 N, R, DT = 7, 3, 1e-3
 
 
-@pytest.fixture(scope="module")
-def three_pa10() -> coop.Scenario:
-    return coop.three_pa10()
-
 
 def random_signals(rng: np.random.Generator, n: int = N, r: int = R) -> ArmSignals:
     return ArmSignals(

@@ -21,11 +21,6 @@ from coop.two_stage_planner import TwoStagePlanner
 
 
 @pytest.fixture(scope="module")
-def two_panda():
-    return coop.two_panda()
-
-
-@pytest.fixture(scope="module")
 def near_goal(two_panda):
     """two_panda with the goal 2 cm back and 3 cm up, no via point: a short run."""
     start = two_panda.system.object_placement(two_panda.q0)

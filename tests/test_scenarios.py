@@ -13,21 +13,6 @@ import pytest
 import coop
 
 
-@pytest.fixture(scope="module")
-def three() -> coop.Scenario:
-    return coop.three_pa10()
-
-
-@pytest.fixture(scope="module")
-def pandas() -> coop.Scenario:
-    return coop.two_panda()
-
-
-@pytest.fixture(scope="module")
-def wall() -> coop.Scenario:
-    return coop.pa10_wall()
-
-
 def object_clearance(scenario: coop.Scenario, pose: pin.SE3) -> float:
     """Signed distance of the object at ``pose`` to the nearest obstacle, with coal."""
     shape = scenario.system.object.shape
@@ -102,63 +87,65 @@ def path(start: pin.SE3, waypoints: tuple[pin.SE3, ...], per_segment: int) -> li
 # --- three_pa10: the paper's experiment ------------------------------------------------------
 
 
-def test_three_pa10_counts(three):
-    system = three.system
+def test_three_pa10_counts(three_pa10):
+    system = three_pa10.system
     assert (system.nv, system.nq) == (27, 28)
     assert len(system.arms) == 3 and system.n_contact_rows == 9
     assert all(c.kind == "point" for c in system.contacts)
-    jacobian = system.contact_jacobian(system.configuration(three.q0))
+    jacobian = system.contact_jacobian(system.configuration(three_pa10.q0))
     assert np.linalg.matrix_rank(jacobian) == 9
     assert np.linalg.matrix_rank(jacobian[:, system.object_v]) == 6  # the box is held
     assert len(system.obstacles) == 1
 
 
-def test_three_pa10_start_is_valid_and_tight(three):
-    system = three.system
-    assert_feasible(system, three.q0)
-    start = system.object_placement(three.q0)
+def test_three_pa10_start_is_valid_and_tight(three_pa10):
+    system = three_pa10.system
+    assert_feasible(system, three_pa10.q0)
+    start = system.object_placement(three_pa10.q0)
     assert (start.inverse() * system.object.placement).isIdentity(1e-12)
-    clearance = object_clearance(three, start)
+    clearance = object_clearance(three_pa10, start)
     assert 0.01 < clearance < 0.05  # a few centimetres under the shelf
-    assert system.compute_distances(three.q0).min() == pytest.approx(clearance, abs=1e-6)
+    assert system.compute_distances(three_pa10.q0).min() == pytest.approx(clearance, abs=1e-6)
 
 
-def test_three_pa10_straight_line_collides_but_the_via_point_clears(three):
-    start = three.system.object.placement
-    (via,) = three.via_points
-    goal = three.object_goal
-    assert segment_clearance(three, start, goal) < 0.0
-    assert segment_clearance(three, start, via) > 0.02
-    assert segment_clearance(three, via, goal) > 0.02
-    assert three.waypoints == (via, goal)
+def test_three_pa10_straight_line_collides_but_the_via_point_clears(three_pa10):
+    start = three_pa10.system.object.placement
+    (via,) = three_pa10.via_points
+    goal = three_pa10.object_goal
+    assert segment_clearance(three_pa10, start, goal) < 0.0
+    assert segment_clearance(three_pa10, start, via) > 0.02
+    assert segment_clearance(three_pa10, via, goal) > 0.02
+    assert three_pa10.waypoints == (via, goal)
     # the goal is slightly beyond the obstacle: close, but clear
-    assert 0.0 < object_clearance(three, goal) < 0.06
+    assert 0.0 < object_clearance(three_pa10, goal) < 0.06
 
 
-def test_three_pa10_goal_is_reachable_keeping_the_contacts(three):
-    q_goal = reach_along(three, [three.via_points[0], three.object_goal])
-    assert three.system.compute_distances(q_goal).min() > 0.01
+def test_three_pa10_goal_is_reachable_keeping_the_contacts(three_pa10):
+    q_goal = reach_along(three_pa10, [three_pa10.via_points[0], three_pa10.object_goal])
+    assert three_pa10.system.compute_distances(q_goal).min() > 0.01
 
 
-def test_three_pa10_arms_can_follow_the_via_path(three):
-    start = three.system.object.placement
-    reach_along(three, path(start, three.waypoints, per_segment=4))
+def test_three_pa10_arms_can_follow_the_via_path(three_pa10):
+    start = three_pa10.system.object.placement
+    reach_along(three_pa10, path(start, three_pa10.waypoints, per_segment=4))
 
 
-def test_three_pa10_forces(three):
-    system = three.system
-    configuration = system.configuration(three.q0)
+def test_three_pa10_forces(three_pa10):
+    system = three_pa10.system
+    configuration = system.configuration(three_pa10.q0)
     grasp = coop.grasp_matrix(system, configuration)
-    np.testing.assert_allclose(grasp @ three.lambda_d, 0.0, atol=1e-10)
+    np.testing.assert_allclose(grasp @ three_pa10.lambda_d, 0.0, atol=1e-10)
     np.testing.assert_allclose(
-        coop.normal_force_matrix(system, configuration) @ three.lambda_d, 10.0, atol=1e-10
+        coop.normal_force_matrix(system, configuration) @ three_pa10.lambda_d, 10.0, atol=1e-10
     )
-    np.testing.assert_allclose(three.contact_force, [10.0, 10.0, 10.0])
+    np.testing.assert_allclose(three_pa10.contact_force, [10.0, 10.0, 10.0])
     weight = system.object.mass * 9.81
     # the contacts lift the object: the forces on the tips sum to its weight downward
-    total = sum(three.lambda_load[c.rows] for c in system.contacts)
+    total = sum(three_pa10.lambda_load[c.rows] for c in system.contacts)
     np.testing.assert_allclose(total, [0.0, 0.0, -weight], atol=1e-10)
-    np.testing.assert_allclose(three.lambda_reference, three.lambda_d + three.lambda_load)
+    np.testing.assert_allclose(
+        three_pa10.lambda_reference, three_pa10.lambda_d + three_pa10.lambda_load
+    )
 
 
 def test_three_pa10_squeeze_is_configurable():
@@ -168,51 +155,52 @@ def test_three_pa10_squeeze_is_configurable():
     np.testing.assert_allclose(normal @ scenario.lambda_d, 25.0, atol=1e-10)
 
 
-def test_scenario_is_frozen(three):
+def test_scenario_is_frozen(three_pa10):
     with pytest.raises(dataclasses.FrozenInstanceError):
-        three.dt = 1.0  # type: ignore[misc]
+        three_pa10.dt = 1.0  # type: ignore[misc]
     with pytest.raises(ValueError, match="read-only"):
-        three.q0[0] = 1.0
-    assert three.dt > 0 and three.max_iterations > 0
-    assert three.safety_distance < object_clearance(three, three.system.object.placement)
-    assert three.safety_distance < three.influence_distance
-    assert "shelf" in three.description and "3.0 kg" in three.description
+        three_pa10.q0[0] = 1.0
+    assert three_pa10.dt > 0 and three_pa10.max_iterations > 0
+    clearance = object_clearance(three_pa10, three_pa10.system.object.placement)
+    assert three_pa10.safety_distance < clearance
+    assert three_pa10.safety_distance < three_pa10.influence_distance
+    assert "shelf" in three_pa10.description and "3.0 kg" in three_pa10.description
 
 
 # --- two_panda ---------------------------------------------------------------------------------
 
 
-def test_two_panda_counts_and_start(pandas):
-    system = pandas.system
+def test_two_panda_counts_and_start(two_panda):
+    system = two_panda.system
     assert (system.nv, system.nq) == (20, 21)
     assert system.n_contact_rows == 12 and all(c.kind == "rigid" for c in system.contacts)
-    jacobian = system.contact_jacobian(system.configuration(pandas.q0))
+    jacobian = system.contact_jacobian(system.configuration(two_panda.q0))
     assert np.linalg.matrix_rank(jacobian) == 12
-    assert_feasible(system, pandas.q0)
+    assert_feasible(system, two_panda.q0)
     assert system.model.names[system.arms[0].joint_ids[0]] == "arm0/panda_joint1"
 
 
-def test_two_panda_needs_its_via_point(pandas):
-    start = pandas.system.object.placement
-    (via,) = pandas.via_points
-    assert segment_clearance(pandas, start, pandas.object_goal) < 0.0
-    assert segment_clearance(pandas, start, via) > 0.01
-    assert segment_clearance(pandas, via, pandas.object_goal) > 0.01
-    assert object_clearance(pandas, pandas.object_goal) > 0.0
+def test_two_panda_needs_its_via_point(two_panda):
+    start = two_panda.system.object.placement
+    (via,) = two_panda.via_points
+    assert segment_clearance(two_panda, start, two_panda.object_goal) < 0.0
+    assert segment_clearance(two_panda, start, via) > 0.01
+    assert segment_clearance(two_panda, via, two_panda.object_goal) > 0.01
+    assert object_clearance(two_panda, two_panda.object_goal) > 0.0
 
 
-def test_two_panda_arms_can_follow_the_via_path(pandas):
-    start = pandas.system.object.placement
-    reach_along(pandas, path(start, pandas.waypoints, per_segment=3))
+def test_two_panda_arms_can_follow_the_via_path(two_panda):
+    start = two_panda.system.object.placement
+    reach_along(two_panda, path(start, two_panda.waypoints, per_segment=3))
 
 
-def test_two_panda_forces(pandas):
-    system = pandas.system
-    configuration = system.configuration(pandas.q0)
+def test_two_panda_forces(two_panda):
+    system = two_panda.system
+    configuration = system.configuration(two_panda.q0)
     grasp = coop.grasp_matrix(system, configuration)
-    np.testing.assert_allclose(grasp @ pandas.lambda_d, 0.0, atol=1e-10)
+    np.testing.assert_allclose(grasp @ two_panda.lambda_d, 0.0, atol=1e-10)
     np.testing.assert_allclose(
-        grasp @ pandas.lambda_load, coop.object_gravity_wrench(system, configuration), atol=1e-10
+        grasp @ two_panda.lambda_load, coop.object_gravity_wrench(system, configuration), atol=1e-10
     )
 
 
@@ -310,7 +298,7 @@ def kinematic_plan(scenario: coop.Scenario, steps: int = 1500) -> dict[str, floa
     }
 
 
-@pytest.mark.parametrize("name", ["three", "pandas"])
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
 def test_a_kinematic_plan_reaches_the_goal_through_the_via_point(name, request):
     scenario = request.getfixturevalue(name)
     result = kinematic_plan(scenario)
@@ -321,7 +309,7 @@ def test_a_kinematic_plan_reaches_the_goal_through_the_via_point(name, request):
     assert result["max_closure"] < 1e-3
 
 
-@pytest.mark.parametrize("name", ["three", "pandas", "wall"])
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda", "wall"])
 def test_holding_still_at_the_start_is_within_the_effort_limits(name, request):
     """Static equilibrium at q0 with lambda_reference: M*0 + g(q) = tau + J^T lambda."""
     scenario = request.getfixturevalue(name)

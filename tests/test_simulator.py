@@ -13,11 +13,6 @@ from coop import BaumgarteGains, DynamicsError, Simulator, damping_for_sampling
 from coop.iterative_planner import IterativePlanner
 
 
-@pytest.fixture(scope="module")
-def three_pa10() -> coop.Scenario:
-    return coop.three_pa10()
-
-
 def without_gravity(system: coop.CooperativeSystem) -> coop.CooperativeSystem:
     model = pin.Model(system.model)
     model.gravity = pin.Motion.Zero()
