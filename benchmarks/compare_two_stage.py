@@ -20,11 +20,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import hqp
-from coop.iterative_planner import IterativePlanner
-from coop.metrics import Metrics, compute_metrics
-from coop.planning_stack import PlannerSettings
+from coop.planning.iterative import IterativePlanner
+from coop.planning.metrics import Metrics, compute_metrics
+from coop.planning.stack import PlannerSettings
+from coop.planning.two_stage import TwoStagePlanner
 from coop.scenarios import three_pa10, two_panda
-from coop.two_stage_planner import TwoStagePlanner
 
 SCENARIOS = {"three_pa10": three_pa10, "two_panda": two_panda}
 
@@ -213,12 +213,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
             json.dump(report, handle, indent=2)
         print(f"wrote {args.json}")
     if args.plots:
-        from coop.plots import plot_trajectories
+        from coop.viz.plots import plot_trajectories
 
         written = plot_trajectories(result["scenario"], result["trajectories"], args.plots)
         print(f"wrote {len(written)} figures to {args.plots}")
     if args.html:
-        from coop.animation import write_html_animation
+        from coop.viz.animation import write_html_animation
 
         path = write_html_animation(result["scenario"], result["trajectories"], args.html)
         print(f"wrote {path}")

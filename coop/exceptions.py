@@ -58,6 +58,10 @@ class ControllerError(CoopError, ValueError):
     """A controller got bad input: wrong shapes, NaN in the measured state, bad gains."""
 
 
+class PlannerError(CoopError, ValueError):
+    """A planner was given a bad setting or scenario."""
+
+
 class VisualizationError(CoopError, ValueError):
     """Figures or an animation cannot be made from the given input.
 

@@ -1,4 +1,4 @@
-"""coop.animation: one self-contained HTML page animating planner runs with meshcat."""
+"""coop.viz.animation: one self-contained HTML page animating planner runs with meshcat."""
 
 from __future__ import annotations
 
@@ -16,10 +16,10 @@ import pytest
 import umsgpack
 
 import coop
-from coop.animation import animation_html, frame_rows, viewer_bundle, write_html_animation
-from coop.iterative_planner import IterativePlanner
-from coop.planning_stack import PlannerSettings
-from coop.trajectory import Trajectory
+from coop.planning.iterative import IterativePlanner
+from coop.planning.stack import PlannerSettings
+from coop.planning.trajectory import Trajectory
+from coop.viz.animation import animation_html, frame_rows, viewer_bundle, write_html_animation
 
 ROW_FIELDS = [
     f.name for f in fields(Trajectory)

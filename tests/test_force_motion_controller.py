@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 import coop
-import coop.force_motion_controller as fmc
+import coop.control.force_motion as fmc
 from coop import (
     ArmSignals,
     ControllerError,
@@ -17,7 +17,7 @@ from coop import (
     damping_for_sampling,
     smooth_sign,
 )
-from coop._fast_numerics import solve_small_spd
+from coop._numerics import solve_small_spd
 
 N, R, DT = 7, 3, 1e-3
 

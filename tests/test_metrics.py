@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from coop.metrics import CLOSURE_LOSS, compute_metrics
-from coop.trajectory import STAGES, TrajectoryRecorder
+from coop.planning.metrics import CLOSURE_LOSS, compute_metrics
+from coop.planning.trajectory import STAGES, TrajectoryRecorder
 
 
 def record(rows: int = 5):

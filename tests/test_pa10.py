@@ -8,7 +8,7 @@ import pinocchio as pin
 import pytest
 
 import coop
-from coop.pa10 import cylinders_to_capsules, load_pa10, pa10_urdf_path
+from coop.model.pa10 import cylinders_to_capsules, load_pa10, pa10_urdf_path
 
 G = 9.81
 # pa10.md section 5: (joint, origin z [m], axis, limit [rad], velocity [rad/s], effort [N m])

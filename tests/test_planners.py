@@ -7,17 +7,17 @@ import pinocchio as pin
 import pytest
 
 import coop
-import coop.two_stage_planner
+import coop.planning.two_stage
 import hqp
-from coop.iterative_planner import IterativePlanner
-from coop.metrics import compute_metrics
-from coop.planning_stack import (
+from coop.planning.iterative import IterativePlanner
+from coop.planning.metrics import compute_metrics
+from coop.planning.stack import (
     PlannerError,
     PlannerSettings,
     PlanningStack,
     as_active_equalities,
 )
-from coop.two_stage_planner import TwoStagePlanner
+from coop.planning.two_stage import TwoStagePlanner
 
 
 @pytest.fixture(scope="module")
@@ -256,13 +256,13 @@ def test_both_planners_give_dls_the_stacks_per_level_error_gains(near_goal, monk
     np.testing.assert_array_equal(iterative.solver.error_gain, expected)
     # The two-stage plan: the solver it actually solves with.
     used = []
-    original = coop.two_stage_planner.solve_stack
+    original = coop.planning.two_stage.solve_stack
 
     def spy(name, solver, stack):
         used.append(solver)
         return original(name, solver, stack)
 
-    monkeypatch.setattr(coop.two_stage_planner, "solve_stack", spy)
+    monkeypatch.setattr(coop.planning.two_stage, "solve_stack", spy)
     TwoStagePlanner(near_goal, kinematic_solver="dls").plan(near_goal.q0, 3)
     assert used and all(solver.name == "dls" for solver in used)
     for solver in used:

@@ -1,4 +1,4 @@
-"""coop.plots: the PNG figures of planner runs, the decimation, the desired normal forces."""
+"""coop.viz.plots: the PNG figures of planner runs, the decimation, the desired normal forces."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 from PIL import Image
 
 import coop
-from coop.iterative_planner import IterativePlanner
-from coop.planning_stack import PlannerSettings
-from coop.plots import decimate, desired_normal_forces, plot_trajectories
-from coop.trajectory import Trajectory
+from coop.planning.iterative import IterativePlanner
+from coop.planning.stack import PlannerSettings
+from coop.planning.trajectory import Trajectory
+from coop.viz.plots import decimate, desired_normal_forces, plot_trajectories
 
 ROW_FIELDS = [
     f.name for f in fields(Trajectory)

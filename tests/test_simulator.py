@@ -10,7 +10,7 @@ import pytest
 
 import coop
 from coop import BaumgarteGains, DynamicsError, Simulator, damping_for_sampling
-from coop.iterative_planner import IterativePlanner
+from coop.planning.iterative import IterativePlanner
 
 
 def without_gravity(system: coop.CooperativeSystem) -> coop.CooperativeSystem:

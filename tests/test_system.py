@@ -11,7 +11,7 @@ import pytest
 
 import coop
 from coop import ArmSpec, ContactSpec, ObjectSpec, ObstacleSpec, build_system, pa10_arm
-from coop.arms import PANDA_FINGER_REACH, merge_capsules
+from coop.model.arms import PANDA_FINGER_REACH, merge_capsules
 
 BOX = (0.35, 0.40, 0.30)
 
@@ -130,7 +130,7 @@ def test_limits_armature_and_the_unactuated_object(system):
     np.testing.assert_array_equal(model.armature[system.object_v], 0.0)
     q = pin.randomConfiguration(model)
     assert np.isfinite(q).all()
-    assert np.all(np.abs(q[system.object_q][:3]) <= coop.system.OBJECT_TRANSLATION_LIMIT)
+    assert np.all(np.abs(q[system.object_q][:3]) <= coop.model.system.OBJECT_TRANSLATION_LIMIT)
 
 
 def test_object_pose_round_trip(system):

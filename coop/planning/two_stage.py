@@ -19,19 +19,19 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.closed_loop import ClosedLoop
-from coop.iterative_planner import Progress
-from coop.metrics import CLOSURE_LOSS
-from coop.planning_stack import (
-    PlannerError,
+from coop.exceptions import PlannerError
+from coop.model.scenario import Scenario
+from coop.planning.closed_loop import ClosedLoop
+from coop.planning.iterative import Progress
+from coop.planning.metrics import CLOSURE_LOSS
+from coop.planning.recording import PlantMonitor
+from coop.planning.stack import (
     PlannerSettings,
     PlanningStack,
     is_count,
     solve_stack,
 )
-from coop.plant_monitor import PlantMonitor
-from coop.scenarios import Scenario
-from coop.trajectory import Trajectory, TrajectoryRecorder
+from coop.planning.trajectory import Trajectory, TrajectoryRecorder
 
 Array = npt.NDArray[np.float64]
 

@@ -6,10 +6,11 @@ import numpy as np
 import numpy.typing as npt
 
 import hqp
-from coop.planning_stack import PlanningStack, pose_error
-from coop.scenarios import Scenario
-from coop.simulator import SimulationStep
-from coop.trajectory import TrajectoryRecorder
+from coop.dynamics.simulator import SimulationStep
+from coop.model.poses import pose_error
+from coop.model.scenario import Scenario
+from coop.planning.stack import PlanningStack
+from coop.planning.trajectory import TrajectoryRecorder
 
 Array = npt.NDArray[np.float64]
 

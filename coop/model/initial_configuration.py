@@ -22,7 +22,7 @@ import pinocchio as pin
 
 import hqp
 from coop.exceptions import InitialConfigurationError
-from coop.system import CooperativeSystem
+from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 

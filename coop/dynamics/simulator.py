@@ -27,8 +27,8 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._fast_numerics import FLOAT64, REAL_TYPES, all_finite
-from coop.constrained_dynamics import (
+from coop._numerics import FLOAT64, REAL_TYPES, all_finite
+from coop.dynamics.constrained_dynamics import (
     BaumgarteGains,
     ConstrainedDynamics,
     ProximalSettings,
@@ -36,7 +36,7 @@ from coop.constrained_dynamics import (
     _given_jacobian,
 )
 from coop.exceptions import DynamicsError
-from coop.system import CooperativeSystem
+from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]

@@ -35,9 +35,9 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from coop.exceptions import VisualizationError
-from coop.plots import METHOD_COLORS, check_trajectories, method_slug
-from coop.scenarios import Scenario
-from coop.trajectory import Trajectory
+from coop.model.scenario import Scenario
+from coop.planning.trajectory import Trajectory
+from coop.viz.plots import METHOD_COLORS, check_trajectories, method_slug
 
 if TYPE_CHECKING:
     import meshcat
@@ -247,7 +247,7 @@ def animation_html(
         The page.
 
     Raises:
-        VisualizationError: Bad runs (see :func:`coop.plots.check_trajectories`), a bad
+        VisualizationError: Bad runs (see :func:`coop.viz.plots.check_trajectories`), a bad
             ``fps``, ``layout`` or ``spacing``, too many frames, or a shape that cannot
             be drawn.
     """

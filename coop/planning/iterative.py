@@ -16,11 +16,11 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.closed_loop import ClosedLoop
-from coop.planning_stack import PlannerSettings, PlanningStack, solve_stack
-from coop.plant_monitor import PlantMonitor
-from coop.scenarios import Scenario
-from coop.trajectory import Trajectory
+from coop.model.scenario import Scenario
+from coop.planning.closed_loop import ClosedLoop
+from coop.planning.recording import PlantMonitor
+from coop.planning.stack import PlannerSettings, PlanningStack, solve_stack
+from coop.planning.trajectory import Trajectory
 
 Array = npt.NDArray[np.float64]
 

@@ -29,8 +29,8 @@ values times 50^2, the gear ratio (shared/notes/pa10.md, section 2d).
 
 
 def pa10_urdf_path() -> Path:
-    """Path of the packaged PA10-7C URDF (``coop/data/pa10.urdf``)."""
-    return Path(str(resources.files("coop") / "data" / "pa10.urdf"))
+    """Path of the packaged PA10-7C URDF (``coop/model/data/pa10.urdf``)."""
+    return Path(str(resources.files("coop.model") / "data" / "pa10.urdf"))
 
 
 def cylinders_to_capsules(collision_model: pin.GeometryModel) -> pin.GeometryModel:
@@ -67,7 +67,7 @@ def load_pa10(
     hang on ``W2``. Inertia tensors are estimates (see the URDF's header).
 
     Args:
-        urdf_path: URDF to load; default the packaged ``coop/data/pa10.urdf``.
+        urdf_path: URDF to load; default the packaged ``coop/model/data/pa10.urdf``.
         armature: Set ``model.armature`` to the published rotor inertias
             (:data:`PA10_ARMATURE`, [kg m^2]); ``False`` leaves it zero.
 

@@ -48,7 +48,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._fast_numerics import all_finite, cholesky_solve, max_abs
+from coop._numerics import all_finite, cholesky_solve, max_abs
 from coop.exceptions import DynamicsError
 
 Array = npt.NDArray[np.float64]

@@ -1,6 +1,6 @@
 r"""The model-based baseline: hybrid position/force computed torque, one per arm.
 
-The paper contrasts its model-free law (Eq. 13, :mod:`coop.force_motion_controller`) with
+The paper contrasts its model-free law (Eq. 13, :mod:`coop.control.force_motion`) with
 controllers that cancel the robot's dynamics. This is that comparison point: for arm
 :math:`i`, with its own inertia block :math:`M_i(q_i)` and bias :math:`h_i(q_i, \dot q_i)`
 (Coriolis, centrifugal, gravity) from pinocchio's CRBA and RNEA, its contact rows
@@ -16,7 +16,7 @@ controllers that cancel the robot's dynamics. This is that comparison point: for
 
 with :math:`\Delta q = q - q_d`, :math:`\Delta\lambda = \lambda - \lambda_d`, and
 :math:`\Delta\dot P, \Delta P` the constraint-velocity errors of
-:mod:`coop.force_motion_controller` (the rate of the arm's contact functions due to the other
+:mod:`coop.control.force_motion` (the rate of the arm's contact functions due to the other
 coordinates, and its integral): while the contact holds :math:`\Delta\dot P \approx
 -J\Delta\dot q`, so the last term of :math:`a_{ref}` is the PD feedback
 :math:`-J^+J(K_v\Delta\dot q + K_p\Delta q)` of the motion error along the constrained
@@ -40,11 +40,11 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from coop._controller_checks import checked_vector
-from coop._fast_numerics import REAL_TYPES, solve_small_spd
+from coop._checks import checked_vector
+from coop._numerics import REAL_TYPES, solve_small_spd
+from coop.control.force_motion import ArmChannel, ArmSignals
 from coop.exceptions import ControllerError
-from coop.force_motion_controller import ArmChannel, ArmSignals
-from coop.system import CooperativeSystem
+from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 

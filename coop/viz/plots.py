@@ -36,11 +36,11 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.contact_forces import normal_force_matrix
 from coop.exceptions import VisualizationError
-from coop.metrics import CLOSURE_LOSS
-from coop.scenarios import Scenario
-from coop.trajectory import Trajectory
+from coop.model.contact_forces import normal_force_matrix
+from coop.model.scenario import Scenario
+from coop.planning.metrics import CLOSURE_LOSS
+from coop.planning.trajectory import Trajectory
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

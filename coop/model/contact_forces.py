@@ -31,7 +31,7 @@ import pinocchio as pin
 
 import hqp
 from coop.exceptions import ContactForceError
-from coop.system import CooperativeSystem
+from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 

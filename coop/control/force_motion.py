@@ -114,11 +114,11 @@ from typing import NamedTuple, NoReturn
 import numpy as np
 import numpy.typing as npt
 
-from coop._controller_checks import checked_vector
-from coop._fast_numerics import FLOAT64, REAL_TYPES, solve_small_spd
+from coop._checks import checked_vector
+from coop._numerics import FLOAT64, REAL_TYPES, solve_small_spd
 from coop.exceptions import ControllerError
-from coop.pa10 import PA10_ARMATURE
-from coop.system import CooperativeSystem
+from coop.model.pa10 import PA10_ARMATURE
+from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]

@@ -21,11 +21,11 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.arms import ArmSpec, LoadedArm, load_arm
-from coop.collision_pairs import bounding_sphere, can_come_close, geometry_reach
 from coop.exceptions import SystemDefinitionError
-from coop.specs import CONTACT_KINDS, ContactSpec, ObjectSpec, ObstacleSpec
-from coop.surfaces import SURFACE_TOLERANCE, frame_from_normal, surface_normals
+from coop.model.arms import ArmSpec, LoadedArm, load_arm
+from coop.model.collision_pairs import bounding_sphere, can_come_close, geometry_reach
+from coop.model.specs import CONTACT_KINDS, ContactSpec, ObjectSpec, ObstacleSpec
+from coop.model.surfaces import SURFACE_TOLERANCE, frame_from_normal, surface_normals
 
 Array = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]
@@ -367,7 +367,7 @@ def build_system(
     the arm's tip when that arm touches the object (the tip is in contact by design); the
     same exception for an obstacle an arm's tip touches. Pairs of two static geometries are
     left out, and so is any pair that a reach bound proves always farther apart than
-    ``pair_margin`` (see :mod:`coop.collision_pairs`).
+    ``pair_margin`` (see :mod:`coop.model.collision_pairs`).
 
     Args:
         arms: The arms, in order: arm ``k`` gets the prefix ``arm{k}/``.

@@ -18,7 +18,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from coop.exceptions import ModelLoadError, SystemDefinitionError
-from coop.pa10 import PA10_ARMATURE, PA10_TIP_FRAME, cylinders_to_capsules, pa10_urdf_path
+from coop.model.pa10 import PA10_ARMATURE, PA10_TIP_FRAME, cylinders_to_capsules, pa10_urdf_path
 
 Array = npt.NDArray[np.float64]
 

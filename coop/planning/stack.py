@@ -23,20 +23,17 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.contact_forces import (
+from coop.control.force_motion import ForceMotionGains
+from coop.exceptions import PlannerError
+from coop.model.contact_forces import (
     internal_contact_forces,
     load_contact_forces,
     normal_force_matrix,
 )
-from coop.exceptions import CoopError
-from coop.force_motion_controller import ForceMotionGains
-from coop.scenarios import Scenario
+from coop.model.poses import pose_error
+from coop.model.scenario import Scenario
 
 Array = npt.NDArray[np.float64]
-
-
-class PlannerError(CoopError, ValueError):
-    """A planner was given a bad setting or scenario."""
 
 
 @dataclass(frozen=True)
@@ -76,7 +73,7 @@ class PlannerSettings:
         controller_gains: Gains of the force-motion controllers (their
             defaults if ``None``).
         hold_time: The grasp is held this long before a run [s] (see
-            :meth:`coop.closed_loop.ClosedLoop.hold`).
+            :meth:`coop.planning.closed_loop.ClosedLoop.hold`).
     """
 
     solver: str = "proxsuite"
@@ -183,13 +180,6 @@ def is_count(value: object, minimum: int = 1) -> bool:
     return (
         isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= minimum
     )
-
-
-def pose_error(current: pin.SE3, target: pin.SE3) -> tuple[float, float]:
-    """Position [m] and orientation [rad] distance between two poses."""
-    position = float(np.linalg.norm(current.translation - target.translation))
-    rotation = float(np.linalg.norm(pin.log3(target.rotation.T @ current.rotation)))
-    return position, rotation
 
 
 class PlanningStack:
@@ -365,7 +355,7 @@ class PlanningStack:
         """``lambda_d``: the squeeze plus the load share, at ``configuration``.
 
         Recomputed at each configuration: a squeeze computed once stops being
-        internal when the object turns (see :mod:`coop.force_motion_controller`).
+        internal when the object turns (see :mod:`coop.control.force_motion`).
 
         Args:
             configuration: The system's configuration, updated.

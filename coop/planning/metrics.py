@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from coop.trajectory import STAGES, Trajectory
+from coop.planning.trajectory import STAGES, Trajectory
 
 CLOSURE_LOSS = 1e-3
 """A contact counts as lost when its closure error exceeds this [m]."""
@@ -37,7 +37,7 @@ class Metrics:
         iterations: Iterations run.
         wall_time_s: Wall time of the iterations [s].
         ms_per_iteration: Median wall time of an iteration, bookkeeping included [ms].
-        stage_ms: Median time per stage (:data:`coop.trajectory.STAGES`) [ms].
+        stage_ms: Median time per stage (:data:`coop.planning.trajectory.STAGES`) [ms].
     """
 
     converged: bool

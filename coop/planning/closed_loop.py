@@ -12,10 +12,10 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from coop.force_motion_controller import ForceMotionController
-from coop.planning_stack import PlannerSettings, PlanningStack
-from coop.scenarios import Scenario
-from coop.simulator import SimulationStep, Simulator
+from coop.control.force_motion import ForceMotionController
+from coop.dynamics.simulator import SimulationStep, Simulator
+from coop.model.scenario import Scenario
+from coop.planning.stack import PlannerSettings, PlanningStack
 
 Array = npt.NDArray[np.float64]
 

@@ -1,0 +1,31 @@
+"""The plant: constrained dynamics (paper Eq. 12) and their integration."""
+
+from coop.dynamics.constrained_dynamics import (
+    BaumgarteGains,
+    ConstrainedDynamics,
+    ContactTerms,
+    KKTSolution,
+    ProximalSettings,
+    compute_constrained_dynamics,
+    compute_contact_terms,
+    solve_kkt,
+)
+from coop.dynamics.simulator import (
+    INTEGRATORS,
+    SimulationStep,
+    Simulator,
+)
+
+__all__ = [
+    "BaumgarteGains",
+    "ConstrainedDynamics",
+    "ContactTerms",
+    "INTEGRATORS",
+    "KKTSolution",
+    "ProximalSettings",
+    "SimulationStep",
+    "Simulator",
+    "compute_constrained_dynamics",
+    "compute_contact_terms",
+    "solve_kkt",
+]

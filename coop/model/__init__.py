@@ -1,0 +1,89 @@
+"""The cooperative model: one pinocchio/coal model of every arm and the object.
+
+Arm and object specs, the system builder, its initial configuration, contact forces and the
+problem a planner solves (:class:`Scenario`).
+"""
+
+from coop.model.arms import (
+    PANDA_READY,
+    ArmSpec,
+    LoadedArm,
+    load_arm,
+    merge_capsules,
+    pa10_arm,
+    panda_arm,
+)
+from coop.model.contact_forces import (
+    DEFAULT_SQUEEZE,
+    grasp_matrix,
+    internal_contact_forces,
+    load_contact_forces,
+    normal_force_matrix,
+    object_gravity_wrench,
+)
+from coop.model.initial_configuration import (
+    solve_initial_configuration,
+)
+from coop.model.pa10 import (
+    PA10_ARMATURE,
+    PA10_JOINTS,
+    PA10_TIP_FRAME,
+    load_pa10,
+    pa10_urdf_path,
+)
+from coop.model.poses import (
+    pose_error,
+)
+from coop.model.scenario import (
+    Scenario,
+)
+from coop.model.specs import (
+    CONTACT_KINDS,
+    ContactKind,
+    ContactSpec,
+    ObjectSpec,
+    ObstacleSpec,
+)
+from coop.model.system import (
+    ArmInfo,
+    Contact,
+    CooperativeSystem,
+    ObjectInfo,
+    Obstacle,
+    build_system,
+)
+
+__all__ = [
+    "ArmInfo",
+    "ArmSpec",
+    "CONTACT_KINDS",
+    "Contact",
+    "ContactKind",
+    "ContactSpec",
+    "CooperativeSystem",
+    "DEFAULT_SQUEEZE",
+    "LoadedArm",
+    "ObjectInfo",
+    "ObjectSpec",
+    "Obstacle",
+    "ObstacleSpec",
+    "PA10_ARMATURE",
+    "PA10_JOINTS",
+    "PA10_TIP_FRAME",
+    "PANDA_READY",
+    "Scenario",
+    "build_system",
+    "grasp_matrix",
+    "internal_contact_forces",
+    "load_arm",
+    "load_contact_forces",
+    "load_pa10",
+    "merge_capsules",
+    "normal_force_matrix",
+    "object_gravity_wrench",
+    "pa10_arm",
+    "pa10_urdf_path",
+    "panda_arm",
+    "pose_error",
+    "solve_initial_configuration",
+]
