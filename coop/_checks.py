@@ -1,29 +1,53 @@
-"""Input checks shared by the arm controllers: each error names the array and its owner."""
+"""Value checks shared by every room of coop: each error names the value and its owner."""
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
 
-from coop.exceptions import ControllerError
+from coop.exceptions import ControllerError, CoopError
 
 Array = npt.NDArray[np.float64]
 
 
-def checked_vector(value: npt.ArrayLike, size: int, label: str) -> Array:
+def is_finite_real(value: object) -> bool:
+    """A finite real number (not a bool)."""
+    return (
+        isinstance(value, int | float | np.integer | np.floating)
+        and not isinstance(value, bool)
+        and bool(np.isfinite(value))
+    )
+
+
+def is_positive(value: object) -> bool:
+    """A finite real number > 0 (not a bool)."""
+    return is_finite_real(value) and value > 0  # type: ignore[operator]
+
+
+def is_count(value: object, minimum: int = 1) -> bool:
+    """An integer (not a bool) >= ``minimum``."""
+    return (
+        isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= minimum
+    )
+
+
+def checked_vector(
+    value: npt.ArrayLike, size: int, label: str, error: type[CoopError] = ControllerError
+) -> Array:
     """``value`` as a finite float vector of ``size`` entries.
 
     Args:
         value: The input.
         size: Expected number of entries.
         label: What it is, for the error (e.g. ``"ForceMotionController 'arm0': measured.q"``).
+        error: The exception class to raise.
 
     Raises:
-        ControllerError: Another shape, or a NaN or inf entry.
+        CoopError: ``error``, for another shape or a NaN or inf entry.
     """
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
-        raise ControllerError(f"{label} must have shape ({size},), got {array.shape}")
+        raise error(f"{label} must have shape ({size},), got {array.shape}")
     if not np.isfinite(array).all():
-        raise ControllerError(f"{label} contains NaN or inf")
+        raise error(f"{label} contains NaN or inf")
     return array

@@ -23,6 +23,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop._checks import is_count, is_finite_real, is_positive
 from coop.control.force_motion import ForceMotionGains
 from coop.exceptions import PlannerError
 from coop.model.contact_forces import (
@@ -103,16 +104,16 @@ class PlannerSettings:
         for name in ("contact_gain", "goal_gain", "max_linear_speed", "max_angular_speed",
                      "max_linear_acceleration", "max_angular_acceleration", "damper_gain"):
             value = getattr(self, name)
-            if not _is_positive(value):
+            if not is_positive(value):
                 raise PlannerError(f"PlannerSettings: {name} must be > 0, got {value!r}")
-        if not (_is_positive(self.joint_limit_gain) and self.joint_limit_gain <= 1):
+        if not (is_positive(self.joint_limit_gain) and self.joint_limit_gain <= 1):
             raise PlannerError(
                 f"PlannerSettings: joint_limit_gain must be in (0, 1], got "
                 f"{self.joint_limit_gain!r}"
             )
-        if self.dt is not None and not _is_positive(self.dt):
+        if self.dt is not None and not is_positive(self.dt):
             raise PlannerError(f"PlannerSettings: dt must be > 0 [s], got {self.dt!r}")
-        if not (_is_finite_real(self.hold_time) and self.hold_time >= 0):
+        if not (is_finite_real(self.hold_time) and self.hold_time >= 0):
             raise PlannerError(
                 f"PlannerSettings: hold_time must be >= 0 [s], got {self.hold_time!r}"
             )
@@ -130,7 +131,7 @@ class PlannerSettings:
         if not (
             isinstance(tolerance, tuple | list | np.ndarray)
             and len(tolerance) == 2
-            and all(_is_positive(value) for value in tolerance)
+            and all(is_positive(value) for value in tolerance)
         ):
             raise PlannerError(
                 "PlannerSettings: via_tolerance must be (position > 0 [m], orientation > 0 "
@@ -159,27 +160,6 @@ class PlannerSettings:
                 f"influence_distance {values['influence_distance']} m"
             )
         return PlannerSettings(**{**self.__dict__, **values})
-
-
-def _is_finite_real(value: object) -> bool:
-    """A finite real number (not a bool)."""
-    return (
-        isinstance(value, int | float | np.integer | np.floating)
-        and not isinstance(value, bool)
-        and bool(np.isfinite(value))
-    )
-
-
-def _is_positive(value: object) -> bool:
-    """A finite real number > 0 (not a bool)."""
-    return _is_finite_real(value) and value > 0  # type: ignore[operator]
-
-
-def is_count(value: object, minimum: int = 1) -> bool:
-    """An integer (not a bool) >= ``minimum``."""
-    return (
-        isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= minimum
-    )
 
 
 class PlanningStack:

@@ -19,6 +19,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop._checks import is_count
 from coop.exceptions import PlannerError
 from coop.model.scenario import Scenario
 from coop.planning.closed_loop import ClosedLoop
@@ -28,7 +29,6 @@ from coop.planning.recording import PlantMonitor
 from coop.planning.stack import (
     PlannerSettings,
     PlanningStack,
-    is_count,
     solve_stack,
 )
 from coop.planning.trajectory import Trajectory, TrajectoryRecorder
