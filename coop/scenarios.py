@@ -24,9 +24,9 @@ from coop.model.arms import ArmSpec, pa10_arm, panda_arm
 from coop.model.contact_forces import internal_contact_forces, load_contact_forces
 from coop.model.initial_configuration import solve_initial_configuration
 from coop.model.pa10 import load_pa10
-from coop.model.scenario import Scenario
 from coop.model.specs import ContactSpec, ObjectSpec, ObstacleSpec
 from coop.model.system import CooperativeSystem, build_system
+from coop.planning.scenario import Scenario
 
 Array = npt.NDArray[np.float64]
 

@@ -1,7 +1,6 @@
 """The cooperative model: one pinocchio/coal model of every arm and the object.
 
-Arm and object specs, the system builder, its initial configuration, contact forces and the
-problem a planner solves (:class:`Scenario`).
+Arm and object specs, the system builder, its initial configuration, contact forces.
 """
 
 from coop.model.arms import (
@@ -33,9 +32,6 @@ from coop.model.pa10 import (
 )
 from coop.model.poses import (
     pose_error,
-)
-from coop.model.scenario import (
-    Scenario,
 )
 from coop.model.specs import (
     CONTACT_KINDS,
@@ -71,7 +67,6 @@ __all__ = [
     "PA10_JOINTS",
     "PA10_TIP_FRAME",
     "PANDA_READY",
-    "Scenario",
     "build_system",
     "grasp_matrix",
     "internal_contact_forces",

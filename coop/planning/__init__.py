@@ -1,7 +1,8 @@
 """The planners and what they share.
 
-The task stack of Section IV.A, Algorithm 2 (:class:`IterativePlanner`), the two-stage
-baseline, the closed loop, the record of a run and its metrics.
+The problem (:class:`Scenario`), the task stack of Section IV.A, Algorithm 2
+(:class:`IterativePlanner`), the two-stage baseline, the closed loop, the record of a run and
+its metrics.
 """
 
 from coop.planning.closed_loop import (
@@ -19,6 +20,9 @@ from coop.planning.metrics import (
 )
 from coop.planning.recording import (
     PlantMonitor,
+)
+from coop.planning.scenario import (
+    Scenario,
 )
 from coop.planning.stack import (
     ForceReference,
@@ -47,6 +51,7 @@ __all__ = [
     "PlantMonitor",
     "Progress",
     "Round",
+    "Scenario",
     "Trajectory",
     "TrajectoryRecorder",
     "TwoStagePlanner",

@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from coop.control.force_motion import ForceMotionController
 from coop.dynamics.simulator import SimulationStep, Simulator
-from coop.model.scenario import Scenario
+from coop.planning.scenario import Scenario
 from coop.planning.stack import PlannerSettings, PlanningStack
 
 Array = npt.NDArray[np.float64]

@@ -16,9 +16,9 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.model.scenario import Scenario
 from coop.planning.closed_loop import ClosedLoop
 from coop.planning.recording import PlantMonitor
+from coop.planning.scenario import Scenario
 from coop.planning.stack import PlannerSettings, PlanningStack, solve_stack
 from coop.planning.trajectory import Trajectory
 

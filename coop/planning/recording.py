@@ -8,7 +8,7 @@ import numpy.typing as npt
 import hqp
 from coop.dynamics.simulator import SimulationStep
 from coop.model.poses import pose_error
-from coop.model.scenario import Scenario
+from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
 from coop.planning.trajectory import TrajectoryRecorder
 

@@ -32,7 +32,7 @@ from coop.model.contact_forces import (
     normal_force_matrix,
 )
 from coop.model.poses import pose_error
-from coop.model.scenario import Scenario
+from coop.planning.scenario import Scenario
 
 Array = npt.NDArray[np.float64]
 

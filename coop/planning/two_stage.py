@@ -21,11 +21,11 @@ import pinocchio as pin
 import hqp
 from coop._checks import is_count
 from coop.exceptions import PlannerError
-from coop.model.scenario import Scenario
 from coop.planning.closed_loop import ClosedLoop
 from coop.planning.iterative import Progress
 from coop.planning.metrics import CLOSURE_LOSS
 from coop.planning.recording import PlantMonitor
+from coop.planning.scenario import Scenario
 from coop.planning.stack import (
     PlannerSettings,
     PlanningStack,

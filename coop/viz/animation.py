@@ -35,7 +35,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from coop.exceptions import VisualizationError
-from coop.model.scenario import Scenario
+from coop.planning.scenario import Scenario
 from coop.planning.trajectory import Trajectory
 from coop.viz.plots import METHOD_COLORS, check_trajectories, method_slug
 

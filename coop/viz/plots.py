@@ -38,8 +38,8 @@ import pinocchio as pin
 import hqp
 from coop.exceptions import VisualizationError
 from coop.model.contact_forces import normal_force_matrix
-from coop.model.scenario import Scenario
 from coop.planning.metrics import CLOSURE_LOSS
+from coop.planning.scenario import Scenario
 from coop.planning.trajectory import Trajectory
 
 if TYPE_CHECKING:
