@@ -1,0 +1,651 @@
+r"""The MuJoCo model of a :class:`coop.CooperativeSystem`, built by program (MJCF).
+
+One MuJoCo body per pinocchio joint, placed at ``model.jointPlacements[i]`` in its parent's
+body, with the joint's axis, range and armature (``model.armature``), and pinocchio's inertia
+(mass, centre of mass, full rotational inertia about it); the object's free joint; gravity;
+the collision model's shapes (capsules, spheres, boxes, cylinders) as geoms; and the contacts:
+
+* ``contacts="bilateral"`` (what Eq. 12 models): a ``connect`` equality between the tip site
+  and the contact-point site for a ``"point"`` contact, a ``weld`` between the two frames for
+  a ``"rigid"`` one. Their reference acceleration is the project's Baumgarte stabiliser,
+  exactly: ``solref = (-kp d, -kd d)`` (MuJoCo's direct stiffness/damping form) gives
+  :math:`a_{ref} = -(k_d/d) J v - (k_p/d^2)\,d\,r = -k_d J v - k_p r` with the impedance
+  ``d`` constant at ``solimp = (d, d, ...)``, and ``d = 0.9999`` is the hardest MuJoCo allows
+  (the constraint force is then :math:`(1 - d)` away from a hard KKT solve).
+* ``contacts="friction"`` (what real tips have): every ``"point"`` contact becomes a unilateral
+  frictional contact between a sphere on the tip and the surface's geom (Coulomb friction
+  ``friction_coefficient``, pyramidal or elliptic cone, ``condim`` 3: sliding friction, no
+  torsional or rolling resistance, as a point contact). The sphere, of radius ``tip_radius``,
+  is fixed on the tip's body with its surface point along the tip frame's +z (the direction
+  the tool approaches along, docs/architecture.md) at the tip frame's origin: while the tip
+  frame's z is along the inward normal the contact point *is* the tip point; once the tip
+  turns by :math:`\theta` against the surface, the sphere rolls and the contact point moves
+  :math:`r \sin\theta` from the tip point, which stands :math:`r (1 - \cos\theta)` off the
+  surface. ``"rigid"`` grasps stay ``weld`` equalities (a grasp, not a touch: issue 9), and
+  ``"frictionless"`` contacts become frictionless unilateral contacts (``condim`` 1).
+
+Collisions: exactly the collision model's pairs (:func:`coop.build_system`'s "pairs that
+matter", which leave out the link that carries a tip against the surface it touches), as
+explicit MuJoCo pairs; every other geom pair is filtered out (``contype = conaffinity = 0``),
+so an arm's own links never touch each other, as in the project's model.
+
+Joint limits are MuJoCo joint limits (hard stops, a unilateral constraint) unless
+``joint_limits=False``; torques are applied as generalised forces (``qfrc_applied``) by
+:class:`coop.MujocoPlant`, after its own saturation, so the model has no actuators.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import coal
+import mujoco
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from coop.dynamics.constrained_dynamics import BaumgarteGains
+from coop.exceptions import DynamicsError
+from coop.model.system import ArmInfo, Contact, CooperativeSystem
+
+Array = npt.NDArray[np.float64]
+IndexArray = npt.NDArray[np.intp]
+
+ContactMode = Literal["bilateral", "friction"]
+"""How the system's contacts enter the MuJoCo model."""
+
+ConeType = Literal["pyramidal", "elliptic"]
+"""MuJoCo's friction cones: the pyramid of ``2 (condim - 1)`` edges, or the exact cone."""
+
+CONTACT_MODES: tuple[str, ...] = ("bilateral", "friction")
+CONE_TYPES: tuple[str, ...] = ("pyramidal", "elliptic")
+
+HARDEST_IMPEDANCE = 0.9999
+"""MuJoCo's largest constraint impedance ``d`` (``mjMAXIMP``): the hardest constraint."""
+
+WELD_TORQUESCALE = 100.0
+"""``torquescale`` [m] of the weld equalities. It scales the weld's rotation rows (residual and
+Jacobian alike, so the Baumgarte error dynamics are unchanged) but not MuJoCo's diagonal
+approximation of their inverse inertia, from which the constraint's softness is made: the
+rotation rows end up 1e4 times harder relative to their inertia. Measured on two_panda: the
+constrained accelerations move from 4e-2 (torquescale 1) to 2e-4 (100) of a hard solve."""
+
+TIP_CONTACT_MARGIN = 1e-3
+"""``margin`` = ``gap`` [m] of the tip contacts: MuJoCo reports the contact (its point and
+distance) from 1 mm away, and it becomes active only at distance 0, as without a margin."""
+
+
+class MujocoModelError(DynamicsError):
+    """MuJoCo refused the model built from a system, or the system cannot be expressed.
+
+    Attributes:
+        body: Name of the MuJoCo body (= pinocchio joint, ``"world"`` for static geoms) the
+            failure concerns, or ``None`` when MuJoCo names none.
+        mujoco_message: MuJoCo's own message, or ``None`` when the failure is found before
+            compiling.
+    """
+
+    def __init__(
+        self, message: str, *, body: str | None = None, mujoco_message: str | None = None
+    ) -> None:
+        super().__init__(message)
+        self.body = body
+        self.mujoco_message = mujoco_message
+
+
+@dataclass(frozen=True)
+class MujocoOptions:
+    """How a system becomes a MuJoCo model.
+
+    Attributes:
+        contacts: ``"bilateral"`` (equalities, what Eq. 12 models) or ``"friction"``
+            (unilateral frictional tip contacts; rigid grasps stay welds).
+        friction_coefficient: Coulomb coefficient ``mu`` of the tip contacts and of every
+            collision pair [-], finite and > 0. Default 0.8 (issue 9's case).
+        cone: ``"elliptic"`` (default: the exact Coulomb cone) or ``"pyramidal"`` (4 edges
+            for ``condim`` 3, which inscribes the cone: a tangential force at 45 degrees
+            to the pyramid's edges may only reach ``mu / sqrt(2)`` of the normal force).
+        tip_radius: Radius of the tip spheres of frictional contacts [m], > 0. Default 1 cm.
+        contact_solref: ``solref`` (time constant [s], damping ratio) of frictional contacts
+            and collision pairs; the default, 4 ms and critical damping, is four of the
+            scenarios' 1 ms steps (MuJoCo asks for at least two).
+        contact_solimp: ``solimp`` ``(d0, d_width, width [m])`` of frictional contacts and
+            collision pairs.
+        impratio: MuJoCo's ratio of frictional to normal impedance (elliptic cones only);
+            > 1 makes friction harder than the normal direction.
+        noslip_iterations: Iterations of MuJoCo's noslip post-processor (0: off), which
+            removes the slow creep soft friction allows inside the cone.
+        baumgarte: Gains the equality constraints reproduce (see the module docstring).
+        joint_limits: Model the joints' position limits as MuJoCo joint limits.
+        solver_tolerance: MuJoCo's solver tolerance (Newton).
+        solver_iterations: MuJoCo's largest number of solver iterations.
+    """
+
+    contacts: ContactMode = "bilateral"
+    friction_coefficient: float = 0.8
+    cone: ConeType = "elliptic"
+    tip_radius: float = 0.01
+    contact_solref: tuple[float, float] = (0.004, 1.0)
+    contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
+    impratio: float = 1.0
+    noslip_iterations: int = 0
+    baumgarte: BaumgarteGains = field(default_factory=BaumgarteGains)
+    joint_limits: bool = True
+    solver_tolerance: float = 1e-12
+    solver_iterations: int = 200
+
+    def __post_init__(self) -> None:
+        owner = "MujocoOptions"
+        if self.contacts not in CONTACT_MODES:
+            raise DynamicsError(
+                f"{owner}: contacts={self.contacts!r} is not one of {list(CONTACT_MODES)}"
+            )
+        if self.cone not in CONE_TYPES:
+            raise DynamicsError(f"{owner}: cone={self.cone!r} is not one of {list(CONE_TYPES)}")
+        for name in ("friction_coefficient", "tip_radius", "impratio", "solver_tolerance"):
+            value = getattr(self, name)
+            if not (_is_real(value) and math.isfinite(value) and value > 0):
+                raise DynamicsError(f"{owner}: {name} must be finite and > 0, got {value!r}")
+        for name, size in (("contact_solref", 2), ("contact_solimp", 3)):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != (size,) or not np.isfinite(value).all():
+                raise DynamicsError(
+                    f"{owner}: {name} must be {size} finite values, got {getattr(self, name)!r}"
+                )
+        timeconst, damping = self.contact_solref
+        if timeconst <= 0 or damping <= 0:
+            raise DynamicsError(
+                f"{owner}: contact_solref must be (time constant > 0 [s], damping ratio > 0), "
+                f"got {self.contact_solref!r}"
+            )
+        d0, d_width, width = self.contact_solimp
+        if not (0 < d0 < 1 and 0 < d_width < 1 and width >= 0):
+            raise DynamicsError(
+                f"{owner}: contact_solimp must be (d0 in (0, 1), d_width in (0, 1), width >= 0 "
+                f"[m]), got {self.contact_solimp!r}"
+            )
+        for name in ("noslip_iterations", "solver_iterations"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | np.integer) and not isinstance(value, bool)) or (
+                value < (1 if name == "solver_iterations" else 0)
+            ):
+                raise DynamicsError(f"{owner}: {name} must be an int >= 0, got {value!r}")
+        if not isinstance(self.baumgarte, BaumgarteGains):
+            raise DynamicsError(f"{owner}: baumgarte must be a BaumgarteGains")
+
+
+@dataclass(frozen=True, eq=False)
+class MujocoContact:
+    """One contact of the system inside the MuJoCo model.
+
+    Attributes:
+        index: The system contact's index ``k``.
+        kind: Its kind (``"frictionless"``, ``"point"``, ``"rigid"``).
+        model: ``"connect"``, ``"weld"`` (equalities) or ``"contact"`` (a frictional or
+            frictionless geom pair).
+        equality_id: The equality's id, or -1.
+        tip_geom_id: The tip sphere's geom id (``"contact"``), or -1.
+        surface_geom_id: The surface's geom id (``"contact"``), or -1.
+        tip_body_id: MuJoCo body carrying the tip.
+        surface_body_id: MuJoCo body carrying the contact point (0: the world).
+        tip_site_id: Site at the arm's tip frame.
+        point_site_id: Site at the contact frame ``b`` (on the surface).
+    """
+
+    index: int
+    kind: str
+    model: str
+    equality_id: int
+    tip_geom_id: int
+    surface_geom_id: int
+    tip_body_id: int
+    surface_body_id: int
+    tip_site_id: int
+    point_site_id: int
+
+
+@dataclass(frozen=True, eq=False)
+class MujocoModel:
+    """A compiled MuJoCo model of a system, with the maps between the two.
+
+    Attributes:
+        system: The system it was built from.
+        options: How it was built.
+        model: The compiled ``mujoco.MjModel``.
+        xml: Its MJCF text.
+        qpos_index: ``qpos[qpos_index[i]]`` is pinocchio's ``q[i]`` for the arm joints, and
+            the object's free joint is handled by :mod:`coop.dynamics.mujoco_state` (shape
+            (nq,): the object's 7 entries point at MuJoCo's 7, reordered ``[p, qw, qx, qy,
+            qz]`` -> ``[p, qx, qy, qz, qw]``).
+        dof_index: ``qvel[dof_index[i]]`` is pinocchio's ``v[i]`` up to the free joint's
+            rotation of the linear velocity, shape (nv,).
+        free_joints: ``(q start, v start)`` in pinocchio of each free-flyer joint.
+        contacts: The system's contacts in the model, in the system's order.
+        body_of_joint: MuJoCo body id of each pinocchio joint, shape (njoints,) (0: universe).
+    """
+
+    system: CooperativeSystem
+    options: MujocoOptions
+    model: mujoco.MjModel
+    xml: str
+    qpos_index: IndexArray
+    dof_index: IndexArray
+    free_joints: tuple[tuple[int, int], ...]
+    contacts: tuple[MujocoContact, ...]
+    body_of_joint: IndexArray
+
+
+def build_mujoco_model(
+    system: CooperativeSystem, options: MujocoOptions | None = None, *, timestep: float = 1e-3
+) -> MujocoModel:
+    """Build and compile the MuJoCo model of ``system``.
+
+    Args:
+        system: The cooperative system.
+        options: How to build it; :class:`MujocoOptions` defaults if ``None``.
+        timestep: MuJoCo's ``opt.timestep`` [s], > 0 (the plant sets it per step anyway).
+
+    Returns:
+        The :class:`MujocoModel`.
+
+    Raises:
+        MujocoModelError: A joint type, a geometry shape or a contact kind MuJoCo cannot
+            express here, or MuJoCo failed to compile the model (its message and the body).
+        DynamicsError: Bad options or timestep.
+    """
+    options = MujocoOptions() if options is None else options
+    if not isinstance(options, MujocoOptions):
+        raise DynamicsError(
+            f"build_mujoco_model: options must be a MujocoOptions, got {type(options).__name__}"
+        )
+    if not (_is_real(timestep) and math.isfinite(timestep) and timestep > 0):
+        raise DynamicsError(f"build_mujoco_model: timestep must be > 0 [s], got {timestep!r}")
+    xml, owners = system_to_mjcf(system, options, timestep=timestep)
+    model = compile_mjcf(xml, owners)
+    return _maps(system, options, model, xml)
+
+
+def system_to_mjcf(
+    system: CooperativeSystem, options: MujocoOptions, *, timestep: float = 1e-3
+) -> tuple[str, dict[str, str]]:
+    """The MJCF text of ``system`` and the body that owns each named element.
+
+    Args:
+        system: The cooperative system.
+        options: How to build it.
+        timestep: MuJoCo's ``opt.timestep`` [s].
+
+    Returns:
+        ``(xml, owners)``: the MJCF, and for every body, joint, geom and site name the name of
+        the body it belongs to (for error messages).
+
+    Raises:
+        MujocoModelError: A joint type, geometry shape or contact MuJoCo cannot express here.
+    """
+    builder = _MjcfBuilder(system, options, timestep)
+    return builder.xml(), builder.owners
+
+
+def compile_mjcf(xml: str, owners: dict[str, str] | None = None) -> mujoco.MjModel:
+    """Compile MJCF text, turning MuJoCo's failure into a :class:`MujocoModelError`.
+
+    Args:
+        xml: The MJCF.
+        owners: Body of each element name (from :func:`system_to_mjcf`), to name the body a
+            failure concerns when MuJoCo names a geom, joint or site.
+
+    Returns:
+        The compiled model.
+
+    Raises:
+        MujocoModelError: MuJoCo's message and the body it concerns.
+    """
+    try:
+        return mujoco.MjModel.from_xml_string(xml)
+    except ValueError as error:
+        message = str(error).strip()
+        match = re.search(r"[Ee]lement name '([^']*)'", message)
+        element = match.group(1) if match else None
+        body = (owners or {}).get(element, element) if element is not None else None
+        where = f"body {body!r}" if body is not None else "the model (MuJoCo names no body)"
+        raise MujocoModelError(
+            f"build_mujoco_model: MuJoCo cannot compile {where}: {message}",
+            body=body,
+            mujoco_message=message,
+        ) from None
+
+
+class _MjcfBuilder:
+    """The MJCF tree of a system, in named steps."""
+
+    def __init__(self, system: CooperativeSystem, options: MujocoOptions, timestep: float):
+        self.system, self.options = system, options
+        self.model = system.model
+        self.owners: dict[str, str] = {}
+        self.root = ET.Element("mujoco", model="coop")
+        self._compiler_and_options(timestep)
+        self.world = ET.SubElement(self.root, "worldbody")
+        self.bodies: dict[int, ET.Element] = {0: self.world}
+        self._bodies()
+        self._geoms()
+        self._sites()
+        self.contact = ET.SubElement(self.root, "contact")
+        self.equality = ET.SubElement(self.root, "equality")
+        self._collision_pairs()
+        self._contacts()
+
+    def xml(self) -> str:
+        ET.indent(self.root)
+        return ET.tostring(self.root, encoding="unicode")
+
+    def _body_name(self, joint: int) -> str:
+        return "world" if joint == 0 else self.model.names[joint]
+
+    def _compiler_and_options(self, timestep: float) -> None:
+        ET.SubElement(
+            self.root, "compiler", angle="radian", inertiafromgeom="false", autolimits="true",
+            balanceinertia="false", boundmass="0", boundinertia="0",
+        )
+        options = self.options
+        option = ET.SubElement(
+            self.root, "option",
+            timestep=_num(timestep),
+            gravity=_vec(self.model.gravity.linear),
+            integrator="Euler",
+            cone=options.cone,
+            solver="Newton",
+            tolerance=_num(options.solver_tolerance),
+            iterations=str(int(options.solver_iterations)),
+            noslip_iterations=str(int(options.noslip_iterations)),
+            impratio=_num(options.impratio),
+            jacobian="dense",
+        )
+        ET.SubElement(option, "flag", warmstart="enable")
+        ET.SubElement(self.root, "size", memory="64M")
+
+    def _bodies(self) -> None:
+        model = self.model
+        for joint in range(1, model.njoints):
+            parent = model.parents[joint]
+            if parent not in self.bodies:
+                raise MujocoModelError(f"build_mujoco_model: joint {joint} comes before its parent")
+            name = model.names[joint]
+            placement = model.jointPlacements[joint]
+            body = ET.SubElement(
+                self.bodies[parent], "body", name=name,
+                pos=_vec(placement.translation), quat=_quat(placement.rotation),
+            )
+            self.bodies[joint] = body
+            self.owners[name] = name
+            self._inertial(body, joint)
+            self._joint(body, joint)
+
+    def _inertial(self, body: ET.Element, joint: int) -> None:
+        inertia = self.model.inertias[joint]
+        rotational = np.asarray(inertia.inertia)
+        ET.SubElement(
+            body, "inertial",
+            pos=_vec(inertia.lever),
+            mass=_num(inertia.mass),
+            fullinertia=" ".join(
+                _num(rotational[i, j]) for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+            ),
+        )
+
+    def _joint(self, body: ET.Element, joint: int) -> None:
+        model = self.model
+        name = model.names[joint]
+        joint_model = model.joints[joint]
+        kind = joint_model.shortname()
+        if kind == "JointModelFreeFlyer":
+            if model.parents[joint] != 0:
+                raise MujocoModelError(
+                    f"build_mujoco_model: the free-flyer joint {name!r} must hang from the "
+                    "universe (MuJoCo's free joints are children of the world)", body=name,
+                )
+            ET.SubElement(body, "freejoint", name=name)
+            return
+        axes = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+        if kind in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+            joint_type, axis = "hinge", axes[kind[-1]]
+        elif kind in ("JointModelPX", "JointModelPY", "JointModelPZ"):
+            joint_type, axis = "slide", axes[kind[-1]]
+        elif kind in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
+            joint_type = "hinge" if "Revolute" in kind else "slide"
+            axis = tuple(np.asarray(joint_model.extract().axis, dtype=float))
+        else:
+            raise MujocoModelError(
+                f"build_mujoco_model: joint {name!r} is a {kind}; the MuJoCo model supports "
+                "revolute and prismatic joints (axis-aligned or not) and one free flyer",
+                body=name,
+            )
+        idx_q, idx_v = joint_model.idx_q, joint_model.idx_v
+        attributes = {
+            "name": name, "type": joint_type, "axis": _vec(axis),
+            "armature": _num(model.armature[idx_v]), "damping": "0", "frictionloss": "0",
+        }
+        lower, upper = model.lowerPositionLimit[idx_q], model.upperPositionLimit[idx_q]
+        if self.options.joint_limits and math.isfinite(lower) and math.isfinite(upper):
+            attributes["range"] = f"{_num(lower)} {_num(upper)}"
+            attributes["limited"] = "true"
+        else:
+            attributes["limited"] = "false"
+        ET.SubElement(body, "joint", attributes)
+        self.owners[name] = name
+
+    def _geoms(self) -> None:
+        for geometry in self.system.collision_model.geometryObjects:
+            parent = geometry.parentJoint
+            attributes = _shape(geometry.geometry, geometry.name, self._body_name(parent))
+            placement = geometry.placement
+            ET.SubElement(
+                self.bodies[parent], "geom", name=geometry.name,
+                pos=_vec(placement.translation), quat=_quat(placement.rotation),
+                contype="0", conaffinity="0", group="1", **attributes,
+            )
+            self.owners[geometry.name] = self._body_name(parent)
+
+    def _sites(self) -> None:
+        model = self.model
+        for arm in self.system.arms:
+            self._site(arm.tip_frame, arm.tip_frame_id)
+        for contact in self.system.contacts:
+            self._site(contact.frame, model.getFrameId(contact.frame))
+
+    def _site(self, name: str, frame_id: int) -> None:
+        frame = self.model.frames[frame_id]
+        placement = frame.placement  # in its parent joint's frame
+        ET.SubElement(
+            self.bodies[frame.parentJoint], "site", name=name, size="0.005",
+            pos=_vec(placement.translation), quat=_quat(placement.rotation),
+        )
+        self.owners[name] = self._body_name(frame.parentJoint)
+
+    def _pair_attributes(self, condim: int, margin: float = 0.0) -> dict[str, str]:
+        options = self.options
+        mu = options.friction_coefficient
+        return {
+            "condim": str(condim),
+            "friction": f"{_num(mu)} {_num(mu)} 0 0 0",
+            "solref": f"{_num(options.contact_solref[0])} {_num(options.contact_solref[1])}",
+            "solimp": " ".join(_num(x) for x in options.contact_solimp),
+            "margin": _num(margin), "gap": _num(margin),
+        }
+
+    def _collision_pairs(self) -> None:
+        geometries = self.system.collision_model.geometryObjects
+        for pair in self.system.collision_model.collisionPairs:
+            first, second = geometries[pair.first], geometries[pair.second]
+            ET.SubElement(
+                self.contact, "pair", name=f"collision:{first.name}:{second.name}",
+                geom1=first.name, geom2=second.name, **self._pair_attributes(3),
+            )
+
+    def _contacts(self) -> None:
+        system, options = self.system, self.options
+        gains = options.baumgarte
+        d = HARDEST_IMPEDANCE
+        equality_attributes = {
+            "solref": f"{_num(-gains.kp * d)} {_num(-gains.kd * d)}",
+            "solimp": f"{_num(d)} {_num(d)} 0.001 0.5 2",
+        }
+        for contact in system.contacts:
+            arm = system.arms[contact.arm]
+            if contact.kind == "rigid":
+                ET.SubElement(
+                    self.equality, "weld", name=contact.name, site1=arm.tip_frame,
+                    site2=contact.frame, torquescale=_num(WELD_TORQUESCALE),
+                    **equality_attributes,
+                )
+            elif options.contacts == "bilateral":
+                if contact.kind == "frictionless":
+                    raise MujocoModelError(
+                        f"build_mujoco_model: {contact.name} is frictionless (a tip on a plane, "
+                        "1 row), which MuJoCo has no bilateral equality for; use "
+                        "contacts='friction' (a frictionless unilateral contact)",
+                        body=self._body_name(arm.tip_joint_id),
+                    )
+                ET.SubElement(
+                    self.equality, "connect", name=contact.name, site1=arm.tip_frame,
+                    site2=contact.frame, **equality_attributes,
+                )
+            else:
+                self._tip_contact(contact, arm)
+
+    def _surface_geom(self, contact_surface: str) -> str:
+        if contact_surface == "object":
+            return self.system.collision_model.geometryObjects[
+                self.system.object.geometry_id  # type: ignore[union-attr]
+            ].name
+        return contact_surface  # obstacles are geometries named like their surface
+
+    def _tip_contact(self, contact: Contact, arm: ArmInfo) -> None:
+        model = self.model
+        tip = model.frames[arm.tip_frame_id]
+        radius = self.options.tip_radius
+        centre = tip.placement.act(np.array([0.0, 0.0, -radius]))
+        name = f"{contact.name}/tip"
+        body = self._body_name(tip.parentJoint)
+        ET.SubElement(
+            self.bodies[tip.parentJoint], "geom", name=name, type="sphere", size=_num(radius),
+            pos=_vec(centre), contype="0", conaffinity="0", group="2", rgba="0.9 0.2 0.2 1",
+        )
+        self.owners[name] = body
+        condim = 1 if contact.kind == "frictionless" else 3
+        ET.SubElement(
+            self.contact, "pair", name=contact.name,
+            geom1=name, geom2=self._surface_geom(contact.surface),
+            **self._pair_attributes(condim, TIP_CONTACT_MARGIN),
+        )
+
+
+def _shape(shape: coal.CollisionGeometry, name: str, body: str) -> dict[str, str]:
+    if isinstance(shape, coal.Capsule):
+        return {"type": "capsule", "size": f"{_num(shape.radius)} {_num(shape.halfLength)}"}
+    if isinstance(shape, coal.Cylinder):
+        return {"type": "cylinder", "size": f"{_num(shape.radius)} {_num(shape.halfLength)}"}
+    if isinstance(shape, coal.Sphere):
+        return {"type": "sphere", "size": _num(shape.radius)}
+    if isinstance(shape, coal.Box):
+        return {"type": "box", "size": _vec(shape.halfSide)}
+    raise MujocoModelError(
+        f"build_mujoco_model: geometry {name!r} is a {type(shape).__name__}; the MuJoCo model "
+        "supports capsules, cylinders, spheres and boxes",
+        body=body,
+    )
+
+
+def _maps(
+    system: CooperativeSystem, options: MujocoOptions, model: mujoco.MjModel, xml: str
+) -> MujocoModel:
+    """Index maps between pinocchio's and MuJoCo's coordinates, and the contact ids."""
+    pin_model = system.model
+    qpos_index = np.zeros(pin_model.nq, dtype=np.intp)
+    dof_index = np.zeros(pin_model.nv, dtype=np.intp)
+    free: list[tuple[int, int]] = []
+    body_of_joint = np.zeros(pin_model.njoints, dtype=np.intp)
+    for joint in range(1, pin_model.njoints):
+        name = pin_model.names[joint]
+        mj_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        body_of_joint[joint] = model.jnt_bodyid[mj_joint]
+        joint_model = pin_model.joints[joint]
+        idx_q, idx_v, nq, nv = joint_model.idx_q, joint_model.idx_v, joint_model.nq, joint_model.nv
+        adr_q, adr_v = model.jnt_qposadr[mj_joint], model.jnt_dofadr[mj_joint]
+        if nq == 7:
+            # pinocchio [p, qx, qy, qz, qw] <- MuJoCo [p, qw, qx, qy, qz]
+            qpos_index[idx_q : idx_q + 7] = adr_q + np.array([0, 1, 2, 4, 5, 6, 3])
+            free.append((idx_q, idx_v))
+        else:
+            qpos_index[idx_q : idx_q + nq] = adr_q + np.arange(nq)
+        dof_index[idx_v : idx_v + nv] = adr_v + np.arange(nv)
+
+    def find(kind: mujoco.mjtObj, name: str) -> int:
+        return int(mujoco.mj_name2id(model, kind, name))
+
+    contacts = []
+    for contact in system.contacts:
+        arm = system.arms[contact.arm]
+        tip_site = find(mujoco.mjtObj.mjOBJ_SITE, arm.tip_frame)
+        point_site = find(mujoco.mjtObj.mjOBJ_SITE, contact.frame)
+        equality = find(mujoco.mjtObj.mjOBJ_EQUALITY, contact.name)
+        if equality >= 0:
+            kind_name = "weld" if contact.kind == "rigid" else "connect"
+            tip_geom = surface_geom = -1
+        else:
+            kind_name = "contact"
+            pair = find(mujoco.mjtObj.mjOBJ_PAIR, contact.name)
+            tip_geom, surface_geom = int(model.pair_geom1[pair]), int(model.pair_geom2[pair])
+        contacts.append(
+            MujocoContact(
+                index=contact.index,
+                kind=contact.kind,
+                model=kind_name,
+                equality_id=equality,
+                tip_geom_id=tip_geom,
+                surface_geom_id=surface_geom,
+                tip_body_id=int(model.site_bodyid[tip_site]),
+                surface_body_id=int(model.site_bodyid[point_site]),
+                tip_site_id=tip_site,
+                point_site_id=point_site,
+            )
+        )
+    for array in (qpos_index, dof_index, body_of_joint):
+        array.setflags(write=False)
+    return MujocoModel(
+        system=system,
+        options=options,
+        model=model,
+        xml=xml,
+        qpos_index=qpos_index,
+        dof_index=dof_index,
+        free_joints=tuple(free),
+        contacts=tuple(contacts),
+        body_of_joint=body_of_joint,
+    )
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+        value, bool
+    )
+
+
+def _num(value: float) -> str:
+    """A float in MJCF, exactly (``repr`` round-trips a double)."""
+    return repr(float(value))
+
+
+def _vec(values: Sequence[float] | Array) -> str:
+    return " ".join(_num(x) for x in np.asarray(values, dtype=float).ravel())
+
+
+def _quat(rotation: Array) -> str:
+    """MuJoCo's w-first quaternion of a rotation matrix."""
+    quaternion = pin.Quaternion(np.asarray(rotation, dtype=float))
+    quaternion.normalize()
+    return _vec((quaternion.w, quaternion.x, quaternion.y, quaternion.z))

@@ -1,0 +1,502 @@
+r"""MuJoCo as the plant: :class:`MujocoPlant` steps where :class:`coop.Simulator` does.
+
+``step(q, v, tau, dt, contact_jacobian=...)`` takes and returns pinocchio's state (the maps of
+:mod:`coop.dynamics.mujoco_state`), saturates the torques as the simulator does, and reports
+the contact forces it applied in the project's row convention (the rows of ``J_Phi``,
+docs/architecture.md):
+
+* ``connect`` (bilateral point contact): MuJoCo's three equality forces, which are the world
+  force on the tip, exactly the project's ``lambda`` of a point contact;
+* ``weld`` (rigid grasp): the project's 6 rows are the least-squares ``lambda`` with
+  :math:`J_\Phi^T \lambda = \tau_c`, :math:`\tau_c` the generalised force of the weld's
+  equality rows (MuJoCo's rows span the same 6 relative directions as ``J_Phi``, so this is
+  exact up to the first order of the contact error);
+* frictional contact of a ``point`` contact: the world force MuJoCo's contact puts on the tip
+  (normal and tangential together: the project's 3 rows, compression
+  :math:`n_w \cdot \lambda > 0`); a ``frictionless`` one: its normal part.
+
+Time: a step of ``dt`` is ``substeps`` MuJoCo steps of ``dt / substeps`` (semi-implicit Euler,
+as the own plant's default) under the same torques (the controller's zero-order hold); the
+reported forces are their mean over the step, so that ``dt * lam`` is the step's contact
+impulse (``lam`` and ``lam_mean`` are that mean); ``qddot`` is the first substep's. With one
+substep (the default) a step is exactly one MuJoCo step from the given state. The only
+memory between steps is MuJoCo's solver warm start (:meth:`MujocoPlant.reset` clears it).
+
+Per contact the step also reports what friction is judged by (:class:`ContactReadings`): the
+normal and tangential force, the tip's distance to the surface, the tip point's tangential
+drift from its contact point ``b``, where MuJoCo's contact point lies, and the slip speed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop._numerics import REAL_TYPES
+from coop.dynamics.mujoco_model import (
+    MujocoModel,
+    MujocoOptions,
+    build_mujoco_model,
+)
+from coop.dynamics.mujoco_state import (
+    acceleration_from_mujoco,
+    force_from_mujoco,
+    force_to_mujoco,
+    from_mujoco,
+    to_mujoco,
+)
+from coop.exceptions import DynamicsError
+from coop.model.system import CooperativeSystem
+
+Array = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+_EQUALITY = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+_BODY = int(mujoco.mjtObj.mjOBJ_BODY)
+
+
+class ContactReadings(NamedTuple):
+    """What each contact did during a step, shape (n_contacts,) each.
+
+    Forces are the step's mean; geometry and velocities are read at the start state.
+
+    Attributes:
+        normal_force: Normal force on the tip [N], > 0 compression (MuJoCo's contact normal
+            for frictional contacts, the surface's outward normal for equalities).
+        tangential_force: Magnitude of the tangential force on the tip [N].
+        gap: Frictional: signed distance from the tip sphere to the surface [m] (< 0:
+            penetration); equalities: the tip point's height over the surface plane
+            ``n_w . (p_a - p_b)``.
+        tangential_drift: Tangential distance of the tip point ``p_a`` from the contact
+            point ``p_b`` [m].
+        contact_point_drift: Tangential distance of MuJoCo's contact point from ``p_b`` [m];
+            ``p_a``'s for equalities; NaN when a frictional contact is not touching.
+        slip_speed: Tangential speed of the tip's material point relative to the surface's,
+            at the contact point [m/s] (at ``p_b`` for equalities).
+        in_contact: Frictional: MuJoCo reports a contact (within 1 mm); equalities: True.
+    """
+
+    normal_force: Array
+    tangential_force: Array
+    gap: Array
+    tangential_drift: Array
+    contact_point_drift: Array
+    slip_speed: Array
+    in_contact: BoolArray
+
+
+class MujocoStep(NamedTuple):
+    """The outcome of one :meth:`MujocoPlant.step`.
+
+    The fields of ``SimulationStep`` that the planners read, and the contact readings.
+
+    Attributes:
+        q: Configuration at the end of the step, pinocchio's convention, shape (nq,).
+        v: Velocity at the end of the step, pinocchio's convention, shape (nv,).
+        qddot: Acceleration of the first substep, pinocchio's convention, shape (nv,).
+        lam: Contact forces in the project's row convention, mean over the step, (r,).
+        lam_mean: The same (``dt * lam_mean`` is the step's contact impulse).
+        tau: Torques applied after saturation, shape (nv,) [N m].
+        saturated: Which coordinates were clipped at their effort limit, shape (nv,).
+        contacts: Per-contact forces and geometry.
+    """
+
+    q: Array
+    v: Array
+    qddot: Array
+    lam: Array
+    lam_mean: Array
+    tau: Array
+    saturated: BoolArray
+    contacts: ContactReadings
+
+    @property
+    def any_saturated(self) -> bool:
+        """``True`` when at least one joint torque was clipped."""
+        return bool(self.saturated.any())
+
+
+class MujocoPlant:
+    """A MuJoCo model of a system, stepped in pinocchio's coordinates.
+
+    Attributes:
+        system: The cooperative system.
+        mujoco_model: The compiled model and its maps.
+        substeps: MuJoCo steps per :meth:`step`.
+        effort_limit: Torque bound per coordinate [N m], shape (nv,); 0 on the object's.
+    """
+
+    system: CooperativeSystem
+    mujoco_model: MujocoModel
+    substeps: int
+
+    def __init__(
+        self,
+        system: CooperativeSystem,
+        options: MujocoOptions | None = None,
+        *,
+        substeps: int = 1,
+        effort_limit: npt.ArrayLike | None = None,
+    ) -> None:
+        """Build the MuJoCo model of ``system``.
+
+        Args:
+            system: The cooperative system (its arms are actuated, its object not).
+            options: How to build the model; :class:`coop.MujocoOptions` defaults if ``None``.
+            substeps: MuJoCo steps per :meth:`step`, >= 1.
+            effort_limit: Torque bounds [N m], shape (nv,); ``model.effortLimit`` if ``None``.
+
+        Raises:
+            DynamicsError: Bad substeps or effort limits; :class:`coop.MujocoModelError` when
+                MuJoCo cannot build the model.
+        """
+        if not isinstance(substeps, int | np.integer) or isinstance(substeps, bool) or (
+            substeps < 1
+        ):
+            raise DynamicsError(f"MujocoPlant: substeps must be an int >= 1, got {substeps!r}")
+        self.system = system
+        self.substeps = int(substeps)
+        self.mujoco_model = build_mujoco_model(system, options)
+        self._data = mujoco.MjData(self.mujoco_model.model)
+        self._configuration = hqp.Configuration(system.model)
+        self._set_limits(effort_limit)
+        self._set_contact_rows()
+
+    @classmethod
+    def for_system(
+        cls, system: CooperativeSystem, *, substeps: int = 1, **options: object
+    ) -> MujocoPlant:
+        """The plant of a system, with :class:`coop.MujocoOptions` given by keyword.
+
+        Args:
+            system: The cooperative system.
+            substeps: MuJoCo steps per :meth:`step`.
+            **options: Fields of :class:`coop.MujocoOptions` (``contacts``,
+                ``friction_coefficient``, ``cone``...).
+
+        Returns:
+            The plant.
+        """
+        return cls(system, MujocoOptions(**options), substeps=substeps)  # type: ignore[arg-type]
+
+    @property
+    def options(self) -> MujocoOptions:
+        """How the model was built."""
+        return self.mujoco_model.options
+
+    @property
+    def effort_limit(self) -> Array:
+        """Torque bounds [N m], shape (nv,), read-only."""
+        return self._effort_limit
+
+    def _set_limits(self, effort_limit: npt.ArrayLike | None) -> None:
+        model = self.system.model
+        nv = model.nv
+        limits = np.array(model.effortLimit if effort_limit is None else effort_limit, float)
+        if limits.shape != (nv,):
+            raise DynamicsError(
+                f"MujocoPlant: effort_limit must have shape ({nv},), got {limits.shape}"
+            )
+        actuated = self.system.actuated_v
+        if np.isnan(limits[actuated]).any() or (limits[actuated] <= 0).any():
+            raise DynamicsError(
+                "MujocoPlant: every actuated coordinate needs an effort limit > 0 [N m] "
+                f"(inf for none), got {limits[actuated].tolist()}"
+            )
+        self._unactuated = np.setdiff1d(np.arange(nv), actuated)
+        limits[self._unactuated] = 0.0
+        limits.setflags(write=False)
+        self._effort_limit = limits
+
+    def _set_contact_rows(self) -> None:
+        system = self.system
+        self._rows = [contact.rows for contact in system.contacts]
+        self._tip_geoms = {
+            c.tip_geom_id: k for k, c in enumerate(self.mujoco_model.contacts) if c.tip_geom_id >= 0
+        }
+
+    def reset(self) -> None:
+        """Forget MuJoCo's solver warm start (the plant holds no other state)."""
+        mujoco.mj_resetData(self.mujoco_model.model, self._data)
+
+    def saturate(self, tau: npt.ArrayLike) -> tuple[Array, BoolArray]:
+        """Clip torques at the effort limits.
+
+        Args:
+            tau: Requested torques, shape (nv,) [N m]; zero on the object's coordinates.
+
+        Returns:
+            ``(applied, saturated)``, both shape (nv,).
+
+        Raises:
+            DynamicsError: Wrong shape, NaN or inf, or torque on an unactuated coordinate.
+        """
+        nv = self.system.model.nv
+        tau_array = np.asarray(tau, dtype=float)
+        if tau_array.shape != (nv,):
+            raise DynamicsError(f"MujocoPlant: tau must have shape ({nv},), got {tau_array.shape}")
+        if not np.isfinite(tau_array).all():
+            raise DynamicsError("MujocoPlant: tau contains NaN or inf")
+        if np.count_nonzero(tau_array[self._unactuated]):
+            raise DynamicsError(
+                "MujocoPlant: tau must be zero on the unactuated coordinates "
+                f"{self._unactuated.tolist()} (the object), got "
+                f"{tau_array[self._unactuated].tolist()}"
+            )
+        applied = np.clip(tau_array, -self._effort_limit, self._effort_limit)
+        return applied, applied != tau_array
+
+    def step(
+        self,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        tau: npt.ArrayLike,
+        dt: float,
+        *,
+        contact_jacobian: npt.ArrayLike | None = None,
+    ) -> MujocoStep:
+        """Advance the state by ``dt`` under the (saturated) torques.
+
+        Args:
+            q: Configuration, pinocchio's convention, shape (nq,).
+            v: Velocity, pinocchio's convention, shape (nv,).
+            tau: Requested torques, shape (nv,) [N m]; zero on the object's coordinates.
+            dt: Step [s], > 0; ``substeps`` MuJoCo steps of ``dt / substeps``.
+            contact_jacobian: ``J_Phi`` at ``q`` if the caller has it, shape (r, nv): used
+                to express weld forces in the project's rows (computed here if ``None``).
+
+        Returns:
+            The :class:`MujocoStep`.
+
+        Raises:
+            DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, a
+                non-positive ``dt``, or a state MuJoCo could not step (its warning).
+        """
+        if not (isinstance(dt, REAL_TYPES) and math.isfinite(dt) and dt > 0):
+            raise DynamicsError(f"MujocoPlant.step: dt must be finite and > 0 [s], got {dt!r}")
+        applied, saturated = self.saturate(tau)
+        configuration = self._update(q, v)
+        q0, v0 = configuration.q, configuration.v
+        mj, data = self.mujoco_model, self._data
+        model = mj.model
+        model.opt.timestep = dt / self.substeps
+        data.qpos[:], data.qvel[:] = to_mujoco(mj, q0, v0)
+        data.qfrc_applied[:] = force_to_mujoco(mj, q0, applied)  # no torque on the object
+        forces = _ForceSum(self, q0)
+        qddot = np.zeros(0)
+        readings = None
+        for substep in range(self.substeps):
+            mujoco.mj_step1(model, data)
+            if substep == 0:
+                geometry = self._geometry(configuration)
+            mujoco.mj_step2(model, data)
+            self._check_solver(dt)
+            if substep == 0:
+                qddot = acceleration_from_mujoco(mj, q0, v0, data.qacc)
+            forces.add(data)
+        lam, normal, tangential = forces.mean(configuration, contact_jacobian)
+        readings = ContactReadings(normal, tangential, *geometry)
+        q_next, v_next = from_mujoco(mj, data.qpos, data.qvel)
+        return MujocoStep(q_next, v_next, qddot, lam, lam, applied, saturated, readings)
+
+    def _update(self, q: npt.ArrayLike, v: npt.ArrayLike) -> hqp.Configuration:
+        try:
+            self._configuration.update(q, v)
+        except hqp.TaskDefinitionError as error:
+            model = self.system.model
+            raise DynamicsError(
+                f"MujocoPlant: bad state (q must have shape ({model.nq},) with unit "
+                f"quaternions, v ({model.nv},), both finite): {error}"
+            ) from None
+        return self._configuration
+
+    def _check_solver(self, dt: float) -> None:
+        data = self._data
+        if not (np.isfinite(data.qacc).all() and np.isfinite(data.qvel).all()):
+            warnings = [
+                mujoco.mjtWarning(i).name for i, w in enumerate(data.warning) if w.number > 0
+            ]
+            raise DynamicsError(
+                f"MujocoPlant.step: MuJoCo's step of {dt / self.substeps:g} s diverged "
+                f"(non-finite accelerations; MuJoCo's warnings: {warnings or 'none'})"
+            )
+
+    def _geometry(
+        self, configuration: hqp.Configuration
+    ) -> tuple[Array, Array, Array, Array, BoolArray]:
+        """Gap, drifts, slip speed and touch of every contact at the start state.
+
+        Read after MuJoCo's position and velocity stages of the first substep.
+        """
+        mj, data = self.mujoco_model, self._data
+        model = mj.model
+        count = len(mj.contacts)
+        gap, drift, point_drift, slip = (np.zeros(count) for _ in range(4))
+        touching = np.ones(count, dtype=bool)
+        touch_points = self._touch_points()
+        oMf = configuration.data.oMf
+        for k, (contact, info) in enumerate(zip(self.system.contacts, mj.contacts, strict=True)):
+            task = contact.task
+            normal = task.compute_normal_in_world(configuration)
+            p_b = oMf[task.frame_b_id].translation
+            offset = oMf[task.frame_a_id].translation - p_b
+            drift[k] = _tangential_norm(offset, normal)
+            if info.model == "contact":
+                gap[k] = mujoco.mj_geomDistance(
+                    model, data, info.tip_geom_id, info.surface_geom_id, 1.0, None
+                )
+                point = touch_points.get(k)
+                touching[k] = point is not None
+                point_drift[k] = (
+                    math.nan if point is None else _tangential_norm(point - p_b, normal)
+                )
+                where = p_b if point is None else point
+            else:
+                gap[k] = float(normal @ offset)
+                point_drift[k] = drift[k]
+                where = p_b
+            relative = _point_velocity(model, data, info.tip_body_id, where) - _point_velocity(
+                model, data, info.surface_body_id, where
+            )
+            slip[k] = _tangential_norm(relative, normal)
+        return gap, drift, point_drift, slip, touching
+
+    def _touch_points(self) -> dict[int, Array]:
+        """MuJoCo's contact point of each touching tip contact (the deepest if several)."""
+        data = self._data
+        points: dict[int, Array] = {}
+        depth: dict[int, float] = {}
+        for i in range(data.ncon):
+            contact = data.contact[i]
+            for geom in (contact.geom1, contact.geom2):
+                k = self._tip_geoms.get(int(geom))
+                if k is not None and contact.dist < depth.get(k, math.inf):
+                    depth[k] = float(contact.dist)
+                    points[k] = np.array(contact.pos)
+        return points
+
+
+class _ForceSum:
+    """The contact forces of the substeps, summed, then mapped to the project's rows."""
+
+    def __init__(self, plant: MujocoPlant, q: Array) -> None:
+        self.plant, self.q = plant, q
+        mj = plant.mujoco_model
+        self.count = 0
+        self.rows = plant.system.n_contact_rows
+        self.direct = np.zeros(self.rows)  # connect rows and frictional tip forces (world)
+        self.generalised = {  # weld: generalised force of its rows, MuJoCo coordinates
+            k: np.zeros(mj.model.nv) for k, c in enumerate(mj.contacts) if c.model == "weld"
+        }
+        self.tip_force = np.zeros((len(mj.contacts), 3))
+        self.normal = np.zeros(len(mj.contacts))
+        self.tangential_force = np.zeros((len(mj.contacts), 3))
+        self._f6 = np.zeros(6)
+
+    def add(self, data: mujoco.MjData) -> None:
+        plant = self.plant
+        mj = plant.mujoco_model
+        model = mj.model
+        self.count += 1
+        equality = data.efc_type[: data.nefc] == _EQUALITY
+        ids = data.efc_id[: data.nefc]
+        for k, info in enumerate(mj.contacts):
+            if info.model == "contact":
+                continue
+            mask = equality & (ids == info.equality_id)
+            force = data.efc_force[: data.nefc][mask]
+            if info.model == "connect":
+                self.direct[plant._rows[k]] += force
+            else:
+                jacobian = data.efc_J.reshape(-1, model.nv)[: data.nefc][mask]
+                self.generalised[k] += jacobian.T @ force
+        for i in range(data.ncon):
+            contact = data.contact[i]
+            k = plant._tip_geoms.get(int(contact.geom1))
+            sign = -1.0  # MuJoCo's force acts on geom2, along the normal from geom1
+            if k is None:
+                k, sign = plant._tip_geoms.get(int(contact.geom2)), 1.0
+            if k is None or contact.efc_address < 0:
+                continue
+            mujoco.mj_contactForce(model, data, i, self._f6)
+            frame = contact.frame.reshape(3, 3)
+            world = sign * (frame.T @ self._f6[:3])
+            self.tip_force[k] += world
+            self.normal[k] += self._f6[0]
+            self.tangential_force[k] += world - (world @ frame[0]) * frame[0]
+
+    def mean(
+        self, configuration: hqp.Configuration, contact_jacobian: npt.ArrayLike | None
+    ) -> tuple[Array, Array, Array]:
+        plant = self.plant
+        system = plant.system
+        mj = plant.mujoco_model
+        scale = 1.0 / max(self.count, 1)
+        lam = self.direct * scale
+        normal = np.zeros(len(mj.contacts))
+        tangential = np.zeros(len(mj.contacts))
+        jacobian = None
+        if self.generalised:
+            jacobian = (
+                system.contact_jacobian(configuration)
+                if contact_jacobian is None
+                else np.asarray(contact_jacobian, dtype=float)
+            )
+        for k, (contact, info) in enumerate(zip(system.contacts, mj.contacts, strict=True)):
+            rows = plant._rows[k]
+            if info.model == "contact":
+                force = self.tip_force[k] * scale
+                normal[k] = self.normal[k] * scale
+                tangential[k] = float(np.linalg.norm(self.tangential_force[k] * scale))
+                if contact.kind == "frictionless":
+                    lam[rows] = contact.task.compute_normal_in_world(configuration) @ force
+                else:
+                    lam[rows] = force
+                continue
+            if info.model == "weld":
+                tau_c = force_from_mujoco(mj, self.q, self.generalised[k] * scale)
+                lam[rows] = np.linalg.lstsq(jacobian[rows].T, tau_c, rcond=None)[0]
+            task = contact.task
+            normal_row = task.compute_normal_force_row(configuration)
+            normal[k] = float(normal_row @ lam[rows])
+            force = _tip_force_world(contact.kind, task, configuration, lam[rows])
+            tangential[k] = _tangential_norm(force, task.compute_normal_in_world(configuration))
+        return lam, normal, tangential
+
+
+def _tip_force_world(
+    kind: str, task: hqp.ContactTask, configuration: hqp.Configuration, lam: Array
+) -> Array:
+    """The force on the tip of a contact's multipliers, world frame [N]."""
+    if kind == "point":
+        return lam
+    oMa = configuration.data.oMf[task.frame_a_id]
+    oMb = configuration.data.oMf[task.frame_b_id]
+    return oMa.rotation @ (pin.Jlog6(oMb.actInv(oMa)).T @ lam)[:3]
+
+
+def _tangential_norm(vector: Array, normal: Array) -> float:
+    """``|vector - (vector . normal) normal|`` for a unit ``normal``."""
+    along = float(vector @ normal)
+    return math.sqrt(max(float(vector @ vector) - along * along, 0.0))
+
+
+def _point_velocity(
+    model: mujoco.MjModel, data: mujoco.MjData, body: int, point: Sequence[float]
+) -> Array:
+    """World velocity of the material point of ``body`` at world ``point`` [m/s]."""
+    if body == 0:
+        return np.zeros(3)
+    velocity = np.zeros(6)
+    mujoco.mj_objectVelocity(model, data, _BODY, body, velocity, 0)  # [w; v] at xpos, world
+    w0, w1, w2 = velocity[:3].tolist()
+    r0, r1, r2 = (np.asarray(point) - data.xpos[body]).tolist()
+    # v + w x r (np.cross costs about 15 us of overhead per call)
+    return velocity[3:] + np.array([w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0])
