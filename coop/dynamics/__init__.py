@@ -10,6 +10,18 @@ from coop.dynamics.constrained_dynamics import (
     compute_contact_terms,
     solve_kkt,
 )
+from coop.dynamics.mujoco_model import (
+    MujocoContact,
+    MujocoModel,
+    MujocoModelError,
+    MujocoOptions,
+    build_mujoco_model,
+)
+from coop.dynamics.mujoco_plant import (
+    ContactReadings,
+    MujocoPlant,
+    MujocoStep,
+)
 from coop.dynamics.simulator import (
     INTEGRATORS,
     SimulationStep,
@@ -19,12 +31,20 @@ from coop.dynamics.simulator import (
 __all__ = [
     "BaumgarteGains",
     "ConstrainedDynamics",
+    "ContactReadings",
     "ContactTerms",
     "INTEGRATORS",
     "KKTSolution",
+    "MujocoContact",
+    "MujocoModel",
+    "MujocoModelError",
+    "MujocoOptions",
+    "MujocoPlant",
+    "MujocoStep",
     "ProximalSettings",
     "SimulationStep",
     "Simulator",
+    "build_mujoco_model",
     "compute_constrained_dynamics",
     "compute_contact_terms",
     "solve_kkt",
