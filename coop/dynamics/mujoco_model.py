@@ -75,9 +75,12 @@ approximation of their inverse inertia, from which the constraint's softness is 
 rotation rows end up 1e4 times harder relative to their inertia. Measured on two_panda: the
 constrained accelerations move from 4e-2 (torquescale 1) to 2e-4 (100) of a hard solve."""
 
-TIP_CONTACT_MARGIN = 1e-3
-"""``margin`` = ``gap`` [m] of the tip contacts: MuJoCo reports the contact (its point and
-distance) from 1 mm away, and it becomes active only at distance 0, as without a margin."""
+TIP_CONTACT_MARGIN = 1e-6
+"""``margin`` [m] of the tip contacts. MuJoCo includes a contact when its distance is below
+the margin and its reference pushes the surfaces to the margin's distance (``gap`` does not
+shift that, measured on MuJoCo 4.1), so the margin acts as a 1 um thicker sphere: enough for
+a tip that touches exactly (distance +-1e-16 m at the start) to be a contact from the first
+step, and negligible against the contact's own compliance (about 15 um at 30 N)."""
 
 
 class MujocoModelError(DynamicsError):
@@ -119,7 +122,11 @@ class MujocoOptions:
         impratio: MuJoCo's ratio of frictional to normal impedance (elliptic cones only);
             > 1 makes friction harder than the normal direction.
         noslip_iterations: Iterations of MuJoCo's noslip post-processor (0: off), which
-            removes the slow creep soft friction allows inside the cone.
+            removes the creep that MuJoCo's soft friction allows inside the cone. Default
+            20: without it the side tips of three_pa10 creep at about 0.9 mm/s while the
+            grasp is held still (elliptic cones, mu 0.8), with it they move less than 1 um
+            in 3 s (measured; a harder ``contact_solimp`` or ``impratio`` 10 only slows the
+            creep, to 0.17 and 0.09 mm/s).
         baumgarte: Gains the equality constraints reproduce (see the module docstring).
         joint_limits: Model the joints' position limits as MuJoCo joint limits.
         solver_tolerance: MuJoCo's solver tolerance (Newton).
@@ -133,7 +140,7 @@ class MujocoOptions:
     contact_solref: tuple[float, float] = (0.004, 1.0)
     contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
     impratio: float = 1.0
-    noslip_iterations: int = 0
+    noslip_iterations: int = 20
     baumgarte: BaumgarteGains = field(default_factory=BaumgarteGains)
     joint_limits: bool = True
     solver_tolerance: float = 1e-12
@@ -241,7 +248,11 @@ class MujocoModel:
 
 
 def build_mujoco_model(
-    system: CooperativeSystem, options: MujocoOptions | None = None, *, timestep: float = 1e-3
+    system: CooperativeSystem,
+    options: MujocoOptions | None = None,
+    *,
+    timestep: float = 1e-3,
+    contact_configuration: npt.ArrayLike | None = None,
 ) -> MujocoModel:
     """Build and compile the MuJoCo model of ``system``.
 
@@ -249,6 +260,12 @@ def build_mujoco_model(
         system: The cooperative system.
         options: How to build it; :class:`MujocoOptions` defaults if ``None``.
         timestep: MuJoCo's ``opt.timestep`` [s], > 0 (the plant sets it per step anyway).
+        contact_configuration: A configuration where the contacts hold (the scenario's
+            ``q0``), shape (nq,): each frictional tip sphere is placed so that it touches
+            its surface at the tip point there (its centre one radius out along the
+            surface's outward normal), whatever the tip's orientation. ``None``: the
+            sphere's surface point is on the tip frame's +z axis (see the module docstring),
+            which touches only where that axis is along the inward normal.
 
     Returns:
         The :class:`MujocoModel`.
@@ -265,13 +282,19 @@ def build_mujoco_model(
         )
     if not (_is_real(timestep) and math.isfinite(timestep) and timestep > 0):
         raise DynamicsError(f"build_mujoco_model: timestep must be > 0 [s], got {timestep!r}")
-    xml, owners = system_to_mjcf(system, options, timestep=timestep)
+    xml, owners = system_to_mjcf(
+        system, options, timestep=timestep, contact_configuration=contact_configuration
+    )
     model = compile_mjcf(xml, owners)
     return _maps(system, options, model, xml)
 
 
 def system_to_mjcf(
-    system: CooperativeSystem, options: MujocoOptions, *, timestep: float = 1e-3
+    system: CooperativeSystem,
+    options: MujocoOptions,
+    *,
+    timestep: float = 1e-3,
+    contact_configuration: npt.ArrayLike | None = None,
 ) -> tuple[str, dict[str, str]]:
     """The MJCF text of ``system`` and the body that owns each named element.
 
@@ -279,6 +302,7 @@ def system_to_mjcf(
         system: The cooperative system.
         options: How to build it.
         timestep: MuJoCo's ``opt.timestep`` [s].
+        contact_configuration: Where the tip spheres touch (see :func:`build_mujoco_model`).
 
     Returns:
         ``(xml, owners)``: the MJCF, and for every body, joint, geom and site name the name of
@@ -287,7 +311,18 @@ def system_to_mjcf(
     Raises:
         MujocoModelError: A joint type, geometry shape or contact MuJoCo cannot express here.
     """
-    builder = _MjcfBuilder(system, options, timestep)
+    placements = None
+    if contact_configuration is not None:
+        q = np.asarray(contact_configuration, dtype=float)
+        if q.shape != (system.model.nq,) or not np.isfinite(q).all():
+            raise DynamicsError(
+                f"build_mujoco_model: contact_configuration must be finite of shape "
+                f"({system.model.nq},), got {q.shape}"
+            )
+        data = system.model.createData()
+        pin.framesForwardKinematics(system.model, data, q)
+        placements = data
+    builder = _MjcfBuilder(system, options, timestep, placements)
     return builder.xml(), builder.owners
 
 
@@ -323,8 +358,15 @@ def compile_mjcf(xml: str, owners: dict[str, str] | None = None) -> mujoco.MjMod
 class _MjcfBuilder:
     """The MJCF tree of a system, in named steps."""
 
-    def __init__(self, system: CooperativeSystem, options: MujocoOptions, timestep: float):
+    def __init__(
+        self,
+        system: CooperativeSystem,
+        options: MujocoOptions,
+        timestep: float,
+        contact_data: pin.Data | None,
+    ):
         self.system, self.options = system, options
+        self.contact_data = contact_data
         self.model = system.model
         self.owners: dict[str, str] = {}
         self.root = ET.Element("mujoco", model="coop")
@@ -474,7 +516,7 @@ class _MjcfBuilder:
             "friction": f"{_num(mu)} {_num(mu)} 0 0 0",
             "solref": f"{_num(options.contact_solref[0])} {_num(options.contact_solref[1])}",
             "solimp": " ".join(_num(x) for x in options.contact_solimp),
-            "margin": _num(margin), "gap": _num(margin),
+            "margin": _num(margin), "gap": "0",
         }
 
     def _collision_pairs(self) -> None:
@@ -528,7 +570,14 @@ class _MjcfBuilder:
         model = self.model
         tip = model.frames[arm.tip_frame_id]
         radius = self.options.tip_radius
-        centre = tip.placement.act(np.array([0.0, 0.0, -radius]))
+        data = self.contact_data
+        if data is None:
+            centre = tip.placement.act(np.array([0.0, 0.0, -radius]))
+        else:
+            # One radius out along the outward normal from the tip point, in the tip's body.
+            normal = data.oMf[contact.task.frame_b_id].rotation @ contact.task.normal
+            world = data.oMf[arm.tip_frame_id].translation + radius * normal
+            centre = data.oMi[tip.parentJoint].actInv(world)
         name = f"{contact.name}/tip"
         body = self._body_name(tip.parentJoint)
         ET.SubElement(

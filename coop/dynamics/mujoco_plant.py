@@ -59,7 +59,6 @@ Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 _EQUALITY = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-_BODY = int(mujoco.mjtObj.mjOBJ_BODY)
 
 
 class ContactReadings(NamedTuple):
@@ -80,7 +79,7 @@ class ContactReadings(NamedTuple):
             ``p_a``'s for equalities; NaN when a frictional contact is not touching.
         slip_speed: Tangential speed of the tip's material point relative to the surface's,
             at the contact point [m/s] (at ``p_b`` for equalities).
-        in_contact: Frictional: MuJoCo reports a contact (within 1 mm); equalities: True.
+        in_contact: Frictional: MuJoCo reports a contact (touching); equalities: True.
     """
 
     normal_force: Array
@@ -144,6 +143,7 @@ class MujocoPlant:
         *,
         substeps: int = 1,
         effort_limit: npt.ArrayLike | None = None,
+        contact_configuration: npt.ArrayLike | None = None,
     ) -> None:
         """Build the MuJoCo model of ``system``.
 
@@ -152,6 +152,8 @@ class MujocoPlant:
             options: How to build the model; :class:`coop.MujocoOptions` defaults if ``None``.
             substeps: MuJoCo steps per :meth:`step`, >= 1.
             effort_limit: Torque bounds [N m], shape (nv,); ``model.effortLimit`` if ``None``.
+            contact_configuration: Where the frictional tip spheres touch their surfaces at
+                the tip points (the scenario's ``q0``); see :func:`coop.build_mujoco_model`.
 
         Raises:
             DynamicsError: Bad substeps or effort limits; :class:`coop.MujocoModelError` when
@@ -163,7 +165,9 @@ class MujocoPlant:
             raise DynamicsError(f"MujocoPlant: substeps must be an int >= 1, got {substeps!r}")
         self.system = system
         self.substeps = int(substeps)
-        self.mujoco_model = build_mujoco_model(system, options)
+        self.mujoco_model = build_mujoco_model(
+            system, options, contact_configuration=contact_configuration
+        )
         self._data = mujoco.MjData(self.mujoco_model.model)
         self._configuration = hqp.Configuration(system.model)
         self._set_limits(effort_limit)
@@ -171,20 +175,31 @@ class MujocoPlant:
 
     @classmethod
     def for_system(
-        cls, system: CooperativeSystem, *, substeps: int = 1, **options: object
+        cls,
+        system: CooperativeSystem,
+        *,
+        substeps: int = 1,
+        contact_configuration: npt.ArrayLike | None = None,
+        **options: object,
     ) -> MujocoPlant:
         """The plant of a system, with :class:`coop.MujocoOptions` given by keyword.
 
         Args:
             system: The cooperative system.
             substeps: MuJoCo steps per :meth:`step`.
+            contact_configuration: Where the tip spheres touch (the scenario's ``q0``).
             **options: Fields of :class:`coop.MujocoOptions` (``contacts``,
                 ``friction_coefficient``, ``cone``...).
 
         Returns:
             The plant.
         """
-        return cls(system, MujocoOptions(**options), substeps=substeps)  # type: ignore[arg-type]
+        return cls(
+            system,
+            MujocoOptions(**options),  # type: ignore[arg-type]
+            substeps=substeps,
+            contact_configuration=contact_configuration,
+        )
 
     @property
     def options(self) -> MujocoOptions:
@@ -494,9 +509,6 @@ def _point_velocity(
     """World velocity of the material point of ``body`` at world ``point`` [m/s]."""
     if body == 0:
         return np.zeros(3)
-    velocity = np.zeros(6)
-    mujoco.mj_objectVelocity(model, data, _BODY, body, velocity, 0)  # [w; v] at xpos, world
-    w0, w1, w2 = velocity[:3].tolist()
-    r0, r1, r2 = (np.asarray(point) - data.xpos[body]).tolist()
-    # v + w x r (np.cross costs about 15 us of overhead per call)
-    return velocity[3:] + np.array([w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0])
+    jacobian = np.zeros((3, model.nv))
+    mujoco.mj_jac(model, data, jacobian, None, np.asarray(point, dtype=float), body)
+    return jacobian @ data.qvel
