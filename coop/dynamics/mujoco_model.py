@@ -15,14 +15,17 @@ the collision model's shapes (capsules, spheres, boxes, cylinders) as geoms; and
 * ``contacts="friction"`` (what real tips have): every ``"point"`` contact becomes a unilateral
   frictional contact between a sphere on the tip and the surface's geom (Coulomb friction
   ``friction_coefficient``, pyramidal or elliptic cone, ``condim`` 3: sliding friction, no
-  torsional or rolling resistance, as a point contact). The sphere, of radius ``tip_radius``,
-  is fixed on the tip's body with its surface point along the tip frame's +z (the direction
-  the tool approaches along, docs/architecture.md) at the tip frame's origin: while the tip
-  frame's z is along the inward normal the contact point *is* the tip point; once the tip
-  turns by :math:`\theta` against the surface, the sphere rolls and the contact point moves
-  :math:`r \sin\theta` from the tip point, which stands :math:`r (1 - \cos\theta)` off the
-  surface. ``"rigid"`` grasps stay ``weld`` equalities (a grasp, not a touch: issue 9), and
-  ``"frictionless"`` contacts become frictionless unilateral contacts (``condim`` 1).
+  torsional or rolling resistance, as a point contact). The sphere, of radius ``tip_radius``
+  (1 cm by default), is fixed on the tip's body so that it touches the surface at the tip
+  point in ``contact_configuration`` (the scenario's ``q0``: its centre one radius out along
+  the outward normal there), or else with its surface point on the tip frame's +z axis (the
+  direction the tool approaches along, docs/architecture.md). Either way the contact point is
+  the tip point only at that orientation: once the tip turns by :math:`\theta` against the
+  surface the sphere rolls, the contact point moves :math:`r \sin\theta` from the tip point,
+  and the tip point stands :math:`r (1 - \cos\theta)` off the surface (what
+  :class:`coop.ContactReadings` reports as the two drifts and the gap). ``"rigid"`` grasps
+  stay ``weld`` equalities (a grasp, not a touch: issue 9), and ``"frictionless"`` contacts
+  become frictionless unilateral contacts (``condim`` 1).
 
 Collisions: exactly the collision model's pairs (:func:`coop.build_system`'s "pairs that
 matter", which leave out the link that carries a tip against the surface it touches), as
@@ -49,6 +52,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from coop._checks import is_count, is_positive
 from coop.dynamics.constrained_dynamics import BaumgarteGains
 from coop.exceptions import DynamicsError
 from coop.model.system import ArmInfo, Contact, CooperativeSystem
@@ -156,7 +160,7 @@ class MujocoOptions:
             raise DynamicsError(f"{owner}: cone={self.cone!r} is not one of {list(CONE_TYPES)}")
         for name in ("friction_coefficient", "tip_radius", "impratio", "solver_tolerance"):
             value = getattr(self, name)
-            if not (_is_real(value) and math.isfinite(value) and value > 0):
+            if not is_positive(value):
                 raise DynamicsError(f"{owner}: {name} must be finite and > 0, got {value!r}")
         for name, size in (("contact_solref", 2), ("contact_solimp", 3)):
             value = np.asarray(getattr(self, name), dtype=float)
@@ -176,12 +180,10 @@ class MujocoOptions:
                 f"{owner}: contact_solimp must be (d0 in (0, 1), d_width in (0, 1), width >= 0 "
                 f"[m]), got {self.contact_solimp!r}"
             )
-        for name in ("noslip_iterations", "solver_iterations"):
+        for name, least in (("noslip_iterations", 0), ("solver_iterations", 1)):
             value = getattr(self, name)
-            if not (isinstance(value, int | np.integer) and not isinstance(value, bool)) or (
-                value < (1 if name == "solver_iterations" else 0)
-            ):
-                raise DynamicsError(f"{owner}: {name} must be an int >= 0, got {value!r}")
+            if not is_count(value, least):
+                raise DynamicsError(f"{owner}: {name} must be an int >= {least}, got {value!r}")
         if not isinstance(self.baumgarte, BaumgarteGains):
             raise DynamicsError(f"{owner}: baumgarte must be a BaumgarteGains")
 
@@ -280,7 +282,7 @@ def build_mujoco_model(
         raise DynamicsError(
             f"build_mujoco_model: options must be a MujocoOptions, got {type(options).__name__}"
         )
-    if not (_is_real(timestep) and math.isfinite(timestep) and timestep > 0):
+    if not is_positive(timestep):
         raise DynamicsError(f"build_mujoco_model: timestep must be > 0 [s], got {timestep!r}")
     xml, owners = system_to_mjcf(
         system, options, timestep=timestep, contact_configuration=contact_configuration
@@ -675,12 +677,6 @@ def _maps(
         free_joints=tuple(free),
         contacts=tuple(contacts),
         body_of_joint=body_of_joint,
-    )
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool
     )
 
 

@@ -39,7 +39,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._numerics import REAL_TYPES
+from coop._checks import is_count, is_positive
 from coop.dynamics.mujoco_model import (
     MujocoModel,
     MujocoOptions,
@@ -159,9 +159,7 @@ class MujocoPlant:
             DynamicsError: Bad substeps or effort limits; :class:`coop.MujocoModelError` when
                 MuJoCo cannot build the model.
         """
-        if not isinstance(substeps, int | np.integer) or isinstance(substeps, bool) or (
-            substeps < 1
-        ):
+        if not is_count(substeps, 1):
             raise DynamicsError(f"MujocoPlant: substeps must be an int >= 1, got {substeps!r}")
         self.system = system
         self.substeps = int(substeps)
@@ -294,7 +292,7 @@ class MujocoPlant:
             DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, a
                 non-positive ``dt``, or a state MuJoCo could not step (its warning).
         """
-        if not (isinstance(dt, REAL_TYPES) and math.isfinite(dt) and dt > 0):
+        if not is_positive(dt):
             raise DynamicsError(f"MujocoPlant.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
         configuration = self._update(q, v)

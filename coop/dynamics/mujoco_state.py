@@ -143,8 +143,10 @@ def acceleration_from_mujoco(
     q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
     out = np.asarray(qacc, dtype=float)[mj.dof_index]
     for q_start, v_start in mj.free_joints:
-        linear, angular = v[v_start : v_start + 3], v[v_start + 3 : v_start + 6]
-        out[v_start : v_start + 3] = _rotation(q, q_start).T @ out[
-            v_start : v_start + 3
-        ] - np.cross(angular, linear)
+        x, y, z = v[v_start : v_start + 3].tolist()
+        a, b, c = v[v_start + 3 : v_start + 6].tolist()
+        omega_cross_v = np.array([b * z - c * y, c * x - a * z, a * y - b * x])
+        out[v_start : v_start + 3] = (
+            _rotation(q, q_start).T @ out[v_start : v_start + 3] - omega_cross_v
+        )
     return out
