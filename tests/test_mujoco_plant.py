@@ -194,36 +194,57 @@ def test_substeps_split_the_step(three_pa10):
     assert np.abs(four.v).max() > 1e-3  # it moved
 
 
-def test_short_frictional_hold_keeps_the_grasp(three_pa10):
-    """Real contacts (1 cm spheres, mu 0.8, elliptic cones): the force-motion controllers hold
-    three_pa10 still for 0.2 s with the optimiser's reference, and MuJoCo's forces stay pushing
-    and inside the real cone."""
-    system = three_pa10.system
+def frictional_hold(scenario, steps, check=None, **options):
+    """Hold the scenario still on the frictional plant (1 cm spheres, mu 0.8) with the
+    force-motion controllers and the optimiser's reference; the last step's readings."""
+    system = scenario.system
     plant = coop.MujocoPlant.for_system(
         system, contacts="friction", friction_coefficient=0.8,
-        contact_configuration=three_pa10.q0)
-    controllers = [coop.ForceMotionController.for_arm(system, k) for k in range(3)]
+        contact_configuration=scenario.q0, **options)
+    controllers = [coop.ForceMotionController.for_arm(system, k) for k in range(len(system.arms))]
     optimizer = coop.GraspForceOptimizer(system, friction_coefficient=0.8)
-    q, v = np.array(three_pa10.q0), np.zeros(system.nv)
+    q, v = np.array(scenario.q0), np.zeros(system.nv)
     zero, tau = np.zeros(system.nv), np.zeros(system.nv)
     configuration = system.configuration(q, v, geometry=False)
     lam = np.asarray(optimizer.compute(configuration).lam)
-    for _ in range(200):
+    for _ in range(steps):
         configuration.update(q, v)
         jacobian = system.contact_jacobian(configuration)
         lam_d = optimizer.compute(configuration, contact_jacobian=jacobian).lam
         for controller in controllers:
             tau[controller.v_indices] = controller.step_in_system(
-                q, v, lam, three_pa10.q0, zero, lam_d, jacobian, 1e-3).tau
+                q, v, lam, scenario.q0, zero, lam_d, jacobian, 1e-3).tau
         step = plant.step(q, v, tau, 1e-3, contact_jacobian=jacobian)
-        readings = step.contacts
+        if check is not None:
+            check(step.contacts)
+        q, v, lam = step.q, step.v, step.lam
+    return q, step.contacts
+
+
+def test_short_frictional_hold_keeps_the_grasp(three_pa10):
+    """Real contacts (elliptic cones): the controllers hold three_pa10 still for 0.2 s with the
+    optimiser's reference; MuJoCo's forces stay pushing and inside the real cone."""
+    system = three_pa10.system
+
+    def check(readings):
         assert np.all(readings.in_contact) and np.all(readings.normal_force > 0)
         assert np.all(readings.tangential_force <= 0.8 * readings.normal_force + 1e-6)
         assert np.all(readings.gap < 1e-4)
-        q, v, lam = step.q, step.v, step.lam
+
+    q, readings = frictional_hold(three_pa10, 200, check)
     assert np.all(readings.tangential_drift < 1e-4)
     start = system.object_placement(three_pa10.q0).translation
     assert np.linalg.norm(system.object_placement(q).translation - start) < 2e-3
+
+
+@pytest.mark.slow
+def test_noslip_removes_the_creep_of_soft_friction(three_pa10):
+    """The figures of MujocoOptions.noslip_iterations: held still for 1 s, the side tips creep
+    about 0.9 mm on MuJoCo's soft friction, and stay within 1 um with noslip."""
+    _, soft = frictional_hold(three_pa10, 1000, noslip_iterations=0)
+    _, hard = frictional_hold(three_pa10, 1000)
+    assert np.all(soft.tangential_drift[1:] > 0.5e-3)
+    assert np.all(hard.tangential_drift < 1e-5)
 
 
 def test_rigid_grasps_stay_welds_with_friction(two_panda):

@@ -231,9 +231,11 @@ class MujocoPlant:
     def _set_contact_rows(self) -> None:
         system = self.system
         self._rows = [contact.rows for contact in system.contacts]
-        self._tip_geoms = {
-            c.tip_geom_id: k for k, c in enumerate(self.mujoco_model.contacts) if c.tip_geom_id >= 0
-        }
+        # The system contact of each MuJoCo geom that is a tip sphere (-1 for the others).
+        self._contact_of_geom = np.full(self.mujoco_model.model.ngeom, -1, dtype=np.intp)
+        for k, info in enumerate(self.mujoco_model.contacts):
+            if info.tip_geom_id >= 0:
+                self._contact_of_geom[info.tip_geom_id] = k
 
     def reset(self) -> None:
         """Forget MuJoCo's solver warm start (the plant holds no other state)."""
@@ -307,13 +309,14 @@ class MujocoPlant:
         readings = None
         for substep in range(self.substeps):
             mujoco.mj_step1(model, data)
+            touches = self._touches()
             if substep == 0:
-                geometry = self._geometry(configuration)
+                geometry = self._geometry(configuration, touches)
             mujoco.mj_step2(model, data)
             self._check_solver(dt)
             if substep == 0:
                 qddot = acceleration_from_mujoco(mj, q0, v0, data.qacc)
-            forces.add(data)
+            forces.add(data, touches)
         lam, normal, tangential = forces.mean(configuration, contact_jacobian)
         readings = ContactReadings(normal, tangential, *geometry)
         q_next, v_next = from_mujoco(mj, data.qpos, data.qvel)
@@ -342,7 +345,7 @@ class MujocoPlant:
             )
 
     def _geometry(
-        self, configuration: hqp.Configuration
+        self, configuration: hqp.Configuration, touches: dict[int, list[tuple[int, float]]]
     ) -> tuple[Array, Array, Array, Array, BoolArray]:
         """Gap, drifts, slip speed and touch of every contact at the start state.
 
@@ -353,47 +356,51 @@ class MujocoPlant:
         count = len(mj.contacts)
         gap, drift, point_drift, slip = (np.zeros(count) for _ in range(4))
         touching = np.ones(count, dtype=bool)
-        touch_points = self._touch_points()
         oMf = configuration.data.oMf
+        positions, distances = data.contact.pos, data.contact.dist
         for k, (contact, info) in enumerate(zip(self.system.contacts, mj.contacts, strict=True)):
             task = contact.task
             normal = task.compute_normal_in_world(configuration)
             p_b = oMf[task.frame_b_id].translation
             offset = oMf[task.frame_a_id].translation - p_b
             drift[k] = _tangential_norm(offset, normal)
-            if info.model == "contact":
+            where = p_b
+            if info.model != "contact":
+                gap[k] = float(normal @ offset)
+                point_drift[k] = drift[k]
+            elif k in touches:  # the deepest of its MuJoCo contacts
+                deepest = min(touches[k], key=lambda pair: distances[pair[0]])[0]
+                gap[k] = float(distances[deepest])
+                where = np.array(positions[deepest])
+                point_drift[k] = _tangential_norm(where - p_b, normal)
+            else:
+                touching[k] = False
                 gap[k] = mujoco.mj_geomDistance(
                     model, data, info.tip_geom_id, info.surface_geom_id, 1.0, None
                 )
-                point = touch_points.get(k)
-                touching[k] = point is not None
-                point_drift[k] = (
-                    math.nan if point is None else _tangential_norm(point - p_b, normal)
-                )
-                where = p_b if point is None else point
-            else:
-                gap[k] = float(normal @ offset)
-                point_drift[k] = drift[k]
-                where = p_b
+                point_drift[k] = math.nan
             relative = _point_velocity(model, data, info.tip_body_id, where) - _point_velocity(
                 model, data, info.surface_body_id, where
             )
             slip[k] = _tangential_norm(relative, normal)
         return gap, drift, point_drift, slip, touching
 
-    def _touch_points(self) -> dict[int, Array]:
-        """MuJoCo's contact point of each touching tip contact (the deepest if several)."""
+    def _touches(self) -> dict[int, list[tuple[int, float]]]:
+        """The MuJoCo contacts of each touching tip: ``{k: [(index, sign)]}``.
+
+        ``sign`` is -1 when the tip is geom1 (MuJoCo's contact force acts on geom2, along the
+        normal from geom1 to geom2), +1 when it is geom2.
+        """
         data = self._data
-        points: dict[int, Array] = {}
-        depth: dict[int, float] = {}
-        for i in range(data.ncon):
-            contact = data.contact[i]
-            for geom in (contact.geom1, contact.geom2):
-                k = self._tip_geoms.get(int(geom))
-                if k is not None and contact.dist < depth.get(k, math.inf):
-                    depth[k] = float(contact.dist)
-                    points[k] = np.array(contact.pos)
-        return points
+        if data.ncon == 0:
+            return {}
+        first = self._contact_of_geom[data.contact.geom1]
+        second = self._contact_of_geom[data.contact.geom2]
+        touches: dict[int, list[tuple[int, float]]] = {}
+        for i in np.flatnonzero((first >= 0) | (second >= 0)).tolist():
+            k, sign = (int(first[i]), -1.0) if first[i] >= 0 else (int(second[i]), 1.0)
+            touches.setdefault(k, []).append((i, sign))
+        return touches
 
 
 class _ForceSum:
@@ -408,42 +415,43 @@ class _ForceSum:
         self.generalised = {  # weld: generalised force of its rows, MuJoCo coordinates
             k: np.zeros(mj.model.nv) for k, c in enumerate(mj.contacts) if c.model == "weld"
         }
+        self.equalities = [
+            (k, c.equality_id, c.model == "weld")
+            for k, c in enumerate(mj.contacts) if c.equality_id >= 0
+        ]
         self.tip_force = np.zeros((len(mj.contacts), 3))
         self.normal = np.zeros(len(mj.contacts))
         self.tangential_force = np.zeros((len(mj.contacts), 3))
         self._f6 = np.zeros(6)
 
-    def add(self, data: mujoco.MjData) -> None:
+    def add(self, data: mujoco.MjData, touches: dict[int, list[tuple[int, float]]]) -> None:
         plant = self.plant
         mj = plant.mujoco_model
         model = mj.model
         self.count += 1
-        equality = data.efc_type[: data.nefc] == _EQUALITY
-        ids = data.efc_id[: data.nefc]
-        for k, info in enumerate(mj.contacts):
-            if info.model == "contact":
-                continue
-            mask = equality & (ids == info.equality_id)
-            force = data.efc_force[: data.nefc][mask]
-            if info.model == "connect":
-                self.direct[plant._rows[k]] += force
-            else:
-                jacobian = data.efc_J.reshape(-1, model.nv)[: data.nefc][mask]
-                self.generalised[k] += jacobian.T @ force
-        for i in range(data.ncon):
-            contact = data.contact[i]
-            k = plant._tip_geoms.get(int(contact.geom1))
-            sign = -1.0  # MuJoCo's force acts on geom2, along the normal from geom1
-            if k is None:
-                k, sign = plant._tip_geoms.get(int(contact.geom2)), 1.0
-            if k is None or contact.efc_address < 0:
-                continue
-            mujoco.mj_contactForce(model, data, i, self._f6)
-            frame = contact.frame.reshape(3, 3)
-            world = sign * (frame.T @ self._f6[:3])
-            self.tip_force[k] += world
-            self.normal[k] += self._f6[0]
-            self.tangential_force[k] += world - (world @ frame[0]) * frame[0]
+        if self.equalities:
+            nefc = data.nefc
+            rows = np.flatnonzero(data.efc_type[:nefc] == _EQUALITY)
+            ids = data.efc_id[rows]
+            for k, equality_id, is_weld in self.equalities:
+                mine = rows[ids == equality_id]
+                force = data.efc_force[mine]
+                if is_weld:
+                    jacobian = data.efc_J.reshape(-1, model.nv)[mine]
+                    self.generalised[k] += jacobian.T @ force
+                else:
+                    self.direct[plant._rows[k]] += force
+        frames = data.contact.frame
+        for k, found in touches.items():
+            for i, sign in found:
+                if data.contact.efc_address[i] < 0:
+                    continue
+                mujoco.mj_contactForce(model, data, i, self._f6)
+                frame = frames[i].reshape(3, 3)
+                world = sign * (frame.T @ self._f6[:3])
+                self.tip_force[k] += world
+                self.normal[k] += self._f6[0]
+                self.tangential_force[k] += world - (world @ frame[0]) * frame[0]
 
     def mean(
         self, configuration: hqp.Configuration, contact_jacobian: npt.ArrayLike | None
