@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from coop._numerics import all_finite
 from coop.exceptions import ControllerError, CoopError
 
 Array = npt.NDArray[np.float64]
@@ -51,3 +52,23 @@ def checked_vector(
     if not np.isfinite(array).all():
         raise error(f"{label} contains NaN or inf")
     return array
+
+
+def checked_matrix(
+    value: npt.ArrayLike, shape: tuple[int, int], label: str, error: type[CoopError]
+) -> Array:
+    """A float copy of ``value``, finite and of ``shape``.
+
+    Args:
+        value: The input.
+        shape: Expected shape.
+        label: What it is, for the error (e.g. ``"Simulator: contact_jacobian"``).
+        error: The exception class to raise.
+
+    Raises:
+        CoopError: ``error``, for another shape or a NaN or inf entry.
+    """
+    copy = np.array(value, dtype=float)
+    if copy.shape != shape or not all_finite(copy):
+        raise error(f"{label} must be finite of shape {shape}, got {copy.shape}")
+    return copy

@@ -1,7 +1,8 @@
 """Small numeric helpers of the hot path: controllers, dynamics and simulator share them.
 
-At the sizes of one planner iteration (vectors of 3 to 27 entries) numpy's cost per call,
-not the arithmetic, is what a step spends: these are the cheaper forms measured for it.
+At the sizes of one planner iteration (vectors of 3 to 27 entries) a step spends its time
+in numpy's per-call overhead, not in the arithmetic, so these do each job in fewer numpy
+calls than the usual idiom (``benchmarks/controller_cost.py`` measures the step).
 """
 
 from __future__ import annotations
@@ -13,22 +14,22 @@ from scipy.linalg import lapack
 Array = npt.NDArray[np.float64]
 
 FLOAT64 = np.dtype(np.float64)
-"""A dtype object: ``dtype=float`` is parsed again at each call."""
+"""``float64`` as a dtype object, built once for the hot path's conversions."""
 
 REAL_TYPES = (int, float, np.integer, np.floating)
-"""For ``isinstance``: a tuple, where ``int | float | ..`` would be rebuilt at each call."""
+"""The real number types, as one tuple built once for the hot path's ``isinstance``."""
 
 cholesky_solve = lapack.dposv
 """``(factor, x, info)`` of ``a @ x = b`` for a symmetric positive definite ``a``."""
 
 
 def all_finite(array: Array) -> bool:
-    """No NaN or inf in ``array`` (half the cost of ``np.isfinite(array).all()`` here)."""
+    """No NaN or inf in ``array``."""
     return int(np.count_nonzero(np.isfinite(array))) == array.size
 
 
 def max_abs(x: Array) -> float:
-    """``max |x_i|`` of a non-empty vector, NaN if it holds one (cheaper than ``abs().max()``)."""
+    """``max |x_i|`` of a non-empty vector, NaN if it holds one."""
     return float(np.maximum.reduce(np.abs(x)))
 
 
@@ -41,8 +42,7 @@ largest diagonal entry, or a ``|det|`` below this times the product of the row n
 def solve_small_spd(matrix: Array, rhs: Array) -> Array:
     """``matrix^-1 rhs`` for a small Gram matrix (r x r, r = 1, 3 or 6 contact rows).
 
-    A division for 1 row; otherwise LAPACK's Cholesky solve ``dposv`` called directly (numpy's
-    ``solve`` spends about 4 us in its wrapper, a closed form 3 us in Python at 3 rows). A
+    A division for 1 row; otherwise LAPACK's Cholesky solve ``dposv`` called directly. A
     matrix that is not numerically positive definite (the factorisation fails, or a pivot's
     square is below :data:`SINGULAR_RATIO` times the largest diagonal entry) falls back to the
     closed form at 3 rows and to ``numpy.linalg.solve`` otherwise, unless it is singular to
@@ -67,7 +67,7 @@ def solve_small_spd(matrix: Array, rhs: Array) -> Array:
         matrix.diagonal().tolist()
     ):
         return solution
-    # The slow path (not positive definite): rare, so the singularity test may cost.
+    # The slow path (not positive definite) is rare: it can afford the singularity test.
     hadamard = float(np.prod(np.linalg.norm(matrix, axis=1)))
     if r == 3:
         (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()

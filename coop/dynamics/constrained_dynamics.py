@@ -35,23 +35,34 @@ without bound. The result says which path was taken.
 
 pinocchio's own ``constraintDynamics`` has no 1-row (frictionless) constraint, which is one
 reason to own this solve; for the 3D and 6D kinds the tests check this solve against it.
+
+The public functions here check their input, then run the unchecked solve of
+:mod:`coop.dynamics._kernel`, which :class:`coop.Simulator` shares (it checks a state once
+per step); the result types live there and are re-exported here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 import hqp
-from coop._numerics import all_finite, cholesky_solve, max_abs
+from coop._checks import checked_matrix, checked_vector, is_finite_real
+from coop.dynamics._kernel import (
+    ConstrainedDynamics,
+    ContactTerms,
+    KKTSolution,
+    constrained_dynamics,
+    contact_terms,
+    solve_schur,
+)
 from coop.exceptions import DynamicsError
 
 Array = npt.NDArray[np.float64]
+
 
 
 @dataclass(frozen=True)
@@ -75,9 +86,7 @@ class BaumgarteGains:
     def __post_init__(self) -> None:
         for name in ("kp", "kd"):
             value = getattr(self, name)
-            if not isinstance(value, int | float | np.floating) or not (
-                np.isfinite(value) and value >= 0.0
-            ):
+            if not (is_finite_real(value) and value >= 0.0):
                 raise DynamicsError(
                     f"BaumgarteGains: {name} must be finite and >= 0, got {value!r}"
                 )
@@ -100,52 +109,6 @@ class ProximalSettings:
             raise DynamicsError(
                 f"ProximalSettings: rcond must be finite and in (0, 1), got {self.rcond!r}"
             )
-
-
-class ConstrainedDynamics(NamedTuple):
-    """Result of one solve of Eq. 12.
-
-    Attributes:
-        qddot: Accelerations, shape (nv,) [rad/s^2, m/s^2].
-        lam: Contact multipliers, shape (r,) [N, N m] (``r`` = stacked contact rows):
-            ``M qddot + h = tau + J_Phi^T lam``.
-        phi: ``Phi(q)``, shape (r,) [m, rad].
-        phi_dot: ``J_Phi qdot``, shape (r,) [m/s, rad/s].
-        jacobian: ``J_Phi``, shape (r, nv).
-        drift: ``Jdot_Phi qdot``, shape (r,).
-        baumgarte: ``u = -kp Phi - kd J_Phi qdot``, shape (r,), the target of
-            ``J_Phi qddot + drift``.
-        rank: Numerical rank of ``J_Phi`` (of the Delassus matrix), ``<= r``.
-        proximal: ``True`` when ``J_Phi`` was rank deficient and the minimum-norm
-            (proximal-limit) solve ran.
-        residual: ``|J_Phi qddot + drift - u|_inf`` achieved (near 0 when the constraints
-            are consistent; what is left of an inconsistent redundant set otherwise).
-    """
-
-    qddot: Array
-    lam: Array
-    phi: Array
-    phi_dot: Array
-    jacobian: Array
-    drift: Array
-    baumgarte: Array
-    rank: int
-    proximal: bool
-    residual: float
-
-
-class ContactTerms(NamedTuple):
-    """The stacked contact quantities at one state.
-
-    Attributes:
-        phi: ``Phi``, shape (r,).
-        jacobian: ``J_Phi``, shape (r, nv).
-        drift: ``Jdot_Phi qdot``, shape (r,).
-    """
-
-    phi: Array
-    jacobian: Array
-    drift: Array
 
 
 def compute_contact_terms(
@@ -171,32 +134,10 @@ def compute_contact_terms(
             finite of shape (r, nv).
     """
     _require_velocity(configuration, "compute_contact_terms")
-    jacobian = None
-    if contact_jacobian is not None:
-        jacobian = _given_jacobian(
-            contact_jacobian, sum(c.dim for c in contacts), configuration.nv,
-            "compute_contact_terms",
-        )
-    return _contact_terms(configuration, contacts, jacobian)
-
-
-def _contact_terms(
-    configuration: hqp.Configuration,
-    contacts: Sequence[hqp.ContactTask],
-    jacobian: Array | None,
-) -> ContactTerms:
-    """:func:`compute_contact_terms` without its checks (``jacobian``: checked, or ``None``)."""
-    if not contacts:
-        return ContactTerms(np.zeros(0), np.zeros((0, configuration.nv)), np.zeros(0))
-    if jacobian is None:
-        # One pass over each contact's frames for Phi and J_Phi.
-        pairs = [c.compute_error_and_jacobian(configuration) for c in contacts]
-        phi = np.concatenate([pair[0] for pair in pairs])
-        jacobian = np.concatenate([pair[1] for pair in pairs])
-    else:
-        phi = np.concatenate([c.compute_error(configuration) for c in contacts])
-    drift = np.concatenate([c.compute_drift(configuration) for c in contacts])
-    return ContactTerms(phi, jacobian, drift)
+    jacobian = _given_jacobian(
+        contact_jacobian, contacts, configuration.nv, "compute_contact_terms"
+    )
+    return contact_terms(configuration, contacts, jacobian)
 
 
 def _require_velocity(configuration: hqp.Configuration, owner: str) -> None:
@@ -206,15 +147,14 @@ def _require_velocity(configuration: hqp.Configuration, owner: str) -> None:
         )
 
 
-def _given_jacobian(jacobian: npt.ArrayLike, rows: int, nv: int, owner: str) -> Array:
-    """A copy of a caller's ``J_Phi``, checked: finite, of shape (rows, nv)."""
-    copy = np.array(jacobian, dtype=float)
-    if copy.shape != (rows, nv) or not all_finite(copy):
-        raise DynamicsError(
-            f"{owner}: contact_jacobian must be finite of shape ({rows}, {nv}), got "
-            f"{copy.shape}"
-        )
-    return copy
+def _given_jacobian(
+    jacobian: npt.ArrayLike | None, contacts: Sequence[hqp.ContactTask], nv: int, owner: str
+) -> Array | None:
+    """A checked copy of a caller's ``J_Phi`` (finite, shape (r, nv)), or ``None``."""
+    if jacobian is None:
+        return None
+    rows = sum(c.dim for c in contacts)
+    return checked_matrix(jacobian, (rows, nv), f"{owner}: contact_jacobian", DynamicsError)
 
 
 def solve_kkt(
@@ -260,81 +200,7 @@ def solve_kkt(
         inverse = np.linalg.inv(M)
     except np.linalg.LinAlgError as error:
         raise DynamicsError(f"solve_kkt: mass_matrix {M.shape} is singular: {error}") from None
-    return _solve_schur(inverse, f, J, c, ProximalSettings() if proximal is None else proximal)
-
-
-class KKTSolution(NamedTuple):
-    """Solution of the KKT system of Eq. 12.
-
-    Attributes:
-        qddot: Accelerations, shape (nv,).
-        lam: Multipliers, shape (r,).
-        rank: Numerical rank of the Delassus matrix ``J M^-1 J^T`` (of ``J``).
-        proximal: ``True`` when it was rank deficient and the minimum-norm solve ran.
-        residual: ``|J qddot - c|_inf``.
-    """
-
-    qddot: Array
-    lam: Array
-    rank: int
-    proximal: bool
-    residual: float
-
-
-def _solve_schur(
-    inverse_mass: Array, f: Array, J: Array, c: Array, settings: ProximalSettings
-) -> KKTSolution:
-    """The range-space solve from ``M^-1`` (see the module docstring)."""
-    r = J.shape[0]
-    free = inverse_mass.dot(f)
-    if r == 0:
-        return KKTSolution(free, np.zeros(0), 0, False, 0.0)
-    minv_jt = inverse_mass.dot(J.T)
-    delassus = J.dot(minv_jt)
-    b = c - J.dot(free)
-    # Fast path: a Cholesky factor with no tiny pivot means G is well inside full rank.
-    # LAPACK's dposv factors and solves in one call (numpy's cholesky and solve spend about
-    # 15 us in their wrappers at this size); a NaN that gets through fails the residual test.
-    factor, lam, info = cholesky_solve(delassus, b)
-    if info == 0 and min(factor.diagonal().tolist()) ** 2 > settings.rcond * max(
-        delassus.diagonal().tolist()
-    ):
-        qddot = free + minv_jt.dot(lam)
-        residual = max_abs(J.dot(qddot) - c)
-        # residual <= 1e-9 (1 + max |c|); max |c| (in Python: a NaN it would miss makes the
-        # residual NaN anyway) is only needed above 1e-9.
-        if residual <= 1e-9 or residual <= 1e-9 * (1.0 + max(map(abs, c.tolist()))):
-            return KKTSolution(qddot, lam, r, False, residual)
-    return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
-
-
-def _solve_modal(
-    free: Array,
-    minv_jt: Array,
-    delassus: Array,
-    b: Array,
-    J: Array,
-    c: Array,
-    settings: ProximalSettings,
-) -> KKTSolution:
-    """The eigenbasis solve: exact when G has full rank, proximal on its range otherwise."""
-    r = J.shape[0]
-    eigenvalues, eigenvectors = np.linalg.eigh(delassus)
-    largest = float(eigenvalues[-1])
-    if largest <= 0.0:  # J == 0: no row constrains anything
-        lam, rank, used = np.zeros(r), 0, True
-    else:
-        in_range = eigenvalues > settings.rcond * largest
-        rank = int(np.count_nonzero(in_range))
-        # On the range, the proximal iteration's limit b_i / w_i; kernel directions
-        # (J^T z = 0) carry no force.
-        modal = np.zeros(r)
-        modal[in_range] = (eigenvectors[:, in_range].T @ b) / eigenvalues[in_range]
-        lam = eigenvectors @ modal
-        used = rank < r
-    qddot = free + minv_jt @ lam
-    residual = float(np.abs(J @ qddot - c).max())
-    return KKTSolution(qddot, lam, rank, used, residual)
+    return solve_schur(inverse, f, J, c, ProximalSettings() if proximal is None else proximal)
 
 
 def compute_constrained_dynamics(
@@ -370,53 +236,14 @@ def compute_constrained_dynamics(
     """
     gains = BaumgarteGains() if baumgarte is None else baumgarte
     nv = configuration.model.nv
-    tau_array = np.asarray(tau, dtype=float)
-    if tau_array.shape != (nv,):
-        raise DynamicsError(
-            f"compute_constrained_dynamics: tau must have shape ({nv},), got {tau_array.shape}"
-        )
-    if not np.isfinite(tau_array).all():
-        raise DynamicsError("compute_constrained_dynamics: tau contains NaN or inf")
+    tau_array = checked_vector(tau, nv, "compute_constrained_dynamics: tau", DynamicsError)
     _require_velocity(configuration, "compute_constrained_dynamics")
-    jacobian = None
-    if contact_jacobian is not None:
-        jacobian = _given_jacobian(
-            contact_jacobian, sum(c.dim for c in contacts), nv, "compute_constrained_dynamics"
-        )
-    return _constrained_dynamics(
+    jacobian = _given_jacobian(contact_jacobian, contacts, nv, "compute_constrained_dynamics")
+    return constrained_dynamics(
         configuration,
         contacts,
         tau_array,
         gains,
         ProximalSettings() if proximal is None else proximal,
         jacobian,
-    )
-
-
-def _constrained_dynamics(
-    configuration: hqp.Configuration,
-    contacts: Sequence[hqp.ContactTask],
-    tau: Array,
-    gains: BaumgarteGains,
-    proximal: ProximalSettings,
-    jacobian: Array | None = None,
-) -> ConstrainedDynamics:
-    """:func:`compute_constrained_dynamics` without its checks (``jacobian``: checked)."""
-    model, data = configuration.model, configuration.data
-    terms = _contact_terms(configuration, contacts, jacobian)
-    q, v = configuration.q, configuration.v
-    # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included): three
-    # times cheaper than factorising crba's M in numpy. pinocchio 4 returns it full and
-    # symmetric to Python (the tests check both against inv(crba)).
-    inverse_mass = pin.computeMinverse(model, data, q)
-    nonlinear = pin.nonLinearEffects(model, data, q, v)
-    phi_dot = terms.jacobian.dot(v)
-    u = -gains.kp * terms.phi - gains.kd * phi_dot
-    solution = _solve_schur(
-        inverse_mass, tau - nonlinear, terms.jacobian, u - terms.drift, proximal
-    )
-    qddot, lam, rank, used, residual = solution
-    # Positional: keyword construction of a NamedTuple costs about 1 us more.
-    return ConstrainedDynamics(
-        qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, rank, used, residual
     )

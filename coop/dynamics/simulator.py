@@ -27,14 +27,10 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._numerics import FLOAT64, REAL_TYPES, all_finite
-from coop.dynamics.constrained_dynamics import (
-    BaumgarteGains,
-    ConstrainedDynamics,
-    ProximalSettings,
-    _constrained_dynamics,
-    _given_jacobian,
-)
+from coop._checks import checked_matrix, checked_vector
+from coop._numerics import FLOAT64, all_finite
+from coop.dynamics._kernel import ConstrainedDynamics, constrained_dynamics
+from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
 from coop.exceptions import DynamicsError
 from coop.model.system import CooperativeSystem
 
@@ -127,74 +123,25 @@ class Simulator:
             DynamicsError: Unknown integrator, bad indices, or a non-positive or NaN effort
                 limit on an actuated coordinate.
         """
-        if not isinstance(model, pin.Model):
-            raise DynamicsError(
-                f"Simulator: model must be a pinocchio.Model, got {type(model).__name__}"
-            )
         if integrator not in INTEGRATORS:
             raise DynamicsError(
                 f"Simulator: integrator={integrator!r} is not one of {list(INTEGRATORS)}"
             )
         nv = model.nv
+        actuated = _actuated_indices(actuated_v, nv)
         self.model = model
         self.contacts = tuple(contacts)
-        for k, contact in enumerate(self.contacts):
-            if not isinstance(contact, hqp.ContactTask):
-                raise DynamicsError(
-                    f"Simulator: contacts[{k}] is a {type(contact).__name__}, "
-                    "expected hqp.ContactTask"
-                )
-        if actuated_v is None:
-            actuated = np.arange(nv, dtype=np.intp)
-        else:
-            actuated = np.asarray(actuated_v)
-            if (
-                actuated.ndim != 1
-                or not np.issubdtype(actuated.dtype, np.integer)
-                or (actuated.size and (actuated.min() < 0 or actuated.max() >= nv))
-                or np.unique(actuated).size != actuated.size
-            ):
-                raise DynamicsError(
-                    f"Simulator: actuated_v must be distinct velocity indices in [0, {nv}), "
-                    f"got {actuated_v!r}"
-                )
-            actuated = actuated.astype(np.intp)
-        limits = np.array(model.effortLimit if effort_limit is None else effort_limit, float)
-        if limits.shape != (nv,):
-            raise DynamicsError(
-                f"Simulator: effort_limit must have shape ({nv},), got {limits.shape}"
-            )
-        if np.isnan(limits[actuated]).any() or (limits[actuated] <= 0).any():
-            raise DynamicsError(
-                "Simulator: every actuated coordinate needs an effort limit > 0 [N m] "
-                f"(inf for none), got {limits[actuated].tolist()}"
-            )
-        actuated.setflags(write=False)
-        self._actuated_v = actuated
-        self._unactuated = np.setdiff1d(np.arange(nv), actuated)
-        limits[self._unactuated] = 0.0
-        unactuated = self._unactuated
-        contiguous = unactuated.size and np.array_equal(
-            unactuated, np.arange(unactuated[0], unactuated[0] + unactuated.size)
-        )
-        self._unactuated_index = (
-            slice(int(unactuated[0]), int(unactuated[-1]) + 1) if contiguous else unactuated
-        )
-        limits.setflags(write=False)
-        self._effort_limit = limits
-        self._lower_limit = -limits  # np.clip costs 1.5 us more than maximum then minimum
         self.integrator = integrator
         self.baumgarte = BaumgarteGains() if baumgarte is None else baumgarte
         self.proximal = ProximalSettings() if proximal is None else proximal
-        if not isinstance(self.baumgarte, BaumgarteGains) or not isinstance(
-            self.proximal, ProximalSettings
-        ):
-            raise DynamicsError(
-                "Simulator: baumgarte must be a BaumgarteGains and proximal a ProximalSettings"
-            )
-        self._configuration = hqp.Configuration(model)
+        self._actuated_v = actuated
+        self._unactuated = np.setdiff1d(np.arange(nv), actuated)
+        self._unactuated_index = _as_slice(self._unactuated)
+        self._effort_limit = _effort_limits(model, effort_limit, actuated, self._unactuated)
+        self._lower_limit = -self._effort_limit
+        self._configuration = hqp.Configuration(model)  # the validated state of each solve
         self._contact_rows = sum(c.dim for c in self.contacts)
-        self._nv = nv  # a Python int: model.nv is a pinocchio property read per call
+        self._nv = nv
 
     @property
     def actuated_v(self) -> IndexArray:
@@ -262,12 +209,7 @@ class Simulator:
         Raises:
             DynamicsError: Bad shapes or values.
         """
-        nv = self.model.nv
-        tau_array = np.asarray(tau, dtype=float)
-        if tau_array.shape != (nv,) or not np.isfinite(tau_array).all():
-            raise DynamicsError(
-                f"Simulator.dynamics: tau must be finite of shape ({nv},), got {tau_array.shape}"
-            )
+        tau_array = checked_vector(tau, self._nv, "Simulator.dynamics: tau", DynamicsError)
         return self._solve(q, v, tau_array)
 
     def step(
@@ -300,7 +242,7 @@ class Simulator:
             DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, a
                 non-positive ``dt``, or a ``contact_jacobian`` not finite of shape (r, nv).
         """
-        if not (isinstance(dt, REAL_TYPES) and math.isfinite(dt) and dt > 0):
+        if not (math.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
         first = self._solve(q, v, applied, contact_jacobian)
@@ -333,10 +275,13 @@ class Simulator:
             ) from None
         jacobian = None
         if contact_jacobian is not None:
-            jacobian = _given_jacobian(
-                contact_jacobian, self._contact_rows, self._nv, "Simulator"
+            jacobian = checked_matrix(
+                contact_jacobian,
+                (self._contact_rows, self._nv),
+                "Simulator: contact_jacobian",
+                DynamicsError,
             )
-        return _constrained_dynamics(
+        return constrained_dynamics(
             self._configuration, self.contacts, tau, self.baumgarte, self.proximal, jacobian
         )
 
@@ -361,3 +306,56 @@ class Simulator:
         v_next = v0 + dt * sum(w * a for w, a in zip(weights, accelerations, strict=True))
         lam_mean = sum(w * f for w, f in zip(weights, forces, strict=True))
         return pin.integrate(model, q0, delta), v_next, np.asarray(lam_mean, dtype=float)
+
+
+def _actuated_indices(actuated_v: npt.ArrayLike | None, nv: int) -> IndexArray:
+    """Distinct velocity indices in ``[0, nv)`` (every one if ``None``), read-only."""
+    if actuated_v is None:
+        actuated = np.arange(nv, dtype=np.intp)
+    else:
+        actuated = np.asarray(actuated_v)
+        if (
+            actuated.ndim != 1
+            or not np.issubdtype(actuated.dtype, np.integer)
+            or (actuated.size and (actuated.min() < 0 or actuated.max() >= nv))
+            or np.unique(actuated).size != actuated.size
+        ):
+            raise DynamicsError(
+                f"Simulator: actuated_v must be distinct velocity indices in [0, {nv}), "
+                f"got {actuated_v!r}"
+            )
+        actuated = actuated.astype(np.intp)
+    actuated.setflags(write=False)
+    return actuated
+
+
+def _effort_limits(
+    model: pin.Model,
+    effort_limit: npt.ArrayLike | None,
+    actuated: IndexArray,
+    unactuated: IndexArray,
+) -> Array:
+    """Torque bounds [N m], shape (nv,): > 0 on the actuated coordinates, 0 elsewhere."""
+    nv = model.nv
+    limits = np.array(model.effortLimit if effort_limit is None else effort_limit, float)
+    if limits.shape != (nv,):
+        raise DynamicsError(
+            f"Simulator: effort_limit must have shape ({nv},), got {limits.shape}"
+        )
+    if np.isnan(limits[actuated]).any() or (limits[actuated] <= 0).any():
+        raise DynamicsError(
+            "Simulator: every actuated coordinate needs an effort limit > 0 [N m] "
+            f"(inf for none), got {limits[actuated].tolist()}"
+        )
+    limits[unactuated] = 0.0
+    limits.setflags(write=False)
+    return limits
+
+
+def _as_slice(indices: IndexArray) -> slice | IndexArray:
+    """A run of consecutive indices as a slice (a view, not a copy); others unchanged."""
+    if indices.size and np.array_equal(
+        indices, np.arange(indices[0], indices[0] + indices.size)
+    ):
+        return slice(int(indices[0]), int(indices[-1]) + 1)
+    return indices

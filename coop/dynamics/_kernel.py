@@ -1,0 +1,199 @@
+"""The solve of Eq. 12 without input checks, shared by the dynamics room.
+
+:func:`coop.compute_constrained_dynamics` checks its input and calls :func:`constrained_dynamics`;
+:class:`coop.Simulator` validates a state once per step and calls it directly. The maths is in
+:mod:`coop.dynamics.constrained_dynamics`. The result types are defined here, next to the code
+that fills them; the public modules re-export them.
+
+Callers guarantee: ``configuration`` updated with a velocity, ``tau`` a finite float vector of
+shape (nv,), a ``jacobian`` that is ``None`` or a finite float copy of shape (r, nv) (see
+:func:`coop._checks.checked_matrix`), valid gains and settings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop._numerics import cholesky_solve, max_abs
+
+if TYPE_CHECKING:
+    from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
+
+Array = npt.NDArray[np.float64]
+
+RESIDUAL_TOLERANCE = 1e-9
+"""The fast solve is kept when ``|J qddot - c|_inf <= RESIDUAL_TOLERANCE (1 + |c|_inf)``."""
+
+
+class ContactTerms(NamedTuple):
+    """The stacked contact quantities at one state.
+
+    Attributes:
+        phi: ``Phi``, shape (r,).
+        jacobian: ``J_Phi``, shape (r, nv).
+        drift: ``Jdot_Phi qdot``, shape (r,).
+    """
+
+    phi: Array
+    jacobian: Array
+    drift: Array
+
+
+class KKTSolution(NamedTuple):
+    """Solution of the KKT system of Eq. 12.
+
+    Attributes:
+        qddot: Accelerations, shape (nv,).
+        lam: Multipliers, shape (r,).
+        rank: Numerical rank of the Delassus matrix ``J M^-1 J^T`` (of ``J``).
+        proximal: ``True`` when it was rank deficient and the minimum-norm solve ran.
+        residual: ``|J qddot - c|_inf``.
+    """
+
+    qddot: Array
+    lam: Array
+    rank: int
+    proximal: bool
+    residual: float
+
+
+class ConstrainedDynamics(NamedTuple):
+    """Result of one solve of Eq. 12.
+
+    Attributes:
+        qddot: Accelerations, shape (nv,) [rad/s^2, m/s^2].
+        lam: Contact multipliers, shape (r,) [N, N m] (``r`` = stacked contact rows):
+            ``M qddot + h = tau + J_Phi^T lam``.
+        phi: ``Phi(q)``, shape (r,) [m, rad].
+        phi_dot: ``J_Phi qdot``, shape (r,) [m/s, rad/s].
+        jacobian: ``J_Phi``, shape (r, nv).
+        drift: ``Jdot_Phi qdot``, shape (r,).
+        baumgarte: ``u = -kp Phi - kd J_Phi qdot``, shape (r,), the target of
+            ``J_Phi qddot + drift``.
+        rank: Numerical rank of ``J_Phi`` (of the Delassus matrix), ``<= r``.
+        proximal: ``True`` when ``J_Phi`` was rank deficient and the minimum-norm
+            (proximal-limit) solve ran.
+        residual: ``|J_Phi qddot + drift - u|_inf`` achieved (near 0 when the constraints
+            are consistent; what is left of an inconsistent redundant set otherwise).
+    """
+
+    qddot: Array
+    lam: Array
+    phi: Array
+    phi_dot: Array
+    jacobian: Array
+    drift: Array
+    baumgarte: Array
+    rank: int
+    proximal: bool
+    residual: float
+
+
+def contact_terms(
+    configuration: hqp.Configuration,
+    contacts: Sequence[hqp.ContactTask],
+    jacobian: Array | None,
+) -> ContactTerms:
+    """``Phi``, ``J_Phi`` (unless given) and the drift of the contacts, stacked in order."""
+    if not contacts:
+        return ContactTerms(np.zeros(0), np.zeros((0, configuration.nv)), np.zeros(0))
+    if jacobian is None:
+        # One pass over each contact's frames for Phi and J_Phi.
+        pairs = [c.compute_error_and_jacobian(configuration) for c in contacts]
+        phi = np.concatenate([pair[0] for pair in pairs])
+        jacobian = np.concatenate([pair[1] for pair in pairs])
+    else:
+        phi = np.concatenate([c.compute_error(configuration) for c in contacts])
+    drift = np.concatenate([c.compute_drift(configuration) for c in contacts])
+    return ContactTerms(phi, jacobian, drift)
+
+
+def constrained_dynamics(
+    configuration: hqp.Configuration,
+    contacts: Sequence[hqp.ContactTask],
+    tau: Array,
+    gains: BaumgarteGains,
+    proximal: ProximalSettings,
+    jacobian: Array | None = None,
+) -> ConstrainedDynamics:
+    """Accelerations and contact forces at the configuration's ``(q, v)`` under ``tau``."""
+    model, data = configuration.model, configuration.data
+    terms = contact_terms(configuration, contacts, jacobian)
+    q, v = configuration.q, configuration.v
+    # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included), cheaper
+    # than factorising crba's M; pinocchio 4 returns it full and symmetric to Python (the
+    # tests check both against inv(crba)).
+    inverse_mass = pin.computeMinverse(model, data, q)
+    nonlinear = pin.nonLinearEffects(model, data, q, v)
+    phi_dot = terms.jacobian.dot(v)
+    u = -gains.kp * terms.phi - gains.kd * phi_dot
+    solution = solve_schur(
+        inverse_mass, tau - nonlinear, terms.jacobian, u - terms.drift, proximal
+    )
+    qddot, lam, rank, used, residual = solution
+    return ConstrainedDynamics(
+        qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, rank, used, residual
+    )
+
+
+def solve_schur(
+    inverse_mass: Array, f: Array, J: Array, c: Array, settings: ProximalSettings
+) -> KKTSolution:
+    """The range-space solve of ``M qddot = f + J^T lam, J qddot = c`` from ``M^-1``."""
+    r = J.shape[0]
+    free = inverse_mass.dot(f)
+    if r == 0:
+        return KKTSolution(free, np.zeros(0), 0, False, 0.0)
+    minv_jt = inverse_mass.dot(J.T)
+    delassus = J.dot(minv_jt)
+    b = c - J.dot(free)
+    # Fast path: a Cholesky factor with no tiny pivot means G is well inside full rank.
+    # LAPACK's dposv factors and solves in one call; a NaN that gets through fails the
+    # residual test.
+    factor, lam, info = cholesky_solve(delassus, b)
+    if info == 0 and min(factor.diagonal().tolist()) ** 2 > settings.rcond * max(
+        delassus.diagonal().tolist()
+    ):
+        qddot = free + minv_jt.dot(lam)
+        residual = max_abs(J.dot(qddot) - c)
+        # The absolute test first: |c|_inf is needed only when it fails.
+        if residual <= RESIDUAL_TOLERANCE or residual <= RESIDUAL_TOLERANCE * (
+            1.0 + max(map(abs, c.tolist()))
+        ):
+            return KKTSolution(qddot, lam, r, False, residual)
+    return _solve_modal(free, minv_jt, 0.5 * (delassus + delassus.T), b, J, c, settings)
+
+
+def _solve_modal(
+    free: Array,
+    minv_jt: Array,
+    delassus: Array,
+    b: Array,
+    J: Array,
+    c: Array,
+    settings: ProximalSettings,
+) -> KKTSolution:
+    """The eigenbasis solve: exact when G has full rank, proximal on its range otherwise."""
+    r = J.shape[0]
+    eigenvalues, eigenvectors = np.linalg.eigh(delassus)
+    largest = float(eigenvalues[-1])
+    if largest <= 0.0:  # J == 0: no row constrains anything
+        lam, rank, used = np.zeros(r), 0, True
+    else:
+        in_range = eigenvalues > settings.rcond * largest
+        rank = int(np.count_nonzero(in_range))
+        # On the range, the proximal iteration's limit b_i / w_i; kernel directions
+        # (J^T z = 0) carry no force.
+        modal = np.zeros(r)
+        modal[in_range] = (eigenvectors[:, in_range].T @ b) / eigenvalues[in_range]
+        lam = eigenvectors @ modal
+        used = rank < r
+    qddot = free + minv_jt @ lam
+    residual = float(np.abs(J @ qddot - c).max())
+    return KKTSolution(qddot, lam, rank, used, residual)
