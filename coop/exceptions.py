@@ -12,10 +12,11 @@ class ModelLoadError(CoopError, ValueError):
 
 
 class SystemDefinitionError(CoopError, ValueError):
-    """A cooperative system was described with a bad argument.
+    """A cooperative system, or a function of the model on it, got a bad argument.
 
     Examples: an unknown tip frame, a contact point off the object's surface, an object
-    placed inside an obstacle, a non-positive mass.
+    placed inside an obstacle, a non-positive mass, a start configuration of the wrong shape
+    for :func:`coop.solve_initial_configuration`, a PA10 posture out of reach.
     """
 
 

@@ -20,12 +20,14 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop.exceptions import SystemDefinitionError
 from coop.model.arms import ArmSpec, pa10_arm, panda_arm
+from coop.model.build import build_system
 from coop.model.contact_forces import internal_contact_forces, load_contact_forces
 from coop.model.initial_configuration import solve_initial_configuration
 from coop.model.pa10 import load_pa10
 from coop.model.specs import ContactSpec, ObjectSpec, ObstacleSpec
-from coop.model.system import CooperativeSystem, build_system
+from coop.model.system import CooperativeSystem
 from coop.planning.scenario import Scenario
 
 Array = npt.NDArray[np.float64]
@@ -84,7 +86,7 @@ def pa10_planar_posture(horizontal: float, height: float) -> Array:
         Joint positions ``S1..W2`` [rad], shape (7,).
 
     Raises:
-        ValueError: The wrist centre is out of the arm's reach.
+        SystemDefinitionError: The wrist centre is out of the arm's reach.
     """
     model, _ = load_pa10(armature=False)
     data = model.createData()
@@ -95,7 +97,7 @@ def pa10_planar_posture(horizontal: float, height: float) -> Array:
     wx, wz = horizontal - probe, height - z["S2"]
     cos_elbow = (wx * wx + wz * wz - upper**2 - fore**2) / (2 * upper * fore)
     if abs(cos_elbow) > 1:
-        raise ValueError(
+        raise SystemDefinitionError(
             f"pa10_planar_posture: a tip {horizontal} m out and {height} m up is out of reach"
         )
     elbow = float(np.arccos(cos_elbow))

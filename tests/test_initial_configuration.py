@@ -116,12 +116,14 @@ def test_a_collision_that_cannot_be_escaped_names_the_pair():
 
 def test_bad_arguments():
     system = two_pa10(pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.6])))
-    with pytest.raises(ValueError, match="q_start"):
+    with pytest.raises(coop.SystemDefinitionError, match="q_start"):
         coop.solve_initial_configuration(system, np.zeros(3))
-    with pytest.raises(ValueError, match="tolerance"):
+    with pytest.raises(coop.SystemDefinitionError, match="tolerance"):
         coop.solve_initial_configuration(system, tolerance=0.0)
-    with pytest.raises(ValueError, match="posture_gain"):
+    with pytest.raises(coop.SystemDefinitionError, match="max_step"):
+        coop.solve_initial_configuration(system, max_step=float("nan"))
+    with pytest.raises(coop.SystemDefinitionError, match="posture_gain"):
         coop.solve_initial_configuration(system, posture_gain=2.0)
     lonely = build_system([pa10_arm(pin.SE3.Identity())])
-    with pytest.raises(ValueError, match="no contact"):
+    with pytest.raises(coop.SystemDefinitionError, match="no contact"):
         coop.solve_initial_configuration(lonely)

@@ -170,6 +170,24 @@ def test_scenario_is_frozen(three_pa10):
 # --- two_panda ---------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize(("horizontal", "height"), [(0.8, 0.5), (0.6, 0.3), (0.7, 0.7)])
+def test_pa10_planar_posture_puts_the_tip_there_with_the_probe_level(horizontal, height):
+    q = coop.pa10_planar_posture(horizontal, height)
+    model, _ = coop.load_pa10()
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    tip = data.oMf[model.getFrameId("tip")]
+    np.testing.assert_allclose(tip.translation, [horizontal, 0.0, height], atol=1e-9)
+    # The probe (the tip frame's z axis) points horizontally along the base's +x.
+    np.testing.assert_allclose(tip.rotation[:, 2], [1.0, 0.0, 0.0], atol=1e-9)
+    assert np.all(q >= model.lowerPositionLimit) and np.all(q <= model.upperPositionLimit)
+
+
+def test_pa10_planar_posture_out_of_reach_raises():
+    with pytest.raises(coop.SystemDefinitionError, match="out of reach"):
+        coop.pa10_planar_posture(3.0, 0.5)
+
+
 def test_two_panda_counts_and_start(two_panda):
     system = two_panda.system
     assert (system.nv, system.nq) == (20, 21)

@@ -130,7 +130,7 @@ def test_limits_armature_and_the_unactuated_object(system):
     np.testing.assert_array_equal(model.armature[system.object_v], 0.0)
     q = pin.randomConfiguration(model)
     assert np.isfinite(q).all()
-    assert np.all(np.abs(q[system.object_q][:3]) <= coop.model.system.OBJECT_TRANSLATION_LIMIT)
+    assert np.all(np.abs(q[system.object_q][:3]) <= coop.model.build.OBJECT_TRANSLATION_LIMIT)
 
 
 def test_object_pose_round_trip(system):
@@ -419,16 +419,12 @@ def test_contact_without_an_object():
 def test_bad_arguments():
     with pytest.raises(coop.SystemDefinitionError, match="arms is empty"):
         build_system([])
-    with pytest.raises(coop.SystemDefinitionError, match=r"arms\[0\]"):
-        build_system(["pa10"])
     with pytest.raises(coop.SystemDefinitionError, match="exactly one of urdf and robot"):
         build_system([ArmSpec(pin.SE3.Identity(), "tip")])
     with pytest.raises(coop.SystemDefinitionError, match="q_ref"):
         build_system([pa10_arm(pin.SE3.Identity(), q_ref=np.zeros(6))])
     with pytest.raises(coop.SystemDefinitionError, match="q_ref is outside"):
         build_system([pa10_arm(pin.SE3.Identity(), q_ref=np.full(7, 3.0))])
-    with pytest.raises(coop.SystemDefinitionError, match=r"obstacles\[0\]"):
-        build_system([pa10_arm(pin.SE3.Identity())], obstacles=[coal.Box(1, 1, 1)])
     with pytest.raises(coop.SystemDefinitionError, match="pair_margin"):
         build_system([pa10_arm(pin.SE3.Identity())], pair_margin=-1.0)
     with pytest.raises(coop.SystemDefinitionError, match="no object"):

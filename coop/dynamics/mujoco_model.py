@@ -55,7 +55,7 @@ import pinocchio as pin
 from coop._checks import is_count, is_positive
 from coop.dynamics.constrained_dynamics import BaumgarteGains
 from coop.exceptions import DynamicsError
-from coop.model.system import ArmInfo, Contact, CooperativeSystem
+from coop.model.system import ArmInfo, ContactInfo, CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]
@@ -568,7 +568,7 @@ class _MjcfBuilder:
             ].name
         return contact_surface  # obstacles are geometries named like their surface
 
-    def _tip_contact(self, contact: Contact, arm: ArmInfo) -> None:
+    def _tip_contact(self, contact: ContactInfo, arm: ArmInfo) -> None:
         model = self.model
         tip = model.frames[arm.tip_frame_id]
         radius = self.options.tip_radius

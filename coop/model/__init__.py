@@ -1,6 +1,7 @@
 """The cooperative model: one pinocchio/coal model of every arm and the object.
 
-Arm and object specs, the system builder, its initial configuration, contact forces.
+Arm and object specs, the system (:mod:`coop.model.system`) and its builder
+(:mod:`coop.model.build`), its initial configuration, contact forces.
 """
 
 from coop.model.arms import (
@@ -11,6 +12,9 @@ from coop.model.arms import (
     merge_capsules,
     pa10_arm,
     panda_arm,
+)
+from coop.model.build import (
+    build_system,
 )
 from coop.model.contact_forces import (
     DEFAULT_SQUEEZE,
@@ -52,19 +56,18 @@ from coop.model.specs import (
 )
 from coop.model.system import (
     ArmInfo,
-    Contact,
+    ContactInfo,
     CooperativeSystem,
     ObjectInfo,
-    Obstacle,
-    build_system,
+    ObstacleInfo,
 )
 
 __all__ = [
     "ArmInfo",
     "ArmSpec",
     "CONTACT_KINDS",
-    "Contact",
     "ContactForceMaps",
+    "ContactInfo",
     "ContactKind",
     "ContactSpec",
     "CooperativeSystem",
@@ -76,7 +79,7 @@ __all__ = [
     "LoadedArm",
     "ObjectInfo",
     "ObjectSpec",
-    "Obstacle",
+    "ObstacleInfo",
     "ObstacleSpec",
     "PA10_ARMATURE",
     "PA10_JOINTS",

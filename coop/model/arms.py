@@ -262,49 +262,9 @@ def load_arm(spec: ArmSpec, owner: str = "ArmSpec") -> LoadedArm:
             joint or tip frame, or shapes of ``armature``, ``q_ref``, ``locked_positions``
             that do not match the model.
     """
-    if (spec.urdf is None) == (spec.robot is None):
-        raise SystemDefinitionError(
-            f"{owner}: give exactly one of urdf and robot, got urdf={spec.urdf!r}, "
-            f"robot={spec.robot!r}"
-        )
-    if not isinstance(spec.base, pin.SE3):
-        raise SystemDefinitionError(
-            f"{owner}: base must be a pinocchio.SE3, got {type(spec.base).__name__}"
-        )
-    try:
-        if spec.urdf is not None:
-            model, geometry, q_default = _load_urdf(spec)
-        else:
-            model, geometry, q_default = _load_example_robot(spec)
-    except ModelLoadError as error:
-        raise ModelLoadError(f"{owner}: {error}") from error
-
+    model, geometry, q_default = _load_source(spec, owner)
     if spec.locked_joints:
-        unknown = [name for name in spec.locked_joints if not model.existJointName(name)]
-        if unknown:
-            raise SystemDefinitionError(
-                f"{owner}: locked joints {unknown} are not joints of the arm; joints are "
-                f"{list(model.names)[1:]}"
-            )
-        q_lock = q_default.copy()
-        if spec.locked_positions is not None:
-            if len(spec.locked_positions) != len(spec.locked_joints):
-                raise SystemDefinitionError(
-                    f"{owner}: locked_positions has {len(spec.locked_positions)} values for "
-                    f"{len(spec.locked_joints)} locked joints"
-                )
-            for name, value in zip(spec.locked_joints, spec.locked_positions, strict=True):
-                joint = model.joints[model.getJointId(name)]
-                q_lock[joint.idx_q] = value
-        keep = [i for i in range(1, model.njoints) if model.names[i] not in spec.locked_joints]
-        ids = [model.getJointId(name) for name in spec.locked_joints]
-        q_default = np.concatenate(
-            [np.zeros(0)]
-            + [q_default[model.joints[i].idx_q : model.joints[i].idx_q + model.joints[i].nq]
-               for i in keep]
-        )
-        model, geometry = pin.buildReducedModel(model, geometry, ids, q_lock)
-
+        model, geometry, q_default = _lock_joints(model, geometry, q_default, spec, owner)
     if not model.existFrame(spec.tip_frame):
         frames = [frame.name for frame in model.frames]
         raise SystemDefinitionError(
@@ -312,14 +272,70 @@ def load_arm(spec: ArmSpec, owner: str = "ArmSpec") -> LoadedArm:
             f"{frames}"
         )
     if spec.armature is not None:
-        armature = np.asarray(spec.armature, dtype=float)
-        if armature.shape != (model.nv,) or np.any(armature < 0) or not np.isfinite(armature).all():
-            raise SystemDefinitionError(
-                f"{owner}: armature must be {model.nv} finite non-negative values [kg m^2], "
-                f"got shape {armature.shape}"
-            )
-        model.armature = armature.copy()
+        model.armature = _checked_armature(spec.armature, model.nv, owner)
     q_ref = q_default if spec.q_ref is None else np.asarray(spec.q_ref, dtype=float)
+    _check_posture(model, q_ref, owner)
+    return LoadedArm(model, geometry, q_ref)
+
+
+def _load_source(spec: ArmSpec, owner: str) -> tuple[pin.Model, pin.GeometryModel, Array]:
+    """The arm's model, collision model and default posture, from its URDF or robot name."""
+    if (spec.urdf is None) == (spec.robot is None):
+        raise SystemDefinitionError(
+            f"{owner}: give exactly one of urdf and robot, got urdf={spec.urdf!r}, "
+            f"robot={spec.robot!r}"
+        )
+    try:
+        if spec.urdf is not None:
+            return _load_urdf(spec)
+        return _load_example_robot(spec)
+    except ModelLoadError as error:
+        raise ModelLoadError(f"{owner}: {error}") from error
+
+
+def _lock_joints(
+    model: pin.Model, geometry: pin.GeometryModel, q_default: Array, spec: ArmSpec, owner: str
+) -> tuple[pin.Model, pin.GeometryModel, Array]:
+    """The arm without its locked joints (held at ``locked_positions``, default ``q_default``)."""
+    unknown = [name for name in spec.locked_joints if not model.existJointName(name)]
+    if unknown:
+        raise SystemDefinitionError(
+            f"{owner}: locked joints {unknown} are not joints of the arm; joints are "
+            f"{list(model.names)[1:]}"
+        )
+    q_lock = q_default.copy()
+    if spec.locked_positions is not None:
+        if len(spec.locked_positions) != len(spec.locked_joints):
+            raise SystemDefinitionError(
+                f"{owner}: locked_positions has {len(spec.locked_positions)} values for "
+                f"{len(spec.locked_joints)} locked joints"
+            )
+        for name, value in zip(spec.locked_joints, spec.locked_positions, strict=True):
+            joint = model.joints[model.getJointId(name)]
+            q_lock[joint.idx_q] = value
+    keep = [i for i in range(1, model.njoints) if model.names[i] not in spec.locked_joints]
+    ids = [model.getJointId(name) for name in spec.locked_joints]
+    q_kept = np.concatenate(
+        [np.zeros(0)]
+        + [q_default[model.joints[i].idx_q : model.joints[i].idx_q + model.joints[i].nq]
+           for i in keep]
+    )
+    reduced, reduced_geometry = pin.buildReducedModel(model, geometry, ids, q_lock)
+    return reduced, reduced_geometry, q_kept
+
+
+def _checked_armature(values: tuple[float, ...], nv: int, owner: str) -> Array:
+    armature = np.asarray(values, dtype=float)
+    if armature.shape != (nv,) or np.any(armature < 0) or not np.isfinite(armature).all():
+        raise SystemDefinitionError(
+            f"{owner}: armature must be {nv} finite non-negative values [kg m^2], "
+            f"got shape {armature.shape}"
+        )
+    return armature.copy()
+
+
+def _check_posture(model: pin.Model, q_ref: Array, owner: str) -> None:
+    """``q_ref`` is a finite arm posture within the joint limits."""
     if q_ref.shape != (model.nq,) or not np.isfinite(q_ref).all():
         raise SystemDefinitionError(
             f"{owner}: q_ref must be {model.nq} finite values, got shape {q_ref.shape}"
@@ -333,4 +349,3 @@ def load_arm(spec: ArmSpec, owner: str = "ArmSpec") -> LoadedArm:
             f"{q_ref[outside[0]]} not in [{model.lowerPositionLimit[outside[0]]}, "
             f"{model.upperPositionLimit[outside[0]]}]"
         )
-    return LoadedArm(model, geometry, q_ref)

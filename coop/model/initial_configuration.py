@@ -21,7 +21,8 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.exceptions import InitialConfigurationError
+from coop._checks import is_positive
+from coop.exceptions import InitialConfigurationError, SystemDefinitionError
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -62,26 +63,62 @@ def solve_initial_configuration(
         InitialConfigurationError: No such configuration was found from ``q_start``; the
             message names the worst contact, its arm and residual, or the colliding pair or
             the joint out of its limits.
-        ValueError: ``q_start`` has the wrong shape, or a bad argument.
+        SystemDefinitionError: ``q_start`` has the wrong shape or is not finite, a
+            non-positive ``tolerance`` or ``max_step``, a ``posture_gain`` outside (0, 1],
+            or the system has no contact.
     """
+    q = _checked_start(system, q_start, tolerance, max_step, posture_gain)
+    levels, limits = _newton_levels(
+        system, max_step, posture_gain, safety_distance, influence_distance
+    )
+    configuration = system.configuration(q)
+    _newton(system, configuration, levels, limits, solver, tolerance, max_iterations)
+    q = _polish(system, configuration, tolerance)
+    configuration.update(q)
+    _check(system, configuration, tolerance)
+    return configuration.q.copy()
+
+
+def _checked_start(
+    system: CooperativeSystem,
+    q_start: npt.ArrayLike | None,
+    tolerance: float,
+    max_step: float,
+    posture_gain: float,
+) -> Array:
+    """The normalised start, once the arguments are checked."""
     model = system.model
     q = np.array(system.q_reference if q_start is None else q_start, dtype=float)
     if q.shape != (model.nq,) or not np.isfinite(q).all():
-        raise ValueError(
+        raise SystemDefinitionError(
             f"solve_initial_configuration: q_start must be {model.nq} finite values, "
             f"got shape {q.shape}"
         )
     for value, what in ((tolerance, "tolerance"), (max_step, "max_step")):
-        if not value > 0:
-            raise ValueError(f"solve_initial_configuration: {what} must be > 0, got {value}")
+        if not is_positive(value):
+            raise SystemDefinitionError(
+                f"solve_initial_configuration: {what} must be finite and > 0, got {value}"
+            )
     if not 0 < posture_gain <= 1:
-        raise ValueError(
+        raise SystemDefinitionError(
             f"solve_initial_configuration: posture_gain must be in (0, 1], got {posture_gain}"
         )
     if not system.contacts:
-        raise ValueError("solve_initial_configuration: the system has no contact to satisfy")
-    q = pin.normalize(model, q)
+        raise SystemDefinitionError(
+            "solve_initial_configuration: the system has no contact to satisfy"
+        )
+    return pin.normalize(model, q)
 
+
+def _newton_levels(
+    system: CooperativeSystem,
+    max_step: float,
+    posture_gain: float,
+    safety_distance: float,
+    influence_distance: float,
+) -> tuple[list[list[hqp.Task]], hqp.JointLimits]:
+    """The stack of the search (contacts, collision avoidance, posture) and the step bounds."""
+    model = system.model
     # Unit-gain copies: with a unit step, J x = -Phi is exactly a Newton step.
     contacts = [
         hqp.ContactTask(
@@ -108,14 +145,24 @@ def solve_initial_configuration(
             ]
         )
     levels.append([posture])
-    configuration = system.configuration(q)
+    return levels, limits
+
+
+def _newton(
+    system: CooperativeSystem,
+    configuration: hqp.Configuration,
+    levels: list[list[hqp.Task]],
+    limits: hqp.JointLimits,
+    solver: str,
+    tolerance: float,
+    max_iterations: int,
+) -> None:
+    """Damped Newton steps on ``configuration`` (updated in place), the object held fixed."""
+    model = system.model
     fixed = system.object.v_indices if system.object is not None else np.zeros(0, dtype=int)
     object_q = system.object.q_indices if system.object is not None else np.zeros(0, dtype=int)
-    object_pose = q[object_q].copy()
-
-    q_arms = np.concatenate([arm.q_indices for arm in system.arms])
-    lower = np.concatenate([arm.lower_limit for arm in system.arms])
-    upper = np.concatenate([arm.upper_limit for arm in system.arms])
+    object_pose = configuration.q[object_q].copy()
+    q_arms, lower, upper = _arm_box(system)
     backend = hqp.make_solver(solver)
     for _ in range(max_iterations):
         lb, ub = limits.compute_bounds(configuration)
@@ -141,10 +188,13 @@ def solve_initial_configuration(
         if residual <= tolerance and float(np.max(np.abs(x))) < 1e-5:
             break
 
-    q = _polish(system, configuration, tolerance)
-    configuration.update(q)
-    _check(system, configuration, tolerance)
-    return configuration.q.copy()
+
+def _arm_box(system: CooperativeSystem) -> tuple[npt.NDArray[np.intp], Array, Array]:
+    """Every arm coordinate's index in ``q`` and its lower and upper limits [rad]."""
+    q_arms = np.concatenate([arm.q_indices for arm in system.arms])
+    lower = np.concatenate([arm.lower_limit for arm in system.arms])
+    upper = np.concatenate([arm.upper_limit for arm in system.arms])
+    return q_arms, lower, upper
 
 
 def _polish(
@@ -154,9 +204,7 @@ def _polish(
     model = system.model
     actuated = system.actuated_v
     q = configuration.q.copy()
-    lower = np.concatenate([arm.lower_limit for arm in system.arms])
-    upper = np.concatenate([arm.upper_limit for arm in system.arms])
-    q_arms = np.concatenate([arm.q_indices for arm in system.arms])
+    q_arms, lower, upper = _arm_box(system)
     for _ in range(20):
         error = system.contact_error(configuration)
         if float(np.max(np.abs(error))) < 1e-3 * tolerance:
