@@ -19,7 +19,8 @@ import coop
 from coop.planning.iterative import IterativePlanner
 from coop.planning.stack import PlannerSettings
 from coop.planning.trajectory import Trajectory
-from coop.viz.animation import animation_html, frame_rows, viewer_bundle, write_html_animation
+from coop.viz.animation import animation_html, frame_rows, write_html_animation
+from coop.viz.meshcat_page import viewer_bundle
 
 ROW_FIELDS = [
     f.name for f in fields(Trajectory)

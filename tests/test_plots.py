@@ -131,10 +131,8 @@ def test_bad_input_names_the_argument(
         plot_trajectories(scenario, {}, tmp_path)
     with pytest.raises(coop.VisualizationError, match=r"trajectories\['iterative'\] is empty"):
         plot_trajectories(scenario, {"iterative": rows(record, 0)}, tmp_path)
-    with pytest.raises(coop.VisualizationError, match=r"trajectories\['x'\] is a dict"):
-        plot_trajectories(scenario, {"x": {}}, tmp_path)  # type: ignore[dict-item]
-    with pytest.raises(coop.VisualizationError, match="scenario must be a coop.Scenario"):
-        plot_trajectories(scenario.system, runs, tmp_path)  # type: ignore[arg-type]
+    with pytest.raises(coop.VisualizationError, match="method names must be non-empty"):
+        plot_trajectories(scenario, {" ": record}, tmp_path)
     wall = coop.pa10_wall()  # another system: 7 joints, no object
     with pytest.raises(coop.VisualizationError, match=r"trajectories\['iterative'\]\.q has shape"):
         plot_trajectories(wall, {"iterative": record}, tmp_path)
@@ -145,6 +143,8 @@ def test_bad_input_names_the_argument(
         plot_trajectories(scenario, {"two stage": record, "two_stage": record}, tmp_path)
     with pytest.raises(coop.VisualizationError, match="max_points"):
         plot_trajectories(scenario, runs, tmp_path, max_points=3)
+    with pytest.raises(coop.VisualizationError, match="dpi"):
+        plot_trajectories(scenario, runs, tmp_path, dpi=0.0)
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory")
     with pytest.raises(coop.VisualizationError, match="directory .* cannot be created"):

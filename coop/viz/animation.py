@@ -3,13 +3,8 @@
 The scene is built with meshcat's Python API (``meshcat.Visualizer``, its geometry and
 materials, ``meshcat.animation.Animation`` and ``set_animation``) and pinocchio's meshcat
 helpers for the coal shapes (``pinocchio.visualize.meshcat_visualizer.loadPrimitive``: boxes,
-spheres, cylinders, capsules as triangle meshes). meshcat 0.3.2's own ``static_html()`` asks a
-zmq/websocket server subprocess for the scene; here the visualizer is given a window that
-records its commands in process instead, so no server, port or subprocess is involved, and
-:func:`animation_html` packs the recorded commands into one HTML page the way that server
-does: meshcat's viewer bundle (three.js included) inline in a ``<script>``, then the commands
-as base64 msgpack blobs, decoded synchronously in order. The page loads nothing from a
-network or a server and opens from a ``file://`` path.
+spheres, cylinders, capsules as triangle meshes), recorded in process and packed into one
+self-contained page (:mod:`coop.viz.meshcat_page`: no server, no network).
 
 Each run is a copy of the whole system (arms, object, obstacles, the object's goal and via
 points as translucent boxes) in its own colour; the copies stand side by side along the world
@@ -20,13 +15,12 @@ holds its final pose).
 
 from __future__ import annotations
 
-import base64
 import html
 import math
 import warnings
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import TYPE_CHECKING, Literal
 
 import coal
@@ -34,10 +28,12 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from coop._checks import is_finite_real, is_positive
 from coop.exceptions import VisualizationError
 from coop.planning.scenario import Scenario
 from coop.planning.trajectory import Trajectory
-from coop.viz.plots import METHOD_COLORS, check_trajectories, method_slug
+from coop.viz.meshcat_page import RecordingWindow, import_meshcat
+from coop.viz.runs import METHOD_COLORS, check_trajectories, method_slug
 
 if TYPE_CHECKING:
     import meshcat
@@ -53,109 +49,9 @@ MAX_FRAMES = 20000
 """Frames per animation at most (``duration * fps``), to keep the file in the megabytes."""
 
 
-class _RecordingWindow:
-    """A meshcat ``ViewerWindow`` stand-in that keeps the commands instead of sending them.
-
-    ``meshcat.Visualizer(window=...)`` talks to its window through ``send(command)`` and
-    ``get_scene()`` only (``static_html()`` calls the latter).
-
-    Attributes:
-        commands: Each command sent, msgpack-packed (floats in single precision), in order.
-        title: The page's title.
-        caption: HTML shown over the scene (already escaped).
-    """
-
-    def __init__(self, title: str = "MeshCat", caption: str = "") -> None:
-        self.commands: list[bytes] = []
-        self.title = title
-        self.caption = caption
-        self.web_url = ""
-
-    def send(self, command: object) -> None:
-        import umsgpack
-
-        self.commands.append(
-            umsgpack.packb(command.lower(), force_float_precision="single")  # type: ignore[attr-defined]
-        )
-
-    def get_scene(self) -> str:
-        return _page(self.commands, self.title, self.caption)
-
-
-def _meshcat() -> ModuleType:
-    """``import meshcat`` (its server module warns of a pyzmq deprecation on import)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        import meshcat
-        import meshcat.animation
-        import meshcat.geometry
-    return meshcat
-
-
-def viewer_bundle() -> str:
-    """The text of meshcat's viewer bundle (``main.min.js``, three.js included).
-
-    Raises:
-        VisualizationError: The installed meshcat has no bundle.
-    """
-    # Where meshcat's server reads it from (meshcat.servers.zmqserver.VIEWER_ROOT).
-    path = Path(_meshcat().__file__).parent / "viewer" / "dist" / "main.min.js"
-    try:
-        return path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise VisualizationError(f"meshcat's viewer bundle {str(path)!r} is missing") from error
-
-
-def _page(commands: list[bytes], title: str, caption: str) -> str:
-    blobs = ",\n".join(f'"{base64.b64encode(c).decode("ascii")}"' for c in commands)
-    return f"""<!DOCTYPE html>
-<html>
-<head>
-<meta charset="utf-8">
-<title>{html.escape(title)}</title>
-<style>
-body {{ margin: 0; }}
-#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
-#caption {{ position: absolute; top: 8px; left: 8px; padding: 6px 10px; font: 13px sans-serif;
-  background: rgba(255, 255, 255, 0.85); border-radius: 4px; pointer-events: none; }}
-#caption .swatch {{ display: inline-block; width: 12px; height: 12px; margin-right: 4px;
-  vertical-align: middle; }}
-</style>
-</head>
-<body>
-<div id="meshcat-pane"></div>
-<div id="caption">{caption}<div id="clock"></div></div>
-<script>
-{viewer_bundle()}
-</script>
-<script>
-var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-(function () {{
-  function bytes(text) {{
-    var raw = atob(text), out = new Uint8Array(raw.length);
-    for (var i = 0; i < raw.length; i++) {{ out[i] = raw.charCodeAt(i); }}
-    return out;
-  }}
-  var commands = [
-{blobs}
-  ];
-  for (var i = 0; i < commands.length; i++) {{
-    viewer.handle_command_bytearray(bytes(commands[i]));
-  }}
-  var clock = document.getElementById("clock");
-  setInterval(function () {{
-    if (viewer.animator) {{ clock.textContent = "t = " + viewer.animator.time.toFixed(2) + " s"; }}
-  }}, 100);
-}})();
-</script>
-</body>
-</html>
-"""
-
-
 def _shape_object(geometry: pin.GeometryObject) -> object:
     """The meshcat geometry of a coal shape (pinocchio's conversions)."""
-    _meshcat()
+    import_meshcat()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         from pinocchio.visualize.meshcat_visualizer import loadMesh, loadPrimitive
@@ -178,7 +74,7 @@ def _shape_object(geometry: pin.GeometryObject) -> object:
 
 
 def _material(color: int, opacity: float = 1.0) -> object:
-    mg = _meshcat().geometry
+    mg = import_meshcat().geometry
     if opacity < 1.0:
         return mg.MeshPhongMaterial(color=color, transparent=True, opacity=opacity)
     return mg.MeshPhongMaterial(color=color)
@@ -247,22 +143,55 @@ def animation_html(
         The page.
 
     Raises:
-        VisualizationError: Bad runs (see :func:`coop.viz.plots.check_trajectories`), a bad
+        VisualizationError: Bad runs (see :func:`coop.viz.runs.check_trajectories`), a bad
             ``fps``, ``layout`` or ``spacing``, too many frames, or a shape that cannot
             be drawn.
     """
     owner = "write_html_animation"
     runs = check_trajectories(scenario, trajectories, owner)
-    if isinstance(fps, bool) or not isinstance(fps, int | float) or not 0 < fps <= 1000:
+    _check_options(fps, layout, spacing, owner)
+    frames, times = _frame_times(runs, fps, owner)
+    meshcat = import_meshcat()
+    lower, upper = _scene_extent(scenario, runs)
+    offsets = _copy_offsets(lower, upper, len(runs), layout, spacing)
+    colors = {name: METHOD_COLORS[i % len(METHOD_COLORS)] for i, name in enumerate(runs)}
+    caption = _caption(scenario, runs, colors, layout, fps)
+    window = RecordingWindow(f"{scenario.name}: {' vs '.join(runs)}", caption)
+    viewer = meshcat.Visualizer(window=window)
+    scene = _Scene.of(scenario)
+    if layout == "overlay":
+        _add_static(viewer["_scene"], scene, offsets[0])  # no run's slug starts with "_"
+    animation = meshcat.animation.Animation(default_framerate=fps)
+    for (name, trajectory), offset in zip(runs.items(), offsets, strict=True):
+        root = viewer[method_slug(name)]
+        if layout == "side_by_side":
+            _add_static(root, scene, offset)
+        else:
+            root.set_transform(pin.SE3(np.eye(3), offset).homogeneous)
+        # The object is told apart by its arms' colour when overlaid.
+        object_color = OBJECT_COLOR if layout == "side_by_side" else _lighter(colors[name], 0.45)
+        moving = _add_run(root, scene, trajectory.q[0], int(colors[name][1:], 16), object_color)
+        _animate_run(animation, root, scene, trajectory, moving, frames, times)
+    _set_camera(viewer, lower, upper, offsets, layout)
+    viewer.set_animation(animation, play=True, repetitions=1_000_000 if loop else 1)
+    return viewer.static_html()
+
+
+def _check_options(fps: float, layout: Layout, spacing: float | None, owner: str) -> None:
+    if not (is_finite_real(fps) and 0 < fps <= 1000):
         raise VisualizationError(f"{owner}: fps must be in (0, 1000] [1/s], got {fps!r}")
     if layout not in ("side_by_side", "overlay"):
         raise VisualizationError(
             f"{owner}: layout must be 'side_by_side' or 'overlay', got {layout!r}"
         )
-    if spacing is not None and (
-        not isinstance(spacing, int | float) or not math.isfinite(spacing) or spacing <= 0
-    ):
+    if spacing is not None and not is_positive(spacing):
         raise VisualizationError(f"{owner}: spacing must be > 0 [m], got {spacing!r}")
+
+
+def _frame_times(
+    runs: Mapping[str, Trajectory], fps: float, owner: str
+) -> tuple[Array, Array]:
+    """Frame numbers and their times [s]: every ``1 / fps`` over the runs, then the end."""
     start = min(float(tr.t[0]) for tr in runs.values())
     duration = max(float(tr.t[-1]) for tr in runs.values()) - start
     n_frames = int(math.floor(duration * fps + 1e-9)) + 1
@@ -274,83 +203,120 @@ def animation_html(
     frames = np.arange(n_frames, dtype=float)
     if frames[-1] / fps < duration - 1e-9:  # show the final state too
         frames = np.append(frames, duration * fps)
-    times = start + frames / fps
+    return frames, start + frames / fps
 
-    meshcat = _meshcat()
 
-    system = scenario.system
-    model, collision = system.model, system.collision_model
-    lower, upper = _scene_extent(scenario, runs)
+def _copy_offsets(
+    lower: Array, upper: Array, count: int, layout: Layout, spacing: float | None
+) -> Array:
+    """Where each run's copy of the system stands [m], shape (count, 3)."""
     centre = 0.5 * (lower + upper)
     width = float(upper[1] - lower[1])
     gap = (width + 0.4) if spacing is None else float(spacing)
-    count = len(runs)
     offsets = np.zeros((count, 3))
     offsets[:, :2] = -centre[:2]  # the scene's middle at the origin, where the camera looks
     if layout == "side_by_side":
         offsets[:, 1] += (np.arange(count) - 0.5 * (count - 1)) * gap
+    return offsets
 
-    colors = {name: METHOD_COLORS[i % len(METHOD_COLORS)] for i, name in enumerate(runs)}
-    caption = _caption(scenario, runs, colors, layout, fps)
-    window = _RecordingWindow(f"{scenario.name}: {' vs '.join(runs)}", caption)
-    viewer = meshcat.Visualizer(window=window)
-    shapes = {g: _shape_object(collision.geometryObjects[g]) for g in range(collision.ngeoms)}
-    obstacle_ids = {o.geometry_id for o in system.obstacles}
-    object_id = system.object.geometry_id if system.object is not None else None
 
-    def add_static(root: meshcat.Visualizer, offset: Array) -> None:
-        """Obstacles and the object's goal and via points, under ``root``."""
-        root.set_transform(pin.SE3(np.eye(3), offset).homogeneous)
-        for obstacle in system.obstacles:
-            node = root[obstacle.name]
-            node.set_object(shapes[obstacle.geometry_id], _material(OBSTACLE_COLOR, 0.7))
-            node.set_transform(obstacle.placement.homogeneous)
-        if object_id is not None:
-            for k, pose in enumerate(scenario.waypoints):
-                last = k == len(scenario.waypoints) - 1
-                node = root["goal" if last else f"via{k}"]
-                node.set_object(shapes[object_id], _material(GOAL_COLOR, 0.3 if last else 0.15))
-                node.set_transform(pose.homogeneous)
+@dataclass(frozen=True)
+class _Scene:
+    """What every copy draws: each geometry's meshcat shape, and where it is at a ``q``.
 
-    if layout == "overlay":
-        add_static(viewer["_scene"], offsets[0])  # no run's slug starts with "_"
-    animation = meshcat.animation.Animation(default_framerate=fps)
-    data, geometry_data = model.createData(), pin.GeometryData(collision)
-    for (name, trajectory), offset in zip(runs.items(), offsets, strict=True):
-        root = viewer[method_slug(name)]
-        if layout == "side_by_side":
-            add_static(root, offset)
-        else:
-            root.set_transform(pin.SE3(np.eye(3), offset).homogeneous)
-        arm_color = int(colors[name][1:], 16)
-        moving = []
-        pin.updateGeometryPlacements(model, data, collision, geometry_data, trajectory.q[0])
-        for g, geometry in enumerate(collision.geometryObjects):
-            if g in obstacle_ids:
-                continue
-            if g == object_id:  # told apart by its arms' colour when overlaid
-                material = _material(
-                    OBJECT_COLOR if layout == "side_by_side" else _lighter(colors[name], 0.45)
-                )
-            else:
-                material = _material(arm_color)
-            node = root[geometry.name]
-            node.set_object(shapes[g], material)
-            node.set_transform(geometry_data.oMg[g].homogeneous)
-            if geometry.parentJoint != 0:
-                moving.append(g)
-        rows = frame_rows(trajectory, times)
-        for frame, k in zip(frames, rows, strict=True):
-            pin.updateGeometryPlacements(model, data, collision, geometry_data, trajectory.q[k])
-            keyframe = animation.at_frame(root, float(frame))
-            for g in moving:
-                xyzquat = pin.SE3ToXYZQUAT(geometry_data.oMg[g])
-                node = keyframe[collision.geometryObjects[g].name]
-                node.set_property("position", "vector3", xyzquat[:3].tolist())
-                node.set_property("quaternion", "quaternion", xyzquat[3:].tolist())
-    _set_camera(viewer, lower, upper, offsets, layout)
-    viewer.set_animation(animation, play=True, repetitions=1_000_000 if loop else 1)
-    return viewer.static_html()
+    Attributes:
+        scenario: The scenario.
+        shapes: The meshcat geometry of each collision geometry, by index.
+        obstacle_ids: The obstacles' geometry indices.
+        object_id: The object's geometry index, or ``None``.
+        data: Scratch data of the system's model.
+        geometry_data: Scratch data of its collision model.
+    """
+
+    scenario: Scenario
+    shapes: dict[int, object]
+    obstacle_ids: frozenset[int]
+    object_id: int | None
+    data: pin.Data
+    geometry_data: pin.GeometryData
+
+    @classmethod
+    def of(cls, scenario: Scenario) -> _Scene:
+        system = scenario.system
+        model, collision = system.model, system.collision_model
+        return cls(
+            scenario,
+            {g: _shape_object(collision.geometryObjects[g]) for g in range(collision.ngeoms)},
+            frozenset(o.geometry_id for o in system.obstacles),
+            system.object.geometry_id if system.object is not None else None,
+            model.createData(),
+            pin.GeometryData(collision),
+        )
+
+    def placements(self, q: Array) -> list[pin.SE3]:
+        """Each geometry's placement in the world at ``q``."""
+        system = self.scenario.system
+        pin.updateGeometryPlacements(
+            system.model, self.data, system.collision_model, self.geometry_data, q
+        )
+        return self.geometry_data.oMg
+
+
+def _add_static(root: meshcat.Visualizer, scene: _Scene, offset: Array) -> None:
+    """Obstacles and the object's goal and via points, under ``root``."""
+    root.set_transform(pin.SE3(np.eye(3), offset).homogeneous)
+    for obstacle in scene.scenario.system.obstacles:
+        node = root[obstacle.name]
+        node.set_object(scene.shapes[obstacle.geometry_id], _material(OBSTACLE_COLOR, 0.7))
+        node.set_transform(obstacle.placement.homogeneous)
+    if scene.object_id is None:
+        return
+    waypoints = scene.scenario.waypoints
+    for k, pose in enumerate(waypoints):
+        last = k == len(waypoints) - 1
+        node = root["goal" if last else f"via{k}"]
+        node.set_object(scene.shapes[scene.object_id], _material(GOAL_COLOR, 0.3 if last else 0.15))
+        node.set_transform(pose.homogeneous)
+
+
+def _add_run(
+    root: meshcat.Visualizer, scene: _Scene, q: Array, arm_color: int, object_color: int
+) -> list[int]:
+    """A run's arms and object under ``root``, at ``q``; the geometries that move."""
+    placements = scene.placements(q)
+    moving = []
+    for g, geometry in enumerate(scene.scenario.system.collision_model.geometryObjects):
+        if g in scene.obstacle_ids:
+            continue
+        node = root[geometry.name]
+        node.set_object(
+            scene.shapes[g], _material(object_color if g == scene.object_id else arm_color)
+        )
+        node.set_transform(placements[g].homogeneous)
+        if geometry.parentJoint != 0:
+            moving.append(g)
+    return moving
+
+
+def _animate_run(
+    animation: object,
+    root: meshcat.Visualizer,
+    scene: _Scene,
+    trajectory: Trajectory,
+    moving: list[int],
+    frames: Array,
+    times: Array,
+) -> None:
+    """The keyframes of the moving geometries: the record's row at or before each time."""
+    objects = scene.scenario.system.collision_model.geometryObjects
+    for frame, k in zip(frames, frame_rows(trajectory, times), strict=True):
+        placements = scene.placements(trajectory.q[k])
+        keyframe = animation.at_frame(root, float(frame))  # type: ignore[attr-defined]
+        for g in moving:
+            xyzquat = pin.SE3ToXYZQUAT(placements[g])
+            node = keyframe[objects[g].name]
+            node.set_property("position", "vector3", xyzquat[:3].tolist())
+            node.set_property("quaternion", "quaternion", xyzquat[3:].tolist())
 
 
 def _set_camera(

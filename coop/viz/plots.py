@@ -26,7 +26,6 @@ and pyplot's global state is not touched.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -36,20 +35,19 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop._checks import is_count, is_finite_real
 from coop.exceptions import VisualizationError
 from coop.model.contact_forces import normal_force_matrix
 from coop.planning.metrics import CLOSURE_LOSS
 from coop.planning.scenario import Scenario
 from coop.planning.trajectory import Trajectory
+from coop.viz.runs import METHOD_COLORS, check_trajectories, method_slug
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
 Array = npt.NDArray[np.float64]
-
-METHOD_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
-"""Colour of the ``i``-th run (in the mapping's order), in the figures and the animation."""
 
 JOINT_COLORS = (
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
@@ -65,93 +63,6 @@ _COMPONENT_LABELS = {
     "point": ("x", "y", "z"),  # world frame
     "rigid": ("fx", "fy", "fz", "mx", "my", "mz"),  # frame a (LOCAL)
 }
-
-
-def method_slug(name: str) -> str:
-    """A file-name-safe form of a run's name (``"two stage"`` -> ``"two_stage"``)."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "run"
-
-
-def check_trajectories(
-    scenario: Scenario, trajectories: Mapping[str, Trajectory], owner: str
-) -> dict[str, Trajectory]:
-    """Check that every run is a non-empty record of the scenario's system.
-
-    Args:
-        scenario: The scenario the runs were made on.
-        trajectories: Run name -> record.
-        owner: The calling function, for error messages.
-
-    Returns:
-        The runs, in the mapping's order.
-
-    Raises:
-        VisualizationError: ``scenario`` is not a :class:`coop.Scenario`; ``trajectories`` is
-            not a non-empty mapping of non-empty names to :class:`coop.Trajectory`; a record
-            is empty, has an array whose shape does not fit the scenario's system (a record
-            of another system), a non-finite or decreasing time, a non-finite configuration;
-            or two names give the same file name.
-    """
-    if not isinstance(scenario, Scenario):
-        raise VisualizationError(
-            f"{owner}: scenario must be a coop.Scenario, got {type(scenario).__name__}"
-        )
-    if not isinstance(trajectories, Mapping) or not trajectories:
-        raise VisualizationError(
-            f"{owner}: trajectories must be a non-empty mapping of method name to "
-            f"coop.Trajectory, got {trajectories!r:.80}"
-        )
-    system = scenario.system
-    nc, rows = len(system.contacts), system.n_contact_rows
-    widths = {
-        "q": system.nq, "v": system.nv, "q_d": system.nq, "v_d": system.nv,
-        "tau": system.nv, "lam": rows, "lam_d": rows, "normal_force": nc,
-        "closure_error": nc, "object_error": 2,
-    }
-    columns = ("t", "min_distance", "min_obstacle_distance", "waypoint", "saturated")
-    runs: dict[str, Trajectory] = {}
-    slugs: dict[str, str] = {}
-    for name, trajectory in trajectories.items():
-        label = f"trajectories[{name!r}]"
-        if not isinstance(name, str) or not name.strip():
-            raise VisualizationError(f"{owner}: {label}: method names must be non-empty strings")
-        if not isinstance(trajectory, Trajectory):
-            raise VisualizationError(
-                f"{owner}: {label} is a {type(trajectory).__name__}, expected coop.Trajectory"
-            )
-        n = len(trajectory)
-        if n == 0:
-            raise VisualizationError(f"{owner}: {label} is empty (0 rows)")
-        for field, width in widths.items():
-            shape = np.shape(getattr(trajectory, field))
-            if shape != (n, width):
-                raise VisualizationError(
-                    f"{owner}: {label}.{field} has shape {shape}, expected ({n}, {width}) for "
-                    f"scenario {scenario.name!r} (nq={system.nq}, nv={system.nv}, {rows} "
-                    f"contact rows, {nc} contacts): is it a record of another system?"
-                )
-        for field in columns:
-            shape = np.shape(getattr(trajectory, field))
-            if shape != (n,):
-                raise VisualizationError(
-                    f"{owner}: {label}.{field} has shape {shape}, expected ({n},)"
-                )
-        t = trajectory.t
-        if not np.isfinite(t).all() or np.any(np.diff(t) < 0):
-            raise VisualizationError(
-                f"{owner}: {label}.t must be finite and non-decreasing [s]"
-            )
-        if not np.isfinite(trajectory.q).all():
-            raise VisualizationError(f"{owner}: {label}.q has NaN or inf entries")
-        slug = method_slug(name)
-        if slug in slugs:
-            raise VisualizationError(
-                f"{owner}: trajectories[{slugs[slug]!r}] and {label} share the file name "
-                f"{slug!r}; rename one"
-            )
-        slugs[slug] = name
-        runs[name] = trajectory
-    return runs
 
 
 def decimate(t: npt.ArrayLike, y: npt.ArrayLike, max_points: int) -> tuple[Array, Array]:
@@ -249,18 +160,16 @@ def plot_trajectories(
         ``<method>_forces.png``, then ``comparison.png``.
 
     Raises:
-        VisualizationError: Bad runs (see :func:`check_trajectories`), a bad ``max_points``
-            or ``dpi``, or ``directory`` cannot be created or written.
+        VisualizationError: Bad runs (see :func:`coop.viz.runs.check_trajectories`), a bad
+            ``max_points`` or ``dpi``, or ``directory`` cannot be created or written.
     """
     owner = "plot_trajectories"
     runs = check_trajectories(scenario, trajectories, owner)
-    if isinstance(max_points, bool) or not isinstance(max_points, int | np.integer) or (
-        max_points < 10
-    ):
+    if not is_count(max_points, 10):
         raise VisualizationError(
             f"{owner}: max_points must be an integer >= 10, got {max_points!r}"
         )
-    if not isinstance(dpi, int | float) or not 0 < dpi <= 600:
+    if not (is_finite_real(dpi) and 0 < dpi <= 600):
         raise VisualizationError(f"{owner}: dpi must be in (0, 600], got {dpi!r}")
     out = Path(directory)
     try:
@@ -422,47 +331,67 @@ def _draw_forces(
 def _draw_comparison(
     figure: Figure, scenario: Scenario, runs: Mapping[str, Trajectory], max_points: int
 ) -> None:
-    system = scenario.system
     grid = figure.subplots(3, 2, sharex=True)
-    distance, closure = grid[0]
-    position, normal = grid[1]
-    orientation, tracking = grid[2]
-    actuated_q = np.concatenate([arm.q_indices for arm in system.arms])
+    actuated_q = np.concatenate([arm.q_indices for arm in scenario.system.arms])
     has_object = False
     for i, (name, trajectory) in enumerate(runs.items()):
         color = METHOD_COLORS[i % len(METHOD_COLORS)]
-        t = trajectory.t
-        style = {"color": color, "lw": 1.3}
-        obstacle = np.where(np.isfinite(trajectory.min_obstacle_distance),
-                            trajectory.min_obstacle_distance, np.nan)
-        pairs = np.where(np.isfinite(trajectory.min_distance), trajectory.min_distance, np.nan)
-        distance.plot(*decimate(t, obstacle, max_points), label=f"{name}: obstacles", **style)
-        distance.plot(*decimate(t, pairs, max_points), ls=":", label=f"{name}: any pair",
-                      **style)
-        if trajectory.closure_error.size:
-            worst = np.maximum(np.max(trajectory.closure_error, axis=1) * 1e3, 1e-9)
-            closure.plot(*decimate(t, worst, max_points), label=name, **style)
-        if trajectory.normal_force.size:
-            weakest = np.min(trajectory.normal_force, axis=1)
-            normal.plot(*decimate(t, weakest, max_points), label=name, **style)
-        if np.isfinite(trajectory.object_error).any():
-            has_object = True
-            position.plot(*decimate(t, trajectory.object_error[:, 0], max_points),
-                          label=name, **style)
-            orientation.plot(
-                *decimate(t, np.rad2deg(trajectory.object_error[:, 1]), max_points),
-                label=name, **style,
-            )
-            for k in np.flatnonzero(np.diff(trajectory.waypoint)) + 1:
-                for axes in (position, orientation):
-                    axes.axvline(t[k], color=color, lw=0.8, ls="--", alpha=0.6)
-        for start in _replanning_times(trajectory):
-            for axes in (distance, position):
-                axes.axvline(start, color=color, lw=1.0, ls="-.", alpha=0.8)
-        error = np.linalg.norm(trajectory.q_d[:, actuated_q] - trajectory.q[:, actuated_q],
-                               axis=1)
-        tracking.plot(*decimate(t, error, max_points), label=name, **style)
+        has_object |= _draw_run(grid, name, trajectory, color, actuated_q, max_points)
+    _label_comparison(grid, scenario, has_object)
+    figure.suptitle(
+        f"{scenario.name}: {' vs '.join(runs)} (verticals: dashed, next waypoint; dash-dot, "
+        "a replanning round starts)",
+        fontsize=12,
+    )
 
+
+def _draw_run(
+    grid: npt.NDArray[np.object_],
+    name: str,
+    trajectory: Trajectory,
+    color: str,
+    actuated_q: npt.NDArray[np.intp],
+    max_points: int,
+) -> bool:
+    """One run's lines on the comparison's six axes; whether it has an object error."""
+    (distance, closure), (position, normal), (orientation, tracking) = grid
+    t = trajectory.t
+    style = {"color": color, "lw": 1.3}
+    obstacle = np.where(np.isfinite(trajectory.min_obstacle_distance),
+                        trajectory.min_obstacle_distance, np.nan)
+    pairs = np.where(np.isfinite(trajectory.min_distance), trajectory.min_distance, np.nan)
+    distance.plot(*decimate(t, obstacle, max_points), label=f"{name}: obstacles", **style)
+    distance.plot(*decimate(t, pairs, max_points), ls=":", label=f"{name}: any pair", **style)
+    if trajectory.closure_error.size:
+        worst = np.maximum(np.max(trajectory.closure_error, axis=1) * 1e3, 1e-9)
+        closure.plot(*decimate(t, worst, max_points), label=name, **style)
+    if trajectory.normal_force.size:
+        weakest = np.min(trajectory.normal_force, axis=1)
+        normal.plot(*decimate(t, weakest, max_points), label=name, **style)
+    has_object = bool(np.isfinite(trajectory.object_error).any())
+    if has_object:
+        position.plot(*decimate(t, trajectory.object_error[:, 0], max_points),
+                      label=name, **style)
+        orientation.plot(
+            *decimate(t, np.rad2deg(trajectory.object_error[:, 1]), max_points),
+            label=name, **style,
+        )
+        for k in np.flatnonzero(np.diff(trajectory.waypoint)) + 1:
+            for axes in (position, orientation):
+                axes.axvline(t[k], color=color, lw=0.8, ls="--", alpha=0.6)
+    for start in _replanning_times(trajectory):
+        for axes in (distance, position):
+            axes.axvline(start, color=color, lw=1.0, ls="-.", alpha=0.8)
+    error = np.linalg.norm(trajectory.q_d[:, actuated_q] - trajectory.q[:, actuated_q], axis=1)
+    tracking.plot(*decimate(t, error, max_points), label=name, **style)
+    return has_object
+
+
+def _label_comparison(
+    grid: npt.NDArray[np.object_], scenario: Scenario, has_object: bool
+) -> None:
+    """The comparison's thresholds, axis labels, legends and "no object/contacts" notes."""
+    (distance, closure), (position, normal), (orientation, tracking) = grid
     distance.axhline(scenario.safety_distance, color="red", lw=1.0, ls="--",
                      label=f"safety distance d_s = {scenario.safety_distance:g} m")
     distance.axhline(0.0, color="black", lw=0.8)
@@ -476,25 +405,18 @@ def _draw_comparison(
     position.set_ylabel("object position error [m]")
     orientation.set_ylabel("object orientation error [deg]")
     tracking.set_ylabel("arm tracking error |q_d - q| [rad]")
-    if not has_object:
-        for axes in (position, orientation):
-            axes.text(0.5, 0.5, "no object", ha="center", va="center",
-                      transform=axes.transAxes)
-    if not system.contacts:
-        for axes in (closure, normal):
-            axes.text(0.5, 0.5, "no contacts", ha="center", va="center",
-                      transform=axes.transAxes)
+    notes = [] if has_object else [((position, orientation), "no object")]
+    if not scenario.system.contacts:
+        notes.append(((closure, normal), "no contacts"))
+    for pair, text in notes:
+        for axes in pair:
+            axes.text(0.5, 0.5, text, ha="center", va="center", transform=axes.transAxes)
     for axes in grid.flat:
         axes.grid(True, alpha=0.3)
         if axes.get_legend_handles_labels()[0]:
             axes.legend(loc="best", fontsize=8)
     for axes in grid[-1]:
         axes.set_xlabel("t [s]")
-    figure.suptitle(
-        f"{scenario.name}: {' vs '.join(runs)} (verticals: dashed, next waypoint; dash-dot, "
-        "a replanning round starts)",
-        fontsize=12,
-    )
 
 
 def _replanning_times(trajectory: Trajectory) -> list[float]:
