@@ -18,7 +18,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._checks import checked_vector
+from coop._checks import checked_vector, is_count
 from coop.exceptions import SystemDefinitionError
 from coop.model.arms import ArmSpec, LoadedArm, load_arm
 from coop.model.collision_pairs import bounding_sphere, can_come_close, geometry_reach
@@ -112,7 +112,7 @@ def _check_specs(
     obstacle_names = [f"obstacle{j}" for j in range(len(obstacles))]
     for c, spec in enumerate(contacts):
         owner = f"contact {c}"
-        if not 0 <= spec.arm < len(arms):
+        if not (is_count(spec.arm, 0) and spec.arm < len(arms)):
             raise SystemDefinitionError(
                 f"{owner}: arm={spec.arm!r} is not an arm index in [0, {len(arms)})"
             )
