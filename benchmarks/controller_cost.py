@@ -52,7 +52,8 @@ def measure(steps: int = 2000) -> dict[str, object]:
     dt = scenario.dt
     plant = coop.Simulator.for_system(system)
     rk4 = coop.Simulator.for_system(system, integrator="rk4")
-    model_free = [coop.ForceMotionController.for_arm(system, k) for k in range(3)]
+    gains = scenario.controller_gains
+    model_free = [coop.ForceMotionController.for_arm(system, k, gains) for k in range(3)]
     baseline = [coop.ComputedTorqueController.for_arm(system, k) for k in range(3)]
     q, v = scenario.q0.copy(), np.zeros(system.nv)
     lam = np.zeros(system.n_contact_rows)

@@ -15,6 +15,8 @@ writes them as one self-contained HTML animation.
 
 from coop.control import (
     ArmChannel,
+    ArmController,
+    ArmReading,
     ArmSignals,
     ComputedTorqueCommand,
     ComputedTorqueController,
@@ -24,6 +26,7 @@ from coop.control import (
     ForceMotionGains,
     ForceMotionState,
     damping_for_sampling,
+    force_motion_torque,
     smooth_sign,
 )
 from coop.dynamics import (
@@ -132,7 +135,9 @@ from coop.viz import (
 
 __all__ = [
     "ArmChannel",
+    "ArmController",
     "ArmInfo",
+    "ArmReading",
     "ArmSignals",
     "ArmSpec",
     "BaumgarteGains",
@@ -210,6 +215,7 @@ __all__ = [
     "compute_metrics",
     "contact_force_maps",
     "damping_for_sampling",
+    "force_motion_torque",
     "grasp_matrix",
     "internal_contact_forces",
     "load_arm",

@@ -20,12 +20,13 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop.control.force_motion_law import ForceMotionGains
 from coop.exceptions import SystemDefinitionError
 from coop.model.arms import ArmSpec, pa10_arm, panda_arm
 from coop.model.build import build_system
 from coop.model.contact_forces import internal_contact_forces, load_contact_forces
 from coop.model.initial_configuration import solve_initial_configuration
-from coop.model.pa10 import load_pa10
+from coop.model.pa10 import PA10_ARMATURE, load_pa10
 from coop.model.specs import ContactSpec, ObjectSpec, ObstacleSpec
 from coop.model.system import CooperativeSystem
 from coop.planning.scenario import Scenario
@@ -69,6 +70,15 @@ def _paragraph(function: object) -> str:
 
 def _yaw(angle: float, x: float, y: float) -> pin.SE3:
     return pin.SE3(pin.utils.rotate("z", angle), np.array([x, y, 0.0]))
+
+
+def _pa10_gains() -> ForceMotionGains:
+    """The force-motion gains the scenarios suggest: ``kd`` from the PA10 rotor inertias.
+
+    :meth:`ForceMotionGains.for_rotor_inertia` of :data:`coop.PA10_ARMATURE` at 1 ms, ratio
+    0.5, the other gains at their defaults (docs/force_motion_controller.md).
+    """
+    return ForceMotionGains.for_rotor_inertia(PA10_ARMATURE)
 
 
 def pa10_planar_posture(horizontal: float, height: float) -> Array:
@@ -179,6 +189,7 @@ def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenar
         max_iterations=10000,
         safety_distance=0.01,
         influence_distance=0.05,
+        controller_gains=_pa10_gains(),
         description=_paragraph(three_pa10),
     )
 
@@ -196,6 +207,11 @@ def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenari
     the box free to spin about the line through them). Fingers are locked closed; the tips
     are the fingertips. Preferred postures are the grasp solved with the box at the middle of
     its path, from the Panda's "default" posture. nv = 20 (2 x 7 + 6).
+
+    The suggested controller gains are the PA10's (``kd`` from the PA10 rotor inertias), not
+    gains derived for the Panda: its example-robot-data model has no rotor inertias (zero
+    armature), from which :meth:`coop.ForceMotionGains.for_rotor_inertia` would derive them.
+    They are the gains every two_panda result so far was produced with.
 
     Args:
         contact_force: Squeeze per contact [N].
@@ -242,6 +258,7 @@ def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenari
         max_iterations=10000,
         safety_distance=0.01,
         influence_distance=0.05,
+        controller_gains=_pa10_gains(),
         description=_paragraph(two_panda),
     )
 
@@ -284,6 +301,7 @@ def pa10_wall(contact_force: float = 20.0, solver: str = "proxsuite") -> Scenari
         max_iterations=5000,
         safety_distance=0.01,
         influence_distance=0.05,
+        controller_gains=_pa10_gains(),
         tangent=tangent,
         description=_paragraph(pa10_wall),
     )

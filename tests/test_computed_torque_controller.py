@@ -102,8 +102,12 @@ def test_bad_input_raises_clear_errors(wall):
     with pytest.raises(ControllerError, match="dt must be finite and > 0"):
         controller.step_in_system(wall.q0, np.zeros(7), np.zeros(1), wall.q0,
                                   np.zeros(7), np.zeros(1), J, 0.0)
-    with pytest.raises(ControllerError, match="model must be a pinocchio.Model"):
-        ComputedTorqueController("model", controller.channel)  # type: ignore[arg-type]
+    with pytest.raises(ControllerError, match="channel is for a system of nq=7, nv=7, the model "
+                                              "has nq=6, nv=6"):
+        ComputedTorqueController(pin.buildSampleModelManipulator(), controller.channel)
+    with pytest.raises(ControllerError, match=r"a_d must have shape \(7,\)"):
+        controller.step_in_system(wall.q0, np.zeros(7), np.zeros(1), wall.q0,
+                                  np.zeros(7), np.zeros(1), J, 1e-3, a_d=np.zeros(6))
     with pytest.raises(ControllerError, match="rank deficient"):  # a zero contact row
         controller.step_in_system(wall.q0, np.zeros(7), np.zeros(1), wall.q0,
                                   np.zeros(7), np.zeros(1), J, 1e-3)

@@ -6,8 +6,8 @@
   integrator state, no force measured yet), the force reference being the squeeze plus the
   load share recomputed at the measured configuration each step (as a planner gives it).
 
-The model-free controller runs with its default gains throughout, also on plants whose arm
-masses are doubled.
+The model-free controller runs with the scenario's suggested gains throughout (``kd`` from the
+PA10 rotor inertias), also on plants whose arm masses are doubled.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import coop
 from coop import (
     ComputedTorqueController,
     ForceMotionController,
-    ForceMotionGains,
     Simulator,
 )
 
@@ -125,8 +124,9 @@ def decay_rate(times: np.ndarray, errors: np.ndarray) -> float:
 
 def test_wall_sliding_converges_with_the_model_free_law(wall, wall_reference):
     q_d, v_d = wall_reference
+    controller = ForceMotionController.for_arm(wall.system, 0, wall.controller_gains)
     errors, velocity_errors, forces, phi, saturated = run_wall(
-        wall, wall.system, ForceMotionController.for_arm(wall.system, 0), q_d, v_d
+        wall, wall.system, controller, q_d, v_d
     )
     times = wall.dt * np.arange(1, len(errors) + 1)
     window = times >= 0.1  # after the start-up: gravity learnt, on the sliding surface
@@ -144,9 +144,8 @@ def test_wall_sliding_converges_with_the_model_free_law(wall, wall_reference):
 def test_wall_sliding_model_free_on_arms_twice_as_heavy(wall, wall_reference):
     """Same gains, the plant's masses doubled: it still converges (model-free)."""
     q_d, v_d = wall_reference
-    errors, _, forces, _, _ = run_wall(
-        wall, heavier_arms(wall.system), ForceMotionController.for_arm(wall.system, 0), q_d, v_d
-    )
+    controller = ForceMotionController.for_arm(wall.system, 0, wall.controller_gains)
+    errors, _, forces, _, _ = run_wall(wall, heavier_arms(wall.system), controller, q_d, v_d)
     assert errors[-1] < 1e-3
     assert abs(forces[-1] - 20.0) < 0.5
 
@@ -164,6 +163,7 @@ def run_hold(scenario, plant, gains=None, duration=DURATION):
     """Three arms hold the box at q0 from a cold start; returns the run's measures."""
     system = scenario.system
     simulator = Simulator.for_system(plant)
+    gains = scenario.controller_gains if gains is None else gains
     controllers = [ForceMotionController.for_arm(system, k, gains) for k in range(3)]
     q, v = scenario.q0.copy(), np.zeros(system.nv)
     lam = np.zeros(system.n_contact_rows)  # nothing measured before t0
@@ -212,10 +212,10 @@ def test_three_pa10_model_free_on_arms_twice_as_heavy(three_pa10):
 
 def test_without_the_constraint_integral_the_printed_law_lets_the_box_drift(three_pa10):
     """ki_r = 0 is Eq. 13 as printed: nothing integrates the box's position error, so the
-    arms' own weight on it (unknown to the law) keeps displacing it (module docstring)."""
-    displacement, force_error, _, _ = run_hold(
-        three_pa10, three_pa10.system, ForceMotionGains(ki_r=0.0)
-    )
+    arms' own weight on it (unknown to the law) keeps displacing it
+    (docs/force_motion_controller.md)."""
+    printed = dataclasses.replace(three_pa10.controller_gains, ki_r=0.0)
+    displacement, force_error, _, _ = run_hold(three_pa10, three_pa10.system, printed)
     assert force_error < 0.05  # the forces are right ...
     assert displacement[-1] > 2e-3  # ... but the box is off by millimetres and moving
     assert displacement[-1] > displacement[len(displacement) // 2]

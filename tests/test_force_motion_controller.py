@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
 import coop
+import coop.control._force_motion_kernel as kernel
 import coop.control.force_motion as fmc
+import coop.control.force_motion_law as law
 from coop import (
     ArmSignals,
     ControllerError,
@@ -15,12 +19,13 @@ from coop import (
     ForceMotionGains,
     ForceMotionState,
     damping_for_sampling,
+    force_motion_torque,
     smooth_sign,
 )
 from coop._numerics import solve_small_spd
 
 N, R, DT = 7, 3, 1e-3
-
+GAINS = ForceMotionGains.for_rotor_inertia(coop.PA10_ARMATURE)
 
 
 def random_signals(rng: np.random.Generator, n: int = N, r: int = R) -> ArmSignals:
@@ -39,12 +44,14 @@ def random_state(rng: np.random.Generator, n: int = N, r: int = R) -> ForceMotio
     )
 
 
-def eq13_torque(gains, state, measured, desired, J, dt):
-    """Eq. 13 term by term, from the module docstring's expansion (independent code)."""
-    n = J.shape[1]
+def eq13_compact(gains, state, measured, desired, J, dt):
+    """Eq. 13 in its compact form (docs/force_motion_controller.md, "The law"), written
+    independently of the package: tau = -K_d s - J^T (lambda_d - tanh(nu B) - eta s_F)
+    - J^T Xi_f', s = P (A + K_i int sgn A) - J^+ (s_F + C + K_ir int sgn C)."""
+    n, r = J.shape[1], J.shape[0]
     Kd = np.diag(gains.kd_vector(n))
     Kd_inv = np.linalg.inv(Kd)
-    pinv = Kd_inv @ J.T @ np.linalg.inv(J @ Kd_inv @ J.T + gains.pinv_damping**2 * np.eye(len(J)))
+    pinv = Kd_inv @ J.T @ np.linalg.inv(J @ Kd_inv @ J.T + gains.pinv_damping**2 * np.eye(r))
     P = np.eye(n) - pinv @ J
     dq, dv = measured.q - desired.q, measured.v - desired.v
     dlam, dpdot = measured.lam - desired.lam, measured.p_dot - desired.p_dot
@@ -58,37 +65,124 @@ def eq13_torque(gains, state, measured, desired, J, dt):
     int_sgn_a = state.sgn_a_integral + dt * smooth_sign(A, gains.sgn_width_q)
     int_sgn_b = state.sgn_b_integral + dt * smooth_sign(B, gains.sgn_width_f)
     int_sgn_c = state.sgn_c_integral + dt * smooth_sign(C, gains.sgn_width_r)
-    K_v, K_p, K_i = Kd @ P, Kd @ P * gains.alpha, Kd @ P * gains.ki
-    K_pf, K_if = Kd @ pinv * gains.gamma_p, Kd @ pinv * gains.gamma_i
-    K_pr, K_dr, K_ir = Kd @ pinv, Kd @ pinv * gains.alpha_r, Kd @ pinv * gains.ki_r
+    s_F = gains.gamma_p * B + gains.gamma_i * int_sgn_b
+    s = P @ (A + gains.ki * int_sgn_a) - pinv @ (s_F + C + gains.ki_r * int_sgn_c)
     xi_f_rate = -gains.beta_f * xi_f
-    return (
-        -K_p @ dq - K_v @ dv - K_i @ int_sgn_a + Kd @ P @ xi_q
-        + K_pf @ B + K_if @ int_sgn_b
-        - J.T @ (desired.lam - np.tanh(gains.nu * B)
-                 - gains.eta * (gains.gamma_p * B + gains.gamma_i * int_sgn_b))
-        - J.T @ xi_f_rate
-        + K_pr @ dpdot + K_dr @ p_integral + K_ir @ int_sgn_c
-    )
+    return -Kd @ s - J.T @ (desired.lam - np.tanh(gains.nu * B) - gains.eta * s_F) - J.T @ xi_f_rate
 
 
 EXACT_SIGN = {"sgn_width_q": 0.0, "sgn_width_r": 0.0}  # sgn of A and C exact, of B smooth
 
 
+ALL_EXACT = {"sgn_width_q": 0.0, "sgn_width_f": 0.0, "sgn_width_r": 0.0}
+
+
+def close(actual, expected, tolerance=1e-9):
+    """Agreement relative to the size of the expected value."""
+    actual, expected = np.asarray(actual), np.asarray(expected)
+    return actual.shape == expected.shape and (
+        np.abs(actual - expected).max(initial=0.0)
+        <= tolerance * (1 + np.abs(expected).max(initial=0.0))
+    )
+
+
 @pytest.mark.parametrize(("seed", "options"), [(0, {}), (1, {}), (2, {}), (3, EXACT_SIGN)])
-def test_torque_is_every_term_of_eq13(seed, options):
+def test_the_package_law_is_eq13_in_its_compact_form(seed, options):
+    """force_motion_torque (the expanded gain matrices) against the compact form s."""
     rng = np.random.default_rng(seed)
-    gains = ForceMotionGains(**options)
+    gains = dataclasses.replace(GAINS, **options)
+    state = random_state(rng)
+    measured, desired = random_signals(rng), random_signals(rng)
+    J = rng.normal(size=(R, N))
+    command, _ = force_motion_torque(gains, state, measured, desired, J, DT)
+    assert close(command.tau, eq13_compact(gains, state, measured, desired, J, DT))
+    parts = command.tau_motion + command.tau_force + command.tau_constraint
+    assert np.abs(parts - command.tau).max() < 1e-12
+
+
+@pytest.mark.parametrize(("seed", "options"), [(0, {}), (1, {}), (2, {}), (3, EXACT_SIGN)])
+def test_the_controller_torque_is_every_term_of_eq13(seed, options):
+    """The fused controller against the independent compact form, from a restored state."""
+    rng = np.random.default_rng(seed)
+    gains = dataclasses.replace(GAINS, **options)
     controller = ForceMotionController(N, R, gains)
     state = random_state(rng)
     controller.set_state(state)
     measured, desired = random_signals(rng), random_signals(rng)
     J = rng.normal(size=(R, N))
     command = controller.step(measured, desired, J, DT)
-    expected = eq13_torque(gains, state, measured, desired, J, DT)
-    assert np.abs(command.tau - expected).max() < 1e-9 * (1 + np.abs(expected).max())
+    assert close(command.tau, eq13_compact(gains, state, measured, desired, J, DT))
     parts = command.tau_motion + command.tau_force + command.tau_constraint
     assert np.abs(parts - command.tau).max() < 1e-12
+
+
+def test_the_independent_form_can_tell_a_wrong_sign():
+    """The compact reference is sensitive: flip one sign of the law and it disagrees."""
+    rng = np.random.default_rng(30)
+    state, measured, desired = random_state(rng), random_signals(rng), random_signals(rng)
+    J = rng.normal(size=(R, N))
+    command, _ = force_motion_torque(GAINS, state, measured, desired, J, DT)
+    expected = eq13_compact(GAINS, state, measured, desired, J, DT)
+    assert not close(command.tau - 2 * command.tau_constraint, expected)
+    assert not close(command.tau - 2 * command.tau_force, expected)
+
+
+@pytest.mark.parametrize(
+    ("n", "r", "options"),
+    [(7, 3, {}), (7, 3, EXACT_SIGN), (7, 3, ALL_EXACT), (7, 1, {}), (7, 6, {}), (7, 0, {}),
+     (7, 0, ALL_EXACT), (3, 2, {"kd": 40.0})],
+)
+def test_the_fused_kernel_follows_the_readable_law_step_by_step(n, r, options):
+    """Many random steps, with resets (t0 anchoring, with and without a prior force
+    integral) and state restores: the controller's kernel and force_motion_torque agree on
+    every output and on the memory, to 1e-9."""
+    rng = np.random.default_rng(100 * n + r)
+    gains = dataclasses.replace(GAINS if n == 7 else ForceMotionGains(kd=1.0), **options)
+    controller = ForceMotionController(n, r, gains)
+    state = controller.state
+    assert not state.anchored
+    for k in range(300):
+        if k % 97 == 50:  # a reset: the next step anchors t0 again
+            prior = rng.normal(size=r) * 0.1 if k % 2 else None
+            controller.reset(prior)
+            state = ForceMotionState.zero(n, r, prior)
+        if k == 150:  # a restored memory
+            state = random_state(rng, n, r)
+            controller.set_state(state)
+        measured, desired = random_signals(rng, n, r), random_signals(rng, n, r)
+        J = rng.normal(size=(r, n))
+        command = controller.step(measured, desired, J, DT)
+        expected, state = force_motion_torque(gains, state, measured, desired, J, DT)
+        for name in coop.ForceMotionCommand._fields:
+            assert close(getattr(command, name), getattr(expected, name)), (k, name)
+        memory = controller.state
+        assert memory.anchored and memory.elapsed == pytest.approx(state.elapsed, abs=1e-15)
+        for name in ForceMotionState._fields[2:]:
+            assert close(getattr(memory, name), getattr(state, name)), (k, name)
+
+
+def test_the_fused_kernel_follows_the_readable_law_in_the_scenario(three_pa10):
+    """Through step_in_system on three_pa10's arms (whole-system slicing included)."""
+    system = three_pa10.system
+    rng = np.random.default_rng(31)
+    configuration = system.configuration(three_pa10.q0, geometry=False)
+    J = system.contact_jacobian(configuration)
+    for arm in range(3):
+        controller = ForceMotionController.for_arm(system, arm, GAINS)
+        channel = controller.channel
+        state = controller.state
+        for _ in range(20):
+            v, v_d = rng.normal(size=system.nv), rng.normal(size=system.nv)
+            lam = rng.normal(size=system.n_contact_rows)
+            q_d = three_pa10.q0 + 0.01 * rng.normal(size=system.nq)
+            command = controller.step_in_system(three_pa10.q0, v, lam, q_d, v_d,
+                                                three_pa10.lambda_reference, J, DT)
+            expected, state = force_motion_torque(
+                GAINS, state, channel.signals(three_pa10.q0, v, lam, J),
+                channel.signals(q_d, v_d, three_pa10.lambda_reference, J),
+                channel.arm_jacobian(J), DT,
+            )
+            assert close(command.tau, expected.tau)
 
 
 def test_scalar_kd_gives_the_moore_penrose_projector():
@@ -107,7 +201,7 @@ def test_scalar_kd_gives_the_moore_penrose_projector():
 
 def test_t0_starts_on_both_sliding_surfaces():
     rng = np.random.default_rng(4)
-    controller = ForceMotionController(N, R)
+    controller = ForceMotionController(N, R, GAINS)
     measured, desired = random_signals(rng), random_signals(rng)
     command = controller.step(measured, desired, rng.normal(size=(R, N)), DT)
     assert np.abs(command.sliding_q).max() < 1e-15 and np.abs(command.sliding_f).max() < 1e-15
@@ -119,7 +213,7 @@ def test_t0_starts_on_both_sliding_surfaces():
 
 def test_xi_f_carries_a_prior_force_integral_and_fades_at_beta_f():
     rng = np.random.default_rng(5)
-    gains = ForceMotionGains()
+    gains = GAINS
     controller = ForceMotionController(N, R, gains)
     prior = np.array([0.3, -0.2, 0.1])  # [N s] accumulated before t0
     controller.reset(force_integral=prior)
@@ -153,7 +247,7 @@ def normal_force(command_tau, J, kd):
 
 def test_force_feedback_presses_less_when_the_contact_presses_too_hard():
     rng = np.random.default_rng(6)
-    gains = ForceMotionGains()
+    gains = GAINS
     kd = gains.kd_vector(N)
     J = rng.normal(size=(1, N))
     controller = ForceMotionController(N, 1, gains)
@@ -169,7 +263,7 @@ def test_force_feedback_presses_less_when_the_contact_presses_too_hard():
 def test_constraint_feedback_follows_the_normal_motion_error():
     """C > 0 (the arm lags along its normal: J dq < 0) gives a torque along +J^T."""
     rng = np.random.default_rng(7)
-    gains = ForceMotionGains()
+    gains = GAINS
     J = rng.normal(size=(R, N))
     controller = ForceMotionController(N, R, gains)
     zero = ArmSignals(np.zeros(N), np.zeros(N), np.zeros(R), np.zeros(R))
@@ -184,7 +278,7 @@ def test_constraint_feedback_follows_the_normal_motion_error():
 
 def test_state_snapshot_and_restore_replay_exactly():
     rng = np.random.default_rng(8)
-    controller = ForceMotionController(N, R)
+    controller = ForceMotionController(N, R, GAINS)
     J = rng.normal(size=(R, N))
     inputs = [(random_signals(rng), random_signals(rng)) for _ in range(10)]
     for measured, desired in inputs[:5]:
@@ -201,7 +295,8 @@ def test_state_snapshot_and_restore_replay_exactly():
 
 def test_the_controller_never_calls_the_dynamics_model(three_pa10, monkeypatch):
     """Model-free: no pinocchio in the module, and the dynamics entry points are never hit."""
-    assert not hasattr(fmc, "pin") and not hasattr(fmc, "pinocchio")
+    for module in (fmc, law, kernel):
+        assert not hasattr(module, "pin") and not hasattr(module, "pinocchio")
 
     def forbidden(*_args, **_kwargs):
         raise AssertionError("the model-free controller read the dynamic model")
@@ -213,7 +308,7 @@ def test_the_controller_never_calls_the_dynamics_model(three_pa10, monkeypatch):
     configuration = system.configuration(three_pa10.q0, np.zeros(system.nv), geometry=False)
     J = system.contact_jacobian(configuration)
     for arm in range(3):
-        controller = ForceMotionController.for_arm(system, arm)
+        controller = ForceMotionController.for_arm(system, arm, GAINS)
         command = controller.step_in_system(
             three_pa10.q0, np.zeros(system.nv), three_pa10.lambda_reference, three_pa10.q0,
             np.zeros(system.nv), three_pa10.lambda_reference, J, DT,
@@ -256,7 +351,7 @@ def test_step_in_system_uses_the_arms_position_error(three_pa10):
     zero_v = np.zeros(system.nv)
     controller.step_in_system(q, zero_v, lam_d, q_d, zero_v, lam_d, J, DT)
     second = controller.step_in_system(q, zero_v, lam_d, q_d, zero_v, lam_d, J, DT)
-    reference = ForceMotionController(7, 3)
+    reference = ForceMotionController(7, 3, GAINS)
     arm_J = J[channel.rows][:, channel.v_indices]
     measured = ArmSignals(q[channel.q_indices], np.zeros(7), lam_d[channel.rows], np.zeros(3))
     desired = ArmSignals(q_d[channel.q_indices], np.zeros(7), lam_d[channel.rows], np.zeros(3))
@@ -272,7 +367,7 @@ def test_assigned_gains_take_effect_and_keep_the_state():
     state = random_state(rng)
     measured, desired = random_signals(rng), random_signals(rng)
     stiffer = ForceMotionGains(kd=np.linspace(40.0, 90.0, N), alpha=4.0, eta=0.3)
-    controller = ForceMotionController(N, R)
+    controller = ForceMotionController(N, R, GAINS)
     controller.set_state(state)
     controller.gains = stiffer
     reference = ForceMotionController(N, R, stiffer)
@@ -280,8 +375,6 @@ def test_assigned_gains_take_effect_and_keep_the_state():
     assert np.array_equal(
         controller.step(measured, desired, J, DT).tau, reference.step(measured, desired, J, DT).tau
     )
-    with pytest.raises(ControllerError, match="gains must be ForceMotionGains"):
-        controller.gains = {"kd": 1.0}
     with pytest.raises(ControllerError, match="kd has 2 entries"):
         controller.gains = ForceMotionGains(kd=[1.0, 2.0])
     assert controller.gains is stiffer
@@ -311,24 +404,56 @@ def test_smooth_sign():
     assert np.allclose(smooth_sign(x, 0.1), np.tanh(x / 0.1))
 
 
-def test_default_gains_are_the_documented_ones():
-    gains = ForceMotionGains()
+def test_gains_for_the_rotor_inertia_are_the_documented_ones():
+    gains = ForceMotionGains.for_rotor_inertia(coop.PA10_ARMATURE)
     assert np.allclose(gains.kd, 0.5 * coop.PA10_ARMATURE / 1e-3)
+    assert np.allclose(gains.kd, (375, 375, 106.25, 106.25, 2.875, 2.875, 2.875))
     assert gains.sgn_width_q == pytest.approx(10 * gains.ki * 1e-3)
     assert gains.sgn_width_r == pytest.approx(10 * gains.ki_r * 1e-3)
     assert gains.sgn_width_q > 0 and gains.sgn_width_f > 0 and gains.sgn_width_r > 0  # smooth
+    assert ForceMotionGains.for_rotor_inertia([1.0, 2.0], dt=2e-3, ratio=0.2, ki=3.0) == (
+        ForceMotionGains(kd=(100.0, 200.0), ki=3.0)
+    )
+    with pytest.raises(TypeError):  # kd belongs to the arm: no generic default
+        ForceMotionGains()  # type: ignore[call-arg]
+
+
+def test_the_scenarios_suggest_the_pa10_gains(three_pa10, two_panda, wall):
+    """All three scenarios suggest kd from the PA10 rotor inertias; two_panda too, since the
+    Panda model has no rotor inertias (its docstring says so)."""
+    for scenario in (three_pa10, two_panda, wall):
+        assert scenario.controller_gains == GAINS
+    assert not np.any(two_panda.system.model.armature)
+    settings = coop.PlannerSettings()
+    assert settings.resolved(two_panda).controller_gains == GAINS
+    mine = ForceMotionGains(kd=1.0)
+    assert coop.PlannerSettings(controller_gains=mine).resolved(two_panda).controller_gains is mine
+
+
+def test_for_arm_derives_kd_from_the_arms_rotor_inertias(three_pa10, two_panda):
+    system = three_pa10.system
+    for arm in range(3):
+        assert ForceMotionController.for_arm(system, arm).gains == GAINS
+    with pytest.raises(ControllerError, match="arm0 has no rotor inertia in the model"):
+        ForceMotionController.for_arm(two_panda.system, 0)
+    given = ForceMotionController.for_arm(two_panda.system, 1, GAINS)
+    assert given.gains is GAINS and given.n_joints == 7
 
 
 def test_bad_input_raises_clear_errors(three_pa10):
     with pytest.raises(ControllerError, match="eta must be finite and >= 0, got -1"):
-        ForceMotionGains(eta=-1.0)
+        ForceMotionGains(kd=1.0, eta=-1.0)
     with pytest.raises(ControllerError, match="alpha must be finite and > 0"):
-        ForceMotionGains(alpha=0.0)
+        ForceMotionGains(kd=1.0, alpha=0.0)
     with pytest.raises(ControllerError, match="kd must be > 0"):
         ForceMotionGains(kd=(1.0, -2.0))
+    with pytest.raises(ControllerError, match="ki must be finite and >= 0, got 'fast'"):
+        ForceMotionGains(kd=1.0, ki="fast")  # type: ignore[arg-type]
+    with pytest.raises(ControllerError, match="rotor_inertia must be positive"):
+        ForceMotionGains.for_rotor_inertia([0.75, 0.0])
     with pytest.raises(ControllerError, match="kd has 2 entries but the arm has 7 joints"):
         ForceMotionController(7, 3, ForceMotionGains(kd=(1.0, 2.0)))
-    controller = ForceMotionController(N, R)
+    controller = ForceMotionController(N, R, GAINS)
     rng = np.random.default_rng(11)
     good, J = random_signals(rng), rng.normal(size=(R, N))
     with pytest.raises(ControllerError, match=r"measured.q must have shape \(7,\), got \(6,\)"):
@@ -341,8 +466,6 @@ def test_bad_input_raises_clear_errors(three_pa10):
         controller.step(good, good, J.T, DT)
     with pytest.raises(ControllerError, match="dt must be finite and > 0"):
         controller.step(good, good, J, -1e-3)
-    with pytest.raises(ControllerError, match="must be ArmSignals"):
-        controller.step(tuple(good), good, J, DT)
     with pytest.raises(ControllerError, match="step_in_system needs a channel"):
         controller.step_in_system(*(np.zeros(1),) * 7, DT)
     system = three_pa10.system
@@ -410,7 +533,7 @@ def test_small_spd_solve_of_a_singular_matrix_gives_nan(rows, kind, seed):
 def test_a_singular_undamped_gram_matrix_is_named(seed):
     """Dependent contact rows without damping: named, and the state is unchanged."""
     rng = np.random.default_rng(21 + seed)
-    controller = ForceMotionController(N, R, ForceMotionGains(pinv_damping=0.0))
+    controller = ForceMotionController(N, R, dataclasses.replace(GAINS, pinv_damping=0.0))
     J = rng.normal(size=(R, N))
     J[2] = J[0]  # a repeated row: J K_d^-1 J^T is singular
     with pytest.raises(ControllerError, match="J K_d\\^-1 J\\^T \\+ rho\\^2 I is singular"):
@@ -425,7 +548,7 @@ def test_a_channel_set_after_construction_is_read(three_pa10):
     rng = np.random.default_rng(12)
     v, v_d, lam = rng.normal(size=system.nv), rng.normal(size=system.nv), rng.normal(size=9)
     arguments = (three_pa10.q0, v, lam, three_pa10.q0, v_d, three_pa10.lambda_reference, J, DT)
-    late = ForceMotionController(N, R)
+    late = ForceMotionController(N, R, GAINS)
     late.channel = coop.ArmChannel.from_system(system, 2)
     direct = ForceMotionController.for_arm(system, 2)
     assert np.array_equal(late.step_in_system(*arguments).tau,
@@ -436,7 +559,50 @@ def test_a_channel_set_after_construction_is_read(three_pa10):
     late.reset()
     assert np.array_equal(late.step_in_system(*arguments).tau,
                           ForceMotionController.for_arm(system, 0).step_in_system(*arguments).tau)
-    wrong = ForceMotionController(N, 1)
-    wrong.channel = late.channel
+    wrong = ForceMotionController(N, 1, GAINS)
     with pytest.raises(ControllerError, match="channel has 7 joints and 3 rows, expected 7 and 1"):
-        wrong.step_in_system(*arguments)
+        wrong.channel = late.channel
+    assert wrong.channel is None
+
+
+def test_the_readable_law_names_bad_input():
+    rng = np.random.default_rng(40)
+    state, good, J = ForceMotionState.zero(N, R), random_signals(rng), rng.normal(size=(R, N))
+    with pytest.raises(ControllerError, match=r"force_motion_torque: measured.q must have shape"):
+        force_motion_torque(GAINS, state, good._replace(q=np.zeros(6)), good, J, DT)
+    with pytest.raises(ControllerError, match="force_motion_torque: desired.p_dot contains NaN"):
+        force_motion_torque(GAINS, state, good, good._replace(p_dot=np.full(R, np.nan)), J, DT)
+    with pytest.raises(ControllerError, match="state.elapsed must be >= 0"):
+        force_motion_torque(GAINS, state._replace(elapsed=-1.0), good, good, J, DT)
+    with pytest.raises(ControllerError, match="dt must be finite and > 0"):
+        force_motion_torque(GAINS, state, good, good, J, 0.0)
+    dependent = J.copy()
+    dependent[2] = dependent[0]
+    with pytest.raises(ControllerError, match="is singular"):
+        force_motion_torque(dataclasses.replace(GAINS, pinv_damping=0.0), state, good, good,
+                            dependent, DT)
+
+
+def test_the_model_free_law_takes_no_desired_acceleration(three_pa10):
+    rng = np.random.default_rng(41)
+    controller = ForceMotionController(N, R, GAINS)
+    good, J = random_signals(rng), rng.normal(size=(R, N))
+    with pytest.raises(ControllerError, match="no desired-acceleration feedforward"):
+        controller.step(good, good, J, DT, a_d=np.zeros(N))
+    assert not controller.state.anchored  # nothing happened
+    assert not ForceMotionController.takes_acceleration
+    assert coop.ComputedTorqueController.takes_acceleration
+
+
+def test_the_channel_reads_views_of_contiguous_indices(three_pa10):
+    system = three_pa10.system
+    channel = coop.ArmChannel.from_system(system, 1)
+    assert channel.q_index == slice(7, 14) and channel.v_index == slice(7, 14)
+    assert channel.row_index == slice(3, 6)
+    assert (channel.nq, channel.nv, channel.n_contact_rows) == (28, 27, 9)
+    assert channel.system_shapes == ((28,), (27,), (9,), (28,), (27,), (9,), (9, 27))
+    q = np.arange(28.0)
+    J = np.arange(9.0 * 27).reshape(9, 27)
+    assert np.shares_memory(channel.arm_jacobian(J), J)
+    signals = channel.signals(q, np.ones(27), np.arange(9.0), J)
+    assert np.shares_memory(signals.q, q) and np.array_equal(signals.lam, [3.0, 4.0, 5.0])

@@ -34,15 +34,16 @@ coordinates only) plus small linear algebra.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import NamedTuple
+from typing import NamedTuple, NoReturn
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from coop._checks import checked_vector
-from coop._numerics import REAL_TYPES, solve_small_spd
-from coop.control.force_motion import ArmChannel, ArmSignals
+from coop._checks import is_finite_real, is_positive
+from coop._numerics import all_finite, solve_small_spd
+from coop.control.arm_controller import ArmController
+from coop.control.channel import ArmChannel, ArmReading, ArmSignals, check_arm_inputs
 from coop.exceptions import ControllerError
 from coop.model.system import CooperativeSystem
 
@@ -81,13 +82,7 @@ class ComputedTorqueGains:
     def __post_init__(self) -> None:
         for field in fields(self):
             value = getattr(self, field.name)
-            try:
-                number = float(value)
-            except (TypeError, ValueError):
-                raise ControllerError(
-                    f"ComputedTorqueGains: {field.name} must be a number, got {value!r}"
-                ) from None
-            if not np.isfinite(number) or number < 0:
+            if not (is_finite_real(value) and value >= 0):
                 raise ControllerError(
                     f"ComputedTorqueGains: {field.name} must be finite and >= 0, got {value!r}"
                 )
@@ -118,20 +113,23 @@ class ComputedTorqueCommand(NamedTuple):
     lam_ref: Array
 
 
-class ComputedTorqueController:
+class ComputedTorqueController(ArmController[ComputedTorqueCommand]):
     """Hybrid computed torque for one arm of a cooperative system (uses ``M`` and ``h``).
 
     Attributes:
         model: The model whose CRBA and RNEA it cancels (the nominal one).
         channel: Where the arm sits in the system's arrays.
         gains: The gains.
+        takes_acceleration: ``True``: :meth:`step` and :meth:`step_in_system` take the
+            desired accelerations ``a_d`` (zero if ``None``).
+        n_joints: ``n``, the arm's joints.
+        n_rows: ``r``, the arm's contact rows.
         name: Label for error messages.
     """
 
     model: pin.Model
-    channel: ArmChannel
     gains: ComputedTorqueGains
-    name: str
+    takes_acceleration = True
 
     def __init__(
         self,
@@ -150,26 +148,16 @@ class ComputedTorqueController:
             name: Label for error messages.
 
         Raises:
-            ControllerError: Bad model, channel or gains.
+            ControllerError: A channel that does not fit the model.
         """
-        if not isinstance(model, pin.Model):
+        if channel.nv != model.nv or channel.nq != model.nq:
             raise ControllerError(
-                f"ComputedTorqueController: model must be a pinocchio.Model, got "
-                f"{type(model).__name__}"
+                f"ComputedTorqueController: the channel is for a system of nq={channel.nq}, "
+                f"nv={channel.nv}, the model has nq={model.nq}, nv={model.nv}"
             )
-        if not isinstance(channel, ArmChannel) or (
-            channel.v_indices.size and channel.v_indices.max() >= model.nv
-        ):
-            raise ControllerError(
-                "ComputedTorqueController: channel must be an ArmChannel of this model"
-            )
+        super().__init__(channel.v_indices.size, channel.rows.size, channel, name)
         self.gains = ComputedTorqueGains() if gains is None else gains
-        if not isinstance(self.gains, ComputedTorqueGains):
-            raise ControllerError(
-                f"ComputedTorqueController: gains must be ComputedTorqueGains, got "
-                f"{type(self.gains).__name__}"
-            )
-        self.model, self.channel, self.name = model, channel, name
+        self.model = model
         self._data = model.createData()
         # Placeholders for the other branches: the arm's blocks of M and h do not depend on them.
         self._q = pin.neutral(model)
@@ -206,168 +194,51 @@ class ComputedTorqueController:
             name=system.arms[arm].name,
         )
 
-    @property
-    def n_joints(self) -> int:
-        """The arm's joints ``n``."""
-        return int(self.channel.v_indices.size)
-
-    @property
-    def n_rows(self) -> int:
-        """The arm's contact rows ``r``."""
-        return int(self.channel.rows.size)
-
     def reset(self) -> None:
         """Zero the force-error and constraint-position integrals."""
         self._force_error_integral = np.zeros(self.n_rows)
         self._p_error_integral = np.zeros(self.n_rows)
 
-    def step(
-        self,
-        measured: ArmSignals,
-        desired: ArmSignals,
-        jacobian: npt.ArrayLike,
-        dt: float,
-        a_d: npt.ArrayLike | None = None,
-    ) -> ComputedTorqueCommand:
-        """One control period.
-
-        Args:
-            measured: Measured ``q, v`` (n,), ``lam``, ``p_dot`` (r,).
-            desired: Desired ``q_d, v_d`` (n,), ``lam_d``, ``p_dot_d`` (r,).
-            jacobian: The arm's block of ``J_Phi`` at the measured configuration, (r, n).
-            dt: Control period [s], > 0.
-            a_d: Desired acceleration (n,) [rad/s^2]; zero if ``None``.
-
-        Returns:
-            The :class:`ComputedTorqueCommand`.
-
-        Raises:
-            ControllerError: Wrong shapes, NaN or inf, ``dt <= 0``, or rank-deficient
-                contact rows (the state is then unchanged).
-        """
-        n, r = self.n_joints, self.n_rows
-        q, v, lam, p_dot = self._signals(measured, "measured")
-        q_d, v_d, lam_d, p_dot_d = self._signals(desired, "desired")
-        J = np.asarray(jacobian, dtype=float)
-        if J.shape != (r, n) or not np.isfinite(J).all():
-            raise ControllerError(
-                f"ComputedTorqueController {self.name!r}: jacobian must be finite of shape "
-                f"({r}, {n}), got {J.shape}"
-            )
-        if not (isinstance(dt, REAL_TYPES) and np.isfinite(dt) and dt > 0):
-            raise ControllerError(
-                f"ComputedTorqueController {self.name!r}: dt must be finite and > 0 [s], "
-                f"got {dt!r}"
-            )
-        acceleration = np.zeros(n) if a_d is None else self._vector(a_d, n, "a_d")
-        if r:  # before any state changes
-            pinv = solve_small_spd(J @ J.T, J).T  # Moore-Penrose J^+ = J^T (J J^T)^-1
-            if not np.isfinite(pinv).all():
-                raise ControllerError(
-                    f"ComputedTorqueController {self.name!r}: the contact rows are rank "
-                    f"deficient (J J^T singular, J of shape {J.shape}); the projection needs "
-                    "independent rows"
-                )
-        g = self.gains
-        dq, dv = q - q_d, v - v_d
-        lam_error = lam - lam_d
-        dp_dot = p_dot - p_dot_d
-        self._force_error_integral = self._force_error_integral + dt * lam_error
-        self._p_error_integral = self._p_error_integral + dt * dp_dot
+    def _control(self, reading: ArmReading, dt: float) -> ComputedTorqueCommand | None:
+        if not is_positive(dt):
+            return None
+        g, n, r = self.gains, self.n_joints, self.n_rows
+        J = reading.jacobian
+        dq, dv, lam_error, dp_dot = reading.dq, reading.dv, reading.lam_error, reading.p_dot_error
+        force_error_integral = self._force_error_integral + dt * lam_error
+        p_error_integral = self._p_error_integral + dt * dp_dot
         feedback = -g.kv * dv - g.kp * dq
         if r:
+            pinv = solve_small_spd(J @ J.T, J).T  # Moore-Penrose J^+ = J^T (J J^T)^-1
             feedback = feedback - pinv @ (J @ feedback)  # P(-K_v dv - K_p dq)
-            feedback = feedback + pinv @ (g.kv * dp_dot + g.kp * self._p_error_integral)
-            lam_ref = lam_d - g.kf * lam_error - g.kfi * self._force_error_integral
+            feedback = feedback + pinv @ (g.kv * dp_dot + g.kp * p_error_integral)
+            lam_ref = reading.lam_d - g.kf * lam_error - g.kfi * force_error_integral
             tau_force = -J.T @ lam_ref
         else:
             lam_ref = np.zeros(0)
             tau_force = np.zeros(n)
-        a_ref = acceleration + feedback
-
+        a_ref = (np.zeros(n) if reading.a_d is None else reading.a_d) + feedback
         channel = self.channel
-        self._q[channel.q_indices] = q
-        self._v[channel.v_indices] = v
+        self._q[channel.q_index] = reading.q
+        self._v[channel.v_index] = reading.v
         mass = pin.crba(self.model, self._data, self._q)[self._block]
         bias = pin.nonLinearEffects(self.model, self._data, self._q, self._v)[channel.v_indices]
         tau_inertial = mass @ a_ref
-        return ComputedTorqueCommand(
-            tau=tau_inertial + bias + tau_force,
-            tau_inertial=tau_inertial,
-            tau_bias=bias,
-            tau_force=tau_force,
-            a_ref=a_ref,
-            lam_ref=lam_ref,
-        )
+        tau = tau_inertial + bias + tau_force
+        if not all_finite(tau):
+            return None
+        self._force_error_integral, self._p_error_integral = force_error_integral, p_error_integral
+        return ComputedTorqueCommand(tau, tau_inertial, bias, tau_force, a_ref, lam_ref)
 
-    def step_in_system(
-        self,
-        q: npt.ArrayLike,
-        v: npt.ArrayLike,
-        lam: npt.ArrayLike,
-        q_d: npt.ArrayLike,
-        v_d: npt.ArrayLike,
-        lam_d: npt.ArrayLike,
-        contact_jacobian: npt.ArrayLike,
-        dt: float,
-        a_d: npt.ArrayLike | None = None,
-    ) -> ComputedTorqueCommand:
-        """:meth:`step` from whole-system arrays (only the arm's slices are read).
-
-        Args:
-            q: Measured configuration, shape (nq,).
-            v: Measured velocity, shape (nv,).
-            lam: Measured stacked contact multipliers, shape (n_contact_rows,).
-            q_d: Desired configuration, shape (nq,).
-            v_d: Desired velocity, shape (nv,).
-            lam_d: Desired stacked multipliers, shape (n_contact_rows,).
-            contact_jacobian: Stacked ``J_Phi`` at ``q``, shape (n_contact_rows, nv).
-            dt: Control period [s].
-            a_d: Desired acceleration of the whole system (nv,), or ``None``.
-
-        Returns:
-            The command; put ``command.tau`` at ``channel.v_indices``.
-
-        Raises:
-            ControllerError: Bad shapes or values.
-        """
-        channel = self.channel
-        arrays = [np.asarray(x, dtype=float) for x in (q, v, lam, q_d, v_d, lam_d)]
-        J = np.asarray(contact_jacobian, dtype=float)
-        nv, nq = self.model.nv, self.model.nq
-        expected = ((nq,), (nv,), (J.shape[0],), (nq,), (nv,), (J.shape[0],))
-        names = ("q", "v", "lam", "q_d", "v_d", "lam_d")
-        if J.ndim != 2 or J.shape[1] != nv:
-            raise ControllerError(
-                f"ComputedTorqueController {self.name!r}: contact_jacobian must have shape "
-                f"(n_contact_rows, {nv}), got {J.shape}"
-            )
-        for name, array, shape in zip(names, arrays, expected, strict=True):
-            if array.shape != shape:
-                raise ControllerError(
-                    f"ComputedTorqueController {self.name!r}: {name} must have shape {shape}, "
-                    f"got {array.shape}"
-                )
-        measured = channel.signals(arrays[0], arrays[1], arrays[2], J)
-        desired = channel.signals(arrays[3], arrays[4], arrays[5], J)
-        acceleration = None
-        if a_d is not None:
-            acceleration = self._vector(a_d, nv, "a_d")[channel.v_indices]
-        return self.step(measured, desired, channel.arm_jacobian(J), dt, acceleration)
-
-    def _signals(self, signals: ArmSignals, which: str) -> tuple[Array, Array, Array, Array]:
-        if not isinstance(signals, ArmSignals):
-            raise ControllerError(
-                f"ComputedTorqueController {self.name!r}: {which} must be ArmSignals, got "
-                f"{type(signals).__name__}"
-            )
+    def _diagnose(
+        self, measured: ArmSignals, desired: ArmSignals, jacobian: npt.ArrayLike, dt: float
+    ) -> NoReturn:
         n, r = self.n_joints, self.n_rows
-        return (
-            self._vector(signals.q, n, f"{which}.q"),
-            self._vector(signals.v, n, f"{which}.v"),
-            self._vector(signals.lam, r, f"{which}.lam"),
-            self._vector(signals.p_dot, r, f"{which}.p_dot"),
-        )
-
-    def _vector(self, value: npt.ArrayLike, size: int, name: str) -> Array:
-        return checked_vector(value, size, f"ComputedTorqueController {self.name!r}: {name}")
+        check_arm_inputs(self.label, n, r, measured, desired, jacobian, dt)
+        J = np.asarray(jacobian, dtype=float)
+        if r and not all_finite(solve_small_spd(J @ J.T, J)):
+            raise ControllerError(
+                f"{self.label}: the contact rows are rank deficient (J J^T singular, J of "
+                f"shape {J.shape}); the projection needs independent rows"
+            )
+        raise ControllerError(f"{self.label}: the torque overflowed (inputs too large)")

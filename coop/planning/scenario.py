@@ -8,6 +8,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from coop.control.force_motion_law import ForceMotionGains
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -35,6 +36,9 @@ class Scenario:
         goal_tolerance: ``(position [m], orientation [rad])`` at which the object has arrived.
         safety_distance: Suggested collision-avoidance safety distance ``d_s`` [m].
         influence_distance: Suggested influence distance ``d_i`` [m].
+        controller_gains: Suggested gains of the force-motion controllers, one set for every
+            arm; ``None``: each arm's :meth:`~coop.ForceMotionGains.for_rotor_inertia` of its
+            rotor inertias in the model (:meth:`coop.ForceMotionController.for_arm`).
         tangent: For a wall contact, a unit direction in the wall's plane along which the tip
             may slide (world frame), shape (3,); ``None`` otherwise.
         description: What the scenario is, in words, with its numbers.
@@ -53,6 +57,7 @@ class Scenario:
     goal_tolerance: tuple[float, float] = (0.005, float(np.deg2rad(2.0)))
     safety_distance: float = 0.01
     influence_distance: float = 0.05
+    controller_gains: ForceMotionGains | None = None
     tangent: Array | None = None
     description: str = ""
 

@@ -71,8 +71,8 @@ class PlannerSettings:
         via_tolerance: ``(position [m], orientation [rad])`` at which a via
             point counts as passed.
         integrator: ``"semi_implicit_euler"`` or ``"rk4"`` for the plant.
-        controller_gains: Gains of the force-motion controllers (their
-            defaults if ``None``).
+        controller_gains: Gains of the force-motion controllers (the
+            scenario's :attr:`~coop.Scenario.controller_gains` if ``None``).
         hold_time: The grasp is held this long before a run [s] (see
             :meth:`coop.planning.closed_loop.ClosedLoop.hold`).
     """
@@ -152,6 +152,11 @@ class PlannerSettings:
                 scenario.influence_distance
                 if self.influence_distance is None
                 else self.influence_distance
+            ),
+            "controller_gains": (
+                scenario.controller_gains
+                if self.controller_gains is None
+                else self.controller_gains
             ),
         }
         if values["safety_distance"] >= values["influence_distance"]:
