@@ -47,7 +47,11 @@ _INF = math.inf
 class ForceMotionController(ArmController[ForceMotionCommand]):
     """Eq. 13 for one arm: model-free, decentralised, with explicit integrator state.
 
+    :meth:`step` and :meth:`step_in_system` (from :class:`ArmController`) run the fused law;
+    :attr:`state` and :meth:`set_state` read and restore its memory.
+
     Attributes:
+        gains: The gains (assignable; see the property).
         n_joints: ``n``, the arm's joints.
         n_rows: ``r``, the arm's contact rows.
         channel: Where the arm sits in a cooperative system, or ``None``
