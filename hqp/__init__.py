@@ -8,7 +8,14 @@ configuration into such rows.
 """
 
 from hqp.configuration import Configuration
-from hqp.exceptions import HQPError, InvalidTask, SolverError, TaskDefinitionError, UnsupportedTask
+from hqp.exceptions import (
+    ConfigurationError,
+    HQPError,
+    InvalidTask,
+    SolverError,
+    TaskDefinitionError,
+    UnsupportedTask,
+)
 from hqp.solution import LevelResult, Solution, Status
 from hqp.solvers import HierarchicalSolver, available_solvers, make_solver, solve
 from hqp.stack import Equality, Inequality, Level, Rows, Stack
@@ -16,7 +23,9 @@ from hqp.stack_builder import build_stack
 from hqp.tasks import (
     CollisionAvoidance,
     ContactTask,
+    EqualityTask,
     FrameTask,
+    InequalityTask,
     JointLimits,
     PostureTask,
     Task,
@@ -25,12 +34,15 @@ from hqp.tasks import (
 __all__ = [
     "CollisionAvoidance",
     "Configuration",
+    "ConfigurationError",
     "ContactTask",
     "Equality",
+    "EqualityTask",
     "FrameTask",
     "HQPError",
     "HierarchicalSolver",
     "Inequality",
+    "InequalityTask",
     "InvalidTask",
     "JointLimits",
     "Level",

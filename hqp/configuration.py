@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from hqp.exceptions import TaskDefinitionError
+from hqp import _checks
+from hqp.exceptions import ConfigurationError
 
 if TYPE_CHECKING:
     import coal
@@ -71,31 +73,14 @@ class Configuration:
                 ``None``. Create it after adding the collision pairs.
 
         Raises:
-            TaskDefinitionError: Bad shapes, non-finite values, a non-unit
-                quaternion, or geometry data without a geometry model.
+            ConfigurationError: Bad shapes, non-finite values, a non-unit
+                quaternion, or geometry data without a geometry model or
+                created before its collision pairs.
         """
-        if not isinstance(model, pin.Model):
-            raise TaskDefinitionError(
-                f"Configuration: model must be a pinocchio.Model, got {type(model).__name__}"
-            )
-        if geometry_data is not None and geometry_model is None:
-            raise TaskDefinitionError(
-                "Configuration: geometry_data was given without geometry_model"
-            )
         self.model = model
         self.data = model.createData() if data is None else data
         self.geometry_model = geometry_model
-        if geometry_model is not None and geometry_data is None:
-            geometry_data = pin.GeometryData(geometry_model)
-        self.geometry_data = geometry_data
-        if geometry_model is not None and len(self.geometry_data.distanceResults) != len(
-            geometry_model.collisionPairs
-        ):
-            raise TaskDefinitionError(
-                f"Configuration: geometry_data holds {len(self.geometry_data.distanceResults)} "
-                f"distance results but geometry_model has {len(geometry_model.collisionPairs)} "
-                "collision pairs; create the GeometryData after adding the pairs"
-            )
+        self.geometry_data = _geometry_data(geometry_model, geometry_data)
         self.distance_results = (
             [] if self.geometry_data is None else list(self.geometry_data.distanceResults)
         )
@@ -133,31 +118,18 @@ class Configuration:
                 accelerations at ``qddot = 0``.
 
         Raises:
-            TaskDefinitionError: ``q`` or ``v`` has the wrong shape, a non-finite
+            ConfigurationError: ``q`` or ``v`` has the wrong shape, a non-finite
                 entry, or ``q`` a non-unit quaternion.
         """
-        q_new = np.array(q, dtype=float)  # our own copy: the caller may reuse its buffer
-        if q_new.shape != (self.model.nq,):
-            raise TaskDefinitionError(
-                f"Configuration.update: q must have shape ({self.model.nq},), got {q_new.shape}"
-            )
-        if not np.isfinite(q_new).all():
-            raise TaskDefinitionError("Configuration.update: q contains NaN or inf")
-        if not pin.isNormalized(self.model, q_new, 1e-9):
-            raise TaskDefinitionError(
-                "Configuration.update: q has a non-unit quaternion; integrate with "
-                "pin.integrate or normalise with pin.normalize"
-            )
+        # Our own copies: the caller may reuse its buffers.
+        q_new = _checks.configuration_vector(
+            self.model, q, "Configuration.update: q", ConfigurationError
+        )
         v_new = None
         if v is not None:
-            v_new = np.array(v, dtype=float)
-            if v_new.shape != (self.model.nv,):
-                raise TaskDefinitionError(
-                    f"Configuration.update: v must have shape ({self.model.nv},), "
-                    f"got {v_new.shape}"
-                )
-            if not np.isfinite(v_new).all():
-                raise TaskDefinitionError("Configuration.update: v contains NaN or inf")
+            v_new = _checks.finite_vector(
+                v, self.model.nv, "Configuration.update: v", ConfigurationError
+            )
             v_new.setflags(write=False)
         q_new.setflags(write=False)
 
@@ -176,6 +148,43 @@ class Configuration:
         self._v = v_new
         self._distances: Array | None = None
 
+    def integrate(self, v: npt.ArrayLike, dt: float) -> Array:
+        """The configuration reached from ``q`` at velocity ``v`` after ``dt``, on the manifold.
+
+        ``pin.integrate(model, q, v * dt)``: never add velocities to ``q`` by
+        hand (the object's quaternion would leave the unit sphere).
+
+        Args:
+            v: Velocity, shape (nv,) [rad/s, m/s].
+            dt: Duration [s], finite (negative integrates backwards).
+
+        Returns:
+            The new configuration, shape (nq,); this object is unchanged.
+
+        Raises:
+            ConfigurationError: ``v`` has the wrong shape or a non-finite
+                entry, or ``dt`` is not finite.
+        """
+        velocity = _checks.finite_vector(
+            v, self.model.nv, "Configuration.integrate: v", ConfigurationError
+        )
+        if not math.isfinite(dt):
+            raise ConfigurationError(f"Configuration.integrate: dt must be finite, got {dt!r}")
+        return pin.integrate(self.model, self._q, velocity * dt)
+
+    def integrate_inplace(self, v: npt.ArrayLike, dt: float) -> None:
+        """Move to :meth:`integrate` ``(v, dt)`` and update the kinematics (without velocity).
+
+        Args:
+            v: Velocity, shape (nv,) [rad/s, m/s].
+            dt: Duration [s], finite.
+
+        Raises:
+            ConfigurationError: ``v`` has the wrong shape or a non-finite
+                entry, or ``dt`` is not finite.
+        """
+        self.update(self.integrate(v, dt))
+
     @property
     def distances(self) -> Array:
         """Signed distance of every collision pair at this configuration [m], shape (P,).
@@ -188,44 +197,55 @@ class Configuration:
             self._distances.setflags(write=False)
         return self._distances
 
-    def get_frame_id(self, frame: str, owner: str = "Configuration") -> int:
+    def get_frame_id(self, frame: str) -> int:
         """Index of a frame of the model.
 
         Args:
             frame: Frame name.
-            owner: Who asks, for the error message.
 
         Returns:
             The frame index.
 
         Raises:
-            TaskDefinitionError: No frame has this name.
+            ConfigurationError: No frame has this name.
         """
-        return frame_id(self.model, frame, "frame", owner)
+        return _checks.frame_id(self.model, frame, "Configuration: frame", ConfigurationError)
 
-    def get_transform_frame_to_world(self, frame: int) -> pin.SE3:
+    def get_transform_frame_to_world(self, frame: str | int) -> pin.SE3:
         """Placement ``oMf`` of a frame in the world, a copy.
 
         Args:
-            frame: Frame index.
+            frame: Frame name or index.
 
         Returns:
             The frame-to-world transform.
+
+        Raises:
+            ConfigurationError: No frame has this name.
         """
+        if isinstance(frame, str):
+            frame = self.get_frame_id(frame)
         return self.data.oMf[frame].copy()
 
     def get_frame_jacobian(
-        self, frame: int, reference_frame: pin.ReferenceFrame = pin.ReferenceFrame.LOCAL
+        self,
+        frame: str | int,
+        reference_frame: pin.ReferenceFrame = pin.ReferenceFrame.LOCAL,
     ) -> Array:
         """Jacobian of a frame's spatial velocity ``[v; w]``.
 
         Args:
-            frame: Frame index.
+            frame: Frame name or index.
             reference_frame: ``LOCAL``, ``WORLD`` or ``LOCAL_WORLD_ALIGNED``.
 
         Returns:
             The Jacobian, shape (6, nv).
+
+        Raises:
+            ConfigurationError: No frame has this name.
         """
+        if isinstance(frame, str):
+            frame = self.get_frame_id(frame)
         return pin.getFrameJacobian(self.model, self.data, frame, reference_frame)
 
     def require_velocity(self, owner: str) -> Array:
@@ -238,10 +258,10 @@ class Configuration:
             ``v``, shape (nv,).
 
         Raises:
-            TaskDefinitionError: The last update had no velocity.
+            ConfigurationError: The last update had no velocity.
         """
         if self._v is None:
-            raise TaskDefinitionError(
+            raise ConfigurationError(
                 f"{owner}: needs the velocity; call configuration.update(q, v) first"
             )
         return self._v
@@ -256,48 +276,32 @@ class Configuration:
             ``(geometry_model, geometry_data)``.
 
         Raises:
-            TaskDefinitionError: The configuration has no geometry model.
+            ConfigurationError: The configuration has no geometry model.
         """
         if self.geometry_model is None or self.geometry_data is None:
-            raise TaskDefinitionError(
+            raise ConfigurationError(
                 f"{owner}: the configuration has no geometry model; build it with "
                 "Configuration(model, q, geometry_model=...)"
             )
         return self.geometry_model, self.geometry_data
 
 
-def frame_id(model: pin.Model, frame: str, argument: str, owner: str) -> int:
-    """Index of a named frame, with an error naming the argument and the task.
-
-    Args:
-        model: The pinocchio model.
-        frame: Frame name.
-        argument: Name of the argument that held ``frame``.
-        owner: The task or object asking.
-
-    Returns:
-        The frame index. A name shared by several frames (a joint frame and
-        its body frame, as the object's ``object``) resolves to the first of
-        BODY, OP_FRAME, FIXED_JOINT, JOINT and SENSOR frames.
-
-    Raises:
-        TaskDefinitionError: No frame has this name.
-    """
-    if not isinstance(frame, str) or not model.existFrame(frame):
-        raise TaskDefinitionError(
-            f"{owner}: {argument}={frame!r} is not a frame of model {model.name!r} "
-            f"({model.nframes} frames)"
+def _geometry_data(
+    geometry_model: pin.GeometryModel | None, geometry_data: pin.GeometryData | None
+) -> pin.GeometryData | None:
+    """The given geometry data, or new data of ``geometry_model``, checked against it."""
+    if geometry_model is None:
+        if geometry_data is not None:
+            raise ConfigurationError(
+                "Configuration: geometry_data was given without geometry_model"
+            )
+        return None
+    if geometry_data is None:
+        return pin.GeometryData(geometry_model)
+    if len(geometry_data.distanceResults) != len(geometry_model.collisionPairs):
+        raise ConfigurationError(
+            f"Configuration: geometry_data holds {len(geometry_data.distanceResults)} "
+            f"distance results but geometry_model has {len(geometry_model.collisionPairs)} "
+            "collision pairs; create the GeometryData after adding the pairs"
         )
-    for frame_type in _FRAME_TYPE_PREFERENCE:
-        if model.existFrame(frame, frame_type):
-            return model.getFrameId(frame, frame_type)
-    return model.getFrameId(frame)  # pragma: no cover - every frame has one of the types
-
-
-_FRAME_TYPE_PREFERENCE = (
-    pin.FrameType.BODY,
-    pin.FrameType.OP_FRAME,
-    pin.FrameType.FIXED_JOINT,
-    pin.FrameType.JOINT,
-    pin.FrameType.SENSOR,
-)
+    return geometry_data

@@ -9,6 +9,15 @@ class HQPError(Exception):
     """Base class of every error raised by the hqp package."""
 
 
+class ConfigurationError(HQPError, ValueError):
+    """A :class:`hqp.Configuration` was given a bad state or lacks what a computation needs.
+
+    Raised for a ``q`` or ``v`` of the wrong shape, with NaN/inf or a non-unit
+    quaternion, an unknown frame name, geometry data out of step with its
+    model, or a missing velocity or geometry model.
+    """
+
+
 class InvalidTask(HQPError, ValueError):
     """A task's rows are malformed: wrong shapes, NaN/inf in matrices, lower > upper."""
 

@@ -20,33 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from hqp import _checks
 from hqp.exceptions import InvalidTask
 
 Array = npt.NDArray[np.float64]
-
-
-def _as_matrix(value: npt.ArrayLike, what: str, owner: str) -> Array:
-    matrix = np.array(value, dtype=float)  # a copy: callers may reuse their buffers
-    if matrix.ndim != 2:
-        if matrix.ndim != 1:
-            raise InvalidTask(f"{owner}: {what} must be 2-D (m, n), got shape {matrix.shape}")
-        matrix = matrix.reshape(1, -1)
-    # One reduction: a NaN or inf anywhere makes the sum non-finite (overflow
-    # of finite entries is told apart by the exact test).
-    if not math.isfinite(matrix.sum()) and not np.isfinite(matrix).all():
-        raise InvalidTask(f"{owner}: {what} of shape {matrix.shape} contains NaN or inf")
-    matrix.setflags(write=False)
-    return matrix
-
-
-def _as_vector(value: npt.ArrayLike, m: int, what: str, owner: str) -> Array:
-    vector = np.array(value, dtype=float)
-    if vector.shape != (m,):
-        if vector.ndim != 0:
-            raise InvalidTask(f"{owner}: {what} must have shape ({m},), got {vector.shape}")
-        vector = np.full(m, float(vector))
-    vector.setflags(write=False)
-    return vector
 
 
 @dataclass(frozen=True)
@@ -64,12 +41,13 @@ class Equality:
     name: str = ""
 
     def __post_init__(self) -> None:
-        owner = f"Equality {self.name!r}"
-        A = _as_matrix(self.A, "A", owner)
-        b = _as_vector(self.b, A.shape[0], "b", owner)
-        if not math.isfinite(b.sum()):
-            what = "NaN" if np.isnan(b).any() else "inf"
-            raise InvalidTask(f"{owner}: b contains {what}")
+        try:
+            A = _checks.matrix(self.A, "A")
+            b = _checks.vector(self.b, A.shape[0], "b")
+            if not math.isfinite(b.sum()):
+                raise InvalidTask(f"b contains {'NaN' if np.isnan(b).any() else 'inf'}")
+        except InvalidTask as error:
+            raise InvalidTask(f"Equality {self.name!r}: {error}") from None
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "b", b)
 
@@ -101,31 +79,18 @@ class Inequality:
     name: str = ""
 
     def __post_init__(self) -> None:
-        owner = f"Inequality {self.name!r}"
-        C = _as_matrix(self.C, "C", owner)
-        m = C.shape[0]
-        lower = _as_vector(self.lower, m, "lower", owner)
-        upper = _as_vector(self.upper, m, "upper", owner)
-        # NaN fails every comparison, so one fused test covers all the cases.
-        if not ((lower <= upper) & (lower < np.inf) & (upper > -np.inf)).all():
-            self._explain_bounds(owner, lower, upper)
+        try:
+            C = _checks.matrix(self.C, "C")
+            lower = _checks.vector(self.lower, C.shape[0], "lower")
+            upper = _checks.vector(self.upper, C.shape[0], "upper")
+            # NaN fails every comparison, so one fused test covers all the cases.
+            if not ((lower <= upper) & (lower < np.inf) & (upper > -np.inf)).all():
+                _explain_bounds(lower, upper)
+        except InvalidTask as error:
+            raise InvalidTask(f"Inequality {self.name!r}: {error}") from None
         object.__setattr__(self, "C", C)
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
-
-    @staticmethod
-    def _explain_bounds(owner: str, lower: Array, upper: Array) -> None:
-        for what, vector in (("lower", lower), ("upper", upper)):
-            if np.isnan(vector).any():
-                raise InvalidTask(f"{owner}: {what} contains NaN")
-        bad = np.flatnonzero(lower > upper)
-        if bad.size:
-            i = int(bad[0])
-            raise InvalidTask(
-                f"{owner}: lower > upper in {bad.size} row(s), first row {i}: "
-                f"{lower[i]} > {upper[i]}"
-            )
-        raise InvalidTask(f"{owner}: lower = +inf or upper = -inf makes a row infeasible")
 
     @property
     def n(self) -> int:
@@ -136,6 +101,20 @@ class Inequality:
     def m(self) -> int:
         """Number of rows."""
         return self.C.shape[0]
+
+
+def _explain_bounds(lower: Array, upper: Array) -> None:
+    """Raise the first reason why some row of ``lower <= C x <= upper`` is unusable."""
+    for what, vector in (("lower", lower), ("upper", upper)):
+        if np.isnan(vector).any():
+            raise InvalidTask(f"{what} contains NaN")
+    bad = np.flatnonzero(lower > upper)
+    if bad.size:
+        i = int(bad[0])
+        raise InvalidTask(
+            f"lower > upper in {bad.size} row(s), first row {i}: {lower[i]} > {upper[i]}"
+        )
+    raise InvalidTask("lower = +inf or upper = -inf makes a row infeasible")
 
 
 Rows = Equality | Inequality
@@ -240,40 +219,19 @@ class Stack:
     def __post_init__(self) -> None:
         levels = (self.levels,) if isinstance(self.levels, Level) else tuple(self.levels)
         for i, level in enumerate(levels):
-            if not isinstance(level, Level):
+            if not isinstance(level, Level):  # an Equality has .n too: it would fail late
                 raise InvalidTask(
                     f"Stack: level {i} is a {type(level).__name__}, expected hqp.Level"
                 )
-        widths = {(k, level.n) for k, level in enumerate(levels) if level.n is not None}
-        n_values = {n for _, n in widths}
-        if len(n_values) > 1:
-            k0, n0 = min(widths)
-            k1, n1 = next((k, n) for k, n in sorted(widths) if n != n0)
-            raise InvalidTask(
-                f"Stack: level {k1} ({levels[k1].name!r}) has {n1} columns but level {k0} "
-                f"({levels[k0].name!r}) has {n0}"
-            )
-        n = n_values.pop() if n_values else None
-        for attr in ("lb", "ub"):
-            value = getattr(self, attr)
-            if value is not None and n is None:
-                n = int(np.size(value))
+        n = _common_width(levels)
+        if n is None:
+            n = next((int(np.size(v)) for v in (self.lb, self.ub) if v is not None), None)
         if n is None:
             raise InvalidTask("Stack: cannot infer n: no level has a task and no bounds are given")
-        lb = None if self.lb is None else _as_vector(self.lb, n, "lb", "Stack")
-        ub = None if self.ub is None else _as_vector(self.ub, n, "ub", "Stack")
-        for what, vector in (("lb", lb), ("ub", ub)):
-            if vector is not None and np.isnan(vector).any():
-                raise InvalidTask(f"Stack: {what} contains NaN")
-        if lb is not None and ub is not None:
-            bad = np.flatnonzero(lb > ub)
-            if bad.size:
-                i = int(bad[0])
-                raise InvalidTask(f"Stack: lb > ub at index {i}: {lb[i]} > {ub[i]}")
-        if lb is not None and np.isposinf(lb).any():
-            raise InvalidTask("Stack: lb contains +inf")
-        if ub is not None and np.isneginf(ub).any():
-            raise InvalidTask("Stack: ub contains -inf")
+        try:
+            lb, ub = _hard_bounds(self.lb, self.ub, n)
+        except InvalidTask as error:
+            raise InvalidTask(f"Stack: {error}") from None
         object.__setattr__(self, "levels", levels)
         object.__setattr__(self, "lb", lb)
         object.__setattr__(self, "ub", ub)
@@ -291,3 +249,48 @@ class Stack:
         lb = self.lb if self.lb is not None else np.full(self.n, -np.inf)
         ub = self.ub if self.ub is not None else np.full(self.n, np.inf)
         return lb, ub
+
+
+def _common_width(levels: tuple[Level, ...]) -> int | None:
+    """The number of columns every level with tasks shares, ``None`` if none has tasks.
+
+    Raises:
+        InvalidTask: Two levels differ in width.
+    """
+    widths = [(k, level.n) for k, level in enumerate(levels) if level.n is not None]
+    if not widths:
+        return None
+    k0, n0 = widths[0]
+    for k1, n1 in widths:
+        if n1 != n0:
+            raise InvalidTask(
+                f"Stack: level {k1} ({levels[k1].name!r}) has {n1} columns but level {k0} "
+                f"({levels[k0].name!r}) has {n0}"
+            )
+    return n0
+
+
+def _hard_bounds(
+    lb: npt.ArrayLike | None, ub: npt.ArrayLike | None, n: int
+) -> tuple[Array | None, Array | None]:
+    """``lb`` and ``ub`` as read-only vectors of ``n`` entries (``None`` stays ``None``).
+
+    Raises:
+        InvalidTask: A bound of another shape, with NaN, ``lb > ub``, ``lb = +inf``
+            or ``ub = -inf``.
+    """
+    lb = None if lb is None else _checks.vector(lb, n, "lb")
+    ub = None if ub is None else _checks.vector(ub, n, "ub")
+    for what, vector in (("lb", lb), ("ub", ub)):
+        if vector is not None and np.isnan(vector).any():
+            raise InvalidTask(f"{what} contains NaN")
+    if lb is not None and ub is not None:
+        bad = np.flatnonzero(lb > ub)
+        if bad.size:
+            i = int(bad[0])
+            raise InvalidTask(f"lb > ub at index {i}: {lb[i]} > {ub[i]}")
+    if lb is not None and np.isposinf(lb).any():
+        raise InvalidTask("lb contains +inf")
+    if ub is not None and np.isneginf(ub).any():
+        raise InvalidTask("ub contains -inf")
+    return lb, ub

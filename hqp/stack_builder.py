@@ -5,7 +5,7 @@ A planner step is::
     configuration.update(q)
     stack = build_stack(configuration, [[contacts...], [limits], [collisions], [goal]])
     solution = hqp.solve(stack, solver=...)
-    q = pin.integrate(model, q, solution.x * dt)
+    configuration.integrate_inplace(solution.x, dt)  # pin.integrate, then update
 """
 
 from __future__ import annotations

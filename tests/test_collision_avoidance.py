@@ -52,11 +52,11 @@ def test_vectorised_rows_match_pinocchio_point_jacobians(box_system, seed):
 
 
 def test_distances_match_coal(box_system):
-    """compute_error against coal.distance on the shapes at pinocchio's placements."""
+    """compute_value against coal.distance on the shapes at pinocchio's placements."""
     model, geometry = box_system.model, box_system.geometry_model
     q = rm.random_configuration(model, np.random.default_rng(3))
     configuration = hqp.Configuration(model, q, geometry_model=geometry)
-    distances = hqp.CollisionAvoidance(model, geometry).compute_error(configuration)
+    distances = hqp.CollisionAvoidance(model, geometry).compute_value(configuration)
     data = model.createData()
     pin.forwardKinematics(model, data, q)
     for k, pair in enumerate(geometry.collisionPairs):
@@ -74,10 +74,10 @@ def test_distances_match_coal(box_system):
 
 def test_rows_are_dampers_for_close_pairs_only(obstacle_system):
     model, geometry = obstacle_system.model, obstacle_system.geometry_model
-    d_s, d_i, xi = 0.02, 0.3, 0.5
+    d_s, d_i, xi = 0.02, 0.3, 0.5  # [m], [m], [m/s]
     configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
     task = hqp.CollisionAvoidance(model, geometry, d_s=d_s, d_i=d_i, xi=xi)
-    distances = task.compute_error(configuration)
+    distances = task.compute_value(configuration)
     jacobian = task.compute_jacobian(configuration)
     rows = task.compute_rows(configuration)
     active = distances < d_i
@@ -110,8 +110,8 @@ def test_named_pairs_select_rows_in_order(box_system):
     chosen = [("arm0/link7", "arm1/link4"), ("arm0/link4", "object")]
     subset = hqp.CollisionAvoidance(model, geometry, pairs=chosen, d_s=[0.01, 0.03])
     assert subset.pairs == tuple(chosen)
-    assert np.allclose(subset.compute_error(configuration),
-                       everything.compute_error(configuration)[[4, 0]])
+    assert np.allclose(subset.compute_value(configuration),
+                       everything.compute_value(configuration)[[4, 0]])
     assert np.allclose(subset.compute_jacobian(configuration),
                        everything.compute_jacobian(configuration)[[4, 0]])
 
@@ -124,7 +124,8 @@ def test_named_pairs_select_rows_in_order(box_system):
         ({"pairs": ["arm0/link4"]}, r"pairs must hold \(name1, name2\) tuples"),
         ({"d_s": 0.1, "d_i": 0.1}, "d_s must be < d_i, got d_s=0.1 >= d_i=0.1"),
         ({"d_s": 0.2, "d_i": 0.1}, "d_s must be < d_i"),
-        ({"d_s": [0.01, 0.02]}, r"d_s must be a finite scalar or have shape \(6,\)"),
+        ({"d_s": [0.01, 0.02]}, r"d_s must be a finite scalar or have shape \(6,\) \(one per"),
+        ({"d_i": [0.1, np.inf, 0.1, 0.1, 0.1, 0.1]}, r"d_i must be a finite scalar or have shape"),
         ({"xi": 0.0}, "xi must be finite and > 0"),
     ],
 )
@@ -160,7 +161,7 @@ def test_touching_pair_uses_coal_normal(x):
     geometry.addCollisionPair(pin.CollisionPair(moving, fixed))
     configuration = hqp.Configuration(model, np.array([x]), geometry_model=geometry)
     task = hqp.CollisionAvoidance(model, geometry, d_s=0.01, d_i=0.2)
-    assert task.compute_error(configuration) == pytest.approx([-x], abs=1e-12)
+    assert task.compute_value(configuration) == pytest.approx([-x], abs=1e-12)
     assert np.allclose(task.compute_jacobian(configuration), [[-1.0]], atol=1e-12)
     rows = task.compute_rows(configuration)
     assert np.allclose(rows.C, [[-1.0]]) and rows.lower[0] == pytest.approx(
@@ -170,7 +171,7 @@ def test_touching_pair_uses_coal_normal(x):
 def test_configuration_without_geometry(box_system):
     task = hqp.CollisionAvoidance(box_system.model, box_system.geometry_model)
     configuration = hqp.Configuration(box_system.model, box_system.q0)
-    with pytest.raises(hqp.TaskDefinitionError, match="has no geometry model"):
+    with pytest.raises(hqp.ConfigurationError, match="has no geometry model"):
         task.compute_rows(configuration)
 
 
@@ -179,8 +180,7 @@ def test_kinematic_loop_toward_an_obstacle_keeps_the_safety_distance(obstacle_sy
     """The tool is sent to the obstacle's centre; the dampers stop the arm at d_s."""
     model, geometry = obstacle_system.model, obstacle_system.geometry_model
     dt, d_s = 0.01, 0.02  # [s], [m]
-    q = obstacle_system.q0.copy()
-    configuration = hqp.Configuration(model, q, geometry_model=geometry)
+    configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
     obstacle = geometry.geometryObjects[geometry.getGeometryId("obstacle0")].placement
     limits = hqp.JointLimits(model, dt=dt)
     collisions = hqp.CollisionAvoidance(model, geometry, d_s=d_s, d_i=0.1, xi=0.2)
@@ -190,9 +190,8 @@ def test_kinematic_loop_toward_an_obstacle_keeps_the_safety_distance(obstacle_sy
     closest = np.inf
     for _ in range(400):
         stack = hqp.build_stack(configuration, [limits, collisions, goal])
-        q = pin.integrate(model, q, hqp_solver.solve(stack).x * dt)
-        configuration.update(q)
-        closest = min(closest, collisions.compute_error(configuration).min())
+        configuration.integrate_inplace(hqp_solver.solve(stack).x, dt)
+        closest = min(closest, collisions.compute_value(configuration).min())
     assert closest >= d_s
     assert closest < d_s + 0.005  # the goal did press the arm against the safety distance
 
@@ -202,7 +201,7 @@ def test_max_rows_keeps_the_nearest_pairs_within_the_influence_distance(box_syst
     q = rm.random_configuration(model, np.random.default_rng(4))
     configuration = hqp.Configuration(model, q, geometry_model=geometry)
     full = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
-    distances = full.compute_error(configuration)
+    distances = full.compute_value(configuration)
     k = max(1, distances.size // 3)
     nearest = np.sort(np.argsort(distances)[:k])
     limited = hqp.CollisionAvoidance(model, geometry, d_i=10.0, max_rows=k)

@@ -121,40 +121,95 @@ def test_bad_state_raises(box_system, q, v, match):
         q[-1] = 2.0  # the object's quaternion w
     if isinstance(v, str):
         v = np.full(model.nv, np.inf)
-    with pytest.raises(hqp.TaskDefinitionError, match=match):
+    with pytest.raises(hqp.ConfigurationError, match=match):
         configuration.update(q, v)
 
 
 def test_geometry_data_checks(system):
-    with pytest.raises(hqp.TaskDefinitionError, match="geometry_data was given without"):
+    with pytest.raises(hqp.ConfigurationError, match="geometry_data was given without"):
         hqp.Configuration(system.model, geometry_data=pin.GeometryData(system.geometry_model))
     geometry = pin.GeometryModel(system.geometry_model)
     stale = pin.GeometryData(geometry)
     geometry.addCollisionPair(pin.CollisionPair(0, 1))
-    with pytest.raises(hqp.TaskDefinitionError, match="create the GeometryData after"):
+    with pytest.raises(hqp.ConfigurationError, match="create the GeometryData after"):
         hqp.Configuration(system.model, geometry_model=geometry, geometry_data=stale)
+
+
+def test_configuration_error_is_a_value_error_and_an_hqp_error():
+    assert issubclass(hqp.ConfigurationError, ValueError)
+    assert issubclass(hqp.ConfigurationError, hqp.HQPError)
+    assert not issubclass(hqp.ConfigurationError, hqp.TaskDefinitionError)
 
 
 def test_require_velocity_and_geometry(system):
     configuration = hqp.Configuration(system.model)
-    with pytest.raises(hqp.TaskDefinitionError, match="needs the velocity"):
+    with pytest.raises(hqp.ConfigurationError, match="me: needs the velocity"):
         configuration.require_velocity("me")
-    with pytest.raises(hqp.TaskDefinitionError, match="no geometry model"):
+    with pytest.raises(hqp.ConfigurationError, match="me: the configuration has no geometry"):
         configuration.require_geometry("me")
 
 
 def test_frame_helpers(system):
     configuration = hqp.Configuration(system.model, system.q0)
-    frame = configuration.get_frame_id("arm0/panda_hand_tcp")
+    name = "arm0/panda_hand_tcp"
+    frame = configuration.get_frame_id(name)
+    assert frame == system.model.getFrameId(name)
     transform = configuration.get_transform_frame_to_world(frame)
     transform.translation = np.zeros(3)  # a copy: the data is untouched
     assert np.linalg.norm(configuration.data.oMf[frame].translation) > 0.1
-    jacobian = configuration.get_frame_jacobian(frame, pin.ReferenceFrame.WORLD)
-    reference = pin.computeFrameJacobian(system.model, system.model.createData(), system.q0,
-                                         frame, pin.ReferenceFrame.WORLD)
-    assert np.allclose(jacobian, reference)
-    with pytest.raises(hqp.TaskDefinitionError, match="'nope' is not a frame"):
-        configuration.get_frame_id("nope")
+    reference_data = system.model.createData()
+    pin.framesForwardKinematics(system.model, reference_data, system.q0)
+    assert configuration.get_transform_frame_to_world(name).isApprox(reference_data.oMf[frame],
+                                                                     1e-12)
+    for reference_frame in pin.ReferenceFrame.LOCAL, pin.ReferenceFrame.WORLD:
+        reference = pin.computeFrameJacobian(system.model, system.model.createData(),
+                                             system.q0, frame, reference_frame)
+        assert np.allclose(configuration.get_frame_jacobian(frame, reference_frame), reference)
+        assert np.allclose(configuration.get_frame_jacobian(name, reference_frame), reference)
+    local = pin.computeFrameJacobian(system.model, system.model.createData(), system.q0, frame)
+    assert np.allclose(configuration.get_frame_jacobian(name), local)  # LOCAL by default
+    for getter in (configuration.get_frame_id, configuration.get_transform_frame_to_world,
+                   configuration.get_frame_jacobian):
+        with pytest.raises(hqp.ConfigurationError,
+                           match="Configuration: frame='nope' is not a frame"):
+            getter("nope")
+
+
+def test_integrate_is_pinocchio_integrate_on_the_manifold(box_system):
+    """integrate leaves the configuration alone; integrate_inplace moves and updates it."""
+    model = box_system.model
+    rng = np.random.default_rng(6)
+    q, v = rm.random_configuration(model, rng), rm.random_velocity(model, rng)
+    dt = 0.01  # [s]
+    configuration = hqp.Configuration(model, q, v)
+    expected = pin.integrate(model, q, v * dt)
+    np.testing.assert_array_equal(configuration.integrate(v, dt), expected)
+    np.testing.assert_array_equal(configuration.q, q)
+    assert pin.isNormalized(model, expected, 1e-12)  # the object's quaternion stays unit
+    configuration.integrate_inplace(v, dt)
+    np.testing.assert_array_equal(configuration.q, expected)
+    assert configuration.v is None
+    reference = model.createData()
+    pin.framesForwardKinematics(model, reference, expected)
+    frame = configuration.get_frame_id("object")
+    assert configuration.data.oMf[frame].isApprox(reference.oMf[frame], 1e-12)
+
+
+@pytest.mark.parametrize(
+    ("v", "dt", "match"),
+    [
+        (np.zeros(3), 0.01, r"integrate: v must have shape \(20,\), got \(3,\)"),
+        (np.full(20, np.nan), 0.01, "integrate: v contains NaN or inf"),
+        (np.zeros(20), np.inf, "integrate: dt must be finite"),
+    ],
+)
+def test_integrate_bad_arguments(box_system, v, dt, match):
+    configuration = hqp.Configuration(box_system.model, box_system.q0)
+    with pytest.raises(hqp.ConfigurationError, match=match):
+        configuration.integrate(v, dt)
+    with pytest.raises(hqp.ConfigurationError, match=match):
+        configuration.integrate_inplace(v, dt)
+    np.testing.assert_array_equal(configuration.q, box_system.q0)
 
 
 def test_distances_are_the_coal_results_of_this_update():

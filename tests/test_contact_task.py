@@ -70,7 +70,7 @@ def test_second_derivative_of_phi(box_system, kind):
 
 def test_drift_needs_velocity(box_system):
     configuration = hqp.Configuration(box_system.model, box_system.q0)
-    with pytest.raises(hqp.TaskDefinitionError, match="needs the velocity"):
+    with pytest.raises(hqp.ConfigurationError, match="needs the velocity"):
         _contact(box_system, "point").compute_drift(configuration)
 
 

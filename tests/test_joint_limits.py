@@ -113,9 +113,8 @@ def test_kinematic_loop_never_crosses_a_limit(panda, solver):
     worst = np.inf
     for _ in range(300):
         stack = hqp.build_stack(configuration, [[limits], [posture]])
-        qdot = hqp_solver.solve(stack).x
-        q = pin.integrate(panda, q, qdot * dt)
-        configuration.update(q)
+        configuration.integrate_inplace(hqp_solver.solve(stack).x, dt)
+        q = configuration.q
         worst = min(worst, (q - lower).min(), (upper - q).min())
     assert worst >= -1e-9  # [rad] the QP's feasibility tolerance times dt
     assert upper[3] - q[3] < 1e-4 and q[5] - lower[5] < 1e-4  # pressed on both limits

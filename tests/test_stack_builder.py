@@ -98,7 +98,7 @@ def test_contacts_at_top_priority_hold_while_the_object_moves(box_system, kind, 
                                         box_system.normals, strict=True)
     ]
     goal = hqp.FrameTask(model, "object", gain=1.0)
-    start = configuration.data.oMf[goal.frame_id].copy()
+    start = configuration.get_transform_frame_to_world("object")
     goal.set_target(pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.2),
                             start.translation + np.array([0.1, 0.0, 0.05])))
     levels = [contacts, hqp.JointLimits(model, dt=dt), goal, hqp.PostureTask(model, q, gain=0.1)]
@@ -107,11 +107,11 @@ def test_contacts_at_top_priority_hold_while_the_object_moves(box_system, kind, 
     worst = 0.0
     for _ in range(400):
         qdot = hqp_solver.solve(hqp.build_stack(configuration, levels)).x
-        q = pin.integrate(model, q, qdot * dt)
-        configuration.update(q)
+        configuration.integrate_inplace(qdot, dt)
         worst = max(worst, max(np.abs(c.compute_error(configuration)).max() for c in contacts))
     assert worst < 1e-6
-    moved = np.linalg.norm(configuration.data.oMf[goal.frame_id].translation - start.translation)
+    moved = np.linalg.norm(configuration.get_transform_frame_to_world(goal.frame_id).translation
+                           - start.translation)
     assert moved > 0.02  # [m]
     assert np.linalg.norm(goal.compute_error(configuration)) < 0.8 * initial_error
 

@@ -13,17 +13,23 @@ from hqp.tasks import ORIENTATION_ONLY, POSITION_ONLY
 STEP = 1e-6  # [rad, m] finite-difference step along each tangent direction
 
 
+def task_function(task: hqp.Task) -> Callable[[hqp.Configuration], np.ndarray]:
+    """The function a task's Jacobian differentiates: its error or its bounded value."""
+    return task.compute_error if isinstance(task, hqp.EqualityTask) else task.compute_value
+
+
 def finite_difference_jacobian(task: hqp.Task, configuration: hqp.Configuration) -> np.ndarray:
-    """Central differences of task.compute_error along pin.integrate(q, +-STEP e_i)."""
+    """Central differences of the task's function along pin.integrate(q, +-STEP e_i)."""
     model, q = configuration.model, configuration.q.copy()
+    function = task_function(task)
     columns = []
     for i in range(model.nv):
         tangent = np.zeros(model.nv)
         tangent[i] = STEP
         configuration.update(pin.integrate(model, q, tangent))
-        plus = task.compute_error(configuration)
+        plus = function(configuration)
         configuration.update(pin.integrate(model, q, -tangent))
-        minus = task.compute_error(configuration)
+        minus = function(configuration)
         columns.append((plus - minus) / (2 * STEP))
     configuration.update(q)
     return np.column_stack(columns)
@@ -100,7 +106,7 @@ def test_jacobian_matches_finite_differences(box_system, task_id, seed):
     task = TASKS[task_id](box_system)
     jacobian = task.compute_jacobian(configuration)
     expected = finite_difference_jacobian(task, configuration)
-    assert jacobian.shape == expected.shape == (task.compute_error(configuration).size,
+    assert jacobian.shape == expected.shape == (task_function(task)(configuration).size,
                                                 box_system.model.nv)
     # the free-flyer block must carry information, or the test proves nothing about it
     object_columns = slice(box_system.model.nv - 6, box_system.model.nv)
@@ -114,10 +120,34 @@ def test_rows_are_jacobian_and_gain_times_error(box_system, task_id):
     configuration = hqp.Configuration(box_system.model, box_system.q0)
     task = TASKS[task_id](box_system)
     rows = task.compute_rows(configuration)
-    assert isinstance(rows, hqp.Equality)
+    assert isinstance(task, hqp.EqualityTask) and isinstance(rows, hqp.Equality)
     assert rows.name == task.name
     assert np.array_equal(rows.A, task.compute_jacobian(configuration))
     assert np.allclose(rows.b, -task.gain * task.compute_error(configuration))
+
+
+@pytest.mark.parametrize("task_id", EQUALITIES)
+def test_one_pass_error_and_jacobian_are_the_separate_ones(box_system, task_id):
+    """FrameTask and ContactTask compute both at once: the same numbers as one at a time."""
+    rng = np.random.default_rng(5)
+    configuration = hqp.Configuration(box_system.model,
+                                      rm.random_configuration(box_system.model, rng))
+    task = TASKS[task_id](box_system)
+    error, jacobian = task.compute_error_and_jacobian(configuration)
+    assert np.allclose(error, task.compute_error(configuration), rtol=0, atol=1e-15)
+    assert np.allclose(jacobian, task.compute_jacobian(configuration), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("task_id", ["joint_limits", "collision"])
+def test_inequality_tasks_bound_their_value(box_system, task_id):
+    """The rows' matrix is the value's Jacobian where a row is active."""
+    configuration = hqp.Configuration(box_system.model, box_system.q0,
+                                      geometry_model=box_system.geometry_model)
+    task = TASKS[task_id](box_system)
+    rows = task.compute_rows(configuration)
+    assert isinstance(task, hqp.InequalityTask) and isinstance(rows, hqp.Inequality)
+    assert rows.C.shape == (task.compute_value(configuration).size, box_system.model.nv)
+    np.testing.assert_array_equal(rows.C, task.compute_jacobian(configuration))
 
 
 # --- task construction and semantics (FrameTask, PostureTask) ---------------------------
@@ -129,7 +159,7 @@ def test_frame_error_is_zero_at_the_target_and_masks_split_it(box_system):
     task = hqp.FrameTask(model, "object")
     task.set_target_from_configuration(configuration)
     assert np.allclose(task.compute_error(configuration), 0.0, atol=1e-12)
-    here = configuration.data.oMf[task.frame_id]
+    here = configuration.get_transform_frame_to_world(task.frame_id)
     # same position, rotated target: the position-only error vanishes, the full one does not
     rotated = pin.SE3(here.rotation @ pin.rpy.rpyToMatrix(0.4, -0.2, 0.9), here.translation)
     position = hqp.FrameTask(model, "object", target=rotated, mask=POSITION_ONLY)
@@ -166,7 +196,6 @@ def test_posture_error_is_the_difference_of_joint_positions(box_system):
         ({"mask": [False] * 6}, "mask selects no row"),
         ({"gain": 0.0}, "gain must be finite and > 0"),
         ({"gain": float("nan")}, "gain must be finite and > 0"),
-        ({"target": np.eye(4)}, "target must be a pinocchio.SE3"),
     ],
 )
 def test_frame_task_bad_arguments(box_system, kwargs, match):
@@ -188,7 +217,8 @@ def test_frame_task_without_target(box_system):
         ({"joints": []}, "no joint in the task"),
         ({"gain": -1.0}, "gain must be finite and > 0"),
         ({"target": np.zeros(3)}, r"target must have shape \(21,\), got \(3,\)"),
-        ({"target": np.zeros(21)}, "target must be finite with unit quaternions"),
+        ({"target": np.zeros(21)}, "target has a non-unit quaternion"),
+        ({"target": np.full(21, np.nan)}, "target contains NaN or inf"),
     ],
 )
 def test_posture_task_bad_arguments(box_system, kwargs, match):

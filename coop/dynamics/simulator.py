@@ -267,7 +267,7 @@ class Simulator:
         """Update the workspace at ``(q, v)`` (validating them) and solve Eq. 12."""
         try:
             self._configuration.update(q, v)
-        except hqp.TaskDefinitionError as error:
+        except hqp.ConfigurationError as error:
             model = self.model
             raise DynamicsError(
                 f"Simulator: bad state (q must have shape ({model.nq},) with unit quaternions, "

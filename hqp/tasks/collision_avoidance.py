@@ -27,10 +27,11 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from hqp import _checks
 from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
 from hqp.stack import Inequality
-from hqp.tasks.task import Task, check_positive
+from hqp.tasks.task import InequalityTask
 
 Array = npt.NDArray[np.float64]
 
@@ -45,7 +46,7 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
 _CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
 
 
-class CollisionAvoidance(Task):
+class CollisionAvoidance(InequalityTask):
     """Keep collision pairs at least ``d_s`` apart with velocity dampers.
 
     Attributes:
@@ -104,111 +105,115 @@ class CollisionAvoidance(Task):
                 ``max_rows`` outside [1, P].
         """
         super().__init__(name)
-        owner = f"CollisionAvoidance {self.name!r}"
-        self.xi = check_positive(xi, "xi", owner)
-        objects = geometry_model.geometryObjects
+        self.xi = _checks.positive(xi, f"{self._label}: xi")
+        indices = self._pair_indices(geometry_model, pairs)
+        self.pair_indices = np.array(indices)
+        self._pair_list = indices
+        self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
+        self.pairs = _pair_names(geometry_model, indices)
+        self.max_rows = self._checked_max_rows(max_rows)
+        self.d_s, self.d_i = self._checked_distances(d_s, d_i)
+        self._inverse_band = 1.0 / (self.d_i - self.d_s)
+        self._upper = np.full(len(indices), np.inf)
+        self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
+        for array in (self.pair_indices, self.d_s, self.d_i, self._upper):
+            array.setflags(write=False)
+
+    def _pair_indices(
+        self, geometry_model: pin.GeometryModel, pairs: Sequence[tuple[str, str]] | None
+    ) -> list[int]:
+        """Index in ``geometry_model.collisionPairs`` of each named pair (all if ``None``)."""
         if pairs is None:
             indices = list(range(len(geometry_model.collisionPairs)))
         else:
-            indices = []
-            for pair in pairs:
-                if isinstance(pair, str) or len(pair) != 2:
-                    raise TaskDefinitionError(
-                        f"{owner}: pairs must hold (name1, name2) tuples, got {pair!r}"
-                    )
-                ids = []
-                for geometry in pair:
-                    if not isinstance(geometry, str) or not geometry_model.existGeometryName(
-                        geometry
-                    ):
-                        raise TaskDefinitionError(
-                            f"{owner}: pairs holds {geometry!r}, not a geometry of the "
-                            f"geometry model ({geometry_model.ngeoms} geometries)"
-                        )
-                    ids.append(geometry_model.getGeometryId(geometry))
-                collision_pair = pin.CollisionPair(*ids)
-                if not geometry_model.existCollisionPair(collision_pair):
-                    raise TaskDefinitionError(
-                        f"{owner}: {tuple(pair)!r} is not a collision pair of the geometry "
-                        "model; add it with addCollisionPair before creating the GeometryData"
-                    )
-                indices.append(geometry_model.findCollisionPair(collision_pair))
+            indices = [self._pair_index(geometry_model, pair) for pair in pairs]
         if not indices:
-            raise TaskDefinitionError(f"{owner}: no collision pair")
-        self.pair_indices = np.array(indices)
-        self._pair_list = list(indices)
-        self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
-        self.pairs = tuple(
-            (
-                objects[geometry_model.collisionPairs[k].first].name,
-                objects[geometry_model.collisionPairs[k].second].name,
-            )
-            for k in indices
-        )
-        count = len(indices)
-        if max_rows is not None and not (
-            isinstance(max_rows, int | np.integer) and 1 <= max_rows <= count
-        ):
+            raise TaskDefinitionError(f"{self._label}: no collision pair")
+        return indices
+
+    def _pair_index(self, geometry_model: pin.GeometryModel, pair: tuple[str, str]) -> int:
+        if len(pair) != 2:
             raise TaskDefinitionError(
-                f"{owner}: max_rows must be an integer in [1, {count}] (the pairs), "
+                f"{self._label}: pairs must hold (name1, name2) tuples, got {pair!r}"
+            )
+        for geometry in pair:
+            if not geometry_model.existGeometryName(geometry):
+                raise TaskDefinitionError(
+                    f"{self._label}: pairs holds {geometry!r}, not a geometry of the "
+                    f"geometry model ({geometry_model.ngeoms} geometries)"
+                )
+        collision_pair = pin.CollisionPair(*(geometry_model.getGeometryId(g) for g in pair))
+        if not geometry_model.existCollisionPair(collision_pair):
+            raise TaskDefinitionError(
+                f"{self._label}: {tuple(pair)!r} is not a collision pair of the geometry "
+                "model; add it with addCollisionPair before creating the GeometryData"
+            )
+        return geometry_model.findCollisionPair(collision_pair)
+
+    def _checked_max_rows(self, max_rows: int | None) -> int | None:
+        count = len(self._pair_list)
+        if max_rows is None:
+            return None
+        if not (isinstance(max_rows, int | np.integer) and 1 <= max_rows <= count):
+            raise TaskDefinitionError(
+                f"{self._label}: max_rows must be an integer in [1, {count}] (the pairs), "
                 f"got {max_rows!r}"
             )
-        self.max_rows = None if max_rows is None else int(max_rows)
-        self.d_s = self._distances(d_s, "d_s", count, owner)
-        self.d_i = self._distances(d_i, "d_i", count, owner)
-        bad = np.flatnonzero(self.d_s >= self.d_i)
+        return int(max_rows)
+
+    def _checked_distances(
+        self, d_s: npt.ArrayLike, d_i: npt.ArrayLike
+    ) -> tuple[Array, Array]:
+        """Both distances per pair, ``d_s < d_i``."""
+        count = len(self._pair_list)
+        safety, influence = (
+            _checks.scalar_or_vector(value, count, f"{self._label}: {argument}", "pair",
+                                     finite=True)
+            for value, argument in ((d_s, "d_s"), (d_i, "d_i"))
+        )
+        bad = np.flatnonzero(safety >= influence)
         if bad.size:
             k = int(bad[0])
             raise TaskDefinitionError(
-                f"{owner}: d_s must be < d_i, got d_s={self.d_s[k]} >= d_i={self.d_i[k]} "
+                f"{self._label}: d_s must be < d_i, got d_s={safety[k]} >= d_i={influence[k]} "
                 f"for pair {self.pairs[k]}"
             )
-        self._inverse_band = 1.0 / (self.d_i - self.d_s)
-        self._upper = np.full(count, np.inf)
-        self._upper.setflags(write=False)
+        return safety, influence
 
-        # supports[j, c] = 1 when velocity coordinate c moves the body of joint j
-        supports = np.zeros((model.njoints, model.nv))
-        for joint in range(1, model.njoints):
-            for ancestor in model.supports[joint][1:]:
-                start = model.idx_vs[ancestor]
-                supports[joint, start:start + model.nvs[ancestor]] = 1.0
+    def _pair_supports(
+        self, model: pin.Model, geometry_model: pin.GeometryModel
+    ) -> tuple[Array, Array]:
+        """Which velocity coordinates move each pair's first and second body.
+
+        Returns:
+            Two 0/1 matrices, shape (P, nv), one per side of the pairs.
+
+        Raises:
+            TaskDefinitionError: Both geometries of a pair are on one joint.
+        """
+        objects = geometry_model.geometryObjects
         joints_1, joints_2 = [], []
-        for k, pair_index in zip(range(count), indices, strict=True):
+        for k, pair_index in enumerate(self._pair_list):
             pair = geometry_model.collisionPairs[pair_index]
             joint_1, joint_2 = objects[pair.first].parentJoint, objects[pair.second].parentJoint
             if joint_1 == joint_2:
                 raise TaskDefinitionError(
-                    f"{owner}: pair {self.pairs[k]} has both geometries on joint "
+                    f"{self._label}: pair {self.pairs[k]} has both geometries on joint "
                     f"{model.names[joint_1]!r}; their distance cannot change"
                 )
             joints_1.append(joint_1)
             joints_2.append(joint_2)
-        self._support_1 = supports[joints_1]
-        self._support_2 = supports[joints_2]
-        for array in (self.pair_indices, self.d_s, self.d_i):
-            array.setflags(write=False)
-
-    @staticmethod
-    def _distances(value: npt.ArrayLike, argument: str, count: int, owner: str) -> Array:
-        array = np.array(value, dtype=float)
-        if array.ndim == 0:
-            array = np.full(count, float(array))
-        if array.shape != (count,) or not np.isfinite(array).all():
-            raise TaskDefinitionError(
-                f"{owner}: {argument} must be a finite scalar or have shape ({count},) "
-                f"(one per pair), got {np.shape(value)}"
-            )
-        return array
+        supports = _joint_supports(model)
+        return supports[joints_1], supports[joints_2]
 
     def _results(self, configuration: Configuration) -> list:
-        configuration.require_geometry(f"CollisionAvoidance {self.name!r}")
+        configuration.require_geometry(self._label)
         results = configuration.distance_results
         if self._all_pairs_in_order and len(results) == self.pair_indices.size:
             return results
         if len(results) <= int(self.pair_indices.max()):
             raise TaskDefinitionError(
-                f"CollisionAvoidance {self.name!r}: the configuration's geometry model has "
+                f"{self._label}: the configuration's geometry model has "
                 f"{len(results)} collision pairs, fewer than this task's"
             )
         return [results[k] for k in self._pair_list]
@@ -243,7 +248,7 @@ class CollisionAvoidance(Task):
         support_2 = self._support_2 if every else self._support_2[rows]
         return point_rows[count:] * support_2 - point_rows[:count] * support_1
 
-    def compute_error(self, configuration: Configuration) -> Array:
+    def compute_value(self, configuration: Configuration) -> Array:
         """Signed distance of each pair.
 
         Args:
@@ -253,7 +258,7 @@ class CollisionAvoidance(Task):
             ``d``, shape (P,) [m].
 
         Raises:
-            TaskDefinitionError: The configuration has no geometry model.
+            ConfigurationError: The configuration has no geometry model.
         """
         self._results(configuration)  # checks the geometry
         return np.array(self._pair_distances(configuration))
@@ -268,7 +273,7 @@ class CollisionAvoidance(Task):
             ``dd/dq``, shape (P, nv).
 
         Raises:
-            TaskDefinitionError: The configuration has no geometry model.
+            ConfigurationError: The configuration has no geometry model.
         """
         results = self._results(configuration)
         distances = self._pair_distances(configuration)
@@ -289,7 +294,7 @@ class CollisionAvoidance(Task):
             The inequality rows, shape (P, nv).
 
         Raises:
-            TaskDefinitionError: The configuration has no geometry model.
+            ConfigurationError: The configuration has no geometry model.
         """
         results = self._results(configuration)
         distances = self._pair_distances(configuration)
@@ -319,3 +324,25 @@ class CollisionAvoidance(Task):
                 matrix[active] = self._distance_jacobian(configuration, results, distances, active)
                 lower[active] = damper[active]
         return Inequality(matrix, lower, self._upper, self.name)
+
+
+def _pair_names(
+    geometry_model: pin.GeometryModel, indices: list[int]
+) -> tuple[tuple[str, str], ...]:
+    """Geometry names of the collision pairs ``indices``."""
+    objects, pairs = geometry_model.geometryObjects, geometry_model.collisionPairs
+    return tuple((objects[pairs[k].first].name, objects[pairs[k].second].name) for k in indices)
+
+
+def _joint_supports(model: pin.Model) -> Array:
+    """``supports[j, c] = 1`` when velocity coordinate ``c`` moves the body of joint ``j``.
+
+    Returns:
+        The matrix, shape (njoints, nv).
+    """
+    supports = np.zeros((model.njoints, model.nv))
+    for joint in range(1, model.njoints):
+        for ancestor in model.supports[joint][1:]:
+            start = model.idx_vs[ancestor]
+            supports[joint, start:start + model.nvs[ancestor]] = 1.0
+    return supports

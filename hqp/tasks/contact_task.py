@@ -29,10 +29,10 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from hqp.configuration import Configuration, frame_id
+from hqp import _checks
+from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
-from hqp.stack import Equality
-from hqp.tasks.task import Task, check_positive, equality_rows
+from hqp.tasks.task import EqualityTask
 
 Array = npt.NDArray[np.float64]
 
@@ -51,7 +51,7 @@ _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _JLOG6_STEP = 6e-6
 
 
-class ContactTask(Task):
+class ContactTask(EqualityTask):
     """Keep frame ``a`` in contact with frame ``b``: ``J_Phi qdot = -gain * Phi``.
 
     Attributes:
@@ -70,7 +70,6 @@ class ContactTask(Task):
     frame_b_id: int
     kind: ContactKind
     normal: Array
-    gain: float
 
     def __init__(
         self,
@@ -99,28 +98,37 @@ class ContactTask(Task):
                 normal that is not a finite non-zero 3-vector, or a
                 non-positive gain.
         """
-        super().__init__(f"contact:{frame_a}-{frame_b}" if name is None else name)
-        owner = f"ContactTask {self.name!r}"
+        super().__init__(f"contact:{frame_a}-{frame_b}" if name is None else name, gain)
         if kind not in CONTACT_ROWS:
             raise TaskDefinitionError(
-                f"{owner}: kind={kind!r} is not one of {list(get_args(ContactKind))}"
+                f"{self._label}: kind={kind!r} is not one of {list(get_args(ContactKind))}"
             )
         self.frame_a, self.frame_b, self.kind = frame_a, frame_b, kind
-        self.frame_a_id = frame_id(model, frame_a, "frame_a", owner)
-        self.frame_b_id = frame_id(model, frame_b, "frame_b", owner)
+        self.frame_a_id = _checks.frame_id(model, frame_a, f"{self._label}: frame_a")
+        self.frame_b_id = _checks.frame_id(model, frame_b, f"{self._label}: frame_b")
         if self.frame_a_id == self.frame_b_id:
-            raise TaskDefinitionError(f"{owner}: frame_a and frame_b are both {frame_a!r}")
+            raise TaskDefinitionError(f"{self._label}: frame_a and frame_b are both {frame_a!r}")
+        self.normal = self._unit_normal(normal)
+
+    def _unit_normal(self, normal: npt.ArrayLike) -> Array:
         normal_array = np.array(normal, dtype=float)
         if normal_array.shape != (3,) or not np.isfinite(normal_array).all():
             raise TaskDefinitionError(
-                f"{owner}: normal must be a finite vector of shape (3,), got {normal!r}"
+                f"{self._label}: normal must be a finite vector of shape (3,), got {normal!r}"
             )
         norm = float(np.linalg.norm(normal_array))
         if norm < 1e-12:
-            raise TaskDefinitionError(f"{owner}: normal must be non-zero, got {normal!r}")
-        self.normal = normal_array / norm
-        self.normal.setflags(write=False)
-        self.gain = check_positive(gain, "gain", owner)
+            raise TaskDefinitionError(f"{self._label}: normal must be non-zero, got {normal!r}")
+        unit = normal_array / norm
+        unit.setflags(write=False)
+        return unit
+
+    def _placements(self, configuration: Configuration) -> tuple[pin.SE3, pin.SE3]:
+        """``(oMa, oMb)``, the placements of both frames in the world."""
+        return (
+            configuration.get_transform_frame_to_world(self.frame_a_id),
+            configuration.get_transform_frame_to_world(self.frame_b_id),
+        )
 
     @property
     def dim(self) -> int:
@@ -136,7 +144,7 @@ class ContactTask(Task):
         Returns:
             The unit normal, shape (3,).
         """
-        return configuration.data.oMf[self.frame_b_id].rotation @ self.normal
+        return configuration.get_transform_frame_to_world(self.frame_b_id).rotation @ self.normal
 
     def compute_error(self, configuration: Configuration) -> Array:
         """``Phi(q)`` [m, rad] (see the module docstring).
@@ -147,8 +155,7 @@ class ContactTask(Task):
         Returns:
             ``Phi``, shape (dim,).
         """
-        oMa = configuration.data.oMf[self.frame_a_id]
-        oMb = configuration.data.oMf[self.frame_b_id]
+        oMa, oMb = self._placements(configuration)
         if self.kind == "rigid":
             return pin.log6(oMb.actInv(oMa)).vector
         offset = oMa.translation - oMb.translation
@@ -171,18 +178,6 @@ class ContactTask(Task):
         """
         return self.compute_error_and_jacobian(configuration)[1]
 
-    def compute_rows(self, configuration: Configuration) -> Equality:
-        """Rows ``J_Phi qdot = -gain * Phi``.
-
-        Args:
-            configuration: The updated robot configuration.
-
-        Returns:
-            The equality rows, shape (dim, nv).
-        """
-        phi, jacobian = self.compute_error_and_jacobian(configuration)
-        return equality_rows(jacobian, phi, self.gain, self.name)
-
     def compute_error_and_jacobian(self, configuration: Configuration) -> tuple[Array, Array]:
         """``Phi(q)`` and ``J_Phi`` in one pass over the frames.
 
@@ -195,16 +190,15 @@ class ContactTask(Task):
         Returns:
             ``(Phi, J_Phi)``: shapes (dim,) [m, rad] and (dim, nv).
         """
-        model, data = configuration.model, configuration.data
-        oMa, oMb = data.oMf[self.frame_a_id], data.oMf[self.frame_b_id]
+        oMa, oMb = self._placements(configuration)
         if self.kind == "rigid":
             bMa = oMb.actInv(oMa)
-            jacobian_a = pin.getFrameJacobian(model, data, self.frame_a_id, _LOCAL)
-            jacobian_b = pin.getFrameJacobian(model, data, self.frame_b_id, _LOCAL)
+            jacobian_a = configuration.get_frame_jacobian(self.frame_a_id, _LOCAL)
+            jacobian_b = configuration.get_frame_jacobian(self.frame_b_id, _LOCAL)
             relative = jacobian_a - bMa.inverse().action @ jacobian_b
             return pin.log6(bMa).vector, pin.Jlog6(bMa) @ relative
-        jacobian_a = pin.getFrameJacobian(model, data, self.frame_a_id, _LWA)
-        jacobian_b = pin.getFrameJacobian(model, data, self.frame_b_id, _LWA)
+        jacobian_a = configuration.get_frame_jacobian(self.frame_a_id, _LWA)
+        jacobian_b = configuration.get_frame_jacobian(self.frame_b_id, _LWA)
         linear = jacobian_a[:3] - jacobian_b[:3]
         offset = oMa.translation - oMb.translation
         if self.kind == "point":
@@ -229,13 +223,13 @@ class ContactTask(Task):
             The drift, shape (dim,), so that ``Phi_ddot = J_Phi qddot + drift``.
 
         Raises:
-            TaskDefinitionError: The configuration has no velocity.
+            ConfigurationError: The configuration has no velocity.
         """
-        configuration.require_velocity(f"ContactTask {self.name!r}.compute_drift")
+        configuration.require_velocity(f"{self._label}.compute_drift")
         model, data = configuration.model, configuration.data
         fa, fb = self.frame_a_id, self.frame_b_id
         if self.kind == "rigid":
-            oMa, oMb = data.oMf[fa], data.oMf[fb]
+            oMa, oMb = self._placements(configuration)
             bMa = oMb.actInv(oMa)
             aMb = bMa.inverse()
             velocity_a = pin.getFrameVelocity(model, data, fa, _LOCAL)
@@ -259,7 +253,7 @@ class ContactTask(Task):
         acceleration_b = pin.getFrameClassicalAcceleration(model, data, fb, _LWA).linear
         if self.kind == "point":
             return acceleration_a - acceleration_b
-        oMa, oMb = data.oMf[fa], data.oMf[fb]
+        oMa, oMb = self._placements(configuration)
         velocity_a = pin.getFrameVelocity(model, data, fa, _LWA)
         velocity_b = pin.getFrameVelocity(model, data, fb, _LWA)
         # Spatial and classical angular accelerations coincide.
@@ -316,7 +310,7 @@ class ContactTask(Task):
         lam_array = np.atleast_1d(np.asarray(lam, dtype=float))
         if lam_array.shape != (self.dim,) or not np.isfinite(lam_array).all():
             raise TaskDefinitionError(
-                f"ContactTask {self.name!r}: lam must be a finite vector of shape "
+                f"{self._label}: lam must be a finite vector of shape "
                 f"({self.dim},) for a {self.kind} contact, got {np.shape(lam)}"
             )
         return float(self.compute_normal_force_row(configuration) @ lam_array)
@@ -336,7 +330,7 @@ class ContactTask(Task):
         if self.kind == "point":
             return normal_world
         # n_w . R_a [Jlog6^T lam]_lin = (Jlog6 [R_a^T n_w; 0]) . lam
-        oMa, oMb = configuration.data.oMf[self.frame_a_id], configuration.data.oMf[self.frame_b_id]
+        oMa, oMb = self._placements(configuration)
         direction = np.zeros(6)
         direction[:3] = oMa.rotation.T @ normal_world
         return pin.Jlog6(oMb.actInv(oMa)) @ direction

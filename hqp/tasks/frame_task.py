@@ -17,10 +17,10 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from hqp.configuration import Configuration, frame_id
+from hqp import _checks
+from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
-from hqp.stack import Equality
-from hqp.tasks.task import Task, check_positive, equality_rows
+from hqp.tasks.task import EqualityTask
 
 Array = npt.NDArray[np.float64]
 
@@ -31,7 +31,7 @@ ORIENTATION_ONLY = (False, False, False, True, True, True)
 """Mask of an orientation-only :class:`FrameTask`."""
 
 
-class FrameTask(Task):
+class FrameTask(EqualityTask):
     """Drive a frame to a target placement: ``J qdot = -gain * log6(T_target^-1 T_frame)``.
 
     Attributes:
@@ -45,7 +45,6 @@ class FrameTask(Task):
 
     frame: str
     frame_id: int
-    gain: float
     mask: npt.NDArray[np.bool_]
     transform_target_to_world: pin.SE3 | None
 
@@ -72,48 +71,40 @@ class FrameTask(Task):
             name: Name of the rows; ``"frame:<frame>"`` if ``None``.
 
         Raises:
-            TaskDefinitionError: Unknown frame, non-positive gain, a mask that is
-                not 6 booleans or selects nothing, or a target that is not an SE3.
+            TaskDefinitionError: Unknown frame, non-positive gain, or a mask
+                that is not 6 booleans or selects nothing.
         """
-        super().__init__(f"frame:{frame}" if name is None else name)
-        owner = f"FrameTask {self.name!r}"
+        super().__init__(f"frame:{frame}" if name is None else name, gain)
         self.frame = frame
-        self.frame_id = frame_id(model, frame, "frame", owner)
-        self.gain = check_positive(gain, "gain", owner)
-        if mask is None:
-            self.mask = np.ones(6, dtype=bool)
-        else:
-            mask_array = np.asarray(mask)
-            if mask_array.shape != (6,):
-                raise TaskDefinitionError(
-                    f"{owner}: mask must have shape (6,) ([linear; angular]), "
-                    f"got {mask_array.shape}"
-                )
-            if mask_array.dtype != bool and not np.isin(mask_array, (0, 1)).all():
-                raise TaskDefinitionError(f"{owner}: mask must hold booleans or 0/1, got {mask}")
-            self.mask = mask_array.astype(bool)
-            if not self.mask.any():
-                raise TaskDefinitionError(f"{owner}: mask selects no row")
+        self.frame_id = _checks.frame_id(model, frame, f"{self._label}: frame")
+        self.mask = self._checked_mask(mask)
         self._rows = np.flatnonzero(self.mask)
         self._all_rows = bool(self.mask.all())
         self.transform_target_to_world = None
         if target is not None:
             self.set_target(target)
 
+    def _checked_mask(self, mask: npt.ArrayLike | None) -> npt.NDArray[np.bool_]:
+        if mask is None:
+            return np.ones(6, dtype=bool)
+        mask_array = np.asarray(mask)
+        if mask_array.shape != (6,):
+            raise TaskDefinitionError(
+                f"{self._label}: mask must have shape (6,) ([linear; angular]), "
+                f"got {mask_array.shape}"
+            )
+        if mask_array.dtype != bool and not np.isin(mask_array, (0, 1)).all():
+            raise TaskDefinitionError(f"{self._label}: mask must hold booleans or 0/1, got {mask}")
+        if not mask_array.any():
+            raise TaskDefinitionError(f"{self._label}: mask selects no row")
+        return mask_array.astype(bool)
+
     def set_target(self, transform_target_to_world: pin.SE3) -> None:
         """Set the target placement.
 
         Args:
             transform_target_to_world: Target placement of the frame in the world.
-
-        Raises:
-            TaskDefinitionError: The target is not a ``pinocchio.SE3``.
         """
-        if not isinstance(transform_target_to_world, pin.SE3):
-            raise TaskDefinitionError(
-                f"FrameTask {self.name!r}: target must be a pinocchio.SE3, "
-                f"got {type(transform_target_to_world).__name__}"
-            )
         self.transform_target_to_world = transform_target_to_world.copy()
         self._transform_world_to_target = transform_target_to_world.inverse()
 
@@ -123,14 +114,14 @@ class FrameTask(Task):
         Args:
             configuration: The updated robot configuration.
         """
-        self.set_target(configuration.data.oMf[self.frame_id])
+        self.set_target(configuration.get_transform_frame_to_world(self.frame_id))
 
     def _transform_frame_to_target(self, configuration: Configuration) -> pin.SE3:
         if self.transform_target_to_world is None:
-            raise TaskDefinitionError(
-                f"FrameTask {self.name!r}: no target; call set_target(...) first"
-            )
-        return self._transform_world_to_target * configuration.data.oMf[self.frame_id]
+            raise TaskDefinitionError(f"{self._label}: no target; call set_target(...) first")
+        return self._transform_world_to_target * configuration.get_transform_frame_to_world(
+            self.frame_id
+        )
 
     def compute_error(self, configuration: Configuration) -> Array:
         """Masked ``log6(T_target^-1 T_frame)`` [m, rad].
@@ -160,29 +151,27 @@ class FrameTask(Task):
             TaskDefinitionError: No target was set.
         """
         transform = self._transform_frame_to_target(configuration)
-        jacobian_frame = pin.getFrameJacobian(
-            configuration.model, configuration.data, self.frame_id, pin.ReferenceFrame.LOCAL
-        )
         jlog = pin.Jlog6(transform)
         if not self._all_rows:
             jlog = jlog[self._rows]
-        return jlog @ jacobian_frame
+        return jlog @ configuration.get_frame_jacobian(self.frame_id)
 
-    def compute_rows(self, configuration: Configuration) -> Equality:
-        """Rows ``J qdot = -gain * e``.
+    def compute_error_and_jacobian(self, configuration: Configuration) -> tuple[Array, Array]:
+        """The error and its Jacobian from one relative placement.
 
         Args:
             configuration: The updated robot configuration.
 
         Returns:
-            The equality rows, shape (number of mask rows, nv).
+            ``(e, J)``: shapes (number of mask rows,) [m, rad] and (number of
+            mask rows, nv).
+
+        Raises:
+            TaskDefinitionError: No target was set.
         """
         transform = self._transform_frame_to_target(configuration)
-        jacobian_frame = pin.getFrameJacobian(
-            configuration.model, configuration.data, self.frame_id, pin.ReferenceFrame.LOCAL
-        )
         error = pin.log6(transform).vector
         jlog = pin.Jlog6(transform)
         if not self._all_rows:
             error, jlog = error[self._rows], jlog[self._rows]
-        return equality_rows(jlog @ jacobian_frame, error, self.gain, self.name)
+        return error, jlog @ configuration.get_frame_jacobian(self.frame_id)

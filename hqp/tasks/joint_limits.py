@@ -21,15 +21,16 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from hqp import _checks
 from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
 from hqp.stack import Inequality
-from hqp.tasks.task import Task, check_positive
+from hqp.tasks.task import InequalityTask, selection_matrix
 
 Array = npt.NDArray[np.float64]
 
 
-class JointLimits(Task):
+class JointLimits(InequalityTask):
     """Position limits (with gain ``k`` over ``dt``) intersected with velocity limits.
 
     Attributes:
@@ -86,69 +87,78 @@ class JointLimits(Task):
                 not > 0.
         """
         super().__init__(name)
-        owner = f"JointLimits {self.name!r}"
-        self.dt = check_positive(dt, "dt", owner)
-        self.gain = check_positive(gain, "gain", owner)
-        if self.gain > 1.0:
-            raise TaskDefinitionError(
-                f"{owner}: gain must be in (0, 1] (a step covers at most the distance to "
-                f"the limit), got {gain!r}"
-            )
-        if joints is None:
-            ids = [j for j in range(1, model.njoints) if model.nqs[j] == 1 and model.nvs[j] == 1]
-        else:
-            ids = []
-            for joint in joints:
-                if not isinstance(joint, str) or not model.existJointName(joint):
-                    raise TaskDefinitionError(f"{owner}: joints holds {joint!r}, not a joint")
-                j = model.getJointId(joint)
-                if model.nqs[j] != 1 or model.nvs[j] != 1:
-                    raise TaskDefinitionError(
-                        f"{owner}: joint {joint!r} ({model.joints[j].shortname()}) has nq="
-                        f"{model.nqs[j]}, nv={model.nvs[j]}; only 1-dof joints are limited"
-                    )
-                ids.append(j)
-        if not ids:
-            raise TaskDefinitionError(f"{owner}: the model has no 1-dof joint to limit")
+        self.dt = _checks.positive(dt, f"{self._label}: dt")
+        self.gain = self._checked_gain(gain)
+        ids = self._limited_joints(model, joints)
         self.joints = tuple(model.names[j] for j in ids)
         self.q_indices = np.array([model.idx_qs[j] for j in ids])
         self.v_indices = np.array([model.idx_vs[j] for j in ids])
-        self.lower_position = np.array(model.lowerPositionLimit[self.q_indices], dtype=float)
-        self.upper_position = np.array(model.upperPositionLimit[self.q_indices], dtype=float)
-        bad = np.flatnonzero(self.lower_position > self.upper_position)
+        self.lower_position, self.upper_position = self._position_limits(model)
+        self.velocity_limit = self._velocity_limits(model, velocity_limit)
+        self._negative_velocity_limit = -self.velocity_limit
+        self._selection = selection_matrix(self.v_indices, model.nv)
+        for array in (self.lower_position, self.upper_position, self.velocity_limit):
+            array.setflags(write=False)
+
+    def _checked_gain(self, gain: float) -> float:
+        """``gain`` in (0, 1]: a step covers at most the distance to the limit."""
+        checked = _checks.positive(gain, f"{self._label}: gain")
+        if checked > 1.0:
+            raise TaskDefinitionError(
+                f"{self._label}: gain must be in (0, 1] (a step covers at most the distance "
+                f"to the limit), got {gain!r}"
+            )
+        return checked
+
+    def _limited_joints(self, model: pin.Model, joints: Sequence[str] | None) -> list[int]:
+        """The named joints, each 1-dof, or every 1-dof joint of the model."""
+        if joints is None:
+            ids = [j for j in range(1, model.njoints) if model.nqs[j] == 1 and model.nvs[j] == 1]
+        else:
+            ids = _checks.joint_ids(model, joints, f"{self._label}: joints")
+            for joint, j in zip(joints, ids, strict=True):
+                if model.nqs[j] != 1 or model.nvs[j] != 1:
+                    raise TaskDefinitionError(
+                        f"{self._label}: joint {joint!r} ({model.joints[j].shortname()}) has "
+                        f"nq={model.nqs[j]}, nv={model.nvs[j]}; only 1-dof joints are limited"
+                    )
+        if not ids:
+            raise TaskDefinitionError(f"{self._label}: the model has no 1-dof joint to limit")
+        return ids
+
+    def _position_limits(self, model: pin.Model) -> tuple[Array, Array]:
+        """The model's position limits of the limited joints, lower <= upper."""
+        lower = np.array(model.lowerPositionLimit[self.q_indices], dtype=float)
+        upper = np.array(model.upperPositionLimit[self.q_indices], dtype=float)
+        bad = np.flatnonzero(lower > upper)
         if bad.size:
             i = int(bad[0])
             raise TaskDefinitionError(
-                f"{owner}: joint {self.joints[i]!r} has lower position limit "
-                f"{self.lower_position[i]} > upper {self.upper_position[i]}"
+                f"{self._label}: joint {self.joints[i]!r} has lower position limit "
+                f"{lower[i]} > upper {upper[i]}"
             )
-        m = len(ids)
+        return lower, upper
+
+    def _velocity_limits(self, model: pin.Model, velocity_limit: npt.ArrayLike | None) -> Array:
+        """The given velocity limits, or the model's, each > 0."""
         if velocity_limit is None:
             limit = np.array(model.velocityLimit[self.v_indices], dtype=float)
         else:
-            limit = np.array(velocity_limit, dtype=float)
-            if limit.ndim == 0:
-                limit = np.full(m, float(limit))
-            if limit.shape != (m,):
-                raise TaskDefinitionError(
-                    f"{owner}: velocity_limit must be a scalar or have shape ({m},) "
-                    f"(one per joint), got {limit.shape}"
-                )
+            limit = _checks.scalar_or_vector(
+                velocity_limit, self.v_indices.size, f"{self._label}: velocity_limit",
+                "joint", finite=False,
+            )
         if np.isnan(limit).any() or (limit <= 0.0).any():
             hint = (
                 " (from model.velocityLimit, 0 where the URDF gives none: pass "
                 "velocity_limit, np.inf for no limit)" if velocity_limit is None else ""
             )
-            raise TaskDefinitionError(f"{owner}: velocity_limit must be > 0, got {limit}{hint}")
-        self.velocity_limit = limit
-        self._negative_velocity_limit = -limit
-        self._selection = np.zeros((m, model.nv))
-        self._selection[np.arange(m), self.v_indices] = 1.0
-        for array in (self.lower_position, self.upper_position, self.velocity_limit,
-                      self._selection):
-            array.setflags(write=False)
+            raise TaskDefinitionError(
+                f"{self._label}: velocity_limit must be > 0, got {limit}{hint}"
+            )
+        return limit
 
-    def compute_error(self, configuration: Configuration) -> Array:
+    def compute_value(self, configuration: Configuration) -> Array:
         """Positions of the limited joints.
 
         Args:

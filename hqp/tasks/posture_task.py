@@ -15,15 +15,15 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from hqp import _checks
 from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
-from hqp.stack import Equality
-from hqp.tasks.task import Task, check_positive, equality_rows
+from hqp.tasks.task import EqualityTask, selection_matrix
 
 Array = npt.NDArray[np.float64]
 
 
-class PostureTask(Task):
+class PostureTask(EqualityTask):
     """Drive chosen joints to a reference: ``J qdot = -gain * (q - q_target)``.
 
     Attributes:
@@ -35,7 +35,6 @@ class PostureTask(Task):
     """
 
     joints: tuple[str, ...]
-    gain: float
     v_indices: npt.NDArray[np.int_]
     target: Array | None
 
@@ -63,23 +62,9 @@ class PostureTask(Task):
             TaskDefinitionError: Unknown joint, no joint, non-positive gain or a
                 bad target.
         """
-        super().__init__(name)
-        owner = f"PostureTask {self.name!r}"
-        self.gain = check_positive(gain, "gain", owner)
+        super().__init__(name, gain)
         self._model = model
-        if joints is None:
-            ids = [
-                j for j in range(1, model.njoints)
-                if model.joints[j].shortname() != "JointModelFreeFlyer"
-            ]
-        else:
-            ids = []
-            for joint in joints:
-                if not isinstance(joint, str) or not model.existJointName(joint):
-                    raise TaskDefinitionError(f"{owner}: joints holds {joint!r}, not a joint")
-                ids.append(model.getJointId(joint))
-        if not ids:
-            raise TaskDefinitionError(f"{owner}: no joint in the task")
+        ids = self._joint_ids(model, joints)
         self.joints = tuple(model.names[j] for j in ids)
         self.v_indices = np.concatenate(
             [np.arange(model.idx_vs[j], model.idx_vs[j] + model.nvs[j]) for j in ids]
@@ -87,12 +72,23 @@ class PostureTask(Task):
         # On 1-dof joints q - q_target is linear: a constant selection is the exact Jacobian.
         self._linear = all(model.nqs[j] == model.nvs[j] == 1 for j in ids)
         self._q_indices = np.array([model.idx_qs[j] for j in ids]) if self._linear else None
-        self._selection = np.zeros((self.v_indices.size, model.nv))
-        self._selection[np.arange(self.v_indices.size), self.v_indices] = 1.0
-        self._selection.setflags(write=False)
+        self._selection = selection_matrix(self.v_indices, model.nv)
         self.target = None
         if target is not None:
             self.set_target(target)
+
+    def _joint_ids(self, model: pin.Model, joints: Sequence[str] | None) -> list[int]:
+        """The named joints, or every joint but the free-flyers."""
+        if joints is None:
+            ids = [
+                j for j in range(1, model.njoints)
+                if model.joints[j].shortname() != "JointModelFreeFlyer"
+            ]
+        else:
+            ids = _checks.joint_ids(model, joints, f"{self._label}: joints")
+        if not ids:
+            raise TaskDefinitionError(f"{self._label}: no joint in the task")
+        return ids
 
     def set_target(self, target: npt.ArrayLike) -> None:
         """Set the reference configuration.
@@ -104,16 +100,9 @@ class PostureTask(Task):
             TaskDefinitionError: Wrong shape, non-finite entries or a non-unit
                 quaternion.
         """
-        owner = f"PostureTask {self.name!r}"
-        q = np.array(target, dtype=float)
-        if q.shape != (self._model.nq,):
-            raise TaskDefinitionError(
-                f"{owner}: target must have shape ({self._model.nq},), got {q.shape}"
-            )
-        if not np.isfinite(q).all() or not pin.isNormalized(self._model, q, 1e-9):
-            raise TaskDefinitionError(
-                f"{owner}: target must be finite with unit quaternions"
-            )
+        q = _checks.configuration_vector(
+            self._model, target, f"{self._label}: target", TaskDefinitionError
+        )
         q.setflags(write=False)
         self.target = q
 
@@ -127,9 +116,7 @@ class PostureTask(Task):
 
     def _require_target(self) -> Array:
         if self.target is None:
-            raise TaskDefinitionError(
-                f"PostureTask {self.name!r}: no target; call set_target(...) first"
-            )
+            raise TaskDefinitionError(f"{self._label}: no target; call set_target(...) first")
         return self.target
 
     def compute_error(self, configuration: Configuration) -> Array:
@@ -168,19 +155,3 @@ class PostureTask(Task):
             configuration.model, target, configuration.q, pin.ArgumentPosition.ARG1
         )
         return jacobian[self.v_indices]
-
-    def compute_rows(self, configuration: Configuration) -> Equality:
-        """Rows ``J qdot = -gain * e``.
-
-        Args:
-            configuration: The updated robot configuration.
-
-        Returns:
-            The equality rows, shape (m, nv).
-        """
-        return equality_rows(
-            self.compute_jacobian(configuration),
-            self.compute_error(configuration),
-            self.gain,
-            self.name,
-        )
