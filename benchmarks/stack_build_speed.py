@@ -5,7 +5,7 @@ Two 27-dof systems (nv = 3 x 7 + 6):
 * ``three_pa10`` (default): ``coop.scenarios.three_pa10()``, the paper's
   experiment: three PA10-7C arms, a box under a shelf, 3 point contacts
   (9 rows), the collision pairs ``coop.build_system`` keeps (279) and the
-  scenario's ``d_s``, ``d_i`` and ``dt``.
+  scenario's safety and influence distances and ``dt``.
 * ``three_panda``: three example_robot_data Pandas (fingers locked, link
   capsules as in pinocchio-api.md section 1), 120 degrees apart around a
   free-flying cylinder (radius 0.15 m, height 0.3 m), a box obstacle above it,
@@ -165,7 +165,7 @@ def _close_contacts(model, q, tips, contacts, normals) -> np.ndarray:
     raise RuntimeError(f"contacts did not close: |Phi| = {np.abs(phi).max()}")
 
 
-def build_levels(system: dict, d_i: float = 0.2) -> list:
+def build_levels(system: dict, influence_distance: float = 0.2) -> list:
     """The paper's 4 levels for the three-Panda system (contacts, limits, collisions, goal)."""
     model = system["model"]
     contacts = [
@@ -174,8 +174,8 @@ def build_levels(system: dict, d_i: float = 0.2) -> list:
                                         strict=True)
     ]
     limits = hqp.JointLimits(model, dt=DT)
-    collisions = hqp.CollisionAvoidance(model, system["geometry_model"], d_s=0.02, d_i=d_i,
-                                        xi=0.2)
+    collisions = hqp.CollisionAvoidance(model, system["geometry_model"], safety_distance=0.02,
+                                        influence_distance=influence_distance, damper_gain=0.2)
     goal = hqp.FrameTask(model, "object",
                          target=pin.SE3(pin.utils.rotate("z", 0.3), OBJECT_CENTRE + [0.1, 0, 0.1]))
     return [contacts, [limits], [collisions], [goal]]
@@ -195,7 +195,7 @@ class Case:
 def three_pa10_case(all_pairs_active: bool = False, collision_rows: int | None = 20) -> Case:
     """``coop.scenarios.three_pa10()`` with the scenario's own settings.
 
-    ``collision_rows`` rows for the nearest pairs within ``d_i``, as the
+    ``collision_rows`` rows for the nearest pairs within the influence distance, as the
     planner builds its stack (``coop.PlannerSettings.collision_rows``); ``None``
     for one row per pair.
     """
@@ -208,8 +208,8 @@ def three_pa10_case(all_pairs_active: bool = False, collision_rows: int | None =
         list(system.contact_tasks),
         [hqp.JointLimits(model, dt=scenario.dt)],
         [hqp.CollisionAvoidance(
-            model, system.collision_model, d_s=scenario.safety_distance,
-            d_i=10.0 if all_pairs_active else scenario.influence_distance,
+            model, system.collision_model, safety_distance=scenario.safety_distance,
+            influence_distance=10.0 if all_pairs_active else scenario.influence_distance,
             max_rows=collision_rows,
         )],
         [hqp.FrameTask(model, "object", target=scenario.object_goal)],
@@ -220,11 +220,11 @@ def three_pa10_case(all_pairs_active: bool = False, collision_rows: int | None =
 
 
 def three_panda_case(all_pairs_active: bool = False) -> Case:
-    """The three-Panda system of :func:`build_system`, d_i = 0.2 m."""
+    """The three-Panda system of :func:`build_system`, influence distance 0.2 m."""
     system = build_system()
     return Case("3 example_robot_data Pandas + free-flying cylinder, frictionless contacts",
                 system["model"], system["geometry_model"], system["q"],
-                build_levels(system, d_i=10.0 if all_pairs_active else 0.2))
+                build_levels(system, influence_distance=10.0 if all_pairs_active else 0.2))
 
 
 SYSTEMS = {
@@ -315,7 +315,7 @@ def measure_collision_rows(repeats: int = 1000, system: str = "three_pa10") -> d
     case = SYSTEMS[system]()
     model, geometry = case.model, case.geometry_model
     configuration = hqp.Configuration(model, case.q, geometry_model=geometry)
-    task = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=10.0)
     lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
     data = configuration.data
     joints = [

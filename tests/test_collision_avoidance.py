@@ -36,7 +36,7 @@ def test_vectorised_rows_match_pinocchio_point_jacobians(box_system, seed):
     model, geometry = box_system.model, box_system.geometry_model
     q = rm.random_configuration(model, np.random.default_rng(seed))
     configuration = hqp.Configuration(model, q, geometry_model=geometry)
-    task = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=10.0)
     jacobian = task.compute_jacobian(configuration)
     data = model.createData()
     pin.computeJointJacobians(model, data, q)
@@ -76,7 +76,8 @@ def test_rows_are_dampers_for_close_pairs_only(obstacle_system):
     model, geometry = obstacle_system.model, obstacle_system.geometry_model
     d_s, d_i, xi = 0.02, 0.3, 0.5  # [m], [m], [m/s]
     configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
-    task = hqp.CollisionAvoidance(model, geometry, d_s=d_s, d_i=d_i, xi=xi)
+    task = hqp.CollisionAvoidance(model, geometry, safety_distance=d_s,
+                                  influence_distance=d_i, damper_gain=xi)
     distances = task.compute_value(configuration)
     jacobian = task.compute_jacobian(configuration)
     rows = task.compute_rows(configuration)
@@ -92,7 +93,7 @@ def test_rows_are_dampers_for_close_pairs_only(obstacle_system):
 def test_row_count_is_fixed(obstacle_system):
     model, geometry = obstacle_system.model, obstacle_system.geometry_model
     configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
-    task = hqp.CollisionAvoidance(model, geometry, d_i=0.1)
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=0.1)
     far = obstacle_system.q0.copy()
     far[0] = np.pi / 2  # arm turned away from the obstacle
     counts = set()
@@ -108,7 +109,8 @@ def test_named_pairs_select_rows_in_order(box_system):
     configuration = hqp.Configuration(model, box_system.q0, geometry_model=geometry)
     everything = hqp.CollisionAvoidance(model, geometry)
     chosen = [("arm0/link7", "arm1/link4"), ("arm0/link4", "object")]
-    subset = hqp.CollisionAvoidance(model, geometry, pairs=chosen, d_s=[0.01, 0.03])
+    subset = hqp.CollisionAvoidance(model, geometry, pairs=chosen,
+                                    safety_distance=[0.01, 0.03])
     assert subset.pairs == tuple(chosen)
     assert np.allclose(subset.compute_value(configuration),
                        everything.compute_value(configuration)[[4, 0]])
@@ -122,11 +124,15 @@ def test_named_pairs_select_rows_in_order(box_system):
         ({"pairs": [("arm0/link4", "nope")]}, "pairs holds 'nope', not a geometry"),
         ({"pairs": [("arm0/link2", "arm1/link2")]}, "is not a collision pair"),
         ({"pairs": ["arm0/link4"]}, r"pairs must hold \(name1, name2\) tuples"),
-        ({"d_s": 0.1, "d_i": 0.1}, "d_s must be < d_i, got d_s=0.1 >= d_i=0.1"),
-        ({"d_s": 0.2, "d_i": 0.1}, "d_s must be < d_i"),
-        ({"d_s": [0.01, 0.02]}, r"d_s must be a finite scalar or have shape \(6,\) \(one per"),
-        ({"d_i": [0.1, np.inf, 0.1, 0.1, 0.1, 0.1]}, r"d_i must be a finite scalar or have shape"),
-        ({"xi": 0.0}, "xi must be finite and > 0"),
+        ({"safety_distance": 0.1, "influence_distance": 0.1},
+         r"safety_distance must be < influence_distance, got 0.1 >= 0.1 for pair \("),
+        ({"safety_distance": 0.2, "influence_distance": 0.1},
+         "safety_distance must be < influence_distance"),
+        ({"safety_distance": [0.01, 0.02]},
+         r"safety_distance must be a finite scalar or have shape \(6,\) \(one per pair\)"),
+        ({"influence_distance": [0.1, np.inf, 0.1, 0.1, 0.1, 0.1]},
+         r"influence_distance must be a finite scalar or have shape \(6,\)"),
+        ({"damper_gain": 0.0}, "damper_gain must be finite and > 0"),
     ],
 )
 def test_bad_arguments(box_system, kwargs, match):
@@ -160,7 +166,7 @@ def test_touching_pair_uses_coal_normal(x):
                            coal.Sphere(0.25)))
     geometry.addCollisionPair(pin.CollisionPair(moving, fixed))
     configuration = hqp.Configuration(model, np.array([x]), geometry_model=geometry)
-    task = hqp.CollisionAvoidance(model, geometry, d_s=0.01, d_i=0.2)
+    task = hqp.CollisionAvoidance(model, geometry, safety_distance=0.01, influence_distance=0.2)
     assert task.compute_value(configuration) == pytest.approx([-x], abs=1e-12)
     assert np.allclose(task.compute_jacobian(configuration), [[-1.0]], atol=1e-12)
     rows = task.compute_rows(configuration)
@@ -183,7 +189,8 @@ def test_kinematic_loop_toward_an_obstacle_keeps_the_safety_distance(obstacle_sy
     configuration = hqp.Configuration(model, obstacle_system.q0, geometry_model=geometry)
     obstacle = geometry.geometryObjects[geometry.getGeometryId("obstacle0")].placement
     limits = hqp.JointLimits(model, dt=dt)
-    collisions = hqp.CollisionAvoidance(model, geometry, d_s=d_s, d_i=0.1, xi=0.2)
+    collisions = hqp.CollisionAvoidance(model, geometry, safety_distance=d_s,
+                                        influence_distance=0.1, damper_gain=0.2)
     goal = hqp.FrameTask(model, "arm0/panda_hand_tcp", target=obstacle, gain=1.0,
                          mask=POSITION_ONLY)
     hqp_solver = hqp.make_solver(solver)
@@ -200,11 +207,11 @@ def test_max_rows_keeps_the_nearest_pairs_within_the_influence_distance(box_syst
     model, geometry = box_system.model, box_system.geometry_model
     q = rm.random_configuration(model, np.random.default_rng(4))
     configuration = hqp.Configuration(model, q, geometry_model=geometry)
-    full = hqp.CollisionAvoidance(model, geometry, d_i=10.0)
+    full = hqp.CollisionAvoidance(model, geometry, influence_distance=10.0)
     distances = full.compute_value(configuration)
     k = max(1, distances.size // 3)
     nearest = np.sort(np.argsort(distances)[:k])
-    limited = hqp.CollisionAvoidance(model, geometry, d_i=10.0, max_rows=k)
+    limited = hqp.CollisionAvoidance(model, geometry, influence_distance=10.0, max_rows=k)
     rows, rows_full = limited.compute_rows(configuration), full.compute_rows(configuration)
     assert rows.C.shape == (k, model.nv)
     np.testing.assert_allclose(rows.C, rows_full.C[nearest])
@@ -212,7 +219,8 @@ def test_max_rows_keeps_the_nearest_pairs_within_the_influence_distance(box_syst
     assert np.isposinf(rows.upper).all()
     # Fewer pairs within d_i than rows: the rest stay inactive.
     close = np.sort(distances)[1] + 1e-6
-    sparse = hqp.CollisionAvoidance(model, geometry, d_s=close / 2, d_i=close, max_rows=k)
+    sparse = hqp.CollisionAvoidance(model, geometry, safety_distance=close / 2,
+                                    influence_distance=close, max_rows=k)
     inactive = sparse.compute_rows(configuration)
     assert np.isfinite(inactive.lower).sum() == min(2, k)
     assert not inactive.C[min(2, k):].any()

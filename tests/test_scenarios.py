@@ -278,8 +278,8 @@ def kinematic_plan(scenario: coop.Scenario, steps: int = 1500) -> dict[str, floa
     ]
     limits = hqp.JointLimits(model, dt=dt, gain=0.5, joints=arm_joints)
     collisions = hqp.CollisionAvoidance(
-        model, system.collision_model, d_s=scenario.safety_distance,
-        d_i=scenario.influence_distance, xi=0.2,
+        model, system.collision_model, safety_distance=scenario.safety_distance,
+        influence_distance=scenario.influence_distance, damper_gain=0.2,
     )
     waypoints = list(scenario.waypoints)
     goal = hqp.FrameTask(model, "object", waypoints[0], gain=2.0)

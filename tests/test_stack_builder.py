@@ -23,7 +23,7 @@ def _paper_stack_tasks(system, dt=0.01):
         for tip, contact, normal in zip(system.tips, system.contacts, system.normals, strict=True)
     ]
     limits = hqp.JointLimits(model, dt=dt)
-    collisions = hqp.CollisionAvoidance(model, system.geometry_model, d_i=0.3)
+    collisions = hqp.CollisionAvoidance(model, system.geometry_model, influence_distance=0.3)
     goal = hqp.FrameTask(model, "object",
                          target=pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.6])))
     return [contacts, limits, collisions, goal]

@@ -87,7 +87,8 @@ TASKS: dict[str, Callable[[rm.RobotSystem], hqp.Task]] = {
     "posture_object": _posture_with_object,
     "joint_limits": lambda s: hqp.JointLimits(s.model, dt=0.01),
     # d_i large: every pair is active, so every row is checked
-    "collision": lambda s: hqp.CollisionAvoidance(s.model, s.geometry_model, d_i=10.0),
+    "collision": lambda s: hqp.CollisionAvoidance(s.model, s.geometry_model,
+                                                  influence_distance=10.0),
 }
 
 

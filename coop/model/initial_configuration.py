@@ -138,9 +138,9 @@ def _newton_levels(
                 hqp.CollisionAvoidance(
                     model,
                     system.collision_model,
-                    d_s=safety_distance,
-                    d_i=influence_distance,
-                    xi=0.5 * (influence_distance - safety_distance),  # half the gap a step
+                    safety_distance=safety_distance,
+                    influence_distance=influence_distance,
+                    damper_gain=0.5 * (influence_distance - safety_distance),  # half the gap a step
                 )
             ]
         )

@@ -198,9 +198,9 @@ class PlanningStack:
         self.collisions = hqp.CollisionAvoidance(
             model,
             system.collision_model,
-            d_s=settings.safety_distance,
-            d_i=settings.influence_distance,
-            xi=settings.damper_gain,
+            safety_distance=settings.safety_distance,
+            influence_distance=settings.influence_distance,
+            damper_gain=settings.damper_gain,
             max_rows=(
                 None
                 if settings.collision_rows is None

@@ -47,24 +47,25 @@ _CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
 
 
 class CollisionAvoidance(InequalityTask):
-    """Keep collision pairs at least ``d_s`` apart with velocity dampers.
+    """Keep collision pairs at least the safety distance apart with velocity dampers.
 
     Attributes:
         pairs: Geometry names of each pair, in row order.
         pair_indices: Index of each pair in ``geometry_model.collisionPairs``,
             shape (P,).
-        d_s: Safety distance of each pair, shape (P,) [m].
-        d_i: Influence distance of each pair, shape (P,) [m], > d_s.
-        xi: Approach speed allowed at the influence distance [m/s].
+        safety_distance: ``d_s`` of each pair, shape (P,) [m].
+        influence_distance: ``d_i`` of each pair, shape (P,) [m], > ``d_s``.
+        damper_gain: ``xi``, the approach speed allowed at the influence
+            distance [m/s].
         max_rows: Number of rows when only the nearest pairs get one, or
             ``None`` for one row per pair.
     """
 
     pairs: tuple[tuple[str, str], ...]
     pair_indices: npt.NDArray[np.int_]
-    d_s: Array
-    d_i: Array
-    xi: float
+    safety_distance: Array
+    influence_distance: Array
+    damper_gain: float
     max_rows: int | None
 
     def __init__(
@@ -72,9 +73,9 @@ class CollisionAvoidance(InequalityTask):
         model: pin.Model,
         geometry_model: pin.GeometryModel,
         pairs: Sequence[tuple[str, str]] | None = None,
-        d_s: npt.ArrayLike = 0.02,
-        d_i: npt.ArrayLike = 0.10,
-        xi: float = 0.2,
+        safety_distance: npt.ArrayLike = 0.02,
+        influence_distance: npt.ArrayLike = 0.10,
+        damper_gain: float = 0.2,
         name: str = "collision_avoidance",
         max_rows: int | None = None,
     ) -> None:
@@ -86,9 +87,11 @@ class CollisionAvoidance(InequalityTask):
                 :class:`hqp.Configuration` computes distances for).
             pairs: Pairs of geometry names, each a collision pair of
                 ``geometry_model``; all its collision pairs if ``None``.
-            d_s: Safety distance [m], a scalar or shape (P,).
-            d_i: Influence distance [m], a scalar or shape (P,), > ``d_s``.
-            xi: Approach speed allowed at ``d_i`` [m/s], > 0.
+            safety_distance: ``d_s`` [m], a scalar or shape (P,).
+            influence_distance: ``d_i`` [m], a scalar or shape (P,), >
+                ``safety_distance``.
+            damper_gain: ``xi``, the approach speed allowed at the influence
+                distance [m/s], > 0.
             name: Name of the rows.
             max_rows: Emit this many rows, for the nearest pairs within
                 ``d_i`` (row ``k`` then holds the ``k``-th of them in pair
@@ -100,23 +103,27 @@ class CollisionAvoidance(InequalityTask):
         Raises:
             TaskDefinitionError: Unknown geometry name, a pair that is not a
                 collision pair of ``geometry_model``, a pair whose two
-                geometries move with the same joint, no pair, ``d_s >= d_i``,
-                distances of the wrong shape, a non-positive ``xi`` or a
-                ``max_rows`` outside [1, P].
+                geometries move with the same joint, no pair, a safety
+                distance not below the influence distance, distances of the
+                wrong shape, a non-positive ``damper_gain`` or a ``max_rows``
+                outside [1, P].
         """
         super().__init__(name)
-        self.xi = _checks.positive(xi, f"{self._label}: xi")
+        self.damper_gain = _checks.positive(damper_gain, f"{self._label}: damper_gain")
         indices = self._pair_indices(geometry_model, pairs)
         self.pair_indices = np.array(indices)
         self._pair_list = indices
         self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
         self.pairs = _pair_names(geometry_model, indices)
         self.max_rows = self._checked_max_rows(max_rows)
-        self.d_s, self.d_i = self._checked_distances(d_s, d_i)
-        self._inverse_band = 1.0 / (self.d_i - self.d_s)
+        self.safety_distance, self.influence_distance = self._checked_distances(
+            safety_distance, influence_distance
+        )
+        self._inverse_band = 1.0 / (self.influence_distance - self.safety_distance)
         self._upper = np.full(len(indices), np.inf)
         self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
-        for array in (self.pair_indices, self.d_s, self.d_i, self._upper):
+        for array in (self.pair_indices, self.safety_distance, self.influence_distance,
+                      self._upper):
             array.setflags(write=False)
 
     def _pair_indices(
@@ -162,21 +169,22 @@ class CollisionAvoidance(InequalityTask):
         return int(max_rows)
 
     def _checked_distances(
-        self, d_s: npt.ArrayLike, d_i: npt.ArrayLike
+        self, safety_distance: npt.ArrayLike, influence_distance: npt.ArrayLike
     ) -> tuple[Array, Array]:
-        """Both distances per pair, ``d_s < d_i``."""
+        """Both distances per pair, the safety distance below the influence distance."""
         count = len(self._pair_list)
         safety, influence = (
             _checks.scalar_or_vector(value, count, f"{self._label}: {argument}", "pair",
                                      finite=True)
-            for value, argument in ((d_s, "d_s"), (d_i, "d_i"))
+            for value, argument in ((safety_distance, "safety_distance"),
+                                    (influence_distance, "influence_distance"))
         )
         bad = np.flatnonzero(safety >= influence)
         if bad.size:
             k = int(bad[0])
             raise TaskDefinitionError(
-                f"{self._label}: d_s must be < d_i, got d_s={safety[k]} >= d_i={influence[k]} "
-                f"for pair {self.pairs[k]}"
+                f"{self._label}: safety_distance must be < influence_distance, got "
+                f"{safety[k]} >= {influence[k]} for pair {self.pairs[k]}"
             )
         return safety, influence
 
@@ -298,8 +306,8 @@ class CollisionAvoidance(InequalityTask):
         """
         results = self._results(configuration)
         distances = self._pair_distances(configuration)
-        active = np.flatnonzero(distances < self.d_i)
-        damper = -self.xi * (distances - self.d_s) * self._inverse_band
+        active = np.flatnonzero(distances < self.influence_distance)
+        damper = -self.damper_gain * (distances - self.safety_distance) * self._inverse_band
         nv = configuration.nv
         if self.max_rows is not None:
             if active.size > self.max_rows:
