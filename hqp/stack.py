@@ -120,6 +120,9 @@ def _explain_bounds(lower: Array, upper: Array) -> None:
 Rows = Equality | Inequality
 """Either kind of row block a :class:`Level` holds."""
 
+# isinstance takes a tuple faster than the union, which `|` would also build at each call.
+ROW_TYPES = (Equality, Inequality)
+
 
 @dataclass(frozen=True)
 class Level:
@@ -149,7 +152,7 @@ class Level:
 
     def __post_init__(self) -> None:
         tasks = self.tasks
-        tasks = (tasks,) if isinstance(tasks, Equality | Inequality) else tuple(tasks)
+        tasks = (tasks,) if isinstance(tasks, ROW_TYPES) else tuple(tasks)
         equalities: list[Equality] = []
         inequalities: list[Inequality] = []
         first: Rows | None = None
@@ -228,10 +231,12 @@ class Stack:
             n = next((int(np.size(v)) for v in (self.lb, self.ub) if v is not None), None)
         if n is None:
             raise InvalidTask("Stack: cannot infer n: no level has a task and no bounds are given")
-        try:
-            lb, ub = _hard_bounds(self.lb, self.ub, n)
-        except InvalidTask as error:
-            raise InvalidTask(f"Stack: {error}") from None
+        lb, ub = self.lb, self.ub
+        if lb is not None or ub is not None:
+            try:
+                lb, ub = _hard_bounds(lb, ub, n)
+            except InvalidTask as error:
+                raise InvalidTask(f"Stack: {error}") from None
         object.__setattr__(self, "levels", levels)
         object.__setattr__(self, "lb", lb)
         object.__setattr__(self, "ub", ub)

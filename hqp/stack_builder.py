@@ -16,11 +16,13 @@ import numpy.typing as npt
 
 from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
-from hqp.stack import Equality, Inequality, Level, Stack
+from hqp.stack import ROW_TYPES, Equality, Inequality, Level, Stack
 from hqp.tasks.task import Task
 
 LevelSpec = Task | Equality | Inequality | Sequence[Task | Equality | Inequality]
 """One level: a task or rows, or a sequence of them (equal priority)."""
+
+_ENTRY_TYPES = (Task, *ROW_TYPES)
 
 
 def build_stack(
@@ -59,12 +61,12 @@ def build_stack(
     nv = configuration.nv
     built = []
     for k, level in enumerate(levels):
-        entries = (level,) if isinstance(level, Task | Equality | Inequality) else level
+        entries = (level,) if isinstance(level, _ENTRY_TYPES) else level
         rows = []
         for entry in entries:
             if isinstance(entry, Task):
                 block = entry.compute_rows(configuration)
-            elif isinstance(entry, Equality | Inequality):
+            elif isinstance(entry, ROW_TYPES):
                 block = entry
             else:
                 raise TaskDefinitionError(

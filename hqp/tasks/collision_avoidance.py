@@ -139,6 +139,7 @@ class CollisionAvoidance(InequalityTask):
         return indices
 
     def _pair_index(self, geometry_model: pin.GeometryModel, pair: tuple[str, str]) -> int:
+        """Index of one named pair, which must be a collision pair of the model."""
         if len(pair) != 2:
             raise TaskDefinitionError(
                 f"{self._label}: pairs must hold (name1, name2) tuples, got {pair!r}"
@@ -158,6 +159,7 @@ class CollisionAvoidance(InequalityTask):
         return geometry_model.findCollisionPair(collision_pair)
 
     def _checked_max_rows(self, max_rows: int | None) -> int | None:
+        """``max_rows`` as an int in [1, P], or ``None``."""
         count = len(self._pair_list)
         if max_rows is None:
             return None
@@ -215,7 +217,8 @@ class CollisionAvoidance(InequalityTask):
         return supports[joints_1], supports[joints_2]
 
     def _results(self, configuration: Configuration) -> list:
-        configuration.require_geometry(self._label)
+        if configuration.geometry_model is None:  # the message is built only when it is needed
+            configuration.require_geometry(self._label)
         results = configuration.distance_results
         if self._all_pairs_in_order and len(results) == self.pair_indices.size:
             return results
