@@ -14,7 +14,10 @@ import hqp
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--headless", action="store_true", help="no effect: prints only")
+    parser.add_argument(
+        "--headless", action="store_true",
+        help="accepted as by every example (tests/test_examples.py); this one only prints",
+    )
     parser.parse_args()
     stack = hqp.Stack(
         [

@@ -111,6 +111,7 @@ class ContactTask(EqualityTask):
         self.normal = self._unit_normal(normal)
 
     def _unit_normal(self, normal: npt.ArrayLike) -> Array:
+        """``normal`` scaled to unit length, read-only."""
         normal_array = np.array(normal, dtype=float)
         if normal_array.shape != (3,) or not np.isfinite(normal_array).all():
             raise TaskDefinitionError(

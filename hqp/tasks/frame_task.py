@@ -85,6 +85,7 @@ class FrameTask(EqualityTask):
             self.set_target(target)
 
     def _checked_mask(self, mask: npt.ArrayLike | None) -> npt.NDArray[np.bool_]:
+        """Six booleans selecting at least one row; all six for ``None``."""
         if mask is None:
             return np.ones(6, dtype=bool)
         mask_array = np.asarray(mask)
