@@ -124,13 +124,6 @@ class ContactTask(EqualityTask):
         unit.setflags(write=False)
         return unit
 
-    def _placements(self, configuration: Configuration) -> tuple[pin.SE3, pin.SE3]:
-        """``(oMa, oMb)``, the placements of both frames in the world."""
-        return (
-            configuration.get_transform_frame_to_world(self.frame_a_id),
-            configuration.get_transform_frame_to_world(self.frame_b_id),
-        )
-
     @property
     def dim(self) -> int:
         """Number of rows of ``Phi``: 1, 3 or 6."""
@@ -156,7 +149,8 @@ class ContactTask(EqualityTask):
         Returns:
             ``Phi``, shape (dim,).
         """
-        oMa, oMb = self._placements(configuration)
+        oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
+        oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
         if self.kind == "rigid":
             return pin.log6(oMb.actInv(oMa)).vector
         offset = oMa.translation - oMb.translation
@@ -191,7 +185,8 @@ class ContactTask(EqualityTask):
         Returns:
             ``(Phi, J_Phi)``: shapes (dim,) [m, rad] and (dim, nv).
         """
-        oMa, oMb = self._placements(configuration)
+        oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
+        oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
         if self.kind == "rigid":
             bMa = oMb.actInv(oMa)
             jacobian_a = configuration.get_frame_jacobian(self.frame_a_id, _LOCAL)
@@ -230,7 +225,8 @@ class ContactTask(EqualityTask):
         model, data = configuration.model, configuration.data
         fa, fb = self.frame_a_id, self.frame_b_id
         if self.kind == "rigid":
-            oMa, oMb = self._placements(configuration)
+            oMa = configuration.get_transform_frame_to_world(fa)
+            oMb = configuration.get_transform_frame_to_world(fb)
             bMa = oMb.actInv(oMa)
             aMb = bMa.inverse()
             velocity_a = pin.getFrameVelocity(model, data, fa, _LOCAL)
@@ -254,7 +250,8 @@ class ContactTask(EqualityTask):
         acceleration_b = pin.getFrameClassicalAcceleration(model, data, fb, _LWA).linear
         if self.kind == "point":
             return acceleration_a - acceleration_b
-        oMa, oMb = self._placements(configuration)
+        oMa = configuration.get_transform_frame_to_world(fa)
+        oMb = configuration.get_transform_frame_to_world(fb)
         velocity_a = pin.getFrameVelocity(model, data, fa, _LWA)
         velocity_b = pin.getFrameVelocity(model, data, fb, _LWA)
         # Spatial and classical angular accelerations coincide.
@@ -331,7 +328,8 @@ class ContactTask(EqualityTask):
         if self.kind == "point":
             return normal_world
         # n_w . R_a [Jlog6^T lam]_lin = (Jlog6 [R_a^T n_w; 0]) . lam
-        oMa, oMb = self._placements(configuration)
+        oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
+        oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
         direction = np.zeros(6)
         direction[:3] = oMa.rotation.T @ normal_world
         return pin.Jlog6(oMb.actInv(oMa)) @ direction

@@ -130,7 +130,7 @@ class EqualityTask(Task):
             The equality rows, shape (k, nv).
         """
         error, jacobian = self.compute_error_and_jacobian(configuration)
-        return equality_rows(jacobian, error, self.gain, self.name)
+        return Equality(jacobian, -self.gain * error, self.name)
 
 
 class InequalityTask(Task):
@@ -157,21 +157,6 @@ class InequalityTask(Task):
         Returns:
             The inequality rows, with nv columns.
         """
-
-
-def equality_rows(jacobian: Array, error: Array, gain: float, name: str) -> Equality:
-    """Rows ``J qdot = -gain * e``.
-
-    Args:
-        jacobian: ``J``, shape (k, nv).
-        error: ``e``, shape (k,).
-        gain: Decay rate of the error [1/s].
-        name: Name of the rows.
-
-    Returns:
-        The equality rows.
-    """
-    return Equality(jacobian, -gain * error, name)
 
 
 def selection_matrix(indices: npt.NDArray[np.int_], nv: int) -> Array:
