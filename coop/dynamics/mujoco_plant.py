@@ -325,7 +325,7 @@ class MujocoPlant:
     def _update(self, q: npt.ArrayLike, v: npt.ArrayLike) -> hqp.Configuration:
         try:
             self._configuration.update(q, v)
-        except hqp.TaskDefinitionError as error:
+        except hqp.ConfigurationError as error:
             model = self.system.model
             raise DynamicsError(
                 f"MujocoPlant: bad state (q must have shape ({model.nq},) with unit "
