@@ -13,6 +13,7 @@ from hqp.exceptions import (
     HQPError,
     InvalidTask,
     SolverError,
+    SolverOptionError,
     TaskDefinitionError,
     UnsupportedTask,
 )
@@ -51,6 +52,7 @@ __all__ = [
     "Rows",
     "Solution",
     "SolverError",
+    "SolverOptionError",
     "Stack",
     "Status",
     "Task",

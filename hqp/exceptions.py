@@ -26,6 +26,10 @@ class TaskDefinitionError(HQPError, ValueError):
     """A robot-level task was built with a bad argument (unknown frame, bad gain...)."""
 
 
+class SolverOptionError(HQPError, ValueError):
+    """A solver was asked for with a bad option: an unknown name, or a value out of range."""
+
+
 class UnsupportedTask(HQPError):
     """A backend cannot take a kind of task (e.g. inequalities in the pinv recursion)."""
 

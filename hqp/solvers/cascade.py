@@ -46,20 +46,19 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import scipy.optimize
 from scipy.linalg import lapack
 
-from hqp.exceptions import SolverError
+from hqp.exceptions import SolverError, SolverOptionError
 from hqp.solution import Solution, make_solution
-from hqp.solvers.level_qp import LevelQP, LevelQPBackend, LevelQPResult
-from hqp.stack import Stack
+from hqp.solvers.active_set import ActiveSetMemory, widened, within
+from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPBackend, LevelQPResult
+from hqp.stack import Level, Stack
 
 Array = npt.NDArray[np.float64]
-
-TIE_BREAK_SLOT = -1
 
 
 @dataclass(frozen=True)
@@ -100,12 +99,12 @@ class CascadeOptions:
                      "residual_tolerance", "regularization"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(
+                raise SolverOptionError(
                     f"cascade option {name} must be a finite number >= 0, got {value!r}"
                 )
         for name in ("reuse_active_set", "polish"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"cascade option {name} must be True or False")
+                raise SolverOptionError(f"cascade option {name} must be True or False")
 
 
 class _Frozen:
@@ -145,20 +144,11 @@ class _Frozen:
             self._widen()
 
     def _widen(self) -> None:
-        self.low_ok, self.high_ok = _widened(self.low, self.high, self.tol)
+        self.low_ok, self.high_ok = widened(self.low, self.high, self.tol)
 
     def admits(self, x: Array) -> bool:
         """Whether ``x`` satisfies every frozen row up to the tolerance."""
-        return _within(self.D @ x, self.low_ok, self.high_ok) if self.D.shape[0] else True
-
-
-def _widened(low: Array, high: Array, tol: float) -> tuple[Array, Array]:
-    """Bounds widened by ``tol * (1 + |bound|)`` (infinite bounds stay infinite)."""
-    return low - tol * (1.0 + np.abs(low)), high + tol * (1.0 + np.abs(high))
-
-
-def _within(y: Array, low_ok: Array, high_ok: Array) -> bool:
-    return bool((y <= high_ok).all() and (y >= low_ok).all())
+        return within(self.D @ x, self.low_ok, self.high_ok) if self.D.shape[0] else True
 
 
 def _null_space_step(M: Array, r: Array, rtol: float) -> tuple[Array, Array]:
@@ -180,13 +170,74 @@ def _null_space_step(M: Array, r: Array, rtol: float) -> tuple[Array, Array]:
     return vt[rank:].T, dz
 
 
-class _ActiveSet:
-    """Rows at their upper / lower bound at a slot's last optimum (of ``rows``)."""
+class _Solve:
+    """What one call of :meth:`CascadeSolver.solve` carries from level to level.
 
-    __slots__ = ("upper", "lower", "rows")
+    The point is ``x + Z z`` over the optimal set of the levels so far. ``Z``
+    starts as ``None``, which stands for the identity (nothing frozen yet):
+    the methods below apply it, so that the first level skips products with
+    ``I``.
 
-    def __init__(self, upper: Array, lower: Array, rows: int) -> None:
-        self.upper, self.lower, self.rows = upper, lower, rows
+    Attributes:
+        x: Current point, full coordinates, shape (n,).
+        Z: Orthonormal basis of the frozen equalities' null space, shape
+            (n, nz), or ``None`` for the identity.
+        frozen: The frozen inequality rows.
+        backend_qps: Slots whose QP went to the backend, in order.
+        reused_active_sets: Slots solved on their previous active set.
+        polished_answers: Slots whose backend answer was polished.
+        skipped_levels: Levels skipped for want of freedom.
+        iterations: Backend iterations per slot.
+    """
+
+    __slots__ = ("x", "Z", "frozen", "backend_qps", "reused_active_sets", "polished_answers",
+                 "skipped_levels", "iterations")
+
+    def __init__(self, n: int, feasibility_tolerance: float) -> None:
+        self.x = np.zeros(n)
+        self.Z: Array | None = None
+        self.frozen = _Frozen(n, feasibility_tolerance)
+        self.backend_qps: list[int] = []
+        self.reused_active_sets: list[int] = []
+        self.polished_answers: list[int] = []
+        self.skipped_levels: list[int] = []
+        self.iterations: dict[int, int] = {}
+
+    @property
+    def dim(self) -> int:
+        """``nz``, the freedom left."""
+        return self.x.size if self.Z is None else self.Z.shape[1]
+
+    def reduce(self, M: Array) -> Array:
+        """``M Z``: rows ``M`` (shape (m, n)) in the reduced coordinates, shape (m, nz)."""
+        return M if self.Z is None else M @ self.Z
+
+    def lift(self, z: Array) -> Array:
+        """``Z z``: a reduced step (shape (nz,)) in full coordinates, shape (n,)."""
+        return z if self.Z is None else self.Z @ z
+
+    def coordinates(self, x: Array) -> Array:
+        """``Z^T x``: a full vector's reduced coordinates, shape (nz,)."""
+        return x if self.Z is None else self.Z.T @ x
+
+    def min_norm_point(self) -> Array:
+        """``x - Z Z^T x``: the smallest point of ``x + range(Z)``."""
+        return np.zeros_like(self.x) if self.Z is None else self.x - self.Z @ (self.Z.T @ self.x)
+
+    def restrict(self, basis: Array) -> None:
+        """``Z <- Z N``: keep the null space of a level's rows too (``N``: (nz, nz')).."""
+        self.Z = basis if self.Z is None else self.Z @ basis
+
+    def extras(self) -> dict[str, Any]:
+        """What :attr:`Solution.extras` reports about the solve."""
+        return {
+            "backend_qps": tuple(self.backend_qps),
+            "reused_active_sets": tuple(self.reused_active_sets),
+            "polished_answers": tuple(self.polished_answers),
+            "skipped_levels": tuple(self.skipped_levels),
+            "iterations": self.iterations,
+            "null_space_dim": self.dim,
+        }
 
 
 class CascadeSolver:
@@ -196,7 +247,10 @@ class CascadeSolver:
         name: The solver name reported in :attr:`Solution.solver`.
         backend: Solves each level's reduced QP.
         options: Numerical settings.
+        supports_inequalities: ``True``: inequality levels are QPs of the cascade.
     """
+
+    supports_inequalities = True
 
     def __init__(self, name: str, backend: LevelQPBackend, options: CascadeOptions) -> None:
         self.name = name
@@ -205,7 +259,7 @@ class CascadeSolver:
         # Per slot: last point in full coordinates and slack (warm starts), and
         # last active set (reuse).
         self._previous: dict[int, tuple[Array, Array]] = {}
-        self._active: dict[int, _ActiveSet] = {}
+        self._active = ActiveSetMemory(options.feasibility_tolerance)
 
     def reset(self) -> None:
         """Drop the backend's workspaces, warm-start points and active sets."""
@@ -227,68 +281,24 @@ class CascadeSolver:
                 for the levels above it.
         """
         start = time.perf_counter()
-        opt = self.options
-        n = stack.n
-        x = np.zeros(n)
-        Z: Array | None = None  # None stands for the identity (nothing frozen yet)
-        frozen = _Frozen(n, opt.feasibility_tolerance)
-        self._freeze_bounds(stack, frozen)
-        stats: dict[str, list[int]] = {
-            "backend_qps": [],
-            "reused_active_sets": [],
-            "polished_answers": [],
-            "skipped_levels": [],
-        }
-        iterations: dict[int, int] = {}
-
+        run = _Solve(stack.n, self.options.feasibility_tolerance)
+        self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):
             if not level.tasks:
                 continue
-            nz = n if Z is None else Z.shape[1]
-            if nz == 0:
-                stats["skipped_levels"].append(k)
+            if run.dim == 0:
+                run.skipped_levels.append(k)
                 continue
-            # Rows with both bounds infinite stay: a fixed row count keeps the
-            # warm-started workspaces' dimensions from one call to the next.
-            A, b = level.A, level.b
-            C, lower, upper = level.C, level.lower, level.upper
-            residual = b - A @ x
-            if A.shape[0]:
-                AZ = A if Z is None else A @ Z
-                null_basis, step = _null_space_step(AZ, residual, opt.rank_tolerance)
-                x_try = x + (step if Z is None else Z @ step)
-            else:
-                AZ, null_basis, x_try = A, None, x
-            level_ok = _widened(lower, upper, opt.feasibility_tolerance) if C.shape[0] else None
-            if (level_ok is None or _within(C @ x_try, *level_ok)) and frozen.admits(x_try):
-                self._previous[k] = (x_try, np.zeros(C.shape[0]))  # the next warm start
-            else:
-                x_try = self._solve_level_qp(
-                    k, x, Z, AZ, residual, C, lower, upper, frozen, stats, iterations
-                )
-            x = x_try
-            if null_basis is not None:
-                Z = null_basis if Z is None else Z @ null_basis
-            frozen.include(x, opt.freeze_margin)
-            if C.shape[0]:
-                y = C @ x
-                slack = y - np.minimum(np.maximum(y, lower), upper)
-                margin = opt.freeze_margin * (1.0 + np.abs(y))
-                frozen.add(C, lower + slack - margin, upper + slack + margin)
-
-        x = self._tie_break(x, Z, frozen, stats, iterations)
+            self._solve_level(k, level, run)
+        x = self._tie_break(run)
         elapsed = time.perf_counter() - start
         return make_solution(
             stack,
             x,
             solve_time=elapsed,
             solver=self.name,
-            tolerance=opt.residual_tolerance,
-            extras={
-                **{key: tuple(value) for key, value in stats.items()},
-                "iterations": iterations,
-                "null_space_dim": n if Z is None else Z.shape[1],
-            },
+            tolerance=self.options.residual_tolerance,
+            extras=run.extras(),
         )
 
     # -- pieces ---------------------------------------------------------------
@@ -303,24 +313,49 @@ class CascadeSolver:
         rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
         frozen.add(np.eye(n)[rows], lb[rows], ub[rows])
 
+    def _solve_level(self, k: int, level: Level, run: _Solve) -> None:
+        """Level ``k``: its optimum over the set of the levels above, then freeze it.
+
+        The closed-form step (min-norm least squares in the null space) is
+        kept when it meets the level's and the frozen inequalities (its slack
+        is then zero); else the level's QP decides.
+        """
+        opt = self.options
+        x = run.x
+        # Rows with both bounds infinite stay: a fixed row count keeps the
+        # warm-started workspaces' dimensions from one call to the next.
+        A, b = level.A, level.b
+        C, lower, upper = level.C, level.lower, level.upper
+        residual = b - A @ x
+        if A.shape[0]:
+            AZ = run.reduce(A)
+            null_basis, step = _null_space_step(AZ, residual, opt.rank_tolerance)
+            x_try = x + run.lift(step)
+        else:
+            AZ, null_basis, x_try = A, None, x
+        level_ok = widened(lower, upper, opt.feasibility_tolerance) if C.shape[0] else None
+        if (level_ok is None or within(C @ x_try, *level_ok)) and run.frozen.admits(x_try):
+            self._previous[k] = (x_try, np.zeros(C.shape[0]))  # the next warm start
+        else:
+            x_try = self._solve_level_qp(k, run, AZ, residual, level)
+        run.x = x = x_try
+        if null_basis is not None:
+            run.restrict(null_basis)
+        run.frozen.include(x, opt.freeze_margin)
+        if C.shape[0]:
+            y = C @ x
+            slack = y - np.minimum(np.maximum(y, lower), upper)
+            margin = opt.freeze_margin * (1.0 + np.abs(y))
+            run.frozen.add(C, lower + slack - margin, upper + slack + margin)
+
     def _solve_level_qp(
-        self,
-        k: int,
-        x: Array,
-        Z: Array | None,
-        AZ: Array,
-        residual: Array,
-        C: Array,
-        lower: Array,
-        upper: Array,
-        frozen: _Frozen,
-        stats: dict[str, list[int]],
-        iterations: dict[int, int],
+        self, k: int, run: _Solve, AZ: Array, residual: Array, level: Level
     ) -> Array:
         """Level ``k``'s QP in ``y = [z; w]``; returns the new full-space point."""
-        nz = x.size if Z is None else Z.shape[1]
-        mw = C.shape[0]
-        DZ = frozen.D if Z is None else frozen.D @ Z
+        x, frozen = run.x, run.frozen
+        C, lower, upper = level.C, level.lower, level.upper
+        nz, mw = run.dim, C.shape[0]
+        DZ = run.reduce(frozen.D)
         Dx = frozen.D @ x
         if mw == 0:  # equality level under frozen inequalities: no slack block
             H = AZ.T @ AZ
@@ -341,44 +376,34 @@ class CascadeSolver:
             m_d = DZ.shape[0]
             rows = np.zeros((m_d + mw, nz + mw))
             rows[:m_d, :nz] = DZ
-            rows[m_d:, :nz] = C if Z is None else C @ Z
+            rows[m_d:, :nz] = run.reduce(C)
             rows[m_d:, nz:] = -np.eye(mw)
             Cx = C @ x
             low = np.concatenate([frozen.low - Dx, lower - Cx])
             high = np.concatenate([frozen.high - Dx, upper - Cx])
             problem = LevelQP(H, g, rows, low, high, None)
-        y = self._solve_qp(k, problem, x, Z, mw, stats, iterations)
-        z = y[:nz]
-        x_new = x + (z if Z is None else Z @ z)
+        y = self._solve_qp(k, problem, run, mw)
+        x_new = x + run.lift(y[:nz])
         self._previous[k] = (x_new, y[nz:])
         return x_new
 
-    def _solve_qp(
-        self,
-        slot: int,
-        problem: LevelQP,
-        x: Array,
-        Z: Array | None,
-        mw: int,
-        stats: dict[str, list[int]],
-        iterations: dict[int, int],
-    ) -> Array:
+    def _solve_qp(self, slot: int, problem: LevelQP, run: _Solve, mw: int) -> Array:
         """Active-set reuse, else the backend (warm-started) and a polish; returns ``y``."""
         if self.options.reuse_active_set:
-            y = self._reuse_active_sets(slot, problem, x, Z, mw)
+            y = self._reuse_active_sets(slot, problem, run, mw)
             if y is not None:
-                stats["reused_active_sets"].append(slot)
+                run.reused_active_sets.append(slot)
                 return y
-        problem = problem._replace(y0=self._warm_start(slot, x, Z, mw))
+        problem = problem._replace(y0=self._warm_start(slot, run, mw))
         result = self.backend.solve(slot, problem)
-        stats["backend_qps"].append(slot)
-        iterations[slot] = result.iterations
+        run.backend_qps.append(slot)
+        run.iterations[slot] = result.iterations
         answer = result.y if result.y is not None else result.candidate
         wanted = self.options.polish or result.y is None
         if wanted and answer is not None and np.isfinite(answer).all():
-            polished = self._polish(slot, problem, result, answer, x, Z, mw)
+            polished = self._polish(slot, problem, result, answer, run, mw)
             if polished is not None:
-                stats["polished_answers"].append(slot)
+                run.polished_answers.append(slot)
                 return polished
         if result.y is None or not np.isfinite(result.y).all():
             what = f"the QP of level {slot}" if slot != TIE_BREAK_SLOT else "the tie-break QP"
@@ -388,11 +413,9 @@ class CascadeSolver:
                 level=slot,
                 status=result.status,
                 solver=self.name,
-                partial=x,
+                partial=run.x,
             )
-        self._active[slot] = self._rows_at_bounds(
-            problem, result.y, 10.0 * self.options.feasibility_tolerance
-        )
+        self._active.remember(slot, problem, result.y)
         return result.y
 
     def _polish(
@@ -401,8 +424,7 @@ class CascadeSolver:
         problem: LevelQP,
         result: LevelQPResult,
         answer: Array,
-        x: Array,
-        Z: Array | None,
+        run: _Solve,
         mw: int,
     ) -> Array | None:
         """The exact optimum on the active set of the backend's answer, if KKT-optimal.
@@ -414,159 +436,29 @@ class CascadeSolver:
         multipliers when it gives them, then from the rows near a bound at
         growing tolerances; the first that passes the KKT test is kept.
         """
-        center = self._center(slot, problem, x, Z, mw)
-        candidates = []
-        if result.duals is not None and result.y is not None:
-            duals = result.duals
-            threshold = 1e-7 * (1.0 + np.abs(duals).max(initial=0.0))
-            candidates.append(
-                _ActiveSet(
-                    np.flatnonzero(duals > threshold),
-                    np.flatnonzero(duals < -threshold),
-                    problem.C.shape[0],
-                )
-            )
-        candidates += [self._rows_at_bounds(problem, answer, t) for t in (1e-7, 1e-5, 1e-3)]
-        return self._first_optimal(slot, problem, candidates, center)
-
-    def _first_optimal(
-        self, slot: int, problem: LevelQP, candidates: list[_ActiveSet], center: Array
-    ) -> Array | None:
-        """The optimum on the first candidate active set that passes the KKT test.
-
-        The set that passes becomes the slot's guess for its next call.
-        """
-        for active in candidates:
-            y = self._solve_on_active_set(problem, active, center)
-            if y is not None:
-                self._active[slot] = active
-                return y
-        return None
-
-    @staticmethod
-    def _rows_at_bounds(problem: LevelQP, y: Array, tolerance: float) -> _ActiveSet:
-        """Rows within ``tolerance * (1 + |C y|)`` of a bound at ``y``."""
-        Cy = problem.C @ y
-        tol = tolerance * (1.0 + np.abs(Cy))
-        return _ActiveSet(
-            np.flatnonzero(np.abs(Cy - problem.upper) <= tol),
-            np.flatnonzero(np.abs(Cy - problem.lower) <= tol),
-            problem.C.shape[0],
-        )
+        center = self._center(slot, problem, run, mw)
+        candidates = self._active.of_answer(problem, result, answer)
+        return self._active.first_optimal(slot, problem, candidates, center)
 
     def _reuse_active_sets(
-        self, slot: int, problem: LevelQP, x: Array, Z: Array | None, mw: int
+        self, slot: int, problem: LevelQP, run: _Solve, mw: int
     ) -> Array | None:
-        """Try the slot's last active set, then the tie-break's (same frozen rows).
-
-        Among a level's optimal points, the proximal term aims at the one the
-        tie-break will pick (``min ||x + Z z||``), so the tie-break's active set
-        is a good guess for a level whose optimum is not unique.
-        """
-        candidates: list[_ActiveSet] = []
-        for key in (slot, TIE_BREAK_SLOT):
-            active = self._active.get(key)
-            fits = active is not None and active.rows == problem.C.shape[0]
-            if fits and active not in candidates:
-                candidates.append(active)
+        """Try the slot's last active set, then the tie-break's (KKT-tested)."""
+        candidates = self._active.previous(slot, problem.C.shape[0])
         if not candidates:
             return None
-        return self._first_optimal(slot, problem, candidates, self._center(slot, problem, x, Z, mw))
+        center = self._center(slot, problem, run, mw)
+        return self._active.first_optimal(slot, problem, candidates, center)
 
     @staticmethod
-    def _center(slot: int, problem: LevelQP, x: Array, Z: Array | None, mw: int) -> Array:
+    def _center(slot: int, problem: LevelQP, run: _Solve, mw: int) -> Array:
         """Where the proximal term of an active-set solve pulls: the tie-break's aim."""
         center = np.zeros(problem.g.size)
         if slot != TIE_BREAK_SLOT:
-            center[: center.size - mw] = -x if Z is None else -(Z.T @ x)
+            center[: center.size - mw] = -run.coordinates(run.x)
         return center
 
-    def _solve_on_active_set(
-        self, problem: LevelQP, active: _ActiveSet, center: Array
-    ) -> Array | None:
-        """The QP's optimum if ``active`` is its active set, else ``None``.
-
-        Solves the equality-constrained QP with the active rows at their bounds
-        and keeps the answer only if it passes the KKT test of the convex QP:
-        primal feasibility of every row, stationarity, and the multipliers'
-        signs (>= 0 at an upper bound, <= 0 at a lower; rows whose bounds
-        coincide are equalities, always active, of either sign). A proximal
-        term ``delta ||y - center||^2`` (``delta`` 1e-10 of the Hessian's scale)
-        keeps the KKT matrix regular where the Hessian is singular and picks a
-        point of the optimal face; a 1e-12 dual term does the same for
-        linearly dependent active rows, and one step of iterative refinement
-        against the system without it removes its bias.
-
-        At a degenerate vertex (more active rows than freedom) the multipliers
-        are not unique, the regularised ones may have wrong signs, and forcing
-        every row onto its bound may not be consistent: non-negative least
-        squares then picks sign-consistent multipliers, and the rows they
-        use are solved for once more.
-        """
-        H, g, C, lower, upper, _ = problem
-        fixed = lower == upper
-        up = active.upper[~fixed[active.upper]]
-        low = active.lower[~fixed[active.lower]]
-        equal = np.flatnonzero(fixed)
-        y, ok, multipliers = self._equality_qp(problem, up, low, equal, center)
-        if ok or y is None or up.size + low.size + equal.size <= g.size:
-            return y if ok else None
-        gradient = H @ y + g
-        C_equal = C[equal]
-        signed = np.concatenate([C[up], -C[low], C_equal, -C_equal])
-        nu, _ = scipy.optimize.nnls(signed.T, -gradient)
-        used = nu > 1e-9 * (1.0 + nu.max(initial=0.0))
-        n_up, n_low = up.size, low.size
-        y, ok, _ = self._equality_qp(
-            problem, up[used[:n_up]], low[used[n_up : n_up + n_low]], equal, center
-        )
-        return y if ok else None
-
-    def _equality_qp(
-        self, problem: LevelQP, up: Array, low: Array, equal: Array, center: Array
-    ) -> tuple[Array | None, bool, Array | None]:
-        """Solve with rows ``up``/``low``/``equal`` at their bounds; KKT-test it.
-
-        Returns:
-            ``(y, passed, multipliers)``; ``y`` is ``None`` when the solve failed.
-        """
-        H, g, C, lower, upper, _ = problem
-        n_up, n_low = up.size, low.size
-        rows = np.concatenate([up, low, equal])
-        ny, na = g.size, rows.size
-        C_w = C[rows]
-        targets = np.concatenate([upper[up], lower[low], upper[equal]])
-        delta = 1e-10 * (1.0 + H.trace() / ny)
-        kkt = np.zeros((ny + na, ny + na))
-        kkt[:ny, :ny] = H
-        kkt[:ny, ny:] = C_w.T
-        kkt[ny:, :ny] = C_w
-        diagonal = kkt.reshape(-1)[:: ny + na + 1]  # a view
-        diagonal[:ny] += delta
-        rhs = np.concatenate([delta * center - g, targets])
-        regular = kkt.copy()
-        regular.reshape(-1)[ny * (ny + na + 1) :: ny + na + 1] -= 1e-12
-        lu, pivots, solution, info = lapack.dgesv(regular, rhs)
-        if info != 0 or not np.isfinite(solution).all():
-            return None, False, None
-        # The dual term moves each active row off its bound by 1e-12 |mu|, which
-        # large multipliers make visible: one refinement step against the
-        # system without it removes that (and converges at dependent rows).
-        correction, info = lapack.dgetrs(lu, pivots, rhs - kkt @ solution)
-        if info == 0 and np.isfinite(correction).all():
-            solution = solution + correction
-        y, mu = solution[:ny], solution[ny:]
-        tol = self.options.feasibility_tolerance
-        scale = tol * (1.0 + np.abs(g).max(initial=0.0) + np.abs(mu).max(initial=0.0))
-        passed = (
-            _within(C @ y, *_widened(lower, upper, tol))
-            and not (mu[:n_up] < -scale).any()
-            and not (mu[n_up : n_up + n_low] > scale).any()
-            and np.abs(H @ y + g + C_w.T @ mu).max(initial=0.0) <= scale
-        )
-        return y, passed, mu
-
-    def _warm_start(self, slot: int, x: Array, Z: Array | None, mw: int) -> Array | None:
+    def _warm_start(self, slot: int, run: _Solve, mw: int) -> Array | None:
         """Primal guess from the previous solve of this slot, mapped to this basis.
 
         The null-space basis may rotate between calls, so the previous point is
@@ -576,33 +468,27 @@ class CascadeSolver:
         if previous is None:
             return None
         x_prev, w_prev = previous
-        if x_prev.size != x.size:  # another stack's point: no guess
+        if x_prev.size != run.x.size:  # another stack's point: no guess
             return None
-        z0 = x_prev - x if Z is None else Z.T @ (x_prev - x)
+        z0 = run.coordinates(x_prev - run.x)
         w0 = w_prev if w_prev.size == mw else np.zeros(mw)
         return np.concatenate([z0, w0])
 
-    def _tie_break(
-        self,
-        x: Array,
-        Z: Array | None,
-        frozen: _Frozen,
-        stats: dict[str, list[int]],
-        iterations: dict[int, int],
-    ) -> Array:
+    def _tie_break(self, run: _Solve) -> Array:
         """``min ||x||^2`` over the optimal set of the last level."""
-        if Z is not None and Z.shape[1] == 0:
+        x, frozen = run.x, run.frozen
+        if run.Z is not None and run.dim == 0:
             return x
-        x_try = np.zeros_like(x) if Z is None else x - Z @ (Z.T @ x)
+        x_try = run.min_norm_point()
         if frozen.admits(x_try):
             self._previous[TIE_BREAK_SLOT] = (x_try, np.zeros(0))
             return x_try
-        nz = x.size if Z is None else Z.shape[1]
-        DZ = frozen.D if Z is None else frozen.D @ Z
         Dx = frozen.D @ x
-        g = x.copy() if Z is None else Z.T @ x
-        problem = LevelQP(np.eye(nz), g, DZ, frozen.low - Dx, frozen.high - Dx, None)
-        y = self._solve_qp(TIE_BREAK_SLOT, problem, x, Z, 0, stats, iterations)
-        x_new = x + (y if Z is None else Z @ y)
+        g = x.copy() if run.Z is None else run.coordinates(x)
+        problem = LevelQP(
+            np.eye(run.dim), g, run.reduce(frozen.D), frozen.low - Dx, frozen.high - Dx, None
+        )
+        y = self._solve_qp(TIE_BREAK_SLOT, problem, run, 0)
+        x_new = x + run.lift(y)
         self._previous[TIE_BREAK_SLOT] = (x_new, np.zeros(0))
         return x_new

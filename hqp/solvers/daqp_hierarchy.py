@@ -125,9 +125,11 @@ class DaqpHierarchicalSolver:
         settings: DAQP settings passed to ``daqp.solve`` (``rho_soft``,
             ``primal_tol``, ``iter_limit``, ...).
         residual_tolerance: A level whose residual is at most this counts as met.
+        supports_inequalities: ``True``: inequality rows are soft levels of DAQP's hierarchy.
     """
 
     name = "daqp-hierarchical"
+    supports_inequalities = True
 
     def __init__(self, residual_tolerance: float = 1e-6, **settings: Any) -> None:
         self.residual_tolerance = residual_tolerance
@@ -143,40 +145,7 @@ class DaqpHierarchicalSolver:
             SolverError: DAQP returned a negative exit flag.
         """
         start = time.perf_counter()
-        n = stack.n
-        blocks_A: list[Array] = []
-        blocks_up: list[Array] = []
-        blocks_lo: list[Array] = []
-        break_points: list[int] = []
-        count = 0
-        if stack.has_bounds:
-            lb, ub = stack.full_bounds()
-            blocks_up.append(ub)
-            blocks_lo.append(lb)
-            count = n
-        break_points.append(count)
-        span = None  # orthonormal basis of the higher levels' equality rows
-        for level in stack.levels:
-            A, b, span = rows_outside(level.A, level.b, span)
-            A, b = equal_norm_rows(A, b)
-            finite = np.isfinite(level.lower) | np.isfinite(level.upper)
-            C = level.C[finite]
-            rows = np.concatenate([A, C]) if C.shape[0] else A
-            if rows.shape[0] == 0:
-                continue
-            blocks_A.append(rows)
-            blocks_up.extend([b, level.upper[finite]])
-            blocks_lo.extend([b, level.lower[finite]])
-            count += rows.shape[0]
-            break_points.append(count)
-        if len(break_points) == 1:  # no rows at all: the min-norm point in the bounds
-            blocks_A.append(np.zeros((1, n)))
-            blocks_up.append(np.zeros(1))
-            blocks_lo.append(np.zeros(1))
-            break_points.append(count + 1)
-        A_all = np.concatenate(blocks_A)
-        upper = np.clip(np.concatenate(blocks_up), -_INF, _INF)
-        lower = np.clip(np.concatenate(blocks_lo), -_INF, _INF)
+        A_all, upper, lower, break_points = _hierarchy(stack)
         sense = np.zeros(upper.size, dtype=np.int32)
         x, _, exitflag, info = daqp.solve(
             None,
@@ -185,7 +154,7 @@ class DaqpHierarchicalSolver:
             upper,
             lower,
             sense,
-            break_points=np.asarray(break_points, dtype=np.intc),
+            break_points=break_points,
             **self.settings,
         )
         # Exit flag 3: a lower level failed and DAQP restored the last good
@@ -193,7 +162,7 @@ class DaqpHierarchicalSolver:
         if exitflag < 0 or exitflag == 3 or x is None or not np.all(np.isfinite(x)):
             raise SolverError(
                 f"daqp-hierarchical: DAQP returned exit flag {exitflag} "
-                f"({A_all.shape[0]} rows, {len(break_points) - 1} levels)",
+                f"({A_all.shape[0]} rows, {break_points.size - 1} levels)",
                 level=None,
                 status=exitflag,
                 solver=self.name,
@@ -208,3 +177,51 @@ class DaqpHierarchicalSolver:
             tolerance=self.residual_tolerance,
             extras={"exitflag": int(exitflag), "iterations": int(info["iterations"])},
         )
+
+
+def _hierarchy(stack: Stack) -> tuple[Array, Array, Array, npt.NDArray[np.intc]]:
+    """The stack as DAQP's rows ``lower <= A x <= upper`` and its ``break_points``.
+
+    Hard bounds come first, as simple bounds; then each level's equality rows
+    (:func:`rows_outside`, :func:`equal_norm_rows`) and finite inequality rows.
+
+    Returns:
+        ``(A, upper, lower, break_points)``: ``A`` shape (m, n) (the hard
+        bounds are the first ``n`` entries of ``upper``/``lower``, without rows
+        in ``A``), bounds clipped to DAQP's infinity, and the cumulative row
+        count at the end of each priority.
+    """
+    n = stack.n
+    blocks_A: list[Array] = []
+    blocks_up: list[Array] = []
+    blocks_lo: list[Array] = []
+    break_points: list[int] = []
+    count = 0
+    if stack.has_bounds:
+        lb, ub = stack.full_bounds()
+        blocks_up.append(ub)
+        blocks_lo.append(lb)
+        count = n
+    break_points.append(count)
+    span = None  # orthonormal basis of the higher levels' equality rows
+    for level in stack.levels:
+        A, b, span = rows_outside(level.A, level.b, span)
+        A, b = equal_norm_rows(A, b)
+        finite = np.isfinite(level.lower) | np.isfinite(level.upper)
+        C = level.C[finite]
+        rows = np.concatenate([A, C]) if C.shape[0] else A
+        if rows.shape[0] == 0:
+            continue
+        blocks_A.append(rows)
+        blocks_up.extend([b, level.upper[finite]])
+        blocks_lo.extend([b, level.lower[finite]])
+        count += rows.shape[0]
+        break_points.append(count)
+    if len(break_points) == 1:  # no rows at all: the min-norm point in the bounds
+        blocks_A.append(np.zeros((1, n)))
+        blocks_up.append(np.zeros(1))
+        blocks_lo.append(np.zeros(1))
+        break_points.append(count + 1)
+    upper = np.clip(np.concatenate(blocks_up), -_INF, _INF)
+    lower = np.clip(np.concatenate(blocks_lo), -_INF, _INF)
+    return np.concatenate(blocks_A), upper, lower, np.asarray(break_points, dtype=np.intc)

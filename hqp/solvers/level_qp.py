@@ -19,6 +19,9 @@ import numpy.typing as npt
 
 Array = npt.NDArray[np.float64]
 
+TIE_BREAK_SLOT = -1
+"""The slot of the cascade's final min-norm tie-break (levels are slots 0, 1, ...)."""
+
 
 class LevelQP(NamedTuple):
     """One level's QP: ``min 1/2 y'Hy + g'y  s.t.  l <= C y <= u``.

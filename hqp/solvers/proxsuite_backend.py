@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import proxsuite
 
+from hqp.exceptions import SolverOptionError
 from hqp.solvers.level_qp import LevelQP, LevelQPResult
 
 _PQ = proxsuite.proxqp
@@ -42,13 +43,15 @@ class ProxsuiteBackend:
     def __init__(self, eps_abs: float = 1e-9, max_iter: int = 1000) -> None:
         real = int | float | np.integer | np.floating
         if not (isinstance(eps_abs, real) and not isinstance(eps_abs, bool) and 0 < eps_abs < 1):
-            raise ValueError(f"proxsuite: eps_abs must be in (0, 1), got {eps_abs!r}")
+            raise SolverOptionError(f"proxsuite: eps_abs must be in (0, 1), got {eps_abs!r}")
         if not (
             isinstance(max_iter, int | np.integer)
             and not isinstance(max_iter, bool)
             and max_iter >= 1
         ):
-            raise ValueError(f"proxsuite: max_iter must be an integer >= 1, got {max_iter!r}")
+            raise SolverOptionError(
+                f"proxsuite: max_iter must be an integer >= 1, got {max_iter!r}"
+            )
         self.eps_abs = float(eps_abs)
         self.max_iter = int(max_iter)
         self._workspaces: dict[int, _PQ.dense.QP] = {}

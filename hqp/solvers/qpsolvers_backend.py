@@ -10,6 +10,7 @@ import proxsuite
 import qpsolvers
 import scipy.sparse
 
+from hqp.exceptions import SolverOptionError
 from hqp.solvers.level_qp import LevelQP, LevelQPResult
 
 Array = npt.NDArray[np.float64]
@@ -49,7 +50,9 @@ class QpsolversBackend:
 
     def __init__(self, backend: str, definite_shift: float = 1e-10, **solver_options: Any) -> None:
         if not (isinstance(definite_shift, int | float) and 0 <= definite_shift < 1):
-            raise ValueError(f"qpsolvers: definite_shift must be in [0, 1), got {definite_shift!r}")
+            raise SolverOptionError(
+                f"qpsolvers: definite_shift must be in [0, 1), got {definite_shift!r}"
+            )
         self.backend = backend
         self.name = f"qpsolvers:{backend}"
         self.definite_shift = definite_shift if backend in _NEEDS_DEFINITE else 0.0
