@@ -8,10 +8,11 @@ Stages, all measured in this run on this machine:
    problems with n = 27 and the paper's levels: 9 contact equalities, 21
    joint-limit inequalities, 20 collision inequalities, 6 goal equalities
    (:mod:`benchmarks.paper_shaped_stacks`). One solver object per backend
-   solves the whole sequence, so stateful backends warm-start. ``pinv`` and
-   ``dls`` take equalities only: they solve the same sequence without its
-   inequality levels. ``proxsuite (every QP)`` is the proxsuite cascade with
-   active-set reuse and polishing off: every QP through proxsuite alone.
+   solves the whole sequence, so stateful backends warm-start. Backends
+   without inequalities (``supports_inequalities`` false: ``pinv``, ``dls``)
+   solve the same sequence without its inequality levels. ``proxsuite (every
+   QP)`` is the proxsuite cascade with active-set reuse and polishing off:
+   every QP through proxsuite alone.
 2. A scaling sweep, n = 14, 27, 41, 55 (2 to 7 arms), for the proxsuite cascade
    and DAQP's native hierarchy.
 3. The stack-build stage of a planner step on three_pa10
@@ -40,7 +41,7 @@ TARGET_RATIO = 2.0  # proxsuite median / daqp-hierarchical median
 
 
 def equality_levels(stack: hqp.Stack) -> hqp.Stack:
-    """The stack without its inequality levels (for pinv and dls)."""
+    """The stack without its inequality levels (for the equality-only backends)."""
     return hqp.Stack([level for level in stack.levels if not level.inequalities])
 
 
@@ -98,7 +99,7 @@ def backends_stage(count: int) -> dict[str, dict]:
     equality_reference = [hqp.solve(s, solver="pinv").residuals for s in equality_stacks]
     results: dict[str, dict] = {}
     for name in hqp.available_solvers():
-        if name in ("pinv", "dls"):
+        if not hqp.make_solver(name).supports_inequalities:
             results[f"{name} (equalities only)"] = measure(
                 name, equality_stacks, equality_reference if name == "pinv" else None
             )

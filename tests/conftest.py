@@ -8,8 +8,8 @@ import coop
 import hqp
 
 ALL_SOLVERS = hqp.available_solvers()
-EQUALITY_ONLY = {"pinv", "dls"}
-QP_SOLVERS = [name for name in ALL_SOLVERS if name not in EQUALITY_ONLY]
+QP_SOLVERS = [name for name in ALL_SOLVERS if hqp.make_solver(name).supports_inequalities]
+EQUALITY_ONLY = [name for name in ALL_SOLVERS if name not in QP_SOLVERS]
 # First-order methods stop at looser accuracies by nature.
 FIRST_ORDER = {"qpsolvers:osqp", "qpsolvers:scs"}
 
@@ -22,6 +22,12 @@ def solver_tolerance(name: str) -> float:
 @pytest.fixture(params=QP_SOLVERS)
 def qp_solver(request: pytest.FixtureRequest) -> str:
     """Every backend that takes inequalities."""
+    return request.param
+
+
+@pytest.fixture(params=EQUALITY_ONLY)
+def equality_only_solver(request: pytest.FixtureRequest) -> str:
+    """Every backend that takes equalities only (unless asked for an active set)."""
     return request.param
 
 

@@ -6,7 +6,7 @@ its optimum; the remaining freedom goes to min ||x||.
 
 import numpy as np
 import pytest
-from conftest import QP_SOLVERS, solver_tolerance
+from conftest import ALL_SOLVERS, QP_SOLVERS, solver_tolerance
 from hqp_reference import lexicographic_least_squares, reference_cascade
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -194,14 +194,54 @@ def test_warm_and_cold_solves_agree_and_reset_handles_new_dimensions():
     np.testing.assert_allclose(warm.solve(smaller).x, reference_cascade(smaller), atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["pinv", "dls"])
-def test_pseudoinverse_backends_refuse_inequalities_and_bounds(name):
+def test_equality_only_backends_refuse_inequalities_and_bounds(equality_only_solver):
+    name = equality_only_solver
     inequality = hqp.Stack([hqp.Level([hqp.Inequality(np.eye(2), [0, 0], [1, 1], "box")])])
     with pytest.raises(hqp.UnsupportedTask, match="'box'"):
         hqp.solve(inequality, solver=name)
     bounded = hqp.Stack([hqp.Level([hqp.Equality(np.eye(2), [0, 0])])], lb=-np.ones(2))
     with pytest.raises(hqp.UnsupportedTask, match="hard bounds"):
         hqp.solve(bounded, solver=name)
+    with pytest.raises(hqp.UnsupportedTask, match="hard bounds"):
+        hqp.solve(bounded, solver=name, inequalities="active_set")
+
+
+@pytest.mark.parametrize("name", ALL_SOLVERS)
+def test_every_solver_says_whether_it_takes_inequalities(name):
+    """supports_inequalities is what solve does: a box level is kept, or refused."""
+    stack = hqp.Stack(
+        [
+            hqp.Level([hqp.Inequality(np.eye(2), [-np.inf, -np.inf], [0.5, 0.5], "box")]),
+            hqp.Level([hqp.Equality(np.eye(2), [1.0, -2.0], "target")]),
+        ]
+    )
+    solver = hqp.make_solver(name)
+    assert isinstance(solver.supports_inequalities, bool)
+    if not solver.supports_inequalities:
+        with pytest.raises(hqp.UnsupportedTask):
+            solver.solve(stack)
+        solver = hqp.make_solver(name, inequalities="active_set")
+        assert solver.supports_inequalities
+    x = solver.solve(stack).x
+    assert x[0] <= 0.5 + solver_tolerance(name)
+
+
+def test_the_active_set_turns_violated_inequalities_into_equalities():
+    """Algorithm 1 + active set: x1 + x2 = 2 (L0) while x1 <= 0.5 (L1), x = 0 wish (L2)."""
+    stack = hqp.Stack(
+        [
+            hqp.Level([hqp.Equality([[1.0, 1.0]], [2.0])]),
+            hqp.Level([hqp.Inequality([[1.0, 0.0]], [-np.inf], [0.5])]),
+            hqp.Level([hqp.Equality(np.eye(2), [0.0, 0.0])]),
+        ]
+    )
+    plain = hqp.solve(hqp.Stack([stack.levels[0], stack.levels[2]]), solver="pinv").x
+    assert plain[0] > 0.5  # the equality-only recursion alone breaks the limit
+    solution = hqp.solve(stack, solver="pinv", inequalities="active_set")
+    np.testing.assert_allclose(solution.x, [0.5, 1.5], atol=1e-12)
+    np.testing.assert_allclose(solution.x, hqp.solve(stack).x, atol=1e-8)
+    # The residuals are those of the equality stack solved: the active row met exactly.
+    assert solution.levels[1].residual <= 1e-12
 
 
 def test_dls_is_section_iv_c_damped_and_keeps_priorities():
@@ -400,13 +440,18 @@ def test_failed_fallbacks_leave_a_nominal_workspace():
         ("dls", {"error_gain": np.nan}),
         ("dls", {"error_gain": 0.0}),
         ("pinv", {"rcond": np.nan}),
+        ("pinv", {"inequalities": "qp"}),
+        ("dls", {"inequalities": None}),
+        ("proxsuite", {"inequalities": "active_set"}),
+        ("no_such_solver", {"no_such_solver": 1}),
         ("daqp-hierarchical", {"rho_sof": 1e-9}),
         ("qpsolvers:quadprog", {"definite_shift": -1.0}),
     ],
 )
-def test_bad_solver_options_raise_value_errors_naming_them(name, options):
-    with pytest.raises(ValueError, match=next(iter(options))):
+def test_bad_solver_options_raise_option_errors_naming_them(name, options):
+    with pytest.raises(hqp.SolverOptionError, match=next(iter(options))) as caught:
         hqp.make_solver(name, **options)
+    assert isinstance(caught.value, ValueError) and isinstance(caught.value, hqp.HQPError)
 
 
 def test_numpy_scalar_options_are_accepted():
@@ -423,5 +468,5 @@ def test_dls_error_gain_per_level():
     x = hqp.solve(stack, solver="dls", error_gain=(np.inf,)).x
     expected = np.linalg.solve(A1.T @ A1 + 1e-3 * np.eye(5), A1.T @ b1)
     np.testing.assert_allclose(x, expected, atol=1e-12)
-    with pytest.raises(ValueError, match="2 entries for a stack of 1 levels"):
+    with pytest.raises(hqp.SolverOptionError, match="2 entries for a stack of 1 levels"):
         hqp.solve(stack, solver="dls", error_gain=(1.0, 2.0))

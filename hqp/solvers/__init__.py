@@ -7,7 +7,13 @@ Names:
 * ``"qpsolvers:<backend>"``: the same cascade, each level through qpsolvers,
   for every qpsolvers backend installed.
 * ``"daqp-hierarchical"``: DAQP's native hierarchy in one call.
-* ``"pinv"`` / ``"dls"``: the paper's Algorithm 1, exact or damped (equalities only).
+* ``"pinv"`` / ``"dls"``: the paper's Algorithm 1, exact or damped: equalities
+  only by default, inequality levels through an active set with
+  ``inequalities="active_set"``
+  (:class:`~hqp.solvers.pseudoinverse.PseudoinverseSolver`).
+
+Every solver says whether it takes inequality levels
+(``supports_inequalities``), so that callers need not know the names.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from typing import Any, Protocol
 
 import qpsolvers
 
+from hqp.exceptions import SolverOptionError
 from hqp.solution import Solution
 from hqp.solvers.cascade import CascadeOptions, CascadeSolver
 from hqp.solvers.daqp_hierarchy import DAQP_SETTINGS, DaqpHierarchicalSolver
@@ -28,9 +35,15 @@ QPSOLVERS_PREFIX = "qpsolvers:"
 
 
 class HierarchicalSolver(Protocol):
-    """What :func:`make_solver` returns."""
+    """What :func:`make_solver` returns.
+
+    Attributes:
+        name: The name it was made with.
+        supports_inequalities: Whether :meth:`solve` takes inequality levels.
+    """
 
     name: str
+    supports_inequalities: bool
 
     def solve(self, stack: Stack) -> Solution:
         """Solve ``stack`` with strict priorities."""
@@ -68,14 +81,16 @@ def make_solver(name: str, **options: Any) -> HierarchicalSolver:
         **options: Cascade settings (fields of
             :class:`~hqp.solvers.cascade.CascadeOptions`) and backend settings
             (``eps_abs``, ``max_iter`` for proxsuite; solver keywords for
-            qpsolvers backends; DAQP settings; ``bias``, ``error_gain`` for dls).
+            qpsolvers backends; DAQP settings; ``rcond``, ``inequalities``
+            (``"reject"``, the default, or ``"active_set"``) for pinv and dls,
+            and ``bias``, ``error_gain`` for dls).
 
     Returns:
         An object with ``solve(stack) -> Solution`` and ``reset()``.
 
     Raises:
-        ValueError: Unknown name (the message lists the available ones) or an
-            option the backend does not take.
+        SolverOptionError: Unknown name (the message lists the available ones),
+            an option the backend does not take, or a value out of its range.
     """
     options = dict(options)
     if name == "proxsuite":
@@ -92,12 +107,12 @@ def make_solver(name: str, **options: Any) -> HierarchicalSolver:
         _reject_unknown(name, options, {"residual_tolerance", *DAQP_SETTINGS})
         return DaqpHierarchicalSolver(**options)
     if name in ("pinv", "dls"):
-        allowed = {"rcond", "residual_tolerance"}
+        allowed = {"rcond", "residual_tolerance", "inequalities"}
         if name == "dls":
             allowed |= {"bias", "error_gain"}
         _reject_unknown(name, options, allowed)
         return PseudoinverseSolver(damped=name == "dls", **options)
-    raise ValueError(
+    raise SolverOptionError(
         f"unknown solver {name!r}; available on this machine: {', '.join(available_solvers())}"
     )
 
@@ -105,7 +120,7 @@ def make_solver(name: str, **options: Any) -> HierarchicalSolver:
 def _reject_unknown(name: str, options: dict[str, Any], allowed: set[str]) -> None:
     unknown = set(options) - allowed
     if unknown:
-        raise ValueError(
+        raise SolverOptionError(
             f"solver {name!r} does not take option(s) {sorted(unknown)}; "
             f"it takes {sorted(allowed | (_CASCADE_FIELDS if name == 'proxsuite' else set()))}"
         )

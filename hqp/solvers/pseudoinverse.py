@@ -18,8 +18,15 @@ pseudoinverse by the damped mixed minimisation of Section IV.C,
 (for a task ``edot = -k e``), so ``||e_i||`` is taken as ``||b_i|| / k`` with
 ``error_gain = k`` (default 1, as in the paper; one per level where the
 levels' gains differ, ``inf`` for rows that are not errors). Line 8 keeps the exact
-projector, so damping never lets a lower level disturb a higher one. Both
-take equality rows only.
+projector, so damping never lets a lower level disturb a higher one.
+
+The recursion takes equality rows only. Inequality levels are either refused
+(``inequalities="reject"``, the default: :class:`~hqp.UnsupportedTask`) or
+treated by an active set (``inequalities="active_set"``, paper Section II.A):
+the rows the current solution violates become equalities at the violated bound,
+in their level, and the recursion runs again. That is a heuristic, not the
+lexicographic optimum of the inequality stack (rows once active stay active),
+which is why it is asked for by name and not the default.
 """
 
 from __future__ import annotations
@@ -29,11 +36,14 @@ import time
 import numpy as np
 import numpy.typing as npt
 
-from hqp.exceptions import UnsupportedTask
+from hqp.exceptions import SolverOptionError, UnsupportedTask
 from hqp.solution import Solution, make_solution
-from hqp.stack import Stack
+from hqp.stack import Equality, Level, Stack
 
 Array = npt.NDArray[np.float64]
+
+INEQUALITY_MODES = ("reject", "active_set")
+"""How :class:`PseudoinverseSolver` treats inequality levels."""
 
 
 def _pinv(M: Array, cutoff: float) -> Array:
@@ -60,7 +70,13 @@ class PseudoinverseSolver:
         rcond: Cut-off of the Moore-Penrose pseudoinverse, relative to the
             largest singular value of the level's own rows ``J_i``.
         residual_tolerance: A level whose residual is at most this counts as met.
+        inequalities: ``"reject"`` or ``"active_set"`` (see the module docstring).
+        supports_inequalities: Whether :meth:`solve` takes inequality levels
+            (with the active set).
+        active_set_passes: Largest number of recursions of one active-set solve.
     """
+
+    active_set_passes = 4
 
     def __init__(
         self,
@@ -69,52 +85,89 @@ class PseudoinverseSolver:
         error_gain: float | tuple[float, ...] = 1.0,
         rcond: float = 1e-10,
         residual_tolerance: float = 1e-6,
+        inequalities: str = "reject",
     ) -> None:
         gains = np.atleast_1d(np.asarray(error_gain, dtype=float))
         if not (np.isfinite(bias) and bias >= 0.0):
-            raise ValueError(f"dls: bias must be finite and >= 0, got {bias!r}")
+            raise SolverOptionError(f"dls: bias must be finite and >= 0, got {bias!r}")
         if gains.ndim != 1 or np.isnan(gains).any() or (gains <= 0.0).any():
-            raise ValueError(
+            raise SolverOptionError(
                 "dls: error_gain must be > 0 (inf allowed: no error damping), a scalar or one "
                 f"per level, got {error_gain!r}"
             )
         if not (np.isfinite(rcond) and 0.0 < rcond < 1.0):
-            raise ValueError(f"pinv/dls: rcond must be in (0, 1), got {rcond!r}")
+            raise SolverOptionError(f"pinv/dls: rcond must be in (0, 1), got {rcond!r}")
+        if inequalities not in INEQUALITY_MODES:
+            raise SolverOptionError(
+                f"pinv/dls: inequalities must be one of {INEQUALITY_MODES}, got {inequalities!r}"
+            )
         self.damped = damped
         self.name = "dls" if damped else "pinv"
         self.bias = bias
         self.error_gain = gains
         self.rcond = rcond
         self.residual_tolerance = residual_tolerance
+        self.inequalities = inequalities
+        self.supports_inequalities = inequalities == "active_set"
 
     def reset(self) -> None:
         """Stateless."""
 
+    def solve(self, stack: Stack) -> Solution:
+        """Run the recursion on ``stack`` (through the active set if asked for).
+
+        Args:
+            stack: The prioritised stack; inequality levels only with
+                ``inequalities="active_set"``.
+
+        Returns:
+            The recursion's answer. With the active set, the residuals are
+            those of the last equality stack it solved (each level's equalities
+            and its active rows at their bounds), and ``solve_time`` covers
+            every pass.
+
+        Raises:
+            UnsupportedTask: The stack has hard bounds, or inequalities that
+                this solver rejects.
+            SolverOptionError: ``error_gain`` has neither one entry nor one per level.
+        """
+        start = time.perf_counter()
+        self._check(stack)
+        if self.supports_inequalities:
+            solved, x = self._active_set(stack)
+        else:
+            solved, x = stack, self._recursion(stack)
+        return make_solution(
+            solved,
+            x,
+            solve_time=time.perf_counter() - start,
+            solver=self.name,
+            tolerance=self.residual_tolerance,
+        )
+
     def _check(self, stack: Stack) -> None:
         if stack.has_bounds:
             raise UnsupportedTask(f"{self.name}: hard bounds lb/ub need a QP backend")
+        gains = self.error_gain
+        if gains.size not in (1, len(stack.levels)):
+            raise SolverOptionError(
+                f"dls: error_gain has {gains.size} entries for a stack of "
+                f"{len(stack.levels)} levels"
+            )
+        if self.supports_inequalities:
+            return
         for k, level in enumerate(stack.levels):
             if level.inequalities:
                 names = ", ".join(repr(t.name) for t in level.inequalities)
                 raise UnsupportedTask(
                     f"{self.name}: level {k} ({level.name!r}) holds inequalities ({names}); "
-                    "the pseudoinverse recursion takes equalities only: use a QP backend"
+                    "the pseudoinverse recursion takes equalities only: use a QP backend "
+                    "or inequalities='active_set'"
                 )
 
-    def solve(self, stack: Stack) -> Solution:
-        """Run the recursion on ``stack``.
-
-        Raises:
-            UnsupportedTask: The stack holds inequalities or hard bounds.
-        """
-        self._check(stack)
+    def _recursion(self, stack: Stack) -> Array:
+        """Algorithm 1 on an equality stack: ``qdot``, shape (n,)."""
         gains = self.error_gain
-        if gains.size not in (1, len(stack.levels)):
-            raise ValueError(
-                f"dls: error_gain has {gains.size} entries for a stack of "
-                f"{len(stack.levels)} levels"
-            )
-        start = time.perf_counter()
         n = stack.n
         P = np.eye(n)  # line 1
         qdot = np.zeros(n)  # line 2
@@ -134,11 +187,39 @@ class PseudoinverseSolver:
                 qdot_i = J_hat_pinv @ (edot - J @ qdot)  # line 6
             qdot = qdot + qdot_i  # line 7
             P = P - J_hat_pinv @ J_hat  # line 8
-        elapsed = time.perf_counter() - start
-        return make_solution(
-            stack,
-            qdot,
-            solve_time=elapsed,
-            solver=self.name,
-            tolerance=self.residual_tolerance,
-        )
+        return qdot
+
+    def _active_set(self, stack: Stack) -> tuple[Stack, Array]:
+        """Inequalities as an active set: the last equality stack solved and its answer.
+
+        The inequality rows that the current solution violates become
+        equalities at the violated bound, in their level, and the equality
+        stack is solved again; rows once active stay active. Stops when
+        nothing is violated or after :attr:`active_set_passes` solves.
+        """
+        active = [np.zeros(level.C.shape[0], dtype=bool) for level in stack.levels]
+        target = [np.zeros(level.C.shape[0]) for level in stack.levels]
+        for _ in range(self.active_set_passes):
+            levels = []
+            for level, on, value in zip(stack.levels, active, target, strict=True):
+                tasks = list(level.equalities)
+                if on.any():
+                    tasks.append(Equality(level.C[on], value[on], f"{level.name}:active"))
+                levels.append(Level(tasks, level.name))
+            solved = Stack(levels)
+            x = self._recursion(solved)
+            changed = False
+            for level, on, value in zip(stack.levels, active, target, strict=True):
+                if not level.C.shape[0]:
+                    continue
+                y = level.C @ x
+                above, below = y > level.upper, y < level.lower
+                new = (above | below) & ~on
+                if new.any():
+                    value[new & above] = level.upper[new & above]
+                    value[new & below] = level.lower[new & below]
+                    on |= new
+                    changed = True
+            if not changed:
+                break
+        return solved, x
