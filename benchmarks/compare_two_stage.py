@@ -22,7 +22,7 @@ from pathlib import Path
 import hqp
 from coop.planning.iterative import IterativePlanner
 from coop.planning.metrics import Metrics, compute_metrics
-from coop.planning.stack import PlannerSettings
+from coop.planning.settings import PlannerSettings
 from coop.planning.two_stage import TwoStagePlanner
 from coop.scenarios import three_pa10, two_panda
 

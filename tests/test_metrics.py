@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from coop.planning.metrics import CLOSURE_LOSS, compute_metrics
-from coop.planning.trajectory import STAGES, TrajectoryRecorder
+from coop.planning.recording import TrajectoryRecorder
+from coop.planning.trajectory import STAGES
 
 
 def record(rows: int = 5):

@@ -7,17 +7,22 @@ import pinocchio as pin
 import pytest
 
 import coop
-import coop.planning.two_stage
 import hqp
+from coop.exceptions import PlannerError
 from coop.planning.iterative import IterativePlanner
 from coop.planning.metrics import compute_metrics
-from coop.planning.stack import (
-    PlannerError,
-    PlannerSettings,
-    PlanningStack,
-    as_active_equalities,
-)
+from coop.planning.settings import PlannerSettings
+from coop.planning.stack import PlanningStack
 from coop.planning.two_stage import TwoStagePlanner
+from hqp.solvers.pseudoinverse import PseudoinverseSolver
+
+
+def test_every_public_name_of_the_planners_is_importable_from_coop():
+    import coop.planning
+
+    for name in coop.planning.__all__:
+        assert getattr(coop, name) is getattr(coop.planning, name), name
+    assert set(coop.planning.__all__) <= set(coop.__all__)
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +67,33 @@ def test_desired_configuration_is_one_step_of_the_stack_velocity(near_goal, near
         np.testing.assert_allclose(near_run.q_d[k], expected, atol=1e-14)
 
 
+def test_a_plan_step_is_the_stack_solved_at_the_configuration(near_goal):
+    """PlanStep against independent evaluations at a perturbed configuration."""
+    planner = IterativePlanner(near_goal)
+    system, dt = near_goal.system, planner.settings.dt
+    rng = np.random.default_rng(5)
+    q = pin.integrate(system.model, near_goal.q0, 0.01 * rng.normal(size=system.nv))
+    configuration = system.configuration(q)
+    step = planner.planning.plan(configuration, planner.solver)
+    # Phi from the contact tasks themselves; J_Phi as the plant computes it.
+    phi = np.concatenate([task.compute_error(configuration) for task in planner.planning.contacts])
+    np.testing.assert_allclose(step.phi, phi, rtol=1e-15, atol=0.0)
+    np.testing.assert_array_equal(step.contact_jacobian, system.contact_jacobian(configuration))
+    np.testing.assert_array_equal(step.q_d, pin.integrate(system.model, q, step.v_d * dt))
+    expected = coop.internal_contact_forces(
+        system, configuration, near_goal.contact_force
+    ) + coop.load_contact_forces(system, configuration)
+    np.testing.assert_allclose(step.lam_d, expected, atol=1e-9)
+    normal_matrix = coop.normal_force_matrix(system, configuration)
+    np.testing.assert_array_equal(step.normal_matrix, normal_matrix)
+    # The same stack (a fresh goal-rate limiter) through a fresh solver of another backend.
+    fresh = PlanningStack(near_goal, planner.settings)
+    solution = hqp.solve(fresh.build(configuration), solver="daqp-hierarchical")
+    np.testing.assert_allclose(step.v_d, solution.x, atol=1e-6)
+    np.testing.assert_allclose(step.residuals, solution.residuals, atol=1e-6)
+    assert step.build_time > 0.0 and step.solve_time > 0.0
+
+
 def test_force_reference_is_squeeze_plus_load_at_the_state(near_goal, near_run):
     system = near_goal.system
     k = near_run.iterations // 2
@@ -90,6 +122,9 @@ def test_two_stage_plans_then_executes_the_plan(near_goal):
     first = result.rounds[0]
     assert first.plan_reached_goal and first.index == 0
     plan, executed = result.plans[0], result.trajectory
+    # A kinematic plan's rows hold states and velocities, no commands or forces.
+    assert np.isnan(plan.q_d).all() and np.isnan(plan.tau).all() and np.isnan(plan.lam).all()
+    assert np.isfinite(plan.v[:-1]).all() and np.isfinite(plan.timings[:-1, :2]).all()
     # Open execution: the desired states are the plan's, row by row.
     for j in (0, first.executed_iterations // 2):
         np.testing.assert_array_equal(executed.q_d[j], plan.q[j + 1])
@@ -100,25 +135,6 @@ def test_two_stage_plans_then_executes_the_plan(near_goal):
     else:  # a violation starts another round from the executed state
         assert len(result.rounds) == 2
         assert result.rounds[1].start_time == pytest.approx(first.violation_time + executed.dt)
-
-
-def test_active_set_turns_violated_inequalities_into_equalities():
-    """Algorithm 1 + active set: x1 + x2 = 2 (L0) while x1 <= 0.5 (L1), x = 0 wish (L2)."""
-    stack = hqp.Stack(
-        [
-            hqp.Level([hqp.Equality([[1.0, 1.0]], [2.0])]),
-            hqp.Level([hqp.Inequality([[1.0, 0.0]], [-np.inf], [0.5])]),
-            hqp.Level([hqp.Equality(np.eye(2), [0.0, 0.0])]),
-        ]
-    )
-    plain = hqp.solve(hqp.Stack([stack.levels[0], stack.levels[2]]), solver="pinv").x
-    assert plain[0] > 0.5  # the equality-only recursion alone breaks the limit
-    solution = as_active_equalities(stack, hqp.make_solver("pinv"))
-    np.testing.assert_allclose(solution.x, [0.5, 1.5], atol=1e-12)
-    np.testing.assert_allclose(solution.x, hqp.solve(stack).x, atol=1e-8)
-    bounded = hqp.Stack(stack.levels, lb=[-1.0, -1.0], ub=[1.0, 1.0])
-    with pytest.raises(hqp.UnsupportedTask, match="hard bounds"):
-        as_active_equalities(bounded, hqp.make_solver("pinv"))
 
 
 @pytest.mark.parametrize(
@@ -205,9 +221,11 @@ def test_two_stage_replans_from_the_violation_and_keeps_the_waypoint(two_panda, 
     assert errors[-1] < errors[0]
 
 
-@pytest.mark.parametrize("solver", ["pinv", "dls"])
-def test_equality_only_backends_plan_through_the_active_set(near_goal, solver):
-    run = IterativePlanner(near_goal, PlannerSettings(solver=solver, max_iterations=300)).run()
+def test_equality_only_backends_plan_through_the_active_set(near_goal, equality_only_solver):
+    settings = PlannerSettings(solver=equality_only_solver, max_iterations=300)
+    planner = IterativePlanner(near_goal, settings)
+    assert planner.solver.supports_inequalities  # Algorithm 1 with the active set
+    run = planner.run()
     metrics = compute_metrics(run)
     assert "solver_error" not in run.extras and metrics.iterations == 300
     assert metrics.contact_loss_steps == 0 and metrics.collision_steps == 0
@@ -256,13 +274,13 @@ def test_both_planners_give_dls_the_stacks_per_level_error_gains(near_goal, monk
     np.testing.assert_array_equal(iterative.solver.error_gain, expected)
     # The two-stage plan: the solver it actually solves with.
     used = []
-    original = coop.planning.two_stage.solve_stack
+    original = PseudoinverseSolver.solve
 
-    def spy(name, solver, stack):
+    def spy(solver, stack):
         used.append(solver)
-        return original(name, solver, stack)
+        return original(solver, stack)
 
-    monkeypatch.setattr(coop.planning.two_stage, "solve_stack", spy)
+    monkeypatch.setattr(PseudoinverseSolver, "solve", spy)
     TwoStagePlanner(near_goal, kinematic_solver="dls").plan(near_goal.q0, 3)
     assert used and all(solver.name == "dls" for solver in used)
     for solver in used:

@@ -1,6 +1,6 @@
 """The planners and what they share.
 
-The problem (:class:`Scenario`), the task stack of Section IV.A, Algorithm 2
+The problem (:class:`Scenario`), the settings, the task stack of Section IV.A, Algorithm 2
 (:class:`IterativePlanner`), the two-stage baseline, the closed loop, the record of a run and
 its metrics.
 """
@@ -8,7 +8,9 @@ its metrics.
 from coop.planning.closed_loop import (
     ClosedLoop,
     HoldResult,
+    LoopReference,
     LoopStep,
+    PlantState,
 )
 from coop.planning.iterative import (
     IterativePlanner,
@@ -20,18 +22,24 @@ from coop.planning.metrics import (
 )
 from coop.planning.recording import (
     PlantMonitor,
+    StateMeasures,
+    StepRecord,
+    TrajectoryRecorder,
 )
 from coop.planning.scenario import (
     Scenario,
 )
+from coop.planning.settings import (
+    PlannerSettings,
+)
 from coop.planning.stack import (
     ForceReference,
-    PlannerSettings,
     PlanningStack,
+    PlanStep,
 )
 from coop.planning.trajectory import (
+    Stopwatch,
     Trajectory,
-    TrajectoryRecorder,
 )
 from coop.planning.two_stage import (
     Round,
@@ -44,14 +52,20 @@ __all__ = [
     "ForceReference",
     "HoldResult",
     "IterativePlanner",
+    "LoopReference",
     "LoopStep",
     "Metrics",
+    "PlanStep",
     "PlannerSettings",
     "PlanningStack",
     "PlantMonitor",
+    "PlantState",
     "Progress",
     "Round",
     "Scenario",
+    "StateMeasures",
+    "StepRecord",
+    "Stopwatch",
     "Trajectory",
     "TrajectoryRecorder",
     "TwoStagePlanner",

@@ -15,9 +15,39 @@ import numpy.typing as npt
 from coop.control.force_motion import ForceMotionController
 from coop.dynamics.simulator import SimulationStep, Simulator
 from coop.planning.scenario import Scenario
-from coop.planning.stack import PlannerSettings, PlanningStack
+from coop.planning.settings import PlannerSettings
+from coop.planning.stack import PlanningStack
 
 Array = npt.NDArray[np.float64]
+
+
+class PlantState(NamedTuple):
+    """The plant's measured state.
+
+    Attributes:
+        q: Configuration, shape (nq,).
+        v: Velocity, shape (nv,).
+        lam: Contact multipliers of the last dynamics step (a force sensor's
+            reading), shape (r,) [N, N m].
+    """
+
+    q: Array
+    v: Array
+    lam: Array
+
+
+class LoopReference(NamedTuple):
+    """What the controllers track.
+
+    Attributes:
+        q_d: Desired configuration, shape (nq,).
+        v_d: Desired velocity, shape (nv,).
+        lam_d: Desired contact forces, shape (r,) [N, N m].
+    """
+
+    q_d: Array
+    v_d: Array
+    lam_d: Array
 
 
 class LoopStep(NamedTuple):
@@ -32,6 +62,12 @@ class LoopStep(NamedTuple):
     plant: SimulationStep
     controller_time: float
     dynamics_time: float
+
+    @property
+    def state(self) -> PlantState:
+        """The plant's state after the step."""
+        plant = self.plant
+        return PlantState(plant.q, plant.v, plant.lam)
 
 
 class HoldResult(NamedTuple):
@@ -50,6 +86,11 @@ class HoldResult(NamedTuple):
     lam: Array
     steps: int
     min_normal_force: float
+
+    @property
+    def state(self) -> PlantState:
+        """The plant's state at the end of the hold."""
+        return PlantState(self.q, self.v, self.lam)
 
 
 class ClosedLoop:
@@ -76,33 +117,24 @@ class ClosedLoop:
             controller.reset()
 
     def step(
-        self,
-        q: Array,
-        v: Array,
-        lam: Array,
-        q_d: Array,
-        v_d: Array,
-        lam_d: Array,
-        contact_jacobian: Array,
+        self, state: PlantState, reference: LoopReference, contact_jacobian: Array
     ) -> LoopStep:
         """Torques from the references (lines 4-5 of Algorithm 2), then the dynamics (line 6).
 
         Args:
-            q: Measured configuration, shape (nq,).
-            v: Measured velocity, shape (nv,).
-            lam: Measured contact multipliers (last dynamics step), shape (r,).
-            q_d: Desired configuration, shape (nq,).
-            v_d: Desired velocity, shape (nv,).
-            lam_d: Desired contact forces, shape (r,).
-            contact_jacobian: ``J_Phi`` at ``q``, shape (r, nv): read by the controllers and
-                reused by the dynamics step (exactly the Jacobian the plant would compute,
-                which saves computing it twice).
+            state: The measured state.
+            reference: The desired state and contact forces.
+            contact_jacobian: ``J_Phi`` at ``state.q``, shape (r, nv): read by the
+                controllers and reused by the dynamics step (exactly the Jacobian the plant
+                would compute, which saves computing it twice).
 
         Returns:
             The plant's step and the time each part took.
         """
         clock = time.perf_counter
         start = clock()
+        q, v, lam = state
+        q_d, v_d, lam_d = reference
         tau = self._tau
         tau[:] = 0.0
         dt = self.settings.dt
@@ -143,7 +175,7 @@ class ClosedLoop:
                 configuration.update(q)
             jacobian = system.contact_jacobian(configuration)
             lam_d, normal_matrix = self.planning.force_reference(configuration, jacobian)
-            plant = self.step(q, v, lam, q, zero, lam_d, jacobian).plant
+            plant = self.step(PlantState(q, v, lam), LoopReference(q, zero, lam_d), jacobian).plant
             if normal_matrix.size:
                 lowest = min(lowest, float((normal_matrix @ plant.lam).min()))
             q, v, lam = plant.q, plant.v, plant.lam

@@ -8,24 +8,28 @@ state is fed back to the planner (Section IV.B).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
-
-import numpy as np
-import numpy.typing as npt
-import pinocchio as pin
+from typing import NamedTuple
 
 import hqp
-from coop.planning.closed_loop import ClosedLoop
-from coop.planning.recording import PlantMonitor
+from coop.planning.closed_loop import ClosedLoop, LoopReference, LoopStep, PlantState
+from coop.planning.recording import PlantMonitor, StepRecord, TrajectoryRecorder
 from coop.planning.scenario import Scenario
-from coop.planning.stack import PlannerSettings, PlanningStack, solve_stack
-from coop.planning.trajectory import Trajectory
-
-Array = npt.NDArray[np.float64]
+from coop.planning.settings import PlannerSettings
+from coop.planning.stack import PlanningStack, PlanStep
+from coop.planning.trajectory import Stopwatch, Trajectory
 
 Progress = Callable[[int, int, float], None]
 """Called as ``progress(iteration, max_iterations, object_position_error)``."""
+
+
+class _LoopEnd(NamedTuple):
+    """Where Algorithm 2's loop stopped: its row, the state there, and why."""
+
+    row: int
+    state: PlantState
+    converged: bool
+    error: hqp.SolverError | None
 
 
 class IterativePlanner:
@@ -59,73 +63,80 @@ class IterativePlanner:
         Returns:
             The trajectory record, from the end of the hold;
             ``extras["converged"]`` tells whether the object reached the goal
-            within the scenario's tolerance, ``extras["hold"]`` what the hold did.
+            within the scenario's tolerance, ``extras["hold"]`` what the hold did,
+            ``extras["solver_error"]`` (if present) why the stack could not be solved.
         """
         scenario, settings = self.scenario, self.settings
-        system = scenario.system
-        model = system.model
-        dt = settings.dt
         self.planning.reset()
         self.solver.reset()
         self.loop.reset()
         held = self.loop.hold(scenario.q0, settings.hold_time)
-        q, v, lam = held.q, held.v, held.lam
-        configuration = system.configuration(q)
+        configuration = scenario.system.configuration(held.q)
         recorder = self.monitor.recorder(settings.max_iterations)
-        converged = False
-        clock = time.perf_counter
-        error: hqp.SolverError | None = None
-        k = 0
-        for k in range(settings.max_iterations):
-            start = clock()
-            # Lines 1 and 7: evaluate E(q_c); while E(q_c) >= tol.
-            if self.planning.arrived(q):
-                converged = True
-                break
-            if k:
-                configuration.update(q)
-            stack = self.planning.build(configuration)
-            contact_jacobian = stack.levels[0].A  # J_Phi, in the system's contact order
-            lam_d, normal_matrix = self.planning.force_reference(configuration, contact_jacobian)
-            built = clock()
-            # Line 2: qdot_c^d from the stack (the HQP in place of Algorithm 1).
-            try:
-                solution = solve_stack(settings.solver, self.solver, stack)
-            except hqp.SolverError as failure:
-                error = failure
-                break
-            v_d = solution.x
-            # Line 3: q_c^d = q_c + qdot_c^d dt, on the manifold.
-            q_d = pin.integrate(model, q, v_d * dt)
-            solved = clock()
-            # Lines 4-5: per arm, the controller's torques from its slices of the
-            # state, the desired state and the forces. The measured lambda is the
-            # one the dynamics gave at the previous step (a force sensor's
-            # reading); line 6: Eq. 12 gives the real motion and the new forces.
-            step = self.loop.step(q, v, lam, q_d, v_d, lam_d, contact_jacobian)
-            plant = step.plant
-            self.monitor.record_step(
-                recorder, k, configuration, v, q_d, v_d, lam_d, normal_matrix, plant,
-                self.monitor.contact_error_from_rows(stack.levels[0]), solution.residuals,
-                (built - start, solved - built, step.controller_time, step.dynamics_time),
-                self.planning.waypoint,
-            )
-            # Line 7: the new state, fed back to the planner.
-            q, v, lam = plant.q, plant.v, plant.lam
-            if progress is not None:
-                progress(k + 1, settings.max_iterations, float(recorder.object_error[k, 0]))
-            recorder.iteration_time[k] = clock() - start
-        else:
-            k = settings.max_iterations
-            converged = self.planning.arrived(q)
-        configuration.update(q)
-        self.monitor.record_final(recorder, k, configuration, v, self.planning.waypoint)
+        end = self._loop(held.state, configuration, recorder, progress)
+        configuration.update(end.state.q)
+        recorder.record_final(end.row, configuration, end.state.v, self.planning.waypoint)
         extras = {
-            "converged": converged,
+            "converged": end.converged,
             "scenario": scenario.name,
             "solver": settings.solver,
             "hold": {"steps": held.steps, "min_normal_force": held.min_normal_force},
         }
-        if error is not None:
-            extras["solver_error"] = str(error)
-        return recorder.finish(self.method, dt, extras)
+        if end.error is not None:
+            extras["solver_error"] = str(end.error)
+        return recorder.finish(self.method, settings.dt, extras)
+
+    def _loop(
+        self,
+        state: PlantState,
+        configuration: hqp.Configuration,
+        recorder: TrajectoryRecorder,
+        progress: Progress | None,
+    ) -> _LoopEnd:
+        """Algorithm 2's loop from ``state``: one recorded row per iteration.
+
+        It stops when the object arrives, when the budget is spent, or when the
+        stack cannot be solved (the state and row where that happened are kept).
+        """
+        planning, budget = self.planning, self.settings.max_iterations
+        watch = Stopwatch()  # each iteration's stages; restarted at its end
+        row = 0
+        try:
+            # Lines 1 and 7: evaluate E(q_c); while E(q_c) >= tol (and within the budget).
+            while not (converged := planning.arrived(state.q)) and row < budget:
+                if row:
+                    configuration.update(state.q)
+                # Lines 2-3: qdot_c^d from the stack (the HQP in place of Algorithm 1);
+                # q_c^d = q_c + qdot_c^d dt, on the manifold.
+                plan = planning.plan(configuration, self.solver, watch)
+                # Lines 4-6: per arm, Eq. 13's torques from its slices of the state, the
+                # desired state and the forces (the measured lambda is the one the
+                # dynamics gave at the previous step, a force sensor's reading); Eq. 12
+                # gives the real motion and the new forces.
+                desired = LoopReference(plan.q_d, plan.v_d, plan.lam_d)
+                step = self.loop.step(state, desired, plan.contact_jacobian)
+                recorder.record(row, self._record(configuration, state, plan, step))
+                # Line 7: the new state, fed back to the planner.
+                state = step.state
+                row += 1
+                if progress is not None:
+                    progress(row, budget, float(recorder.object_error[row - 1, 0]))
+                recorder.iteration_time[row - 1] = watch.total()
+                watch.restart()
+        except hqp.SolverError as error:
+            return _LoopEnd(row, state, False, error)
+        return _LoopEnd(row, state, converged, None)
+
+    def _record(
+        self,
+        configuration: hqp.Configuration,
+        state: PlantState,
+        plan: PlanStep,
+        step: LoopStep,
+    ) -> StepRecord:
+        """The row of one iteration: the state at its start, the plan, the plant's answer."""
+        timings = (plan.build_time, plan.solve_time, step.controller_time, step.dynamics_time)
+        return StepRecord(
+            configuration, state.v, plan.phi, plan.residuals, self.planning.waypoint, timings,
+            plan.q_d, plan.v_d, plan.lam_d, plan.normal_matrix, step.plant,
+        )

@@ -1,24 +1,86 @@
-"""What both planners record about a state: distances, limits, closure, the object's error."""
+"""What both planners record about a state, and the record itself.
+
+:class:`PlantMonitor` measures a state (distances, limits, contact closure, the
+object's error); :class:`TrajectoryRecorder` writes one row per iteration from a
+:class:`StepRecord`, through the one path every loop uses: the iterative
+planner, the two-stage kinematic plan and its execution.
+"""
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 import hqp
 from coop.dynamics.simulator import SimulationStep
+from coop.exceptions import PlannerError
 from coop.model.poses import pose_error
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
-from coop.planning.trajectory import TrajectoryRecorder
+from coop.planning.trajectory import STAGES, Trajectory
 
 Array = npt.NDArray[np.float64]
+
+
+class StepRecord(NamedTuple):
+    """What one iteration leaves in its row.
+
+    The commands and the plant's answer are ``None`` in a kinematic plan's rows.
+
+    Attributes:
+        configuration: The configuration at the iteration's start (updated, with geometry).
+        v: The velocity there, shape (nv,) (a kinematic plan: the planned one).
+        phi: ``Phi`` there, shape (r,) [m, rad].
+        residuals: Residual of each level of the stack, shape (L,).
+        waypoint: The waypoint the commands pulled to.
+        timings: Wall time of each stage (:data:`~coop.planning.trajectory.STAGES`) [s].
+        q_d: Desired configuration, shape (nq,).
+        v_d: Desired velocity, shape (nv,).
+        lam_d: Desired contact forces, shape (r,) [N, N m].
+        normal_matrix: ``N`` at the configuration, shape (n_contacts, r).
+        plant: The simulator's step from the state (applied torques, forces).
+    """
+
+    configuration: hqp.Configuration
+    v: Array
+    phi: Array
+    residuals: Array
+    waypoint: int
+    timings: tuple[float, float, float, float]
+    q_d: Array | None = None
+    v_d: Array | None = None
+    lam_d: Array | None = None
+    normal_matrix: Array | None = None
+    plant: SimulationStep | None = None
+
+
+class StateMeasures(NamedTuple):
+    """What :class:`PlantMonitor` measures about one state.
+
+    Attributes:
+        min_distance: Smallest signed distance of any collision pair [m].
+        min_obstacle_distance: Smallest over the pairs with a static obstacle [m].
+        joint_limit_excess: Largest excess of a joint beyond its limits [rad] (0 within).
+        object_error: The object's position [m] and orientation [rad] error to the goal.
+        closure_error: Per contact, the norm of the linear part of ``Phi`` [m].
+        closure_angle: Per contact, the norm of the angular part [rad].
+    """
+
+    min_distance: float
+    min_obstacle_distance: float
+    joint_limit_excess: float
+    object_error: tuple[float, float]
+    closure_error: Array
+    closure_angle: Array
 
 
 class PlantMonitor:
     """Per-row quantities both planners record about the real (or kinematic) state.
 
     Attributes:
+        dt: The planner's step [s] (row ``k`` is at time ``k dt``).
         obstacle_pairs: Indices of the collision pairs that involve a static obstacle.
         linear_rows: Mask of the rows of ``Phi`` (and ``lambda``) that are
             positions [m] (forces [N]); the others, the angular rows of rigid
@@ -50,7 +112,7 @@ class PlantMonitor:
                 linear[contact.rows.start + 3 : contact.rows.stop] = False
         self.linear_rows = linear
         self._n_contacts = len(system.contacts)
-        self._contact_gain = planning.settings.contact_gain
+        self.dt = planning.settings.dt
 
     def object_error(self, q: Array) -> tuple[float, float]:
         """Position [m] and orientation [rad] error of the object to the final goal."""
@@ -67,78 +129,28 @@ class PlantMonitor:
         angular = np.bincount(self._contact_of_row, squares * ~self.linear_rows, count)
         return np.sqrt(linear), np.sqrt(angular)
 
-    def contact_error_from_rows(self, contact_rows: hqp.Level) -> Array:
-        """``Phi`` from the stack's contact rows ``J_Phi qdot = -k Phi``."""
-        return contact_rows.b / -self._contact_gain
-
     def contact_error_at(self, configuration: hqp.Configuration) -> Array:
         """``Phi`` of the planner's contact tasks at ``configuration``."""
         if not self.planning.contacts:
             return np.zeros(0)
         return np.concatenate([c.compute_error(configuration) for c in self.planning.contacts])
 
-    def record_state(
-        self, recorder: TrajectoryRecorder, row: int, configuration: hqp.Configuration, phi: Array
-    ) -> None:
-        """Distances, limits, closure and the object's error at ``configuration``."""
-        distances = configuration.distances
-        recorder.min_distance[row] = distances.min() if distances.size else np.inf
-        recorder.min_obstacle_distance[row] = (
-            distances[self.obstacle_pairs].min() if self.obstacle_pairs.size else np.inf
-        )
-        joints = configuration.q[self._limited_q]
-        recorder.joint_limit_excess[row] = max(
-            0.0, float(np.max(joints - self._upper)), float(np.max(self._lower - joints))
-        )
-        recorder.object_error[row] = self.object_error(configuration.q)
-        recorder.closure_error[row], recorder.closure_angle[row] = self.closure_of(phi)
+    def measure(self, configuration: hqp.Configuration, phi: Array) -> StateMeasures:
+        """Distances, limits, closure and the object's error at ``configuration``.
 
-    def record_step(
-        self,
-        recorder: TrajectoryRecorder,
-        row: int,
-        configuration: hqp.Configuration,
-        v: Array,
-        q_d: Array,
-        v_d: Array,
-        lam_d: Array,
-        normal_matrix: Array,
-        plant: SimulationStep,
-        phi: Array,
-        residuals: Array,
-        timings: tuple[float, float, float, float],
-        waypoint: int,
-    ) -> None:
-        """One iteration's row: the state at its start, its commands, the plant's answer.
-
-        ``waypoint`` is the one the commands pulled to (the plan's, when executing one).
+        Args:
+            configuration: The state's configuration, updated, with geometry.
+            phi: ``Phi`` there, shape (r,) [m, rad].
         """
-        recorder.t[row] = row * self.planning.settings.dt
-        recorder.q[row], recorder.v[row] = configuration.q, v
-        recorder.q_d[row], recorder.v_d[row] = q_d, v_d
-        recorder.tau[row], recorder.lam[row], recorder.lam_d[row] = plant.tau, plant.lam, lam_d
-        recorder.level_residuals[row] = residuals
-        recorder.waypoint[row] = waypoint
-        recorder.saturated[row] = bool(plant.saturated.any())
-        recorder.timings[row] = timings
-        recorder.normal_force[row] = normal_matrix @ plant.lam
-        self.record_state(recorder, row, configuration, phi)
-
-    def record_final(
-        self,
-        recorder: TrajectoryRecorder,
-        row: int,
-        configuration: hqp.Configuration,
-        v: Array,
-        waypoint: int,
-    ) -> None:
-        """The final state ``(configuration.q, v)`` as the last row (no command); close."""
-        recorder.t[row] = row * self.planning.settings.dt
-        recorder.q[row] = configuration.q
-        recorder.v[row] = v
-        recorder.waypoint[row] = waypoint
-        self.record_state(recorder, row, configuration, self.contact_error_at(configuration))
-        recorder.count = row + 1
+        distances = configuration.distances
+        joints = configuration.q[self._limited_q]
+        return StateMeasures(
+            distances.min() if distances.size else np.inf,
+            distances[self.obstacle_pairs].min() if self.obstacle_pairs.size else np.inf,
+            max(0.0, float(np.max(joints - self._upper)), float(np.max(self._lower - joints))),
+            self.object_error(configuration.q),
+            *self.closure_of(phi),
+        )
 
     def recorder(self, capacity: int) -> TrajectoryRecorder:
         """An empty record for ``capacity`` iterations of this scenario."""
@@ -151,4 +163,156 @@ class PlantMonitor:
             len(system.contacts),
             self.planning.level_names,
             self.linear_rows,
+            monitor=self,
+        )
+
+
+class TrajectoryRecorder:
+    """Preallocated rows, filled one iteration at a time (no appends in the loop).
+
+    :meth:`record` and :meth:`record_final` are the one way the planners write a
+    row; the arrays are public for the metrics' tests, which fill them by hand.
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        nq: int,
+        nv: int,
+        n_rows: int,
+        n_contacts: int,
+        level_names: tuple[str, ...],
+        linear_rows: npt.ArrayLike,
+        monitor: PlantMonitor | None = None,
+    ) -> None:
+        """Allocate ``capacity + 1`` rows (the last for the final state).
+
+        Args:
+            capacity: Largest number of iterations.
+            nq: Configuration size.
+            nv: Velocity size.
+            n_rows: Contact rows (of ``lam``).
+            n_contacts: Contacts.
+            level_names: Names of the stack's levels.
+            linear_rows: Which of the ``n_rows`` rows are forces [N] (the others a rigid
+                grasp's torques [N m]), shape (n_rows,).
+            monitor: What :meth:`record` and :meth:`record_final` measure the
+                states with (:meth:`PlantMonitor.recorder` passes itself).
+
+        Raises:
+            PlannerError: ``linear_rows`` is not a boolean mask of shape (n_rows,).
+        """
+        mask = np.asarray(linear_rows)
+        if mask.dtype != np.bool_ or mask.shape != (n_rows,):
+            raise PlannerError(
+                f"TrajectoryRecorder: linear_rows must be a boolean mask of shape ({n_rows},), "
+                f"got {mask.dtype} of shape {mask.shape}"
+            )
+        n = capacity + 1
+        self.monitor = monitor
+        self.linear_rows = mask.copy()
+        self.level_names = level_names
+        self.count = 0
+        nan = np.nan
+        self.t = np.full(n, nan)
+        self.q = np.full((n, nq), nan)
+        self.v = np.full((n, nv), nan)
+        self.q_d = np.full((n, nq), nan)
+        self.v_d = np.full((n, nv), nan)
+        self.tau = np.full((n, nv), nan)
+        self.lam = np.full((n, n_rows), nan)
+        self.lam_d = np.full((n, n_rows), nan)
+        self.level_residuals = np.full((n, len(level_names)), nan)
+        self.closure_error = np.full((n, n_contacts), nan)
+        self.closure_angle = np.full((n, n_contacts), nan)
+        self.normal_force = np.full((n, n_contacts), nan)
+        self.object_error = np.full((n, 2), nan)
+        self.waypoint = np.zeros(n, dtype=int)
+        self.min_distance = np.full(n, nan)
+        self.min_obstacle_distance = np.full(n, nan)
+        self.joint_limit_excess = np.zeros(n)
+        self.saturated = np.zeros(n, dtype=bool)
+        self.timings = np.full((n, len(STAGES)), nan)
+        self.iteration_time = np.full(n, nan)
+
+    def record(self, row: int, step: StepRecord) -> None:
+        """Row ``row``: the iteration's state, its commands and the plant's answer.
+
+        A kinematic row (``step.plant`` is ``None``) keeps no commands or forces.
+        """
+        monitor = self._monitor()
+        self.t[row] = row * monitor.dt
+        self.q[row], self.v[row] = step.configuration.q, step.v
+        self.level_residuals[row] = step.residuals
+        self.waypoint[row] = step.waypoint
+        self.timings[row] = step.timings
+        plant = step.plant
+        if plant is not None:
+            self.q_d[row], self.v_d[row] = step.q_d, step.v_d
+            self.tau[row], self.lam[row], self.lam_d[row] = plant.tau, plant.lam, step.lam_d
+            self.saturated[row] = bool(plant.saturated.any())
+            self.normal_force[row] = step.normal_matrix @ plant.lam
+        self._record_state(row, monitor.measure(step.configuration, step.phi))
+
+    def record_final(
+        self, row: int, configuration: hqp.Configuration, v: Array, waypoint: int
+    ) -> None:
+        """The final state ``(configuration.q, v)`` as the last row (no command); close.
+
+        Args:
+            row: The row after the last iteration's.
+            configuration: The final configuration, updated, with geometry.
+            v: The final velocity, shape (nv,).
+            waypoint: The waypoint the goal task pulls to there.
+        """
+        monitor = self._monitor()
+        self.t[row] = row * monitor.dt
+        self.q[row] = configuration.q
+        self.v[row] = v
+        self.waypoint[row] = waypoint
+        phi = monitor.contact_error_at(configuration)
+        self._record_state(row, monitor.measure(configuration, phi))
+        self.count = row + 1
+
+    def _record_state(self, row: int, state: StateMeasures) -> None:
+        self.min_distance[row] = state.min_distance
+        self.min_obstacle_distance[row] = state.min_obstacle_distance
+        self.joint_limit_excess[row] = state.joint_limit_excess
+        self.object_error[row] = state.object_error
+        self.closure_error[row], self.closure_angle[row] = state.closure_error, state.closure_angle
+
+    def _monitor(self) -> PlantMonitor:
+        if self.monitor is None:
+            raise PlannerError("TrajectoryRecorder: recording a row needs a monitor")
+        return self.monitor
+
+    def finish(self, method: str, dt: float, extras: dict | None = None) -> Trajectory:
+        """The rows written so far as a :class:`Trajectory`."""
+        k = self.count
+        return Trajectory(
+            method=method,
+            dt=dt,
+            t=self.t[:k].copy(),
+            q=self.q[:k].copy(),
+            v=self.v[:k].copy(),
+            q_d=self.q_d[:k].copy(),
+            v_d=self.v_d[:k].copy(),
+            tau=self.tau[:k].copy(),
+            lam=self.lam[:k].copy(),
+            lam_d=self.lam_d[:k].copy(),
+            level_residuals=self.level_residuals[:k].copy(),
+            level_names=self.level_names,
+            closure_error=self.closure_error[:k].copy(),
+            closure_angle=self.closure_angle[:k].copy(),
+            normal_force=self.normal_force[:k].copy(),
+            object_error=self.object_error[:k].copy(),
+            waypoint=self.waypoint[:k].copy(),
+            min_distance=self.min_distance[:k].copy(),
+            min_obstacle_distance=self.min_obstacle_distance[:k].copy(),
+            joint_limit_excess=self.joint_limit_excess[:k].copy(),
+            saturated=self.saturated[:k].copy(),
+            linear_rows=self.linear_rows.copy(),
+            timings=self.timings[:k].copy(),
+            iteration_time=self.iteration_time[:k].copy(),
+            extras=dict(extras or {}),
         )

@@ -10,12 +10,13 @@ In decreasing priority:
    bounded speed.
 
 The decision variable is the velocity of the whole system, ``qdot``
-(``nv``, the object's 6 included).
+(``nv``, the object's 6 included). :meth:`PlanningStack.plan` is lines 1-3 of
+Algorithm 2 at one configuration: the stack, the force reference, the solve and
+``q_d = q + qdot_d dt``, returned as one :class:`PlanStep`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -23,9 +24,6 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._checks import is_count, is_finite_real, is_positive
-from coop.control.force_motion import ForceMotionGains
-from coop.exceptions import PlannerError
 from coop.model.contact_forces import (
     internal_contact_forces,
     load_contact_forces,
@@ -33,138 +31,50 @@ from coop.model.contact_forces import (
 )
 from coop.model.poses import pose_error
 from coop.planning.scenario import Scenario
+from coop.planning.settings import PlannerSettings
+from coop.planning.trajectory import Stopwatch
 
 Array = npt.NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class PlannerSettings:
-    """Settings shared by :class:`~coop.IterativePlanner` and :class:`~coop.TwoStagePlanner`.
-
-    ``None`` takes the scenario's suggestion.
+class ForceReference(NamedTuple):
+    """Desired contact forces at a configuration.
 
     Attributes:
-        solver: hqp backend of the stack (any of ``hqp.available_solvers()``;
-            ``pinv`` and ``dls`` solve it with the inequality levels as an
-            active set, :func:`as_active_equalities`).
-        dt: Planner, controller and simulation step [s].
-        max_iterations: Iteration budget.
-        contact_gain: ``k`` of the contact rows ``J_Phi qdot = -k Phi`` [1/s].
-        joint_limit_gain: Fraction of the distance to a position limit that one
-            step may cover, in (0, 1].
-        goal_gain: Decay rate of the object's pose error to its waypoint [1/s].
-        max_linear_speed: Cap on the object's commanded speed [m/s].
-        max_angular_speed: Cap on its commanded angular speed [rad/s].
-        max_linear_acceleration: Cap on the change of the commanded speed
-            [m/s^2]: a step in the object's desired velocity (at the start, at
-            a via point) would need an impulse the contacts cannot give.
-        max_angular_acceleration: The same for the angular speed [rad/s^2].
-        safety_distance: ``d_s`` of the velocity dampers [m].
-        influence_distance: ``d_i`` [m], > ``d_s``.
-        damper_gain: ``xi`` of the dampers [m/s].
-        collision_rows: Rows of the collision level: the nearest pairs within
-            ``influence_distance`` (``None``: one row per pair); a fixed count
-            keeps the QPs small and their dimensions fixed. 20 is the collision
-            level of the hqp benchmark's paper-shaped stack (issue 2);
-            three_pa10 has 279 pairs, most of them arm against arm and far
-            apart.
-        via_tolerance: ``(position [m], orientation [rad])`` at which a via
-            point counts as passed.
-        integrator: ``"semi_implicit_euler"`` or ``"rk4"`` for the plant.
-        controller_gains: Gains of the force-motion controllers (the
-            scenario's :attr:`~coop.Scenario.controller_gains` if ``None``).
-        hold_time: The grasp is held this long before a run [s] (see
-            :meth:`coop.planning.closed_loop.ClosedLoop.hold`).
+        lam_d: Squeeze plus load share, shape (n_contact_rows,) [N, N m].
+        normal_matrix: ``N``: ``N @ lam`` are the contacts' normal forces [N],
+            shape (n_contacts, n_contact_rows).
     """
 
-    solver: str = "proxsuite"
-    dt: float | None = None
-    max_iterations: int | None = None
-    contact_gain: float = 20.0
-    joint_limit_gain: float = 0.5
-    goal_gain: float = 2.0
-    max_linear_speed: float = 0.1
-    max_angular_speed: float = 0.5
-    max_linear_acceleration: float = 0.5
-    max_angular_acceleration: float = 2.5
-    safety_distance: float | None = None
-    influence_distance: float | None = None
-    damper_gain: float = 0.05
-    collision_rows: int | None = 20
-    via_tolerance: tuple[float, float] = (0.01, float(np.deg2rad(5.0)))
-    integrator: str = "semi_implicit_euler"
-    controller_gains: ForceMotionGains | None = None
-    hold_time: float = 0.3
+    lam_d: Array
+    normal_matrix: Array
 
-    def __post_init__(self) -> None:
-        if self.solver not in hqp.available_solvers():
-            raise PlannerError(
-                f"PlannerSettings: solver={self.solver!r} is not one of {hqp.available_solvers()}"
-            )
-        for name in ("contact_gain", "goal_gain", "max_linear_speed", "max_angular_speed",
-                     "max_linear_acceleration", "max_angular_acceleration", "damper_gain"):
-            value = getattr(self, name)
-            if not is_positive(value):
-                raise PlannerError(f"PlannerSettings: {name} must be > 0, got {value!r}")
-        if not (is_positive(self.joint_limit_gain) and self.joint_limit_gain <= 1):
-            raise PlannerError(
-                f"PlannerSettings: joint_limit_gain must be in (0, 1], got "
-                f"{self.joint_limit_gain!r}"
-            )
-        if self.dt is not None and not is_positive(self.dt):
-            raise PlannerError(f"PlannerSettings: dt must be > 0 [s], got {self.dt!r}")
-        if not (is_finite_real(self.hold_time) and self.hold_time >= 0):
-            raise PlannerError(
-                f"PlannerSettings: hold_time must be >= 0 [s], got {self.hold_time!r}"
-            )
-        if self.max_iterations is not None and not is_count(self.max_iterations):
-            raise PlannerError(
-                f"PlannerSettings: max_iterations must be an integer >= 1, "
-                f"got {self.max_iterations!r}"
-            )
-        if self.collision_rows is not None and not is_count(self.collision_rows):
-            raise PlannerError(
-                f"PlannerSettings: collision_rows must be an integer >= 1 or None, "
-                f"got {self.collision_rows!r}"
-            )
-        tolerance = self.via_tolerance
-        if not (
-            isinstance(tolerance, tuple | list | np.ndarray)
-            and len(tolerance) == 2
-            and all(is_positive(value) for value in tolerance)
-        ):
-            raise PlannerError(
-                "PlannerSettings: via_tolerance must be (position > 0 [m], orientation > 0 "
-                f"[rad]), got {self.via_tolerance!r}"
-            )
 
-    def resolved(self, scenario: Scenario) -> PlannerSettings:
-        """These settings with the scenario's suggestions filled in."""
-        values = {
-            "dt": scenario.dt if self.dt is None else self.dt,
-            "max_iterations": (
-                scenario.max_iterations if self.max_iterations is None else self.max_iterations
-            ),
-            "safety_distance": (
-                scenario.safety_distance if self.safety_distance is None else self.safety_distance
-            ),
-            "influence_distance": (
-                scenario.influence_distance
-                if self.influence_distance is None
-                else self.influence_distance
-            ),
-            "controller_gains": (
-                scenario.controller_gains
-                if self.controller_gains is None
-                else self.controller_gains
-            ),
-        }
-        if values["safety_distance"] >= values["influence_distance"]:
-            raise PlannerError(
-                f"PlannerSettings: safety_distance {values['safety_distance']} m must be below "
-                f"influence_distance {values['influence_distance']} m"
-            )
-        return PlannerSettings(**{**self.__dict__, **values})
+class PlanStep(NamedTuple):
+    """The stack evaluated and solved at one configuration (Algorithm 2, lines 1-3).
+
+    Attributes:
+        q_d: ``q_c^d = q_c + qdot_c^d dt``, on the manifold, shape (nq,).
+        v_d: ``qdot_c^d``, the stack's solution, shape (nv,) [rad/s, m/s].
+        lam_d: Desired contact forces there (squeeze plus load), shape (r,) [N, N m]
+            (``None`` for a kinematic plan).
+        normal_matrix: ``N`` there, shape (n_contacts, r) (``None`` for a kinematic plan).
+        contact_jacobian: ``J_Phi`` there, the contact level's rows, shape (r, nv).
+        phi: ``Phi`` there, the contact level's errors, shape (r,) [m, rad].
+        residuals: Residual of each level of the stack, shape (L,).
+        build_time: Wall time of the stack and the force reference [s].
+        solve_time: Wall time of the solve and the integration [s].
+    """
+
+    q_d: Array
+    v_d: Array
+    lam_d: Array | None
+    normal_matrix: Array | None
+    contact_jacobian: Array
+    phi: Array
+    residuals: Array
+    build_time: float
+    solve_time: float
 
 
 class PlanningStack:
@@ -285,14 +195,20 @@ class PlanningStack:
     def make_solver(self, name: str) -> hqp.HierarchicalSolver:
         """The hqp backend ``name`` for this stack.
 
+        A backend without inequalities (the paper's Algorithm 1, ``pinv`` and
+        ``dls``) takes the joint-limit and collision levels as an active set.
         For ``"dls"`` the per-level ``error_gain`` is this stack's: the contact
         and goal gains, and no error damping on the inequality levels (their
         active rows are not errors).
         """
-        if name != "dls":
-            return hqp.make_solver(name)
-        gains = (self.settings.contact_gain, np.inf, np.inf, self.settings.goal_gain)
-        return hqp.make_solver(name, error_gain=gains[: len(self.level_names)])
+        options = {}
+        if name == "dls":
+            gains = (self.settings.contact_gain, np.inf, np.inf, self.settings.goal_gain)
+            options["error_gain"] = gains[: len(self.level_names)]
+        solver = hqp.make_solver(name, **options)
+        if not solver.supports_inequalities:
+            solver = hqp.make_solver(name, inequalities="active_set", **options)
+        return solver
 
     def goal_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
         """``J qdot = -k e``, the commanded error rate capped in speed and in its change.
@@ -334,6 +250,54 @@ class PlanningStack:
             levels.append(self.goal_rows(configuration))
         return hqp.build_stack(configuration, levels, level_names=self.LEVEL_NAMES[: len(levels)])
 
+    def plan(
+        self,
+        configuration: hqp.Configuration,
+        solver: hqp.HierarchicalSolver,
+        watch: Stopwatch | None = None,
+        forces: bool = True,
+    ) -> PlanStep:
+        """Lines 1-3 of Algorithm 2 at ``configuration``: the stack, solved, one step on.
+
+        Each call is one planner step (the goal rows' rate limiter moves on).
+
+        Args:
+            configuration: The state's configuration, updated, with geometry.
+            solver: A backend from :meth:`make_solver` (warm-started across calls).
+            watch: Times the two stages: ``build_time`` is its lap up to the
+                built stack (so it includes what the caller did since its last
+                lap), ``solve_time`` the next one; a fresh one if ``None``.
+            forces: Whether to compute the force reference (a kinematic plan
+                has no forces: ``lam_d`` and ``normal_matrix`` are then ``None``).
+
+        Returns:
+            The desired state and forces, the contact rows and the residuals.
+
+        Raises:
+            hqp.SolverError: The backend failed on the stack.
+        """
+        watch = watch or Stopwatch()
+        stack = self.build(configuration)
+        contacts = stack.levels[0]  # J_Phi qdot = -k Phi, in the system's contact order
+        lam_d, normal_matrix = (
+            self.force_reference(configuration, contacts.A) if forces else (None, None)
+        )
+        build_time = watch.lap()
+        solution = solver.solve(stack)
+        q_d = pin.integrate(configuration.model, configuration.q, solution.x * self.settings.dt)
+        solve_time = watch.lap()
+        return PlanStep(
+            q_d=q_d,
+            v_d=solution.x,
+            lam_d=lam_d,
+            normal_matrix=normal_matrix,
+            contact_jacobian=contacts.A,
+            phi=contacts.b / -self.settings.contact_gain,
+            residuals=solution.residuals,
+            build_time=build_time,
+            solve_time=solve_time,
+        )
+
     def force_reference(
         self, configuration: hqp.Configuration, contact_jacobian: Array | None = None
     ) -> ForceReference:
@@ -361,80 +325,3 @@ class PlanningStack:
             )
         return ForceReference(reference, normal_matrix)
 
-
-EQUALITY_ONLY = frozenset({"pinv", "dls"})
-"""Backends that take equalities only (the paper's Algorithm 1)."""
-
-
-def as_active_equalities(
-    stack: hqp.Stack, solver: hqp.HierarchicalSolver, passes: int = 4
-) -> hqp.Solution:
-    """Algorithm 1 with inequalities as an active set (paper Section II.A).
-
-    The inequality rows that the current solution violates become equalities
-    at the violated bound, in their level, and the equality stack is solved
-    again; rows once active stay active. Stops when nothing is violated or
-    after ``passes`` solves.
-
-    Args:
-        stack: A stack with inequality levels.
-        solver: An equality-only backend (``"pinv"`` or ``"dls"``).
-        passes: Largest number of solves.
-
-    Returns:
-        The last solution, with the residuals of the equality stack it solved.
-
-    Raises:
-        hqp.UnsupportedTask: The stack has hard bounds ``lb``/``ub`` (they are
-            not rows of a level, and the equality backends cannot keep them).
-    """
-    if stack.has_bounds:
-        raise hqp.UnsupportedTask(
-            f"as_active_equalities: the stack has hard bounds lb/ub, which "
-            f"{type(solver).__name__} cannot keep; use a QP backend"
-        )
-    active = [np.zeros(level.C.shape[0], dtype=bool) for level in stack.levels]
-    target = [np.zeros(level.C.shape[0]) for level in stack.levels]
-    solution = None
-    for _ in range(passes):
-        levels = []
-        for level, on, value in zip(stack.levels, active, target, strict=True):
-            tasks = list(level.equalities)
-            if on.any():
-                tasks.append(hqp.Equality(level.C[on], value[on], f"{level.name}:active"))
-            levels.append(hqp.Level(tasks, level.name))
-        solution = solver.solve(hqp.Stack(levels))
-        changed = False
-        for level, on, value in zip(stack.levels, active, target, strict=True):
-            if not level.C.shape[0]:
-                continue
-            y = level.C @ solution.x
-            above, below = y > level.upper, y < level.lower
-            new = (above | below) & ~on
-            if new.any():
-                value[new & above] = level.upper[new & above]
-                value[new & below] = level.lower[new & below]
-                on |= new
-                changed = True
-        if not changed:
-            break
-    assert solution is not None
-    return solution
-
-
-def solve_stack(name: str, solver: hqp.HierarchicalSolver, stack: hqp.Stack) -> hqp.Solution:
-    """``solver.solve(stack)``, through :func:`as_active_equalities` for pinv/dls."""
-    return as_active_equalities(stack, solver) if name in EQUALITY_ONLY else solver.solve(stack)
-
-
-class ForceReference(NamedTuple):
-    """Desired contact forces at a configuration.
-
-    Attributes:
-        lam_d: Squeeze plus load share, shape (n_contact_rows,) [N, N m].
-        normal_matrix: ``N``: ``N @ lam`` are the contacts' normal forces [N],
-            shape (n_contacts, n_contact_rows).
-    """
-
-    lam_d: Array
-    normal_matrix: Array

@@ -1,7 +1,8 @@
-"""What a planner run leaves behind: one row per iteration, in preallocated arrays."""
+"""What a planner run leaves behind: one row per iteration; the wall time of its stages."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -11,6 +12,29 @@ Array = npt.NDArray[np.float64]
 
 STAGES = ("stack_build", "hqp", "controller", "dynamics")
 """The four stages of a planner iteration, in the order of :attr:`Trajectory.timings`."""
+
+
+class Stopwatch:
+    """Wall time of consecutive stages of one iteration [s], from ``time.perf_counter``."""
+
+    __slots__ = ("_start", "_mark")
+
+    def __init__(self) -> None:
+        self.restart()
+
+    def restart(self) -> None:
+        """Start again: the next lap and the total count from now."""
+        self._start = self._mark = time.perf_counter()
+
+    def lap(self) -> float:
+        """Time since the last lap (or the start) [s]."""
+        now = time.perf_counter()
+        elapsed, self._mark = now - self._mark, now
+        return elapsed
+
+    def total(self) -> float:
+        """Time since the start [s]."""
+        return time.perf_counter() - self._start
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,95 +109,3 @@ class Trajectory:
 
     def __len__(self) -> int:
         return self.t.size
-
-
-class TrajectoryRecorder:
-    """Preallocated rows, filled one iteration at a time (no appends in the loop)."""
-
-    def __init__(
-        self,
-        capacity: int,
-        nq: int,
-        nv: int,
-        n_rows: int,
-        n_contacts: int,
-        level_names: tuple[str, ...],
-        linear_rows: npt.ArrayLike,
-    ) -> None:
-        """Allocate ``capacity + 1`` rows (the last for the final state).
-
-        Args:
-            capacity: Largest number of iterations.
-            nq: Configuration size.
-            nv: Velocity size.
-            n_rows: Contact rows (of ``lam``).
-            n_contacts: Contacts.
-            level_names: Names of the stack's levels.
-            linear_rows: Which of the ``n_rows`` rows are forces [N] (the others a rigid
-                grasp's torques [N m]), shape (n_rows,).
-
-        Raises:
-            ValueError: ``linear_rows`` is not a boolean mask of shape (n_rows,).
-        """
-        mask = np.asarray(linear_rows)
-        if mask.dtype != np.bool_ or mask.shape != (n_rows,):
-            raise ValueError(
-                f"TrajectoryRecorder: linear_rows must be a boolean mask of shape ({n_rows},), "
-                f"got {mask.dtype} of shape {mask.shape}"
-            )
-        n = capacity + 1
-        self.linear_rows = mask.copy()
-        self.level_names = level_names
-        self.count = 0
-        nan = np.nan
-        self.t = np.full(n, nan)
-        self.q = np.full((n, nq), nan)
-        self.v = np.full((n, nv), nan)
-        self.q_d = np.full((n, nq), nan)
-        self.v_d = np.full((n, nv), nan)
-        self.tau = np.full((n, nv), nan)
-        self.lam = np.full((n, n_rows), nan)
-        self.lam_d = np.full((n, n_rows), nan)
-        self.level_residuals = np.full((n, len(level_names)), nan)
-        self.closure_error = np.full((n, n_contacts), nan)
-        self.closure_angle = np.full((n, n_contacts), nan)
-        self.normal_force = np.full((n, n_contacts), nan)
-        self.object_error = np.full((n, 2), nan)
-        self.waypoint = np.zeros(n, dtype=int)
-        self.min_distance = np.full(n, nan)
-        self.min_obstacle_distance = np.full(n, nan)
-        self.joint_limit_excess = np.zeros(n)
-        self.saturated = np.zeros(n, dtype=bool)
-        self.timings = np.full((n, len(STAGES)), nan)
-        self.iteration_time = np.full(n, nan)
-
-    def finish(self, method: str, dt: float, extras: dict | None = None) -> Trajectory:
-        """The rows written so far as a :class:`Trajectory`."""
-        k = self.count
-        return Trajectory(
-            method=method,
-            dt=dt,
-            t=self.t[:k].copy(),
-            q=self.q[:k].copy(),
-            v=self.v[:k].copy(),
-            q_d=self.q_d[:k].copy(),
-            v_d=self.v_d[:k].copy(),
-            tau=self.tau[:k].copy(),
-            lam=self.lam[:k].copy(),
-            lam_d=self.lam_d[:k].copy(),
-            level_residuals=self.level_residuals[:k].copy(),
-            level_names=self.level_names,
-            closure_error=self.closure_error[:k].copy(),
-            closure_angle=self.closure_angle[:k].copy(),
-            normal_force=self.normal_force[:k].copy(),
-            object_error=self.object_error[:k].copy(),
-            waypoint=self.waypoint[:k].copy(),
-            min_distance=self.min_distance[:k].copy(),
-            min_obstacle_distance=self.min_obstacle_distance[:k].copy(),
-            joint_limit_excess=self.joint_limit_excess[:k].copy(),
-            saturated=self.saturated[:k].copy(),
-            linear_rows=self.linear_rows.copy(),
-            timings=self.timings[:k].copy(),
-            iteration_time=self.iteration_time[:k].copy(),
-            extras=dict(extras or {}),
-        )

@@ -11,29 +11,26 @@ executes again, up to a number of rounds.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 import hqp
 from coop._checks import is_count
 from coop.exceptions import PlannerError
-from coop.planning.closed_loop import ClosedLoop
+from coop.planning.closed_loop import ClosedLoop, HoldResult, LoopReference, PlantState
 from coop.planning.iterative import Progress
 from coop.planning.metrics import CLOSURE_LOSS
-from coop.planning.recording import PlantMonitor
+from coop.planning.recording import PlantMonitor, StepRecord, TrajectoryRecorder
 from coop.planning.scenario import Scenario
-from coop.planning.stack import (
-    PlannerSettings,
-    PlanningStack,
-    solve_stack,
-)
-from coop.planning.trajectory import Trajectory, TrajectoryRecorder
+from coop.planning.settings import PlannerSettings
+from coop.planning.stack import PlanningStack
+from coop.planning.trajectory import Stopwatch, Trajectory
 
 Array = npt.NDArray[np.float64]
+
 
 @dataclass(frozen=True)
 class Round:
@@ -67,6 +64,14 @@ class Round:
     violation: str | None
     violation_time: float | None
     final_position_error_m: float
+
+
+class _Execution(NamedTuple):
+    """Where a round's execution stopped: the state there, the next row, what ended it."""
+
+    state: PlantState
+    row: int
+    violation: str | None
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,10 +158,8 @@ class TwoStagePlanner:
         Returns:
             The kinematic trajectory (``q``, ``v``; no forces).
         """
-        scenario, settings = self.scenario, self.settings
-        system = scenario.system
-        name = self.kinematic_solver
-        solver = self.planning.make_solver(name)
+        system = self.scenario.system
+        solver = self.planning.make_solver(self.kinematic_solver)
         configuration = system.configuration(q_start)
         if v_start is None:
             self.planning.reset()
@@ -164,43 +167,33 @@ class TwoStagePlanner:
             self.planning.continue_from(configuration, v_start, waypoint)
         recorder = self.monitor.recorder(budget)
         q = np.array(q_start, dtype=float)
-        clock = time.perf_counter
-        reached = False
-        k = 0
-        for k in range(budget):
-            if self.planning.arrived(q):
-                reached = True
-                break
-            if k:
+        watch = Stopwatch()
+        row = 0
+        while not (reached := self.planning.arrived(q)) and row < budget:
+            watch.restart()
+            if row:
                 configuration.update(q)
-            start = clock()
-            stack = self.planning.build(configuration)
-            built = clock()
-            solution = solve_stack(name, solver, stack)
-            solved = clock()
-            recorder.t[k] = k * settings.dt
-            recorder.q[k], recorder.v[k] = q, solution.x
-            recorder.level_residuals[k] = solution.residuals[: len(self.planning.level_names)]
-            recorder.waypoint[k] = self.planning.waypoint
-            recorder.timings[k] = (built - start, solved - built, 0.0, 0.0)
-            recorder.iteration_time[k] = solved - start
-            self.monitor.record_state(
-                recorder, k, configuration, self.monitor.contact_error_from_rows(stack.levels[0])
-            )
-            q = pin.integrate(system.model, q, solution.x * settings.dt)
-        else:
-            k = budget
-            reached = self.planning.arrived(q)
+            step = self.planning.plan(configuration, solver, watch, forces=False)
+            timings = (step.build_time, step.solve_time, 0.0, 0.0)
+            recorder.record(row, StepRecord(
+                configuration, step.v_d, step.phi, step.residuals, self.planning.waypoint, timings
+            ))
+            recorder.iteration_time[row] = watch.total()
+            q = step.q_d
+            row += 1
         configuration.update(q)
         # A kinematic plan ends where it stops: no velocity after the last step.
-        self.monitor.record_final(recorder, k, configuration, np.zeros(system.nv),
-                                  self.planning.waypoint)
-        return recorder.finish("kinematic", settings.dt, {"converged": reached})
+        recorder.record_final(row, configuration, np.zeros(system.nv), self.planning.waypoint)
+        return recorder.finish("kinematic", self.settings.dt, {"converged": reached})
 
     # -- stage 2 ----------------------------------------------------------------
 
     def run(self, progress: Progress | None = None) -> TwoStageResult:
         """Hold the grasp, then plan and execute, round after round.
+
+        Each round plans from the executed state where the previous one ended
+        (heading to the waypoint it was heading to), then executes the plan
+        until its end or the first violation.
 
         Args:
             progress: Called after each executed step (for a progress bar).
@@ -209,91 +202,129 @@ class TwoStagePlanner:
             The joined executed trajectory, the rounds and the plans.
         """
         scenario, settings = self.scenario, self.settings
-        system = scenario.system
         budget = self.budget_factor * settings.max_iterations
         self.loop.reset()
         held = self.loop.hold(scenario.q0, settings.hold_time)
-        q, v, lam = held.q, held.v, held.lam
+        state = held.state
         recorder = self.monitor.recorder(budget)
-        configuration = system.configuration(q)
+        configuration = scenario.system.configuration(state.q)
         rounds: list[Round] = []
         plans: list[Trajectory] = []
         row = 0
-        clock = time.perf_counter
         for index in range(self.max_rounds):
             if row >= budget:
                 break
-            planning_start = clock()
+            watch = Stopwatch()
             if index == 0:
-                plan = self.plan(q, budget - row)
+                plan = self.plan(state.q, budget - row)
             else:
-                plan = self.plan(q, budget - row, v, int(recorder.waypoint[row - 1]))
-            planning_time = clock() - planning_start
+                plan = self.plan(state.q, budget - row, state.v, int(recorder.waypoint[row - 1]))
+            planning_time = watch.total()
             plans.append(plan)
-            execution_start = clock()
-            start_row = row
-            violation = None
-            for j in range(plan.iterations):
-                start = clock()
-                if row:
-                    configuration.update(q)
-                jacobian = system.contact_jacobian(configuration)
-                lam_d, normal_matrix = self.planning.force_reference(configuration, jacobian)
-                built = clock()
-                # Open execution: the plan's next configuration and its velocity.
-                q_d, v_d = plan.q[j + 1], plan.v[j]
-                step = self.loop.step(q, v, lam, q_d, v_d, lam_d, jacobian)
-                plant = step.plant
-                self.monitor.record_step(
-                    recorder, row, configuration, v, q_d, v_d, lam_d, normal_matrix, plant,
-                    self.monitor.contact_error_at(configuration), plan.level_residuals[j],
-                    (built - start, 0.0, step.controller_time, step.dynamics_time),
-                    int(plan.waypoint[j]),
-                )
-                recorder.iteration_time[row] = clock() - start
-                violation = self._violation(recorder, row)
-                q, v, lam = plant.q, plant.v, plant.lam
-                row += 1
-                if progress is not None:
-                    progress(row, budget, float(recorder.object_error[row - 1, 0]))
-                if violation is not None:
-                    break
-            configuration.update(q)
-            position = self.monitor.object_error(q)[0]
-            if violation is None and not self.planning.arrived(q):
-                violation = "goal_missed"
-            rounds.append(
-                Round(
-                    index=index,
-                    start_time=start_row * settings.dt,
-                    planned_iterations=plan.iterations,
-                    planning_time_s=planning_time,
-                    plan_reached_goal=bool(plan.extras["converged"]),
-                    plan_min_distance_m=float(np.nanmin(plan.min_distance)),
-                    plan_max_closure_error_m=float(np.nanmax(plan.closure_error)),
-                    executed_iterations=row - start_row,
-                    execution_time_s=clock() - execution_start,
-                    violation=violation,
-                    violation_time=None if violation is None else (row - 1) * settings.dt,
-                    final_position_error_m=float(position),
-                )
-            )
-            if violation is None:
+            watch.restart()
+            execution = self._execute(plan, state, configuration, recorder, row, budget, progress)
+            configuration.update(execution.state.q)
+            rounds.append(self._round(index, plan, planning_time, row, execution, watch))
+            state, row = execution.state, execution.row
+            if rounds[-1].violation is None:
                 break
         final_waypoint = int(recorder.waypoint[row - 1]) if row else 0
-        self.monitor.record_final(recorder, row, configuration, v, final_waypoint)
+        recorder.record_final(row, configuration, state.v, final_waypoint)
+        extras = self._extras(rounds, held, state)
+        trajectory = recorder.finish(self.method, settings.dt, extras)
+        return TwoStageResult(trajectory, tuple(rounds), tuple(plans))
+
+    def _execute(
+        self,
+        plan: Trajectory,
+        state: PlantState,
+        configuration: hqp.Configuration,
+        recorder: TrajectoryRecorder,
+        row: int,
+        budget: int,
+        progress: Progress | None,
+    ) -> _Execution:
+        """Stage 2: the plan's states as the controllers' references, open loop.
+
+        From ``state`` (recorded from row ``row``) until the plan's end or the
+        first executed row that breaks a constraint (:meth:`_violation`).
+        """
+        system = self.scenario.system
+        watch = Stopwatch()
+        violation = None
+        for j in range(plan.iterations):
+            watch.restart()
+            if row:
+                configuration.update(state.q)
+            jacobian = system.contact_jacobian(configuration)
+            lam_d, normal_matrix = self.planning.force_reference(configuration, jacobian)
+            build_time = watch.lap()
+            # Open execution: the plan's next configuration and its velocity.
+            desired = LoopReference(plan.q[j + 1], plan.v[j], lam_d)
+            step = self.loop.step(state, desired, jacobian)
+            recorder.record(row, StepRecord(
+                configuration, state.v, self.monitor.contact_error_at(configuration),
+                plan.level_residuals[j], int(plan.waypoint[j]),
+                (build_time, 0.0, step.controller_time, step.dynamics_time),
+                desired.q_d, desired.v_d, lam_d, normal_matrix, step.plant,
+            ))
+            recorder.iteration_time[row] = watch.total()
+            violation = self._violation(recorder, row)
+            state = step.state
+            row += 1
+            if progress is not None:
+                progress(row, budget, float(recorder.object_error[row - 1, 0]))
+            if violation is not None:
+                break
+        return _Execution(state, row, violation)
+
+    def _round(
+        self,
+        index: int,
+        plan: Trajectory,
+        planning_time: float,
+        start_row: int,
+        execution: _Execution,
+        execution_watch: Stopwatch,
+    ) -> Round:
+        """Round ``index`` from its plan and its execution (the configuration updated).
+
+        An execution that ends without a violation but short of the goal is
+        ``"goal_missed"``.
+        """
+        dt = self.settings.dt
+        q = execution.state.q
+        position = self.monitor.object_error(q)[0]
+        violation = execution.violation
+        if violation is None and not self.planning.arrived(q):
+            violation = "goal_missed"
+        return Round(
+            index=index,
+            start_time=start_row * dt,
+            planned_iterations=plan.iterations,
+            planning_time_s=planning_time,
+            plan_reached_goal=bool(plan.extras["converged"]),
+            plan_min_distance_m=float(np.nanmin(plan.min_distance)),
+            plan_max_closure_error_m=float(np.nanmax(plan.closure_error)),
+            executed_iterations=execution.row - start_row,
+            execution_time_s=execution_watch.total(),
+            violation=violation,
+            violation_time=None if violation is None else (execution.row - 1) * dt,
+            final_position_error_m=float(position),
+        )
+
+    def _extras(self, rounds: list[Round], held: HoldResult, state: PlantState) -> dict:
+        """The executed trajectory's ``extras``: convergence, the rounds, the hold."""
         converged = rounds[-1].violation is None if rounds else False
-        extras = {
-            "converged": converged and self.planning.arrived(q),
-            "scenario": scenario.name,
+        return {
+            "converged": converged and self.planning.arrived(state.q),
+            "scenario": self.scenario.name,
             "kinematic_solver": self.kinematic_solver,
             "rounds": [r.__dict__ for r in rounds],
             "planning_time_s": sum(r.planning_time_s for r in rounds),
             "planned_iterations": sum(r.planned_iterations for r in rounds),
             "hold": {"steps": held.steps, "min_normal_force": held.min_normal_force},
         }
-        trajectory = recorder.finish(self.method, settings.dt, extras)
-        return TwoStageResult(trajectory, tuple(rounds), tuple(plans))
 
     # -- checks -------------------------------------------------------------------
 
