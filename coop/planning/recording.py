@@ -141,6 +141,9 @@ class PlantMonitor:
         Args:
             configuration: The state's configuration, updated, with geometry.
             phi: ``Phi`` there, shape (r,) [m, rad].
+
+        Returns:
+            What a row records about the state.
         """
         distances = configuration.distances
         joints = configuration.q[self._limited_q]
@@ -238,7 +241,13 @@ class TrajectoryRecorder:
     def record(self, row: int, step: StepRecord) -> None:
         """Row ``row``: the iteration's state, its commands and the plant's answer.
 
-        A kinematic row (``step.plant`` is ``None``) keeps no commands or forces.
+        Args:
+            row: The iteration's row (its time is ``row * dt``).
+            step: What the iteration did; a kinematic row (``step.plant`` is
+                ``None``) keeps no commands or forces.
+
+        Raises:
+            PlannerError: The recorder has no monitor to measure the state with.
         """
         monitor = self._monitor()
         self.t[row] = row * monitor.dt

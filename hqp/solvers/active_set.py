@@ -192,6 +192,13 @@ class ActiveSetMemory:
         Among a level's optimal points, the proximal term aims at the one the
         tie-break will pick (``min ||x + Z z||``), so the tie-break's active set
         is a good guess for a level whose optimum is not unique.
+
+        Args:
+            slot: The cascade slot (level index, or the tie-break's).
+            rows: Row count of the slot's QP now.
+
+        Returns:
+            The candidates, in the order to try them (possibly none).
         """
         candidates: list[ActiveSet] = []
         for key in (slot, TIE_BREAK_SLOT):
