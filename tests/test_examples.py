@@ -14,6 +14,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
     [
         ("hqp_strict_priorities.py", ["--headless"], "x = [0.2 0.5 0.3]"),
         ("three_pa10_algorithm2.py", ["--headless", "--steps", "30"], "after 30 iterations"),
+        ("single_arm_tasks.py", ["--headless", "--steps", "30"], "after 30 steps"),
     ],
 )
 def test_example_runs(script, arguments, expected):
