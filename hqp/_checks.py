@@ -9,6 +9,7 @@ model); the types the annotations state are not re-checked at run time.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
@@ -28,6 +29,95 @@ _FRAME_TYPE_PREFERENCE = (
     pin.FrameType.JOINT,
     pin.FrameType.SENSOR,
 )
+
+
+# dtype kinds that convert to float exactly: floats, signed and unsigned integers, booleans.
+_REAL_KINDS = frozenset("fiub")
+
+
+def float_array(value: npt.ArrayLike, label: str, error: type[HQPError] = InvalidTask) -> Array:
+    """``value`` as a new float64 array, refusing what would convert silently or obscurely.
+
+    Complex values (numpy would drop the imaginary part with only a
+    warning), strings, ragged nestings and object arrays holding anything but
+    real numbers (numpy turns ``None`` into NaN) raise ``error`` naming
+    ``label``, in place of numpy's own message.
+
+    Args:
+        value: Array-like of real numbers.
+        label: What it is, for the message.
+        error: The exception class to raise.
+
+    Returns:
+        The values as a float64 array, a copy.
+
+    Raises:
+        HQPError: ``error``, for complex, non-numeric or ragged input.
+    """
+    if isinstance(value, np.ndarray):
+        array = value
+    else:
+        try:
+            array = np.asarray(value)
+        except ValueError:
+            raise error(
+                f"{label} must be a rectangular array of real numbers; got a ragged "
+                f"{type(value).__name__} (rows of different lengths)"
+            ) from None
+    kind = array.dtype.kind
+    if kind not in _REAL_KINDS:
+        if kind == "c":
+            raise error(f"{label} must be real, got complex values ({array.dtype})")
+        if kind != "O" or not all(isinstance(item, numbers.Real) for item in array.flat):
+            raise error(
+                f"{label} must hold real numbers, got an array of dtype {array.dtype}"
+                + (" holding non-numbers" if kind == "O" else "")
+            )
+    return np.array(array, dtype=float)
+
+
+def rigid_transform(
+    value: object, label: str, error: type[HQPError] = TaskDefinitionError
+) -> pin.SE3:
+    """``value`` as a proper rigid transform: a ``pin.SE3`` or a 4x4 homogeneous matrix.
+
+    Args:
+        value: The transform.
+        label: What it is, for the message.
+        error: The exception class to raise.
+
+    Returns:
+        A new ``pin.SE3``.
+
+    Raises:
+        HQPError: ``error``, when ``value`` is neither, has a non-finite
+            entry, or its rotation is not orthonormal with determinant +1
+            (within 1e-9), or a 4x4 matrix has a last row other than
+            ``[0, 0, 0, 1]``.
+    """
+    if isinstance(value, pin.SE3):
+        rotation, translation = value.rotation, value.translation
+    else:
+        matrix_4x4 = float_array(value, label, error)
+        if matrix_4x4.shape != (4, 4):
+            raise error(
+                f"{label} must be a pin.SE3 or a 4x4 homogeneous matrix, got "
+                f"{type(value).__name__} of shape {matrix_4x4.shape}"
+            )
+        if not np.array_equal(matrix_4x4[3], [0.0, 0.0, 0.0, 1.0]):
+            raise error(f"{label}: the last row of a homogeneous matrix must be [0, 0, 0, 1], "
+                        f"got {matrix_4x4[3]}")
+        rotation, translation = matrix_4x4[:3, :3], matrix_4x4[:3, 3]
+    if not (np.isfinite(rotation).all() and np.isfinite(translation).all()):
+        raise error(f"{label} contains NaN or inf")
+    orthogonality = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
+    if orthogonality > 1e-9 or np.linalg.det(rotation) < 0.0:
+        raise error(
+            f"{label} is not a rigid transform: its rotation must be orthonormal with "
+            f"determinant +1 (|R^T R - I| = {orthogonality:.3g}, det R = "
+            f"{np.linalg.det(rotation):.6g})"
+        )
+    return pin.SE3(np.array(rotation), np.array(translation))
 
 
 def positive(value: float, label: str, error: type[HQPError] = TaskDefinitionError) -> float:
@@ -67,7 +157,7 @@ def matrix(value: npt.ArrayLike, label: str, error: type[HQPError] = InvalidTask
     Raises:
         HQPError: ``error``, for more than 2 dimensions or a NaN or inf entry.
     """
-    array = np.array(value, dtype=float)
+    array = float_array(value, label, error)
     if array.ndim != 2:
         if array.ndim != 1:
             raise error(f"{label} must be 2-D (m, n), got shape {array.shape}")
@@ -97,9 +187,9 @@ def vector(
         The vector, shape (size,), a copy.
 
     Raises:
-        HQPError: ``error``, for another shape.
+        HQPError: ``error``, for another shape or non-real values.
     """
-    array = np.array(value, dtype=float)
+    array = float_array(value, label, error)
     if array.shape != (size,):
         if array.ndim != 0:
             raise error(f"{label} must have shape ({size},), got {array.shape}")
@@ -134,7 +224,7 @@ def scalar_or_vector(
         HQPError: ``error``, for another shape or (with ``finite``) a NaN or
             inf entry.
     """
-    array = np.array(value, dtype=float)
+    array = float_array(value, label, error)
     if array.ndim == 0:
         array = np.full(size, float(array))
     if array.shape != (size,) or (finite and not np.isfinite(array).all()):
@@ -163,7 +253,7 @@ def finite_vector(
     Raises:
         HQPError: ``error``, for another shape or a NaN or inf entry.
     """
-    array = np.array(value, dtype=float)
+    array = float_array(value, label, error)
     if array.shape != (size,):
         raise error(f"{label} must have shape ({size},), got {array.shape}")
     if not np.isfinite(array).all():

@@ -1,8 +1,17 @@
-"""The kinematic state every robot task reads: one pinocchio/coal update per step."""
+"""The kinematic state every robot task reads: one pinocchio/coal update per step.
+
+A configuration with a geometry model computes, at each update, the distances
+of its collision pairs: all of them by default, or only those chosen with
+``collision_pairs`` (the pairs the tasks use: a Panda's 44 built-in mesh
+self-pairs cost milliseconds that a few capsule or obstacle pairs do not).
+:func:`add_obstacle` puts a static obstacle into a geometry model with its
+pairs.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,7 +34,8 @@ class Configuration:
     the joint Jacobians in the world frame (``data.J``), the frame placements
     (``data.oMf``) and, when a geometry model is given, the geometry
     placements and the distances of all its collision pairs
-    (``geometry_data.distanceResults``). When ``v`` is given it also computes
+    (``geometry_data.distanceResults``), or of the pairs chosen with
+    ``collision_pairs``. When ``v`` is given it also computes
     the joint velocities and the accelerations at ``qddot = 0``
     (``data.v``, ``data.a``), which the contact drift ``Jdot qdot`` needs.
     Tasks only read this object; they never run kinematics themselves.
@@ -58,6 +68,7 @@ class Configuration:
         data: pin.Data | None = None,
         geometry_model: pin.GeometryModel | None = None,
         geometry_data: pin.GeometryData | None = None,
+        collision_pairs: Sequence[tuple[str, str] | int] | None = None,
     ) -> None:
         """Build the configuration and run :meth:`update` once.
 
@@ -71,11 +82,16 @@ class Configuration:
                 computed at each update, or ``None``.
             geometry_data: Data of ``geometry_model``; created from it if
                 ``None``. Create it after adding the collision pairs.
+            collision_pairs: The collision pairs whose distances each update
+                computes, as pairs of geometry names or indices into
+                ``geometry_model.collisionPairs`` (a task's ``pairs``, for
+                instance); every active pair of ``geometry_data`` (all of them
+                for new data) if ``None``. See :meth:`set_collision_pairs`.
 
         Raises:
             ConfigurationError: Bad shapes, non-finite values, a non-unit
-                quaternion, or geometry data without a geometry model or
-                created before its collision pairs.
+                quaternion, geometry data without a geometry model or
+                created before its collision pairs, or an unknown pair.
         """
         self.model = model
         self.data = model.createData() if data is None else data
@@ -84,7 +100,12 @@ class Configuration:
         self.distance_results = (
             [] if self.geometry_data is None else list(self.geometry_data.distanceResults)
         )
+        self._computed_pairs = self._read_active_pairs()
+        if collision_pairs is not None:
+            self._select_pairs(collision_pairs)
         self._zero_acceleration = np.zeros(model.nv)
+        self._com_jacobian: Array | None = None
+        self._com_position: Array | None = None
         self._q: Array = np.empty(0)
         self._v: Array | None = None
         self.update(pin.neutral(model) if q is None else q, v)
@@ -147,6 +168,7 @@ class Configuration:
         self._q = q_new
         self._v = v_new
         self._distances: Array | None = None
+        self._com_jacobian = None
 
     def integrate(self, v: npt.ArrayLike, dt: float) -> Array:
         """The configuration reached from ``q`` at velocity ``v`` after ``dt``, on the manifold.
@@ -190,12 +212,98 @@ class Configuration:
         """Signed distance of every collision pair at this configuration [m], shape (P,).
 
         Read once per update from :attr:`distance_results` (in pair order) and
-        kept; empty without a geometry model.
+        kept; NaN for the pairs this configuration does not compute (see
+        :attr:`computed_pairs`); empty without a geometry model.
         """
         if self._distances is None:
             self._distances = np.array([r.min_distance for r in self.distance_results])
+            if not self._all_pairs_computed:
+                self._distances[~self._computed_pairs] = np.nan
             self._distances.setflags(write=False)
         return self._distances
+
+    @property
+    def computed_pairs(self) -> npt.NDArray[np.bool_]:
+        """Which collision pairs each update computes, shape (P,) of bool, read-only.
+
+        A new array whenever the choice changes (:meth:`set_collision_pairs`),
+        so a task that checked its pairs against one can skip the check while
+        it is the same object.
+        """
+        return self._computed_pairs
+
+    def set_collision_pairs(self, pairs: Sequence[tuple[str, str] | int] | None) -> None:
+        """Choose the collision pairs whose distances each update computes, and compute them.
+
+        The other pairs are skipped by ``pin.computeDistances`` (through
+        ``geometry_data.activeCollisionPairs``); their entries of
+        :attr:`distances` read NaN and tasks that need them raise.
+
+        Args:
+            pairs: Pairs of geometry names or indices into
+                ``geometry_model.collisionPairs``; all pairs if ``None``.
+
+        Raises:
+            ConfigurationError: No geometry model, or an unknown pair.
+        """
+        self.require_geometry("Configuration.set_collision_pairs")
+        if pairs is None:
+            for k in range(len(self.distance_results)):
+                self.geometry_data.activateCollisionPair(k)
+            self._computed_pairs = self._read_active_pairs()
+        else:
+            self._select_pairs(pairs)
+        self.update(self._q, self._v)
+
+    def _select_pairs(self, pairs: Sequence[tuple[str, str] | int]) -> None:
+        """Activate exactly ``pairs`` in the geometry data."""
+        geometry_model, geometry_data = self.require_geometry("Configuration: collision_pairs")
+        chosen = np.zeros(len(self.distance_results), dtype=bool)
+        for pair in pairs:
+            chosen[_pair_index(geometry_model, pair)] = True
+        for k, on in enumerate(chosen.tolist()):
+            if on:
+                geometry_data.activateCollisionPair(k)
+            else:
+                geometry_data.deactivateCollisionPair(k)
+        self._computed_pairs = self._read_active_pairs()
+
+    def _read_active_pairs(self) -> npt.NDArray[np.bool_]:
+        """The geometry data's active pairs, as a new read-only mask."""
+        if self.geometry_data is None:
+            mask = np.zeros(0, dtype=bool)
+        else:
+            mask = np.array(list(self.geometry_data.activeCollisionPairs), dtype=bool)
+        mask.setflags(write=False)
+        self._all_pairs_computed = bool(mask.all())
+        return mask
+
+    def get_com_position(self) -> Array:
+        """Position of the centre of mass in the world [m], shape (3,), read-only.
+
+        Computed on first request after an update, with the Jacobian
+        (pinocchio's ``jacobianCenterOfMass`` on the joint Jacobians of the
+        update), and kept until the next update.
+        """
+        self._compute_com()
+        return self._com_position
+
+    def get_com_jacobian(self) -> Array:
+        """Jacobian of the centre of mass, ``dc/dq`` in the world frame, shape (3, nv), read-only.
+
+        Computed on first request after an update and kept until the next.
+        """
+        self._compute_com()
+        return self._com_jacobian
+
+    def _compute_com(self) -> None:
+        if self._com_jacobian is None:
+            # Reads data.J from the update (computeJointJacobians); fills data.com[0].
+            jacobian = np.array(pin.jacobianCenterOfMass(self.model, self.data, False))
+            position = np.array(self.data.com[0])
+            jacobian.setflags(write=False)
+            position.setflags(write=False)
+            self._com_jacobian, self._com_position = jacobian, position
 
     def get_frame_id(self, frame: str) -> int:
         """Index of a frame of the model.
@@ -305,3 +413,83 @@ def _geometry_data(
             "collision pairs; create the GeometryData after adding the pairs"
         )
     return geometry_data
+
+
+def _pair_index(geometry_model: pin.GeometryModel, pair: tuple[str, str] | int) -> int:
+    """Index in ``geometry_model.collisionPairs`` of a pair given by names or by index."""
+    count = len(geometry_model.collisionPairs)
+    if isinstance(pair, int | np.integer):
+        if not 0 <= pair < count:
+            raise ConfigurationError(
+                f"Configuration: collision pair index {pair} is outside [0, {count})"
+            )
+        return int(pair)
+    if len(pair) != 2 or not all(isinstance(name, str) for name in pair):
+        raise ConfigurationError(
+            f"Configuration: collision_pairs must hold (name1, name2) tuples or indices, "
+            f"got {pair!r}"
+        )
+    for name in pair:
+        if not geometry_model.existGeometryName(name):
+            raise ConfigurationError(
+                f"Configuration: collision pair {tuple(pair)!r}: {name!r} is not a geometry "
+                f"of the geometry model ({geometry_model.ngeoms} geometries)"
+            )
+    collision_pair = pin.CollisionPair(*(geometry_model.getGeometryId(name) for name in pair))
+    if not geometry_model.existCollisionPair(collision_pair):
+        raise ConfigurationError(
+            f"Configuration: {tuple(pair)!r} is not a collision pair of the geometry model"
+        )
+    return geometry_model.findCollisionPair(collision_pair)
+
+
+def add_obstacle(
+    geometry_model: pin.GeometryModel,
+    name: str,
+    geometry: coal.CollisionGeometry,
+    placement: pin.SE3,
+    collide_with: Sequence[str] | None = None,
+) -> list[tuple[str, str]]:
+    """Add a static obstacle to a geometry model, with a collision pair per robot geometry.
+
+    Call it before creating the :class:`Configuration` (its geometry data must
+    be created after the pairs exist). The returned pairs are what a
+    collision task and ``Configuration(..., collision_pairs=...)`` take.
+
+    Args:
+        geometry_model: The robot's geometry model, changed in place.
+        name: Name of the new geometry, not yet used.
+        geometry: Its coal shape (``coal.Sphere(0.1)``, ``coal.Box(x, y, z)``
+            with full sides, ``coal.Capsule(radius, length)``).
+        placement: Its placement in the world, a ``pin.SE3`` or a 4x4
+            homogeneous matrix.
+        collide_with: Names of the geometries it may touch; every geometry
+            that moves (not on the universe) if ``None``.
+
+    Returns:
+        The new pairs ``(geometry, name)``, in the order of ``collide_with``.
+
+    Raises:
+        ConfigurationError: The name is taken, a geometry in ``collide_with``
+            does not exist, or the placement is not a rigid transform.
+    """
+    if geometry_model.existGeometryName(name):
+        raise ConfigurationError(f"add_obstacle: the geometry model already has a {name!r}")
+    transform = _checks.rigid_transform(placement, f"add_obstacle {name!r}: placement",
+                                        ConfigurationError)
+    if collide_with is None:
+        collide_with = [g.name for g in geometry_model.geometryObjects if g.parentJoint != 0]
+    for other in collide_with:
+        if not geometry_model.existGeometryName(other):
+            raise ConfigurationError(
+                f"add_obstacle {name!r}: collide_with holds {other!r}, not a geometry of the "
+                f"geometry model ({geometry_model.ngeoms} geometries)"
+            )
+    obstacle = geometry_model.addGeometryObject(pin.GeometryObject(name, 0, transform, geometry))
+    pairs = []
+    for other in collide_with:
+        geometry_model.addCollisionPair(
+            pin.CollisionPair(geometry_model.getGeometryId(other), obstacle)
+        )
+        pairs.append((other, name))
+    return pairs

@@ -61,3 +61,29 @@ class SolverError(HQPError):
         self.status = status
         self.solver = solver
         self.partial = partial
+
+
+class InfeasibleLevel(HQPError):
+    """The highest level of an IK problem (its hard limits) cannot be met.
+
+    Raised by :func:`hqp.solve_ik` with ``safety_break=True`` when the
+    least-violation point of level 0 still violates some of its rows, for
+    instance a joint outside its range that its velocity limit cannot bring
+    back in one step, or acceleration limits that can no longer brake before a
+    position limit.
+
+    Attributes:
+        level: Index of the level (0).
+        level_name: Its name.
+        rows: One description per violated row (task, row, value, bounds).
+        result: The least-violation :class:`hqp.IKResult`, usable as a fallback.
+    """
+
+    def __init__(
+        self, message: str, *, level: int, level_name: str, rows: tuple[str, ...], result: Any
+    ) -> None:
+        super().__init__(message)
+        self.level = level
+        self.level_name = level_name
+        self.rows = rows
+        self.result = result

@@ -29,7 +29,7 @@ import pinocchio as pin
 
 from hqp import _checks
 from hqp.configuration import Configuration
-from hqp.exceptions import TaskDefinitionError
+from hqp.exceptions import ConfigurationError, TaskDefinitionError
 from hqp.stack import Inequality
 from hqp.tasks.task import InequalityTask
 
@@ -46,85 +46,52 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
 _CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
 
 
-class CollisionAvoidance(InequalityTask):
-    """Keep collision pairs at least the safety distance apart with velocity dampers.
+class PairDistanceTask(InequalityTask):
+    """Base of the tasks on the signed distances of chosen coal collision pairs.
+
+    It resolves the pairs, checks that a configuration computes them (the
+    same geometry model, the pairs among its computed ones) and gives the
+    distances and their Jacobian at the witness points; a subclass turns
+    them into bounds.
 
     Attributes:
         pairs: Geometry names of each pair, in row order.
         pair_indices: Index of each pair in ``geometry_model.collisionPairs``,
             shape (P,).
-        safety_distance: ``d_s`` of each pair, shape (P,) [m].
-        influence_distance: ``d_i`` of each pair, shape (P,) [m], > ``d_s``.
-        damper_gain: ``xi``, the approach speed allowed at the influence
-            distance [m/s].
-        max_rows: Number of rows when only the nearest pairs get one, or
-            ``None`` for one row per pair.
     """
 
     pairs: tuple[tuple[str, str], ...]
     pair_indices: npt.NDArray[np.int_]
-    safety_distance: Array
-    influence_distance: Array
-    damper_gain: float
-    max_rows: int | None
 
-    def __init__(
+    def _resolve_pairs(
         self,
         model: pin.Model,
         geometry_model: pin.GeometryModel,
-        pairs: Sequence[tuple[str, str]] | None = None,
-        safety_distance: npt.ArrayLike = 0.02,
-        influence_distance: npt.ArrayLike = 0.10,
-        damper_gain: float = 0.2,
-        name: str = "collision_avoidance",
-        max_rows: int | None = None,
+        pairs: Sequence[tuple[str, str]] | None,
     ) -> None:
-        """Create the dampers.
-
-        Args:
-            model: The pinocchio model the geometries hang on.
-            geometry_model: Geometries and collision pairs (the same object the
-                :class:`hqp.Configuration` computes distances for).
-            pairs: Pairs of geometry names, each a collision pair of
-                ``geometry_model``; all its collision pairs if ``None``.
-            safety_distance: ``d_s`` [m], a scalar or shape (P,).
-            influence_distance: ``d_i`` [m], a scalar or shape (P,), >
-                ``safety_distance``.
-            damper_gain: ``xi``, the approach speed allowed at the influence
-                distance [m/s], > 0.
-            name: Name of the rows.
-            max_rows: Emit this many rows, for the nearest pairs within
-                ``d_i`` (row ``k`` then holds the ``k``-th of them in pair
-                order; the rest are inactive), instead of one row per pair. A
-                system with many pairs far apart (arm against arm) keeps a
-                small, fixed-size stack this way; should more pairs than
-                ``max_rows`` come within ``d_i`` at once, the farthest wait.
-
-        Raises:
-            TaskDefinitionError: Unknown geometry name, a pair that is not a
-                collision pair of ``geometry_model``, a pair whose two
-                geometries move with the same joint, no pair, a safety
-                distance not below the influence distance, distances of the
-                wrong shape, a non-positive ``damper_gain`` or a ``max_rows``
-                outside [1, P].
-        """
-        super().__init__(name)
-        self.damper_gain = _checks.positive(damper_gain, f"{self._label}: damper_gain")
+        """Bind the models and set the pairs and their indices."""
+        self._bind_model(model)
+        self._geometry_model = self._accepted_geometry = geometry_model
+        self._checked_pairs: npt.NDArray[np.bool_] | None = None
         indices = self._pair_indices(geometry_model, pairs)
         self.pair_indices = np.array(indices)
+        self.pair_indices.setflags(write=False)
         self._pair_list = indices
         self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
         self.pairs = _pair_names(geometry_model, indices)
-        self.max_rows = self._checked_max_rows(max_rows)
-        self.safety_distance, self.influence_distance = self._checked_distances(
-            safety_distance, influence_distance
-        )
-        self._inverse_band = 1.0 / (self.influence_distance - self.safety_distance)
-        self._upper = np.full(len(indices), np.inf)
-        self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
-        for array in (self.pair_indices, self.safety_distance, self.influence_distance,
-                      self._upper):
-            array.setflags(write=False)
+
+    def describe_row(self, row: int) -> str:
+        """The pair of row ``row`` (with ``max_rows``, the row's slot).
+
+        Args:
+            row: Row index within the task's rows.
+
+        Returns:
+            ``"pair (<geometry>, <geometry>)"``.
+        """
+        if getattr(self, "max_rows", None) is not None:
+            return f"row {row} (one of the nearest pairs)"
+        return f"pair {self.pairs[row]}"
 
     def _pair_indices(
         self, geometry_model: pin.GeometryModel, pairs: Sequence[tuple[str, str]] | None
@@ -158,38 +125,6 @@ class CollisionAvoidance(InequalityTask):
             )
         return geometry_model.findCollisionPair(collision_pair)
 
-    def _checked_max_rows(self, max_rows: int | None) -> int | None:
-        """``max_rows`` as an int in [1, P], or ``None``."""
-        count = len(self._pair_list)
-        if max_rows is None:
-            return None
-        if not (isinstance(max_rows, int | np.integer) and 1 <= max_rows <= count):
-            raise TaskDefinitionError(
-                f"{self._label}: max_rows must be an integer in [1, {count}] (the pairs), "
-                f"got {max_rows!r}"
-            )
-        return int(max_rows)
-
-    def _checked_distances(
-        self, safety_distance: npt.ArrayLike, influence_distance: npt.ArrayLike
-    ) -> tuple[Array, Array]:
-        """Both distances per pair, the safety distance below the influence distance."""
-        count = len(self._pair_list)
-        safety, influence = (
-            _checks.scalar_or_vector(value, count, f"{self._label}: {argument}", "pair",
-                                     finite=True)
-            for value, argument in ((safety_distance, "safety_distance"),
-                                    (influence_distance, "influence_distance"))
-        )
-        bad = np.flatnonzero(safety >= influence)
-        if bad.size:
-            k = int(bad[0])
-            raise TaskDefinitionError(
-                f"{self._label}: safety_distance must be < influence_distance, got "
-                f"{safety[k]} >= {influence[k]} for pair {self.pairs[k]}"
-            )
-        return safety, influence
-
     def _pair_supports(
         self, model: pin.Model, geometry_model: pin.GeometryModel
     ) -> tuple[Array, Array]:
@@ -217,17 +152,47 @@ class CollisionAvoidance(InequalityTask):
         return supports[joints_1], supports[joints_2]
 
     def _results(self, configuration: Configuration) -> list:
-        if configuration.geometry_model is None:  # the message is built only when it is needed
-            configuration.require_geometry(self._label)
+        """The distance results of the task's pairs, once the configuration is checked."""
+        self._check_model(configuration)
+        if configuration.geometry_model is not self._accepted_geometry:
+            self._accept_geometry(configuration)
+        if configuration.computed_pairs is not self._checked_pairs:
+            self._check_computed_pairs(configuration)
         results = configuration.distance_results
         if self._all_pairs_in_order and len(results) == self.pair_indices.size:
             return results
-        if len(results) <= int(self.pair_indices.max()):
-            raise TaskDefinitionError(
-                f"{self._label}: the configuration's geometry model has "
-                f"{len(results)} collision pairs, fewer than this task's"
-            )
         return [results[k] for k in self._pair_list]
+
+    def _accept_geometry(self, configuration: Configuration) -> None:
+        """Accept another geometry model if it has the task's pairs at the task's indices."""
+        geometry_model, _ = configuration.require_geometry(self._label)
+        count = len(geometry_model.collisionPairs)
+        if count <= int(self.pair_indices.max()):
+            raise ConfigurationError(
+                f"{self._label}: the configuration's geometry model has {count} collision "
+                f"pairs, but this task reads pair {int(self.pair_indices.max())}: it is not the "
+                "geometry model the task was built on"
+            )
+        theirs = _pair_names(geometry_model, self._pair_list)
+        for k, (mine, other) in enumerate(zip(self.pairs, theirs, strict=True)):
+            if mine != other:
+                raise ConfigurationError(
+                    f"{self._label}: the configuration's geometry model is not the task's: "
+                    f"collision pair {self._pair_list[k]} is {other} there and {mine} here"
+                )
+        self._accepted_geometry = geometry_model
+
+    def _check_computed_pairs(self, configuration: Configuration) -> None:
+        """Raise unless every pair of the task is among the configuration's computed ones."""
+        computed = configuration.computed_pairs
+        missing = [self.pairs[k] for k in np.flatnonzero(~computed[self.pair_indices]).tolist()]
+        if missing:
+            raise ConfigurationError(
+                f"{self._label}: the configuration does not compute {len(missing)} of the "
+                f"task's pairs (first {missing[0]}); pass them in "
+                "Configuration(..., collision_pairs=...) or set_collision_pairs"
+            )
+        self._checked_pairs = computed
 
     def _pair_distances(self, configuration: Configuration) -> Array:
         distances = configuration.distances
@@ -291,6 +256,114 @@ class CollisionAvoidance(InequalityTask):
         return self._distance_jacobian(
             configuration, results, distances, np.arange(distances.size)
         )
+
+
+class CollisionAvoidance(PairDistanceTask):
+    """Keep collision pairs at least the safety distance apart with velocity dampers.
+
+    Attributes:
+        pairs: Geometry names of each pair, in row order.
+        pair_indices: Index of each pair in ``geometry_model.collisionPairs``,
+            shape (P,).
+        safety_distance: ``d_s`` of each pair, shape (P,) [m].
+        influence_distance: ``d_i`` of each pair, shape (P,) [m], > ``d_s``.
+        damper_gain: ``xi``, the approach speed allowed at the influence
+            distance [m/s].
+        max_rows: Number of rows when only the nearest pairs get one, or
+            ``None`` for one row per pair.
+    """
+
+    pairs: tuple[tuple[str, str], ...]
+    pair_indices: npt.NDArray[np.int_]
+    safety_distance: Array
+    influence_distance: Array
+    damper_gain: float
+    max_rows: int | None
+
+    def __init__(
+        self,
+        model: pin.Model,
+        geometry_model: pin.GeometryModel,
+        pairs: Sequence[tuple[str, str]] | None = None,
+        safety_distance: npt.ArrayLike = 0.02,
+        influence_distance: npt.ArrayLike = 0.10,
+        damper_gain: float = 0.2,
+        name: str = "collision_avoidance",
+        max_rows: int | None = None,
+    ) -> None:
+        """Create the dampers.
+
+        Args:
+            model: The pinocchio model the geometries hang on.
+            geometry_model: Geometries and collision pairs (the same object the
+                :class:`hqp.Configuration` computes distances for).
+            pairs: Pairs of geometry names, each a collision pair of
+                ``geometry_model``; all its collision pairs if ``None``.
+            safety_distance: ``d_s`` [m], a scalar or shape (P,).
+            influence_distance: ``d_i`` [m], a scalar or shape (P,), >
+                ``safety_distance``.
+            damper_gain: ``xi``, the approach speed allowed at the influence
+                distance [m/s], > 0.
+            name: Name of the rows.
+            max_rows: Emit this many rows, for the nearest pairs within
+                ``d_i`` (row ``k`` then holds the ``k``-th of them in pair
+                order; the rest are inactive), instead of one row per pair. A
+                system with many pairs far apart (arm against arm) keeps a
+                small, fixed-size stack this way; should more pairs than
+                ``max_rows`` come within ``d_i`` at once, the farthest wait.
+
+        Raises:
+            TaskDefinitionError: Unknown geometry name, a pair that is not a
+                collision pair of ``geometry_model``, a pair whose two
+                geometries move with the same joint, no pair, a safety
+                distance not below the influence distance, distances of the
+                wrong shape, a non-positive ``damper_gain`` or a ``max_rows``
+                outside [1, P].
+        """
+        super().__init__(name)
+        self.damper_gain = _checks.positive(damper_gain, f"{self._label}: damper_gain")
+        self._resolve_pairs(model, geometry_model, pairs)
+        self.max_rows = self._checked_max_rows(max_rows)
+        self.safety_distance, self.influence_distance = self._checked_distances(
+            safety_distance, influence_distance
+        )
+        self._inverse_band = 1.0 / (self.influence_distance - self.safety_distance)
+        self._upper = np.full(len(self._pair_list), np.inf)
+        self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
+        for array in (self.safety_distance, self.influence_distance, self._upper):
+            array.setflags(write=False)
+
+    def _checked_max_rows(self, max_rows: int | None) -> int | None:
+        """``max_rows`` as an int in [1, P], or ``None``."""
+        count = len(self._pair_list)
+        if max_rows is None:
+            return None
+        if not (isinstance(max_rows, int | np.integer) and 1 <= max_rows <= count):
+            raise TaskDefinitionError(
+                f"{self._label}: max_rows must be an integer in [1, {count}] (the pairs), "
+                f"got {max_rows!r}"
+            )
+        return int(max_rows)
+
+    def _checked_distances(
+        self, safety_distance: npt.ArrayLike, influence_distance: npt.ArrayLike
+    ) -> tuple[Array, Array]:
+        """Both distances per pair, the safety distance below the influence distance."""
+        count = len(self._pair_list)
+        safety, influence = (
+            _checks.scalar_or_vector(value, count, f"{self._label}: {argument}", "pair",
+                                     finite=True)
+            for value, argument in ((safety_distance, "safety_distance"),
+                                    (influence_distance, "influence_distance"))
+        )
+        bad = np.flatnonzero(safety >= influence)
+        if bad.size:
+            k = int(bad[0])
+            raise TaskDefinitionError(
+                f"{self._label}: safety_distance must be < influence_distance, got "
+                f"{safety[k]} >= {influence[k]} for pair {self.pairs[k]}"
+            )
+        return safety, influence
 
     def compute_rows(self, configuration: Configuration) -> Inequality:
         """Rows ``-xi (d - d_s)/(d_i - d_s) <= J_d qdot`` for pairs closer than ``d_i``.

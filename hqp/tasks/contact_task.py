@@ -103,6 +103,7 @@ class ContactTask(EqualityTask):
             raise TaskDefinitionError(
                 f"{self._label}: kind={kind!r} is not one of {list(get_args(ContactKind))}"
             )
+        self._bind_model(model)
         self.frame_a, self.frame_b, self.kind = frame_a, frame_b, kind
         self.frame_a_id = _checks.frame_id(model, frame_a, f"{self._label}: frame_a")
         self.frame_b_id = _checks.frame_id(model, frame_b, f"{self._label}: frame_b")
@@ -112,7 +113,7 @@ class ContactTask(EqualityTask):
 
     def _unit_normal(self, normal: npt.ArrayLike) -> Array:
         """``normal`` scaled to unit length, read-only."""
-        normal_array = np.array(normal, dtype=float)
+        normal_array = _checks.float_array(normal, f"{self._label}: normal", TaskDefinitionError)
         if normal_array.shape != (3,) or not np.isfinite(normal_array).all():
             raise TaskDefinitionError(
                 f"{self._label}: normal must be a finite vector of shape (3,), got {normal!r}"
@@ -138,6 +139,7 @@ class ContactTask(EqualityTask):
         Returns:
             The unit normal, shape (3,).
         """
+        self._check_model(configuration)
         return configuration.get_transform_frame_to_world(self.frame_b_id).rotation @ self.normal
 
     def compute_error(self, configuration: Configuration) -> Array:
@@ -149,6 +151,7 @@ class ContactTask(EqualityTask):
         Returns:
             ``Phi``, shape (dim,).
         """
+        self._check_model(configuration)
         oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
         oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
         if self.kind == "rigid":
@@ -185,6 +188,7 @@ class ContactTask(EqualityTask):
         Returns:
             ``(Phi, J_Phi)``: shapes (dim,) [m, rad] and (dim, nv).
         """
+        self._check_model(configuration)
         oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
         oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
         if self.kind == "rigid":
@@ -221,6 +225,7 @@ class ContactTask(EqualityTask):
         Raises:
             ConfigurationError: The configuration has no velocity.
         """
+        self._check_model(configuration)
         configuration.require_velocity(f"{self._label}.compute_drift")
         model, data = configuration.model, configuration.data
         fa, fb = self.frame_a_id, self.frame_b_id
@@ -305,7 +310,9 @@ class ContactTask(EqualityTask):
         Raises:
             TaskDefinitionError: ``lam`` does not have shape (dim,) or is not finite.
         """
-        lam_array = np.atleast_1d(np.asarray(lam, dtype=float))
+        lam_array = np.atleast_1d(
+            _checks.float_array(lam, f"{self._label}: lam", TaskDefinitionError)
+        )
         if lam_array.shape != (self.dim,) or not np.isfinite(lam_array).all():
             raise TaskDefinitionError(
                 f"{self._label}: lam must be a finite vector of shape "
@@ -322,6 +329,7 @@ class ContactTask(EqualityTask):
         Returns:
             ``row``, shape (dim,).
         """
+        self._check_model(configuration)
         if self.kind == "frictionless":
             return np.ones(1)
         normal_world = self.compute_normal_in_world(configuration)

@@ -63,7 +63,7 @@ class PostureTask(EqualityTask):
                 bad target.
         """
         super().__init__(name, gain)
-        self._model = model
+        self._bind_model(model)
         ids = self._joint_ids(model, joints)
         self.joints = tuple(model.names[j] for j in ids)
         self.v_indices = np.concatenate(
@@ -112,6 +112,7 @@ class PostureTask(EqualityTask):
         Args:
             configuration: The robot configuration.
         """
+        self._check_model(configuration)
         self.set_target(configuration.q)
 
     def _require_target(self) -> Array:
@@ -130,7 +131,9 @@ class PostureTask(EqualityTask):
 
         Raises:
             TaskDefinitionError: No target was set.
+            ConfigurationError: The configuration is of another model.
         """
+        self._check_model(configuration)
         target = self._require_target()
         if self._linear:
             return configuration.q[self._q_indices] - target[self._q_indices]
@@ -147,7 +150,9 @@ class PostureTask(EqualityTask):
 
         Raises:
             TaskDefinitionError: No target was set.
+            ConfigurationError: The configuration is of another model.
         """
+        self._check_model(configuration)
         target = self._require_target()
         if self._linear:
             return self._selection
