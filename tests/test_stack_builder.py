@@ -144,3 +144,132 @@ def test_benchmark_system_starts_in_contact():
     for contact in contacts:  # each tip sits on the contact point itself, not just its plane
         point = hqp.ContactTask(system["model"], contact.frame_a, contact.frame_b, kind="point")
         assert np.abs(point.compute_error(configuration)).max() < 1e-12
+
+
+# --- StackBuilder: the fast path against the checked one ---------------------------------
+
+
+def _assert_same_stack(fast: hqp.Stack, reference: hqp.Stack) -> None:
+    """Every field of every level and row block equal to the last bit."""
+    import dataclasses
+
+    assert fast.n == reference.n and len(fast.levels) == len(reference.levels)
+    for mine, theirs in zip(fast.levels, reference.levels, strict=True):
+        for field in dataclasses.fields(hqp.Level):
+            a, b = getattr(mine, field.name), getattr(theirs, field.name)
+            if isinstance(b, np.ndarray):
+                assert a.shape == b.shape and np.array_equal(a, b), field.name
+        assert mine.name == theirs.name
+        for block, expected in zip(mine.tasks, theirs.tasks, strict=True):
+            assert type(block) is type(expected) and block.name == expected.name
+            for field in dataclasses.fields(expected):
+                value = getattr(expected, field.name)
+                if isinstance(value, np.ndarray):
+                    assert np.array_equal(getattr(block, field.name), value), field.name
+    for bound in ("lb", "ub"):
+        a, b = getattr(fast, bound), getattr(reference, bound)
+        assert (a is None) == (b is None) and (a is None or np.array_equal(a, b))
+
+
+@pytest.mark.parametrize("max_rows", [None, 3])
+def test_builder_equals_build_stack_at_every_state(box_system, max_rows):
+    model = box_system.model
+    levels = _paper_stack_tasks(box_system)
+    levels[2] = hqp.CollisionAvoidance(model, box_system.geometry_model, influence_distance=0.3,
+                                       max_rows=max_rows)
+    levels.append([hqp.PostureTask(model, box_system.q0),
+                   hqp.Inequality(np.ones((1, model.nv)), [-1.0], [1.0], "ready-made")])
+    configuration = hqp.Configuration(model, box_system.q0,
+                                      geometry_model=box_system.geometry_model)
+    lb, ub = -np.full(model.nv, 3.0), np.full(model.nv, 3.0)
+    builder = hqp.StackBuilder(configuration, levels, lb=lb, ub=ub)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        configuration.update(rm.random_configuration(model, rng))
+        stack = builder.update(configuration)
+        assert stack is builder.stack
+        _assert_same_stack(stack, hqp.build_stack(configuration, levels, lb=lb, ub=ub))
+
+
+def test_builder_equals_build_stack_on_the_planner_stack(three_pa10):
+    """The tasks of three_pa10's PlanningStack (279 pairs, max_rows) at states along a run."""
+    import coop
+
+    planning = coop.PlanningStack(three_pa10, coop.PlannerSettings().resolved(three_pa10))
+    configuration = three_pa10.system.configuration(three_pa10.q0)
+    levels = [list(planning.contacts), planning.joint_limits, planning.collisions, planning.goal]
+    builder = hqp.StackBuilder(configuration, levels)
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        q = pin.integrate(three_pa10.system.model, three_pa10.q0,
+                          0.05 * rng.standard_normal(three_pa10.system.model.nv))
+        configuration.update(q)
+        _assert_same_stack(builder.update(configuration), hqp.build_stack(configuration, levels))
+
+
+def test_builder_arrays_are_read_only_views_that_follow_updates(box_system):
+    model = box_system.model
+    goal = hqp.FrameTask(model, "object", target=pin.SE3(np.eye(3), np.array([0.5, 0.0, 0.6])))
+    configuration = hqp.Configuration(model, box_system.q0)
+    builder = hqp.StackBuilder(configuration, [hqp.JointLimits(model, 0.01), goal])
+    level = builder.stack.levels[1]
+    before = level.b.copy()
+    with pytest.raises(ValueError, match="read-only"):
+        level.A[0, 0] = 1.0
+    configuration.update(rm.random_configuration(model, np.random.default_rng(2)))
+    builder.update(configuration)
+    assert not np.array_equal(level.b, before)
+    assert np.array_equal(level.tasks[0].b, level.b)  # the block is a view of the level
+
+
+class _Flaky(hqp.EqualityTask):
+    """Rows that go bad on demand: NaN, or another row count."""
+
+    def __init__(self, nv, rows=2):
+        super().__init__("flaky", gain=1.0)
+        self.nv, self.rows, self.poison = nv, rows, False
+
+    def compute_error(self, configuration):
+        return np.full(self.rows, np.nan if self.poison else 0.0)
+
+    def compute_jacobian(self, configuration):
+        return np.ones((self.rows, self.nv))
+
+
+class _BadBounds(hqp.InequalityTask):
+    def __init__(self, nv):
+        super().__init__("bad_bounds")
+        self.nv, self.crossed = nv, False
+
+    def compute_value(self, configuration):
+        return np.zeros(1)
+
+    def compute_jacobian(self, configuration):
+        return np.ones((1, self.nv))
+
+    def compute_rows(self, configuration):
+        low = 1.0 if self.crossed else -1.0
+        return hqp.Inequality(self.compute_jacobian(configuration), [low], [0.5], self.name)
+
+    def write_rows(self, configuration, C, lower, upper):  # unchecked, as a fast task would
+        C[...] = 1.0
+        lower[...], upper[...] = (1.0 if self.crossed else -1.0), 0.5
+
+
+def test_builder_names_the_task_that_writes_bad_rows(box_system):
+    model = box_system.model
+    configuration = hqp.Configuration(model, box_system.q0)
+    flaky, bounds = _Flaky(model.nv), _BadBounds(model.nv)
+    builder = hqp.StackBuilder(configuration, [[bounds], [hqp.PostureTask(model, box_system.q0),
+                                                          flaky]])
+    flaky.poison = True
+    with pytest.raises(hqp.InvalidTask, match="_Flaky 'flaky' wrote NaN or inf"):
+        builder.update(configuration)
+    flaky.poison, bounds.crossed = False, True
+    with pytest.raises(hqp.InvalidTask, match=r"Inequality 'bad_bounds': lower > upper"):
+        builder.update(configuration)
+    bounds.crossed, flaky.rows = False, 3
+    with pytest.raises(hqp.TaskDefinitionError, match="_Flaky 'flaky' could not write its rows"):
+        builder.update(configuration)
+    with pytest.raises(hqp.TaskDefinitionError, match="nv=7, the stack was built for nv=20"):
+        builder.update(hqp.Configuration(rm.panda_arm()))
