@@ -19,8 +19,9 @@ violation of that level, with every lower level optimal under it.
 :class:`hqp.InfeasibleLevel` error naming the violated rows (the
 least-violation result rides on it); ``safety_break=False`` returns that
 result, with ``met[0]`` false. The safety break also refuses, before solving,
-a configuration outside the position limits of a limit task (pink's
-``NotWithinConfigurationLimits``): without it the limits drive the joint back.
+a configuration outside the position limits of a limit task by more than
+:data:`LIMIT_TOLERANCE` (pink's ``NotWithinConfigurationLimits``): without it
+the limits drive the joint back.
 
 :func:`solve_ik` keeps, per configuration, the stack built for the last levels
 it saw (a :class:`hqp.StackBuilder`: one checked construction, then rows
@@ -52,6 +53,10 @@ Array = npt.NDArray[np.float64]
 
 MET_TOLERANCE = 1e-6
 """A level counts as met when its residual is at most this [its rows' units: m/s, rad/s]."""
+
+LIMIT_TOLERANCE = 1e-6
+"""The safety break accepts joints this far past a position limit [rad or m] (round-off of
+steps that end on a limit; pink's ``check_limits`` allows the same)."""
 
 
 class IKResult(NamedTuple):
@@ -179,7 +184,7 @@ class IKSolver:
 
     def _check_within_limits(self, configuration: Configuration) -> None:
         for task in self._position_limits:
-            outside = task.find_violations(configuration)
+            outside = task.find_violations(configuration, LIMIT_TOLERANCE)
             if outside:
                 raise ConfigurationError(
                     f"solve_ik: the configuration is outside the limits of "

@@ -107,7 +107,8 @@ def test_error_jacobians_match_finite_differences(robots, robot, task_id, seed):
     assert np.abs(expected).max() > 1e-2  # the state moves the error: the test can fail
     assert np.allclose(jacobian, expected, atol=1e-7, rtol=1e-6), np.abs(jacobian - expected).max()
     error, both = task.compute_error_and_jacobian(configuration)
-    assert np.array_equal(both, jacobian) and np.array_equal(error, task.compute_error(configuration))
+    assert np.array_equal(both, jacobian)
+    assert np.array_equal(error, task.compute_error(configuration))
 
 
 def _joint_positions(task):
@@ -266,10 +267,12 @@ def test_collision_barrier_jacobian_and_the_damper_it_generalises(box_system, se
     rows = barrier.compute_rows(configuration)  # every row active without influence_distance
     d = configuration.distances
     assert np.allclose(rows.lower, -4.0 * (d - 0.03)) and np.isinf(rows.upper).all()
-    # the velocity damper xi (d - d_s)/(d_i - d_s) inside d_i is the barrier with gamma = xi/(d_i - d_s)
+    # the velocity damper xi (d - d_s)/(d_i - d_s) inside d_i is the barrier of
+    # gamma = xi/(d_i - d_s)
     influence = float(np.median(d))
     damper = hqp.CollisionAvoidance(model, geometry, safety_distance=0.03,
-                                    influence_distance=influence, damper_gain=4.0 * (influence - 0.03))
+                                    influence_distance=influence,
+                                    damper_gain=4.0 * (influence - 0.03))
     limited = hqp.CollisionBarrier(model, geometry, safety_distance=0.03, gain=4.0,
                                    influence_distance=influence)
     a, b = damper.compute_rows(configuration), limited.compute_rows(configuration)

@@ -1,4 +1,4 @@
-"""hqp.solve_ik on a Panda: reaching with limits kept, strict priorities, the infeasible top level."""
+"""hqp.solve_ik on a Panda: reaching within the limits, strictness, the infeasible top level."""
 
 import sys
 
@@ -81,9 +81,10 @@ def test_goal_stays_exact_under_a_conflicting_posture(panda):
 
 
 def test_lower_levels_never_degrade_the_goal(panda):
-    configuration = hqp.Configuration(panda, rm.random_configuration(panda, np.random.default_rng(0)))
-    goal = hqp.FrameTask(panda, "panda_hand_tcp", target=pin.SE3(np.eye(3), np.array([0.4, 0.2, 0.5])),
-                         gain=5.0)
+    q = rm.random_configuration(panda, np.random.default_rng(0))
+    configuration = hqp.Configuration(panda, q)
+    goal = hqp.FrameTask(panda, "panda_hand_tcp",
+                         target=pin.SE3(np.eye(3), np.array([0.4, 0.2, 0.5])), gain=5.0)
     posture = hqp.PostureTask(panda, rm.PANDA_READY, gain=3.0)
     both = hqp.solve_ik(configuration, _levels(panda, goal, posture), DT, safety_break=False)
     alone = hqp.solve_ik(configuration, _levels(panda, goal, posture)[:2], DT, safety_break=False)
