@@ -58,7 +58,9 @@ def main() -> None:
     closest = np.inf
     for k, target in enumerate(targets):
         goal.set_target(target)
-        for step in range(args.steps):
+        steps = 0
+        while steps < args.steps:
+            steps += 1
             result = hqp.solve_ik(configuration, levels, DT, solver=args.solver)
             hqp.integrate(configuration, result.velocity, DT)
             closest = min(closest, float(barrier.compute_value(configuration).min()))
@@ -66,7 +68,7 @@ def main() -> None:
             if np.linalg.norm(error[:3]) < 1e-3 and np.linalg.norm(error[3:]) < np.deg2rad(1.0):
                 break
         print(f"target {k}: {1e3 * np.linalg.norm(error[:3]):7.3f} mm, "
-              f"{np.rad2deg(np.linalg.norm(error[3:])):6.3f} deg after {step + 1} steps; "
+              f"{np.rad2deg(np.linalg.norm(error[3:])):6.3f} deg after {steps} steps; "
               f"levels met {result.met}")
     print(f"closest approach to the ball {1e3 * closest:.1f} mm "
           f"(safety distance {1e3 * SAFETY_DISTANCE:.0f} mm); "
