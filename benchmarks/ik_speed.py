@@ -70,6 +70,7 @@ class HqpIK:
         self.checked_solver = hqp.make_solver(solver)
 
     def step(self, q: np.ndarray) -> np.ndarray:
+        """Update to ``q`` and solve: the velocity [rad/s]."""
         self.configuration.update(q)
         return hqp.solve_ik(self.configuration, self.levels, DT, solver=self.solver).velocity
 
@@ -97,6 +98,7 @@ class PinkIK:
         self.limits = [ConfigurationLimit(model, 0.5), VelocityLimit(model)]
 
     def step(self, q: np.ndarray) -> np.ndarray:
+        """Update to ``q`` and solve: the velocity [rad/s]."""
         self.configuration.update(q)
         return self._pink.solve_ik(self.configuration, [self.goal, self.posture], DT,
                                    solver=self.solver, limits=self.limits)
