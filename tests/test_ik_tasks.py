@@ -52,6 +52,11 @@ def talos() -> rm.RobotSystem:
 
 
 @pytest.fixture(scope="module")
+def panda() -> pin.Model:
+    return rm.panda_arm()
+
+
+@pytest.fixture(scope="module")
 def robots(box_system, talos) -> dict[str, rm.RobotSystem]:
     return {"box": box_system, "talos": talos}
 
@@ -217,8 +222,8 @@ def test_damping_and_low_acceleration_rows(box_system):
         low.compute_rows(hqp.Configuration(model, box_system.q0))
 
 
-def test_configuration_and_velocity_limits_closed_form():
-    model = rm.panda_arm()
+def test_configuration_and_velocity_limits_closed_form(panda):
+    model = panda
     rng = np.random.default_rng(4)
     q = rm.random_configuration(model, rng)
     configuration = hqp.Configuration(model, q)
@@ -239,8 +244,8 @@ def test_configuration_and_velocity_limits_closed_form():
     assert np.allclose(both_upper, np.minimum(upper, model.velocityLimit))
 
 
-def test_acceleration_limits_closed_form():
-    model = rm.panda_arm()
+def test_acceleration_limits_closed_form(panda):
+    model = panda
     rng = np.random.default_rng(5)
     q, v = rm.random_configuration(model, rng), rm.random_velocity(model, rng)
     configuration = hqp.Configuration(model, q, v)
@@ -299,9 +304,9 @@ def test_collision_barrier_jacobian_and_the_damper_it_generalises(box_system, se
         (lambda m: hqp.AccelerationLimits(m, 0.0, 1.0), "dt must be finite and > 0"),
     ],
 )
-def test_bad_arguments(make, match):
+def test_bad_arguments(panda, make, match):
     with pytest.raises(hqp.TaskDefinitionError, match=match):
-        make(rm.panda_arm())
+        make(panda)
 
 
 def test_barrier_bad_arguments(box_system):

@@ -1,5 +1,7 @@
 """Bad input to hqp's tasks and configurations: clear errors naming the task (issue 14)."""
 
+import functools
+
 import coal
 import example_robot_data as erd
 import numpy as np
@@ -23,6 +25,11 @@ def obstacle_system() -> rm.RobotSystem:
 # --- a task evaluated on another model's configuration ----------------------------------
 
 
+@functools.cache
+def _other_model(name: str) -> pin.Model:
+    return erd.load(name).model
+
+
 @pytest.mark.parametrize("other", ["solo12", "ur5"])
 @pytest.mark.parametrize(
     "make",
@@ -40,7 +47,7 @@ def test_a_task_refuses_a_configuration_of_another_model(panda, other, make):
     task = make(panda)
     if isinstance(task, hqp.RelativeFrameTask):
         task.set_target(pin.SE3.Identity())
-    configuration = hqp.Configuration(erd.load(other).model)
+    configuration = hqp.Configuration(_other_model(other))
     compute = task.compute_value if isinstance(task, hqp.InequalityTask) else task.compute_error
     for method in (compute, task.compute_jacobian, task.compute_rows):
         with pytest.raises(hqp.ConfigurationError, match=r"the configuration is of model .* but "
