@@ -51,6 +51,8 @@ from hqp.tasks.task import Task
 
 Array = npt.NDArray[np.float64]
 
+_ENTRY_TYPES = (Task, Equality, Inequality)  # a tuple: isinstance builds no union per call
+
 MET_TOLERANCE = 1e-6
 """A level counts as met when its residual is at most this [its rows' units: m/s, rad/s]."""
 
@@ -147,7 +149,7 @@ class IKSolver:
         ) != len(self.levels):
             return False
         for given, mine in zip(levels, self.levels, strict=True):
-            entries = (given,) if isinstance(given, Task | Equality | Inequality) else given
+            entries = (given,) if isinstance(given, _ENTRY_TYPES) else given
             if len(entries) != len(mine) or any(
                 a is not b for a, b in zip(entries, mine, strict=True)
             ):
@@ -289,12 +291,12 @@ def integrate(configuration: Configuration, velocity: npt.ArrayLike, dt: float) 
 
 def _as_levels(levels: Sequence[LevelSpec]) -> tuple[tuple[Task | Equality | Inequality, ...], ...]:
     """Each level as a tuple of its entries."""
-    if isinstance(levels, Task | Equality | Inequality) or not len(levels):
+    if isinstance(levels, _ENTRY_TYPES) or not len(levels):
         raise TaskDefinitionError(
             "solve_ik: levels must be a non-empty list of levels, each a task or a list of tasks"
         )
     return tuple(
-        (level,) if isinstance(level, Task | Equality | Inequality) else tuple(level)
+        (level,) if isinstance(level, _ENTRY_TYPES) else tuple(level)
         for level in levels
     )
 
