@@ -10,7 +10,7 @@ import pinocchio as pin
 import pytest
 
 import coop
-from coop.dynamics import mujoco_state as ms
+from coop.dynamics.mujoco import state as ms
 
 SCENARIOS = ["three_pa10", "two_panda"]
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

@@ -10,17 +10,14 @@ from coop.dynamics.constrained_dynamics import (
     compute_contact_terms,
     solve_kkt,
 )
-from coop.dynamics.mujoco_model import (
+from coop.dynamics.mujoco import (
     MujocoContact,
     MujocoModel,
     MujocoModelError,
     MujocoOptions,
-    build_mujoco_model,
-)
-from coop.dynamics.mujoco_plant import (
-    ContactReadings,
     MujocoPlant,
     MujocoStep,
+    build_mujoco_model,
 )
 from coop.dynamics.simulator import (
     INTEGRATORS,
@@ -31,7 +28,6 @@ from coop.dynamics.simulator import (
 __all__ = [
     "BaumgarteGains",
     "ConstrainedDynamics",
-    "ContactReadings",
     "ContactTerms",
     "INTEGRATORS",
     "KKTSolution",

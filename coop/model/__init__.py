@@ -24,6 +24,10 @@ from coop.model.contact_forces import (
     normal_force_matrix,
     object_gravity_wrench,
 )
+from coop.model.contact_readings import (
+    ContactReadings,
+    contact_readings,
+)
 from coop.model.grasp_forces import (
     ContactForceMaps,
     GraspForceOptimizer,
@@ -69,6 +73,7 @@ __all__ = [
     "ContactForceMaps",
     "ContactInfo",
     "ContactKind",
+    "ContactReadings",
     "ContactSpec",
     "CooperativeSystem",
     "DEFAULT_SQUEEZE",
@@ -87,6 +92,7 @@ __all__ = [
     "PANDA_READY",
     "build_system",
     "contact_force_maps",
+    "contact_readings",
     "grasp_matrix",
     "internal_contact_forces",
     "load_arm",

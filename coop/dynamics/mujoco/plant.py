@@ -30,65 +30,29 @@ drift from its contact point ``b``, where MuJoCo's contact point lies, and the s
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 import hqp
 from coop._checks import is_count, is_positive
-from coop.dynamics.mujoco_model import (
-    MujocoModel,
-    MujocoOptions,
-    build_mujoco_model,
-)
-from coop.dynamics.mujoco_state import (
+from coop.dynamics.mujoco.forces import ForceSum, point_velocity
+from coop.dynamics.mujoco.model import MujocoModel, build_mujoco_model
+from coop.dynamics.mujoco.options import MujocoOptions
+from coop.dynamics.mujoco.state import (
     acceleration_from_mujoco,
-    force_from_mujoco,
     force_to_mujoco,
     from_mujoco,
     to_mujoco,
 )
 from coop.exceptions import DynamicsError
+from coop.model.contact_readings import ContactReadings, tangential_norm
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-
-_EQUALITY = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-
-
-class ContactReadings(NamedTuple):
-    """What each contact did during a step, shape (n_contacts,) each.
-
-    Forces are the step's mean; geometry and velocities are read at the start state.
-
-    Attributes:
-        normal_force: Normal force on the tip [N], > 0 compression (MuJoCo's contact normal
-            for frictional contacts, the surface's outward normal for equalities).
-        tangential_force: Magnitude of the tangential force on the tip [N].
-        gap: Frictional: signed distance from the tip sphere to the surface [m] (< 0:
-            penetration); equalities: the tip point's height over the surface plane
-            ``n_w . (p_a - p_b)``.
-        tangential_drift: Tangential distance of the tip point ``p_a`` from the contact
-            point ``p_b`` [m].
-        contact_point_drift: Tangential distance of MuJoCo's contact point from ``p_b`` [m];
-            ``p_a``'s for equalities; NaN when a frictional contact is not touching.
-        slip_speed: Tangential speed of the tip's material point relative to the surface's,
-            at the contact point [m/s] (at ``p_b`` for equalities).
-        in_contact: Frictional: MuJoCo reports a contact (touching); equalities: True.
-    """
-
-    normal_force: Array
-    tangential_force: Array
-    gap: Array
-    tangential_drift: Array
-    contact_point_drift: Array
-    slip_speed: Array
-    in_contact: BoolArray
 
 
 class MujocoStep(NamedTuple):
@@ -230,7 +194,7 @@ class MujocoPlant:
 
     def _set_contact_rows(self) -> None:
         system = self.system
-        self._rows = [contact.rows for contact in system.contacts]
+        self.contact_rows = [contact.rows for contact in system.contacts]
         # The system contact of each MuJoCo geom that is a tip sphere (-1 for the others).
         self._contact_of_geom = np.full(self.mujoco_model.model.ngeom, -1, dtype=np.intp)
         for k, info in enumerate(self.mujoco_model.contacts):
@@ -304,7 +268,7 @@ class MujocoPlant:
         model.opt.timestep = dt / self.substeps
         data.qpos[:], data.qvel[:] = to_mujoco(mj, q0, v0)
         data.qfrc_applied[:] = force_to_mujoco(mj, q0, applied)  # no torque on the object
-        forces = _ForceSum(self, q0)
+        forces = ForceSum(self, q0)
         qddot = np.zeros(0)
         readings = None
         for substep in range(self.substeps):
@@ -363,7 +327,7 @@ class MujocoPlant:
             normal = task.compute_normal_in_world(configuration)
             p_b = oMf[task.frame_b_id].translation
             offset = oMf[task.frame_a_id].translation - p_b
-            drift[k] = _tangential_norm(offset, normal)
+            drift[k] = tangential_norm(offset, normal)
             where = p_b
             if info.model != "contact":
                 gap[k] = float(normal @ offset)
@@ -372,17 +336,17 @@ class MujocoPlant:
                 deepest = min(touches[k], key=lambda pair: distances[pair[0]])[0]
                 gap[k] = float(distances[deepest])
                 where = np.array(positions[deepest])
-                point_drift[k] = _tangential_norm(where - p_b, normal)
+                point_drift[k] = tangential_norm(where - p_b, normal)
             else:
                 touching[k] = False
                 gap[k] = mujoco.mj_geomDistance(
                     model, data, info.tip_geom_id, info.surface_geom_id, 1.0, None
                 )
                 point_drift[k] = math.nan
-            relative = _point_velocity(model, data, info.tip_body_id, where) - _point_velocity(
+            relative = point_velocity(model, data, info.tip_body_id, where) - point_velocity(
                 model, data, info.surface_body_id, where
             )
-            slip[k] = _tangential_norm(relative, normal)
+            slip[k] = tangential_norm(relative, normal)
         return gap, drift, point_drift, slip, touching
 
     def _touches(self) -> dict[int, list[tuple[int, float]]]:
@@ -402,119 +366,3 @@ class MujocoPlant:
             touches.setdefault(k, []).append((i, sign))
         return touches
 
-
-class _ForceSum:
-    """The contact forces of the substeps, summed, then mapped to the project's rows."""
-
-    def __init__(self, plant: MujocoPlant, q: Array) -> None:
-        self.plant, self.q = plant, q
-        mj = plant.mujoco_model
-        self.count = 0
-        self.rows = plant.system.n_contact_rows
-        self.direct = np.zeros(self.rows)  # connect rows and frictional tip forces (world)
-        self.generalised = {  # weld: generalised force of its rows, MuJoCo coordinates
-            k: np.zeros(mj.model.nv) for k, c in enumerate(mj.contacts) if c.model == "weld"
-        }
-        self.equalities = [
-            (k, c.equality_id, c.model == "weld")
-            for k, c in enumerate(mj.contacts) if c.equality_id >= 0
-        ]
-        self.tip_force = np.zeros((len(mj.contacts), 3))
-        self.normal = np.zeros(len(mj.contacts))
-        self.tangential_force = np.zeros((len(mj.contacts), 3))
-        self._f6 = np.zeros(6)
-
-    def add(self, data: mujoco.MjData, touches: dict[int, list[tuple[int, float]]]) -> None:
-        plant = self.plant
-        mj = plant.mujoco_model
-        model = mj.model
-        self.count += 1
-        if self.equalities:
-            nefc = data.nefc
-            rows = np.flatnonzero(data.efc_type[:nefc] == _EQUALITY)
-            ids = data.efc_id[rows]
-            for k, equality_id, is_weld in self.equalities:
-                mine = rows[ids == equality_id]
-                force = data.efc_force[mine]
-                if is_weld:
-                    jacobian = data.efc_J.reshape(-1, model.nv)[mine]
-                    self.generalised[k] += jacobian.T @ force
-                else:
-                    self.direct[plant._rows[k]] += force
-        frames = data.contact.frame
-        for k, found in touches.items():
-            for i, sign in found:
-                if data.contact.efc_address[i] < 0:
-                    continue
-                mujoco.mj_contactForce(model, data, i, self._f6)
-                frame = frames[i].reshape(3, 3)
-                world = sign * (frame.T @ self._f6[:3])
-                self.tip_force[k] += world
-                self.normal[k] += self._f6[0]
-                self.tangential_force[k] += world - (world @ frame[0]) * frame[0]
-
-    def mean(
-        self, configuration: hqp.Configuration, contact_jacobian: npt.ArrayLike | None
-    ) -> tuple[Array, Array, Array]:
-        plant = self.plant
-        system = plant.system
-        mj = plant.mujoco_model
-        scale = 1.0 / max(self.count, 1)
-        lam = self.direct * scale
-        normal = np.zeros(len(mj.contacts))
-        tangential = np.zeros(len(mj.contacts))
-        jacobian = None
-        if self.generalised:
-            jacobian = (
-                system.contact_jacobian(configuration)
-                if contact_jacobian is None
-                else np.asarray(contact_jacobian, dtype=float)
-            )
-        for k, (contact, info) in enumerate(zip(system.contacts, mj.contacts, strict=True)):
-            rows = plant._rows[k]
-            if info.model == "contact":
-                force = self.tip_force[k] * scale
-                normal[k] = self.normal[k] * scale
-                tangential[k] = float(np.linalg.norm(self.tangential_force[k] * scale))
-                if contact.kind == "frictionless":
-                    lam[rows] = contact.task.compute_normal_in_world(configuration) @ force
-                else:
-                    lam[rows] = force
-                continue
-            if info.model == "weld":
-                tau_c = force_from_mujoco(mj, self.q, self.generalised[k] * scale)
-                lam[rows] = np.linalg.lstsq(jacobian[rows].T, tau_c, rcond=None)[0]
-            task = contact.task
-            normal_row = task.compute_normal_force_row(configuration)
-            normal[k] = float(normal_row @ lam[rows])
-            force = _tip_force_world(contact.kind, task, configuration, lam[rows])
-            tangential[k] = _tangential_norm(force, task.compute_normal_in_world(configuration))
-        return lam, normal, tangential
-
-
-def _tip_force_world(
-    kind: str, task: hqp.ContactTask, configuration: hqp.Configuration, lam: Array
-) -> Array:
-    """The force on the tip of a contact's multipliers, world frame [N]."""
-    if kind == "point":
-        return lam
-    oMa = configuration.data.oMf[task.frame_a_id]
-    oMb = configuration.data.oMf[task.frame_b_id]
-    return oMa.rotation @ (pin.Jlog6(oMb.actInv(oMa)).T @ lam)[:3]
-
-
-def _tangential_norm(vector: Array, normal: Array) -> float:
-    """``|vector - (vector . normal) normal|`` for a unit ``normal``."""
-    along = float(vector @ normal)
-    return math.sqrt(max(float(vector @ vector) - along * along, 0.0))
-
-
-def _point_velocity(
-    model: mujoco.MjModel, data: mujoco.MjData, body: int, point: Sequence[float]
-) -> Array:
-    """World velocity of the material point of ``body`` at world ``point`` [m/s]."""
-    if body == 0:
-        return np.zeros(3)
-    jacobian = np.zeros((3, model.nv))
-    mujoco.mj_jac(model, data, jacobian, None, np.asarray(point, dtype=float), body)
-    return jacobian @ data.qvel

@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from coop.dynamics.mujoco_model import MujocoModel
+from coop.dynamics.mujoco.model import MujocoModel
 from coop.exceptions import DynamicsError
 
 Array = npt.NDArray[np.float64]

@@ -43,8 +43,6 @@ import math
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Literal
 
 import coal
 import mujoco
@@ -52,243 +50,17 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from coop._checks import is_count, is_positive
-from coop.dynamics.constrained_dynamics import BaumgarteGains
+from coop.dynamics.mujoco.options import (
+    HARDEST_IMPEDANCE,
+    TIP_CONTACT_MARGIN,
+    WELD_TORQUESCALE,
+    MujocoModelError,
+    MujocoOptions,
+)
 from coop.exceptions import DynamicsError
 from coop.model.system import ArmInfo, ContactInfo, CooperativeSystem
 
 Array = npt.NDArray[np.float64]
-IndexArray = npt.NDArray[np.intp]
-
-ContactMode = Literal["bilateral", "friction"]
-"""How the system's contacts enter the MuJoCo model."""
-
-ConeType = Literal["pyramidal", "elliptic"]
-"""MuJoCo's friction cones: the pyramid of ``2 (condim - 1)`` edges, or the exact cone."""
-
-CONTACT_MODES: tuple[str, ...] = ("bilateral", "friction")
-CONE_TYPES: tuple[str, ...] = ("pyramidal", "elliptic")
-
-HARDEST_IMPEDANCE = 0.9999
-"""MuJoCo's largest constraint impedance ``d`` (``mjMAXIMP``): the hardest constraint."""
-
-WELD_TORQUESCALE = 100.0
-"""``torquescale`` [m] of the weld equalities. It scales the weld's rotation rows (residual and
-Jacobian alike, so the Baumgarte error dynamics are unchanged) but not MuJoCo's diagonal
-approximation of their inverse inertia, from which the constraint's softness is made: the
-rotation rows end up 1e4 times harder relative to their inertia. Measured on two_panda: the
-constrained accelerations move from 4e-2 (torquescale 1) to 2e-4 (100) of a hard solve."""
-
-TIP_CONTACT_MARGIN = 1e-6
-"""``margin`` [m] of the tip contacts. MuJoCo includes a contact when its distance is below
-the margin and its reference pushes the surfaces to the margin's distance (``gap`` does not
-shift that, measured on MuJoCo 4.1), so the margin acts as a 1 um thicker sphere: enough for
-a tip that touches exactly (distance +-1e-16 m at the start) to be a contact from the first
-step, and negligible against the contact's own compliance (about 15 um at 30 N)."""
-
-
-class MujocoModelError(DynamicsError):
-    """MuJoCo refused the model built from a system, or the system cannot be expressed.
-
-    Attributes:
-        body: Name of the MuJoCo body (= pinocchio joint, ``"world"`` for static geoms) the
-            failure concerns, or ``None`` when MuJoCo names none.
-        mujoco_message: MuJoCo's own message, or ``None`` when the failure is found before
-            compiling.
-    """
-
-    def __init__(
-        self, message: str, *, body: str | None = None, mujoco_message: str | None = None
-    ) -> None:
-        super().__init__(message)
-        self.body = body
-        self.mujoco_message = mujoco_message
-
-
-@dataclass(frozen=True)
-class MujocoOptions:
-    """How a system becomes a MuJoCo model.
-
-    Attributes:
-        contacts: ``"bilateral"`` (equalities, what Eq. 12 models) or ``"friction"``
-            (unilateral frictional tip contacts; rigid grasps stay welds).
-        friction_coefficient: Coulomb coefficient ``mu`` of the tip contacts and of every
-            collision pair [-], finite and > 0. Default 0.8 (issue 9's case).
-        cone: ``"elliptic"`` (default: the exact Coulomb cone) or ``"pyramidal"`` (4 edges
-            for ``condim`` 3, which inscribes the cone: a tangential force at 45 degrees
-            to the pyramid's edges may only reach ``mu / sqrt(2)`` of the normal force).
-        tip_radius: Radius of the tip spheres of frictional contacts [m], > 0. Default 1 cm.
-        contact_solref: ``solref`` (time constant [s], damping ratio) of frictional contacts
-            and collision pairs; the default, 4 ms and critical damping, is four of the
-            scenarios' 1 ms steps (MuJoCo asks for at least two).
-        contact_solimp: ``solimp`` ``(d0, d_width, width [m])`` of frictional contacts and
-            collision pairs.
-        impratio: MuJoCo's ratio of frictional to normal impedance (elliptic cones only);
-            > 1 makes friction harder than the normal direction.
-        noslip_iterations: Iterations of MuJoCo's noslip post-processor (0: off), which
-            removes the creep that MuJoCo's soft friction allows inside the cone. Default
-            20: without it the side tips of three_pa10 creep at about 0.9 mm/s while the
-            grasp is held still (elliptic cones, mu 0.8), with it they move less than 1 um
-            in 3 s (measured; a harder ``contact_solimp`` or ``impratio`` 10 only slows the
-            creep, to 0.17 and 0.09 mm/s).
-        baumgarte: Gains the equality constraints reproduce (see the module docstring).
-        joint_limits: Model the joints' position limits as MuJoCo joint limits.
-        solver_tolerance: MuJoCo's solver tolerance (Newton).
-        solver_iterations: MuJoCo's largest number of solver iterations.
-    """
-
-    contacts: ContactMode = "bilateral"
-    friction_coefficient: float = 0.8
-    cone: ConeType = "elliptic"
-    tip_radius: float = 0.01
-    contact_solref: tuple[float, float] = (0.004, 1.0)
-    contact_solimp: tuple[float, float, float] = (0.95, 0.99, 0.001)
-    impratio: float = 1.0
-    noslip_iterations: int = 20
-    baumgarte: BaumgarteGains = field(default_factory=BaumgarteGains)
-    joint_limits: bool = True
-    solver_tolerance: float = 1e-12
-    solver_iterations: int = 200
-
-    def __post_init__(self) -> None:
-        owner = "MujocoOptions"
-        if self.contacts not in CONTACT_MODES:
-            raise DynamicsError(
-                f"{owner}: contacts={self.contacts!r} is not one of {list(CONTACT_MODES)}"
-            )
-        if self.cone not in CONE_TYPES:
-            raise DynamicsError(f"{owner}: cone={self.cone!r} is not one of {list(CONE_TYPES)}")
-        for name in ("friction_coefficient", "tip_radius", "impratio", "solver_tolerance"):
-            value = getattr(self, name)
-            if not is_positive(value):
-                raise DynamicsError(f"{owner}: {name} must be finite and > 0, got {value!r}")
-        for name, size in (("contact_solref", 2), ("contact_solimp", 3)):
-            value = np.asarray(getattr(self, name), dtype=float)
-            if value.shape != (size,) or not np.isfinite(value).all():
-                raise DynamicsError(
-                    f"{owner}: {name} must be {size} finite values, got {getattr(self, name)!r}"
-                )
-        timeconst, damping = self.contact_solref
-        if timeconst <= 0 or damping <= 0:
-            raise DynamicsError(
-                f"{owner}: contact_solref must be (time constant > 0 [s], damping ratio > 0), "
-                f"got {self.contact_solref!r}"
-            )
-        d0, d_width, width = self.contact_solimp
-        if not (0 < d0 < 1 and 0 < d_width < 1 and width >= 0):
-            raise DynamicsError(
-                f"{owner}: contact_solimp must be (d0 in (0, 1), d_width in (0, 1), width >= 0 "
-                f"[m]), got {self.contact_solimp!r}"
-            )
-        for name, least in (("noslip_iterations", 0), ("solver_iterations", 1)):
-            value = getattr(self, name)
-            if not is_count(value, least):
-                raise DynamicsError(f"{owner}: {name} must be an int >= {least}, got {value!r}")
-        if not isinstance(self.baumgarte, BaumgarteGains):
-            raise DynamicsError(f"{owner}: baumgarte must be a BaumgarteGains")
-
-
-@dataclass(frozen=True, eq=False)
-class MujocoContact:
-    """One contact of the system inside the MuJoCo model.
-
-    Attributes:
-        index: The system contact's index ``k``.
-        kind: Its kind (``"frictionless"``, ``"point"``, ``"rigid"``).
-        model: ``"connect"``, ``"weld"`` (equalities) or ``"contact"`` (a frictional or
-            frictionless geom pair).
-        equality_id: The equality's id, or -1.
-        tip_geom_id: The tip sphere's geom id (``"contact"``), or -1.
-        surface_geom_id: The surface's geom id (``"contact"``), or -1.
-        tip_body_id: MuJoCo body carrying the tip.
-        surface_body_id: MuJoCo body carrying the contact point (0: the world).
-        tip_site_id: Site at the arm's tip frame.
-        point_site_id: Site at the contact frame ``b`` (on the surface).
-    """
-
-    index: int
-    kind: str
-    model: str
-    equality_id: int
-    tip_geom_id: int
-    surface_geom_id: int
-    tip_body_id: int
-    surface_body_id: int
-    tip_site_id: int
-    point_site_id: int
-
-
-@dataclass(frozen=True, eq=False)
-class MujocoModel:
-    """A compiled MuJoCo model of a system, with the maps between the two.
-
-    Attributes:
-        system: The system it was built from.
-        options: How it was built.
-        model: The compiled ``mujoco.MjModel``.
-        xml: Its MJCF text.
-        qpos_index: ``qpos[qpos_index[i]]`` is pinocchio's ``q[i]`` for the arm joints, and
-            the object's free joint is handled by :mod:`coop.dynamics.mujoco_state` (shape
-            (nq,): the object's 7 entries point at MuJoCo's 7, reordered ``[p, qw, qx, qy,
-            qz]`` -> ``[p, qx, qy, qz, qw]``).
-        dof_index: ``qvel[dof_index[i]]`` is pinocchio's ``v[i]`` up to the free joint's
-            rotation of the linear velocity, shape (nv,).
-        free_joints: ``(q start, v start)`` in pinocchio of each free-flyer joint.
-        contacts: The system's contacts in the model, in the system's order.
-        body_of_joint: MuJoCo body id of each pinocchio joint, shape (njoints,) (0: universe).
-    """
-
-    system: CooperativeSystem
-    options: MujocoOptions
-    model: mujoco.MjModel
-    xml: str
-    qpos_index: IndexArray
-    dof_index: IndexArray
-    free_joints: tuple[tuple[int, int], ...]
-    contacts: tuple[MujocoContact, ...]
-    body_of_joint: IndexArray
-
-
-def build_mujoco_model(
-    system: CooperativeSystem,
-    options: MujocoOptions | None = None,
-    *,
-    timestep: float = 1e-3,
-    contact_configuration: npt.ArrayLike | None = None,
-) -> MujocoModel:
-    """Build and compile the MuJoCo model of ``system``.
-
-    Args:
-        system: The cooperative system.
-        options: How to build it; :class:`MujocoOptions` defaults if ``None``.
-        timestep: MuJoCo's ``opt.timestep`` [s], > 0 (the plant sets it per step anyway).
-        contact_configuration: A configuration where the contacts hold (the scenario's
-            ``q0``), shape (nq,): each frictional tip sphere is placed so that it touches
-            its surface at the tip point there (its centre one radius out along the
-            surface's outward normal), whatever the tip's orientation. ``None``: the
-            sphere's surface point is on the tip frame's +z axis (see the module docstring),
-            which touches only where that axis is along the inward normal.
-
-    Returns:
-        The :class:`MujocoModel`.
-
-    Raises:
-        MujocoModelError: A joint type, a geometry shape or a contact kind MuJoCo cannot
-            express here, or MuJoCo failed to compile the model (its message and the body).
-        DynamicsError: Bad options or timestep.
-    """
-    options = MujocoOptions() if options is None else options
-    if not isinstance(options, MujocoOptions):
-        raise DynamicsError(
-            f"build_mujoco_model: options must be a MujocoOptions, got {type(options).__name__}"
-        )
-    if not is_positive(timestep):
-        raise DynamicsError(f"build_mujoco_model: timestep must be > 0 [s], got {timestep!r}")
-    xml, owners = system_to_mjcf(
-        system, options, timestep=timestep, contact_configuration=contact_configuration
-    )
-    model = compile_mjcf(xml, owners)
-    return _maps(system, options, model, xml)
 
 
 def system_to_mjcf(
@@ -611,75 +383,6 @@ def _shape(shape: coal.CollisionGeometry, name: str, body: str) -> dict[str, str
     )
 
 
-def _maps(
-    system: CooperativeSystem, options: MujocoOptions, model: mujoco.MjModel, xml: str
-) -> MujocoModel:
-    """Index maps between pinocchio's and MuJoCo's coordinates, and the contact ids."""
-    pin_model = system.model
-    qpos_index = np.zeros(pin_model.nq, dtype=np.intp)
-    dof_index = np.zeros(pin_model.nv, dtype=np.intp)
-    free: list[tuple[int, int]] = []
-    body_of_joint = np.zeros(pin_model.njoints, dtype=np.intp)
-    for joint in range(1, pin_model.njoints):
-        name = pin_model.names[joint]
-        mj_joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-        body_of_joint[joint] = model.jnt_bodyid[mj_joint]
-        joint_model = pin_model.joints[joint]
-        idx_q, idx_v, nq, nv = joint_model.idx_q, joint_model.idx_v, joint_model.nq, joint_model.nv
-        adr_q, adr_v = model.jnt_qposadr[mj_joint], model.jnt_dofadr[mj_joint]
-        if nq == 7:
-            # pinocchio [p, qx, qy, qz, qw] <- MuJoCo [p, qw, qx, qy, qz]
-            qpos_index[idx_q : idx_q + 7] = adr_q + np.array([0, 1, 2, 4, 5, 6, 3])
-            free.append((idx_q, idx_v))
-        else:
-            qpos_index[idx_q : idx_q + nq] = adr_q + np.arange(nq)
-        dof_index[idx_v : idx_v + nv] = adr_v + np.arange(nv)
-
-    def find(kind: mujoco.mjtObj, name: str) -> int:
-        return int(mujoco.mj_name2id(model, kind, name))
-
-    contacts = []
-    for contact in system.contacts:
-        arm = system.arms[contact.arm]
-        tip_site = find(mujoco.mjtObj.mjOBJ_SITE, arm.tip_frame)
-        point_site = find(mujoco.mjtObj.mjOBJ_SITE, contact.frame)
-        equality = find(mujoco.mjtObj.mjOBJ_EQUALITY, contact.name)
-        if equality >= 0:
-            kind_name = "weld" if contact.kind == "rigid" else "connect"
-            tip_geom = surface_geom = -1
-        else:
-            kind_name = "contact"
-            pair = find(mujoco.mjtObj.mjOBJ_PAIR, contact.name)
-            tip_geom, surface_geom = int(model.pair_geom1[pair]), int(model.pair_geom2[pair])
-        contacts.append(
-            MujocoContact(
-                index=contact.index,
-                kind=contact.kind,
-                model=kind_name,
-                equality_id=equality,
-                tip_geom_id=tip_geom,
-                surface_geom_id=surface_geom,
-                tip_body_id=int(model.site_bodyid[tip_site]),
-                surface_body_id=int(model.site_bodyid[point_site]),
-                tip_site_id=tip_site,
-                point_site_id=point_site,
-            )
-        )
-    for array in (qpos_index, dof_index, body_of_joint):
-        array.setflags(write=False)
-    return MujocoModel(
-        system=system,
-        options=options,
-        model=model,
-        xml=xml,
-        qpos_index=qpos_index,
-        dof_index=dof_index,
-        free_joints=tuple(free),
-        contacts=tuple(contacts),
-        body_of_joint=body_of_joint,
-    )
-
-
 def _num(value: float) -> str:
     """A float in MJCF, exactly (``repr`` round-trips a double)."""
     return repr(float(value))
@@ -694,3 +397,4 @@ def _quat(rotation: Array) -> str:
     quaternion = pin.Quaternion(np.asarray(rotation, dtype=float))
     quaternion.normalize()
     return _vec((quaternion.w, quaternion.x, quaternion.y, quaternion.z))
+

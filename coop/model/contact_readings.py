@@ -1,0 +1,123 @@
+r"""What each contact does at a plant step: its forces against its cone, and its geometry.
+
+:class:`ContactReadings` is what friction is judged by, one entry per contact: the normal and
+tangential force on the tip, the tip's distance to the surface, how far the tip and its
+contact point have moved over the surface from the designed contact point ``b``, and the slip
+speed. The MuJoCo plant reports them from MuJoCo's own contacts
+(:class:`coop.MujocoPlant`); :func:`contact_readings` computes them for a plant that only
+gives the multipliers :math:`\lambda` (the own plant, Eq. 12), from the configuration:
+
+* forces: :math:`f_n = N \lambda`, :math:`|f_t| = |T \lambda|` (:func:`coop.contact_force_maps`:
+  the contact's force on the tip, world frame, split along the surface's outward normal);
+* ``gap``: :math:`n_w \cdot (p_a - p_b)`, the tip point's height over the surface's plane;
+* ``tangential_drift`` and ``contact_point_drift``: the tangential part of
+  :math:`p_a - p_b` (a bilateral contact acts at the tip point: both are the same);
+* ``slip_speed``: the tangential part of the tip point's velocity relative to the object's
+  material point under it.
+
+For a rigid grasp (a weld) the same numbers describe its force part: the grasp's pressing
+force along the face normal, the force along the face, and the fingertip point's drift.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+import hqp
+from coop.model.grasp_forces import contact_force_maps
+from coop.model.system import CooperativeSystem
+
+Array = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+class ContactReadings(NamedTuple):
+    """What each contact did during a step, shape (n_contacts,) each.
+
+    On the MuJoCo plant forces are the step's mean and the geometry and velocities are read at
+    the start state; :func:`contact_readings` reads all of them at one state.
+
+    Attributes:
+        normal_force: Normal force on the tip [N], > 0 compression (MuJoCo's contact normal
+            for frictional contacts, the surface's outward normal otherwise).
+        tangential_force: Magnitude of the tangential force on the tip [N].
+        gap: Frictional: signed distance from the tip sphere to the surface [m] (< 0:
+            penetration); otherwise the tip point's height over the surface plane
+            ``n_w . (p_a - p_b)``.
+        tangential_drift: Tangential distance of the tip point ``p_a`` from the contact
+            point ``p_b`` [m].
+        contact_point_drift: Tangential distance from ``p_b`` of the point where the tip
+            touches the surface [m]: MuJoCo's contact point for a frictional contact (NaN
+            while it does not touch), ``p_a`` otherwise.
+        slip_speed: Tangential speed of the tip's material point relative to the surface's,
+            at that contact point [m/s].
+        in_contact: Frictional: MuJoCo reports a contact (touching); otherwise True.
+    """
+
+    normal_force: Array
+    tangential_force: Array
+    gap: Array
+    tangential_drift: Array
+    contact_point_drift: Array
+    slip_speed: Array
+    in_contact: BoolArray
+
+
+def contact_readings(
+    system: CooperativeSystem,
+    configuration: hqp.Configuration,
+    v: npt.ArrayLike,
+    lam: npt.ArrayLike,
+) -> ContactReadings:
+    """The readings of contacts that act at the tip points with multipliers ``lam``.
+
+    Args:
+        system: The system.
+        configuration: Its configuration, updated (joint Jacobians and frame placements).
+        v: The velocity there, shape (nv,).
+        lam: The contact multipliers, the project's rows, shape (n_contact_rows,).
+
+    Returns:
+        The :class:`ContactReadings` (see the module docstring).
+    """
+    count = len(system.contacts)
+    lam = np.asarray(lam, dtype=float)
+    velocity = np.asarray(v, dtype=float)
+    maps = contact_force_maps(system, configuration)
+    normal = maps.normal @ lam
+    tangential = np.linalg.norm(maps.tangent @ lam, axis=1) if count else np.zeros(0)
+    gap, drift, slip = np.zeros(count), np.zeros(count), np.zeros(count)
+    model, data = configuration.model, configuration.data
+    for k, contact in enumerate(system.contacts):
+        task = contact.task
+        n_world = task.compute_normal_in_world(configuration)
+        offset = data.oMf[task.frame_a_id].translation - data.oMf[task.frame_b_id].translation
+        gap[k] = float(n_world @ offset)
+        drift[k] = tangential_norm(offset, n_world)
+        tip = pin.getFrameJacobian(model, data, task.frame_a_id, _LWA)[:3] @ velocity
+        surface = pin.getFrameJacobian(model, data, task.frame_b_id, _LWA) @ velocity
+        under_tip = surface[:3] + _cross(surface[3:], offset)
+        slip[k] = tangential_norm(tip - under_tip, n_world)
+    return ContactReadings(
+        normal, tangential, gap, drift, drift.copy(), slip, np.ones(count, dtype=bool)
+    )
+
+
+def tangential_norm(vector: Array, normal: Array) -> float:
+    """``|vector - (vector . normal) normal|`` for a unit ``normal``."""
+    along = float(vector @ normal)
+    return math.sqrt(max(float(vector @ vector) - along * along, 0.0))
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """Cross product of two 3-vectors (np.cross costs about 15 us of overhead)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
