@@ -1,12 +1,21 @@
 """The paper's experiment: Algorithm 2 against the two-stage strategy, side by side.
 
 ``python -m benchmarks.compare_two_stage [--scenario three_pa10|two_panda]
-[--solver NAME] [--json PATH] [--plots DIR] [--html PATH]``
+[--solver NAME] [--plant own|mujoco] [--contacts bilateral|friction]
+[--friction MU] [--json PATH] [--plots DIR] [--html PATH]``
 
 Both methods run on the same scenario with the same stack, controllers and
 plant, in this run, on this machine; the table has a row per metric and a
 column per method (:class:`coop.Metrics`). Every figure comes from the
 methods' trajectory records.
+
+The plant is the project's own Eq. 12 by default (``--plant own``, bilateral
+contacts: the paper's setting and every earlier result); ``--plant mujoco``
+steps a MuJoCo model of the same system, with bilateral equalities
+(``--contacts bilateral``) or real frictional tips (``--contacts friction``,
+Coulomb ``--friction MU``, rigid grasps stay welds). The contact figures
+(separations, cone violations, cone margin, slip) are measured at the plant,
+against ``MU`` on every plant (:mod:`coop.planning.metrics`).
 """
 
 from __future__ import annotations
@@ -20,9 +29,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import hqp
+from coop._checks import is_positive
 from coop.planning.iterative import IterativePlanner
 from coop.planning.metrics import Metrics, compute_metrics
-from coop.planning.settings import PlannerSettings
+from coop.planning.settings import CONTACT_MODELS, PLANTS, PlannerSettings
 from coop.planning.two_stage import TwoStagePlanner
 from coop.scenarios import three_pa10, two_panda
 
@@ -36,6 +46,11 @@ ROWS = (
     ("min_pair_distance_m", "min distance of any pair [mm]", "{:.1f}", 1e3),
     ("collision_steps", "steps in collision", "{}"),
     ("contact_loss_steps", "contact-loss steps", "{}"),
+    ("separation_steps", "separation steps", "{}"),
+    ("cone_violation_steps", "friction-cone violation steps", "{}"),
+    ("min_cone_margin_N", "min cone margin mu f_n - |f_t| [N]", "{:.2f}"),
+    ("max_slip_m", "max contact-point drift (slip) [mm]", "{:.3f}", 1e3),
+    ("slip_distance_m", "true slip, integrated [mm]", "{:.3f}", 1e3),
     ("max_closure_error_m", "max |Phi| (linear) [mm]", "{:.4f}", 1e3),
     ("force_rms_error_N", "RMS contact-force error [N]", "{:.3f}"),
     ("max_joint_limit_excess_rad", "max joint-limit excess [rad]", "{:.2e}"),
@@ -113,6 +128,9 @@ def run(
     kinematic_solver: str = "dls",
     rounds: int = 3,
     show_progress: bool = True,
+    plant: str = "own",
+    contacts: str = "bilateral",
+    friction: float = 0.8,
 ) -> dict:
     """Run both methods and return the report (also what ``--json`` writes)."""
     if scenario_name not in SCENARIOS:
@@ -120,7 +138,11 @@ def run(
     if solver not in hqp.available_solvers():
         raise SystemExit(f"unknown solver {solver!r}; available: {hqp.available_solvers()}")
     scenario = SCENARIOS[scenario_name]()
-    settings = PlannerSettings(solver=solver, max_iterations=max_iterations)
+    settings = PlannerSettings(
+        solver=solver, max_iterations=max_iterations, plant=plant, contacts=contacts,
+        friction_coefficient=friction,
+    )
+    resolved = settings.resolved(scenario)
 
     bar = ProgressBar("iterative") if show_progress else None
     start = time.perf_counter()
@@ -140,8 +162,12 @@ def run(
         "iterative": compute_metrics(iterative),
         "two_stage": compute_metrics(two_stage.trajectory),
     }
+    design = resolved.grasp_design
     report = {
         "scenario": scenario_name,
+        "plant": plant,
+        "contacts": contacts,
+        "friction_coefficient": friction,
         "machine": {
             "note": "2-core shared machine; timings vary by about 30% between runs",
             "python": platform.python_version(),
@@ -151,9 +177,16 @@ def run(
             "solver": solver,
             "kinematic_solver": kinematic_solver,
             "dt_s": iterative.dt,
-            "max_iterations": settings.resolved(scenario).max_iterations,
+            "max_iterations": resolved.max_iterations,
             "max_rounds": rounds,
             "two_stage_budget_factor": baseline.budget_factor,
+            "force_reference": resolved.force_reference,
+            "grasp_design": (
+                {"mu_design": design.mu_design, "f_min_N": design.f_min, "cone": design.cone}
+                if resolved.force_reference == "grasp_optimization" else None
+            ),
+            "lock_tilt": resolved.lock_tilt,
+            "mujoco": _mujoco_settings(resolved) if plant == "mujoco" else None,
         },
         "methods": {
             "iterative": {
@@ -173,6 +206,29 @@ def run(
             "trajectories": {"iterative": iterative, "two_stage": two_stage.trajectory}}
 
 
+def _mujoco_settings(settings: PlannerSettings) -> dict:
+    """The MuJoCo model's options that shape its contacts, for the report."""
+    options = settings.mujoco_options
+    return {
+        "cone": options.cone,
+        "tip_radius_m": options.tip_radius,
+        "contact_solref": list(options.contact_solref),
+        "contact_solimp": list(options.contact_solimp),
+        "noslip_iterations": options.noslip_iterations,
+    }
+
+
+def _friction(text: str) -> float:
+    """``--friction``: a finite coefficient > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not is_positive(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="three_pa10", choices=sorted(SCENARIOS))
@@ -184,12 +240,23 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--kinematic-solver", default="dls",
                         help="backend of the two-stage kinematic plan (Algorithm 1 + DLS)")
     parser.add_argument("--rounds", type=int, default=3, help="two-stage plan/execute rounds")
+    parser.add_argument("--plant", default="own", choices=PLANTS,
+                        help="own: Eq. 12 (bilateral); mujoco: a MuJoCo model of the system")
+    parser.add_argument("--contacts", default="bilateral", choices=CONTACT_MODELS,
+                        help="bilateral equalities, or frictional tips (MuJoCo only)")
+    parser.add_argument("--friction", type=_friction, default=0.8,
+                        help="Coulomb coefficient of frictional tips, and the cone every "
+                             "plant's forces are measured against (default 0.8)")
     args = parser.parse_args(argv)
+    if args.contacts == "friction" and args.plant != "mujoco":
+        parser.error("--contacts friction needs --plant mujoco (the own plant's contacts are "
+                     "Eq. 12's bilateral ones)")
 
     print(f"compare_two_stage: {args.scenario}, stack solver {args.solver}, two-stage kinematic "
-          f"plan with {args.kinematic_solver}; timings on this shared 2-core machine.")
+          f"plan with {args.kinematic_solver}; {args.plant} plant, {args.contacts} contacts, "
+          f"friction {args.friction:g}; timings on this shared 2-core machine.")
     result = run(args.scenario, args.solver, args.max_iterations, args.kinematic_solver,
-                 args.rounds)
+                 args.rounds, plant=args.plant, contacts=args.contacts, friction=args.friction)
     report, metrics = result["report"], result["metrics"]
     methods = report["methods"]
     two = methods["two_stage"]

@@ -3,20 +3,27 @@
 import numpy as np
 import pytest
 
-from coop.planning.metrics import CLOSURE_LOSS, compute_metrics
+from coop.planning.metrics import CLOSURE_LOSS, SEPARATION_GAP, compute_metrics
 from coop.planning.recording import TrajectoryRecorder
 from coop.planning.trajectory import STAGES
 
 
 def record(rows: int = 5):
-    """Two frictionless contacts (one force row each)."""
+    """Two frictionless contacts (one force row each), friction coefficient 0.5, the last row
+    without a plant step (the final state)."""
     recorder = TrajectoryRecorder(rows - 1, nq=3, nv=2, n_rows=2, n_contacts=2,
-                                  level_names=("a", "b"), linear_rows=np.ones(2, bool))
+                                  level_names=("a", "b"), linear_rows=np.ones(2, bool),
+                                  friction_coefficient=0.5)
     recorder.count = rows
     recorder.t[:rows] = np.arange(rows) * 0.01
     recorder.lam[:rows] = [[1.0, 2.0]] * rows
     recorder.lam_d[:rows] = [[1.0, 2.0]] * rows
     recorder.normal_force[:rows] = 10.0
+    recorder.tangential_force[: rows - 1] = 1.0
+    recorder.contact_gap[: rows - 1] = 1e-6
+    recorder.tip_drift[: rows - 1] = 1e-5
+    recorder.contact_drift[: rows - 1] = 2e-5
+    recorder.slip_speed[: rows - 1] = 1e-3
     recorder.closure_error[:rows] = 1e-6
     recorder.min_distance[:rows] = 0.05
     recorder.min_obstacle_distance[:rows] = 0.08
@@ -111,3 +118,37 @@ def test_the_row_kinds_must_be_a_mask_of_the_rows():
     with pytest.raises(ValueError, match="linear_rows"):
         TrajectoryRecorder(3, nq=3, nv=2, n_rows=2, n_contacts=1, level_names=("a",),
                            linear_rows=[1, 1])
+
+
+def test_contact_figures_of_a_clean_run():
+    m = compute_metrics(record().finish("iterative", 0.01))
+    assert m.separation_steps == 0 and m.cone_violation_steps == 0
+    assert m.min_cone_margin_N == pytest.approx(0.5 * 10.0 - 1.0)
+    assert m.max_slip_m == pytest.approx(2e-5)  # the contact point's drift, not the tip's
+    assert m.slip_distance_m == pytest.approx(4 * 1e-3 * 0.01)  # 4 rows of 1 mm/s, 10 ms
+
+
+def test_separations_and_cone_violations_are_counted_per_row():
+    recorder = record()
+    recorder.normal_force[0, 1] = 0.0  # no push: separated
+    recorder.contact_gap[1, 0] = 1.5 * SEPARATION_GAP  # the tip is off the surface
+    recorder.tangential_force[2, 0] = 0.5 * 10.0 + 1e-3  # just outside mu * f_n
+    recorder.tangential_force[2, 1] = 6.0  # the same row twice
+    recorder.tangential_force[3, 1] = 0.5 * 10.0  # on the cone's edge: sliding, inside
+    recorder.contact_drift[1, 1] = np.nan  # not touching: no contact point
+    recorder.contact_drift[3, 0] = 3e-3
+    recorder.slip_speed[1:3, 1] = 0.1
+    m = compute_metrics(recorder.finish("iterative", 0.01))
+    assert m.separation_steps == 2
+    assert m.cone_violation_steps == 2  # row 2, and row 0: 1 N along with no normal force
+    assert m.min_cone_margin_N == pytest.approx(-1.0)  # row 0: 0.5 * 0 - 1 = -1 N
+    assert m.max_slip_m == pytest.approx(3e-3)
+    assert m.slip_distance_m == pytest.approx((2 * 0.1 + 2 * 1e-3) * 0.01)
+
+
+def test_cone_figures_follow_the_friction_coefficient():
+    recorder = record()
+    recorder.friction_coefficient = 0.05  # mu f_n = 0.5 N < 1 N on every row
+    m = compute_metrics(recorder.finish("iterative", 0.01))
+    assert m.cone_violation_steps == 4
+    assert m.min_cone_margin_N == pytest.approx(-0.5)

@@ -87,6 +87,8 @@ class GraspForces(NamedTuple):
         cone_margin: ``mu_design * f_n - |f_t|`` per contact [N], shape (n_contacts,).
         wrench: The wrench ``w`` balanced, object LOCAL frame [N, N m], shape (6,).
         residual: ``|G lam - w|_inf`` [N, N m].
+        normal_map: ``N`` at the state: ``N @ lam`` are the normal forces [N], shape
+            (n_contacts, n_contact_rows) (:func:`coop.normal_force_matrix`'s map).
     """
 
     lam: Array
@@ -95,6 +97,7 @@ class GraspForces(NamedTuple):
     cone_margin: Array
     wrench: Array
     residual: float
+    normal_map: Array
 
 
 
@@ -103,6 +106,7 @@ def object_wrench(
     configuration: hqp.Configuration,
     object_acceleration: npt.ArrayLike | None = None,
     data: pin.Data | None = None,
+    velocity: npt.ArrayLike | None = None,
 ) -> Array:
     r"""The wrench the contacts must apply to the object: :math:`M_o a_o + h_o(q, v)`.
 
@@ -112,18 +116,28 @@ def object_wrench(
         object_acceleration: The object's commanded acceleration, pinocchio's free-flyer
             convention (LOCAL ``[a; alpha]``), shape (6,) [m/s^2, rad/s^2]; zero if ``None``.
         data: Scratch data of ``system.model`` (created if ``None``).
+        velocity: The system's velocity for the velocity terms, shape (nv,); the
+            configuration's (or rest) if ``None``.
 
     Returns:
         ``w``, object LOCAL frame ``[force; torque]`` [N, N m], shape (6,).
 
     Raises:
-        ContactForceError: ``object_acceleration`` not 6 finite values.
+        ContactForceError: ``object_acceleration`` not 6 finite values, or ``velocity`` not
+            nv finite values.
         SystemDefinitionError: The system has no object.
     """
     object_v = system.object_v
     model = system.model
     scratch = model.createData() if data is None else data
-    v = np.zeros(model.nv) if configuration.v is None else configuration.v
+    if velocity is not None:
+        v = np.asarray(velocity, dtype=float)
+        if v.shape != (model.nv,) or not np.isfinite(v).all():
+            raise ContactForceError(
+                f"object_wrench: velocity must be {model.nv} finite values, got shape {v.shape}"
+            )
+    else:
+        v = np.zeros(model.nv) if configuration.v is None else configuration.v
     a = np.zeros(model.nv)
     if object_acceleration is not None:
         acceleration = np.asarray(object_acceleration, dtype=float)
@@ -146,6 +160,7 @@ def optimize_grasp_forces(
     object_acceleration: npt.ArrayLike | None = None,
     contact_jacobian: npt.ArrayLike | None = None,
     data: pin.Data | None = None,
+    velocity: npt.ArrayLike | None = None,
 ) -> GraspForces:
     """Contact forces that balance the object inside the friction cones (module docstring).
 
@@ -157,6 +172,7 @@ def optimize_grasp_forces(
         object_acceleration: The commanded object acceleration (see :func:`object_wrench`).
         contact_jacobian: ``J_Phi`` at ``configuration`` if the caller has it.
         data: Scratch data of ``system.model`` (created if ``None``).
+        velocity: The velocity of the velocity terms (see :func:`object_wrench`).
 
     Returns:
         The :class:`GraspForces`.
@@ -170,7 +186,7 @@ def optimize_grasp_forces(
     rows = system.n_contact_rows
     jacobian = None if contact_jacobian is None else np.asarray(contact_jacobian, dtype=float)
     grasp = grasp_matrix(system, configuration, jacobian)
-    wrench = object_wrench(system, configuration, object_acceleration, data)
+    wrench = object_wrench(system, configuration, object_acceleration, data, velocity)
     maps = contact_force_maps(system, configuration)
     target = np.zeros(rows)
     if previous is not None:
@@ -237,6 +253,7 @@ class GraspForceOptimizer:
         *,
         object_acceleration: npt.ArrayLike | None = None,
         contact_jacobian: npt.ArrayLike | None = None,
+        velocity: npt.ArrayLike | None = None,
     ) -> GraspForces:
         """The forces at ``configuration``, as close as possible to the previous ones.
 
@@ -244,6 +261,7 @@ class GraspForceOptimizer:
             configuration: The system's configuration, updated.
             object_acceleration: The commanded object acceleration, shape (6,), or ``None``.
             contact_jacobian: ``J_Phi`` there, if the caller has it.
+            velocity: The velocity of the velocity terms (see :func:`object_wrench`).
 
         Returns:
             The :class:`GraspForces` (remembered for the next call).
@@ -259,6 +277,7 @@ class GraspForceOptimizer:
             object_acceleration=object_acceleration,
             contact_jacobian=contact_jacobian,
             data=self._data,
+            velocity=velocity,
         )
         self.previous = result.lam
         return result
@@ -272,7 +291,8 @@ def _result(
     tangential = np.linalg.norm(maps.tangent @ lam, axis=1)
     margin = settings.mu_design * normal - tangential
     residual = float(np.abs(grasp @ lam - wrench).max())
-    for array in (lam, normal, tangential, margin, wrench):
+    normal_map = maps.normal
+    for array in (lam, normal, tangential, margin, wrench, normal_map):
         array.setflags(write=False)
-    return GraspForces(lam, normal, tangential, margin, wrench, residual)
+    return GraspForces(lam, normal, tangential, margin, wrench, residual, normal_map)
 

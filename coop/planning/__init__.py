@@ -12,6 +12,11 @@ from coop.planning.closed_loop import (
     LoopStep,
     PlantState,
 )
+from coop.planning.force_reference import (
+    ForceReference,
+    GraspForceReference,
+    SqueezeReference,
+)
 from coop.planning.iterative import (
     IterativePlanner,
     Progress,
@@ -33,9 +38,11 @@ from coop.planning.settings import (
     PlannerSettings,
 )
 from coop.planning.stack import (
-    ForceReference,
     PlanningStack,
     PlanStep,
+)
+from coop.planning.tilt import (
+    TipTiltTask,
 )
 from coop.planning.trajectory import (
     Stopwatch,
@@ -50,6 +57,7 @@ from coop.planning.two_stage import (
 __all__ = [
     "ClosedLoop",
     "ForceReference",
+    "GraspForceReference",
     "HoldResult",
     "IterativePlanner",
     "LoopReference",
@@ -63,9 +71,11 @@ __all__ = [
     "Progress",
     "Round",
     "Scenario",
+    "SqueezeReference",
     "StateMeasures",
     "StepRecord",
     "Stopwatch",
+    "TipTiltTask",
     "Trajectory",
     "TrajectoryRecorder",
     "TwoStagePlanner",

@@ -1,7 +1,12 @@
 """The controlled plant both planners drive.
 
-One force-motion controller per arm and the constrained dynamics, with the
-hold that establishes the grasp before a run.
+One force-motion controller per arm and the plant, with the hold that
+establishes the grasp before a run. The plant is the settings' choice
+(:func:`make_plant`): the project's own Eq. 12 (:class:`coop.Simulator`) or
+MuJoCo (:class:`coop.MujocoPlant`, bilateral equalities or frictional tips).
+Both step ``(q, v)`` under the torques and report the contact forces they
+applied in the project's rows (the rows of ``J_Phi``); the controllers read
+those as the measured ``lambda`` of the next period, a force sensor's reading.
 """
 
 from __future__ import annotations
@@ -13,12 +18,40 @@ import numpy as np
 import numpy.typing as npt
 
 from coop.control.force_motion import ForceMotionController
+from coop.dynamics.mujoco.plant import MujocoPlant, MujocoStep
 from coop.dynamics.simulator import SimulationStep, Simulator
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
 from coop.planning.stack import PlanningStack
 
 Array = npt.NDArray[np.float64]
+
+Plant = Simulator | MujocoPlant
+"""A plant the loop drives: ``step(q, v, tau, dt, contact_jacobian=J)``."""
+
+PlantStep = SimulationStep | MujocoStep
+"""What a plant's step returns: the next state, the applied torques and contact forces
+(and, from MuJoCo, per-contact readings)."""
+
+
+def make_plant(scenario: Scenario, settings: PlannerSettings) -> Plant:
+    """The plant ``settings.plant`` names, for the scenario's system.
+
+    Args:
+        scenario: The problem (its ``q0`` is where MuJoCo's tip spheres touch).
+        settings: The settings (``plant``, ``contacts``, ``friction_coefficient``,
+            ``mujoco``, ``integrator``).
+
+    Returns:
+        A :class:`coop.Simulator` (``"own"``) or a :class:`coop.MujocoPlant` (``"mujoco"``).
+
+    Raises:
+        MujocoModelError: MuJoCo cannot build the model (its message and the body).
+    """
+    system = scenario.system
+    if settings.plant == "mujoco":
+        return MujocoPlant(system, settings.mujoco_options, contact_configuration=scenario.q0)
+    return Simulator.for_system(system, integrator=settings.integrator)
 
 
 class PlantState(NamedTuple):
@@ -54,12 +87,12 @@ class LoopStep(NamedTuple):
     """One control period of the closed loop.
 
     Attributes:
-        plant: The simulator's step (next state, contact forces, applied torques).
+        plant: The plant's step (next state, contact forces, applied torques).
         controller_time: Wall time of the controllers [s].
         dynamics_time: Wall time of the dynamics step [s].
     """
 
-    plant: SimulationStep
+    plant: PlantStep
     controller_time: float
     dynamics_time: float
 
@@ -94,11 +127,11 @@ class HoldResult(NamedTuple):
 
 
 class ClosedLoop:
-    """Controllers (Eq. 13, one per arm) and the plant (Eq. 12).
+    """Controllers (Eq. 13, one per arm) and the plant.
 
     Attributes:
         controllers: One :class:`coop.ForceMotionController` per arm.
-        simulator: The constrained dynamics and their integration.
+        plant: The plant (:func:`make_plant`).
     """
 
     def __init__(self, scenario: Scenario, settings: PlannerSettings, planning: PlanningStack):
@@ -108,13 +141,21 @@ class ClosedLoop:
             ForceMotionController.for_arm(system, k, settings.controller_gains)
             for k in range(len(system.arms))
         ]
-        self.simulator = Simulator.for_system(system, integrator=settings.integrator)
+        self.plant = make_plant(scenario, settings)
         self._tau = np.zeros(system.nv)
 
     def reset(self) -> None:
-        """Forget the controllers' integrals (their next step is t0)."""
+        """Start a run afresh.
+
+        The controllers forget their integrals (their next step is t0), the force
+        reference its previous forces, and MuJoCo its solver warm start, so that the same
+        run twice gives the same result.
+        """
         for controller in self.controllers:
             controller.reset()
+        self.planning.reset_forces()
+        if isinstance(self.plant, MujocoPlant):
+            self.plant.reset()
 
     def step(
         self, state: PlantState, reference: LoopReference, contact_jacobian: Array
@@ -142,7 +183,7 @@ class ClosedLoop:
             command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
             tau[controller.channel.v_indices] = command.tau
         controlled = clock()
-        plant = self.simulator.step(q, v, tau, dt, contact_jacobian=contact_jacobian)
+        plant = self.plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian)
         return LoopStep(plant, controlled - start, clock() - controlled)
 
     def hold(self, q0: Array, duration: float) -> HoldResult:
@@ -174,7 +215,9 @@ class ClosedLoop:
             if k:
                 configuration.update(q)
             jacobian = system.contact_jacobian(configuration)
-            lam_d, normal_matrix = self.planning.force_reference(configuration, jacobian)
+            lam_d, normal_matrix = self.planning.force_reference(
+                configuration, jacobian, velocity=v
+            )
             plant = self.step(PlantState(q, v, lam), LoopReference(q, zero, lam_d), jacobian).plant
             if normal_matrix.size:
                 lowest = min(lowest, float((normal_matrix @ plant.lam).min()))

@@ -108,7 +108,7 @@ class IterativePlanner:
                     configuration.update(state.q)
                 # Lines 2-3: qdot_c^d from the stack (the HQP in place of Algorithm 1);
                 # q_c^d = q_c + qdot_c^d dt, on the manifold.
-                plan = planning.plan(configuration, self.solver, watch)
+                plan = planning.plan(configuration, self.solver, watch, velocity=state.v)
                 # Lines 4-6: per arm, Eq. 13's torques from its slices of the state, the
                 # desired state and the forces (the measured lambda is the one the
                 # dynamics gave at the previous step, a force sensor's reading); Eq. 12

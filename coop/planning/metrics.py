@@ -1,4 +1,33 @@
-"""Figures of merit of a planner run, computed from its trajectory record alone."""
+r"""Figures of merit of a planner run, computed from its trajectory record alone.
+
+The contact figures of issue 9 read what each contact did at the plant
+(:class:`coop.ContactReadings`, recorded per row: MuJoCo's own contacts on a
+MuJoCo run), against the run's friction coefficient :math:`\mu`:
+
+* ``separation_steps``: rows where some contact's normal force is :math:`\le 0`
+  or its tip is more than :data:`SEPARATION_GAP` off the surface;
+* ``cone_violation_steps``: rows where some contact has
+  :math:`|\lambda_t| > \mu \lambda_n` (beyond :data:`CONE_TOLERANCE`: a sliding
+  contact sits on the cone's edge to rounding);
+* ``min_cone_margin_N``: the smallest :math:`\mu \lambda_n - |\lambda_t|`;
+* ``max_slip_m``: the largest tangential distance, over the rows and the contacts, between
+  where the tip touches the object's surface and its designed contact point ``b`` (a point of
+  the surface, carried with the object). On the frictional MuJoCo plant "where it touches" is
+  MuJoCo's contact point of the sphere tip, so the figure counts rolling as well as sliding:
+  it is how far the contact really moved over the face. On bilateral contacts and the own
+  plant it is the tip point's tangential offset from ``b``;
+* ``slip_distance_m``: true slip, the largest over the contacts of the integral of the slip
+  speed (the tangential speed of the tip's material point relative to the surface's, at
+  the contact point) over the run. It is the sliding part of the drift: with the tilt rows
+  (:mod:`coop.planning.tilt`) no rolling is left, and the two agree in size.
+
+Rigid grasps (welds) transmit any wrench: they cannot separate or slip at the plant.
+There the figures describe the grasp's force part: its normal force is the pads' pressing
+force along the face normal, ``cone_violation_steps`` counts the rows where a friction grip
+of coefficient :math:`\mu` would have slipped, and the drift is the weld's compliance.
+On bilateral point contacts likewise: the cone figures say what a real contact of
+:math:`\mu` would have needed.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +40,12 @@ from coop.planning.trajectory import STAGES, Trajectory
 
 CLOSURE_LOSS = 1e-3
 """A contact counts as lost when its closure error exceeds this [m]."""
+
+SEPARATION_GAP = 1e-3
+"""A tip farther than this from its surface has separated [m]."""
+
+CONE_TOLERANCE = 1e-6
+"""How far past ``mu * lambda_n`` a tangential force counts as outside the cone [N]."""
 
 
 @dataclass(frozen=True)
@@ -27,6 +62,13 @@ class Metrics:
         collision_steps: Rows with some pair in penetration (distance < 0).
         contact_loss_steps: Rows where some contact pulls (normal force < 0) or its
             closure error exceeds :data:`CLOSURE_LOSS`.
+        separation_steps: Rows where some contact's normal force is <= 0 or its tip is
+            more than :data:`SEPARATION_GAP` off the surface (the module docstring).
+        cone_violation_steps: Rows where some contact has ``|lambda_t| > mu lambda_n``.
+        min_cone_margin_N: Smallest ``mu lambda_n - |lambda_t|`` of any contact [N].
+        max_slip_m: Largest tangential drift of where a tip touches the surface from its
+            contact point on it [m] (rolling and sliding; the module docstring).
+        slip_distance_m: Largest integrated true slip of a contact over the run [m].
         max_closure_error_m: Largest linear closure error ``||Phi_c||`` [m].
         max_closure_angle_rad: Largest angular closure error of a rigid grasp [rad].
         force_rms_error_N: RMS of ``lambda - lambda_d`` over rows and force components [N].
@@ -47,6 +89,11 @@ class Metrics:
     min_pair_distance_m: float
     collision_steps: int
     contact_loss_steps: int
+    separation_steps: int
+    cone_violation_steps: int
+    min_cone_margin_N: float
+    max_slip_m: float
+    slip_distance_m: float
     max_closure_error_m: float
     max_closure_angle_rad: float
     force_rms_error_N: float
@@ -119,6 +166,7 @@ def compute_metrics(
         if commanded.any()
         else np.full(len(STAGES), np.nan)
     )
+    contacts = _contact_figures(trajectory)
     return Metrics(
         converged=converged,
         final_position_error_m=float(final_error[0]),
@@ -127,6 +175,7 @@ def compute_metrics(
         min_pair_distance_m=_finite_min(trajectory.min_distance),
         collision_steps=int(np.sum(np.nan_to_num(trajectory.min_distance, nan=np.inf) < 0.0)),
         contact_loss_steps=int(loss.sum()),
+        **contacts,
         max_closure_error_m=_finite_max(trajectory.closure_error),
         max_closure_angle_rad=_finite_max(trajectory.closure_angle),
         force_rms_error_N=float(np.sqrt(np.mean(force_error**2))) if force_error.size else 0.0,
@@ -140,3 +189,22 @@ def compute_metrics(
         ms_per_iteration=float(np.median(iteration_s) * 1e3) if iteration_s.size else math.nan,
         stage_ms={name: float(value) for name, value in zip(STAGES, stage, strict=True)},
     )
+
+
+def _contact_figures(trajectory: Trajectory) -> dict[str, float | int]:
+    """The contact figures of the module docstring, over the rows with a plant step."""
+    measured = np.isfinite(trajectory.tangential_force).all(axis=1)
+    normal = trajectory.normal_force[measured]
+    tangential = trajectory.tangential_force[measured]
+    gap = trajectory.contact_gap[measured]
+    mu = trajectory.friction_coefficient
+    separated = (normal <= 0.0) | (np.nan_to_num(gap, nan=np.inf) > SEPARATION_GAP)
+    outside = tangential > mu * normal + CONE_TOLERANCE
+    slip = np.nan_to_num(trajectory.slip_speed[measured], nan=0.0).sum(axis=0) * trajectory.dt
+    return {
+        "separation_steps": int(separated.any(axis=1).sum()),
+        "cone_violation_steps": int(outside.any(axis=1).sum()),
+        "min_cone_margin_N": _finite_min(mu * normal - tangential),
+        "max_slip_m": _finite_max(trajectory.contact_drift[measured]),
+        "slip_distance_m": float(slip.max()) if slip.size else 0.0,
+    }

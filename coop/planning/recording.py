@@ -4,18 +4,26 @@
 object's error); :class:`TrajectoryRecorder` writes one row per iteration from a
 :class:`StepRecord`, through the one path every loop uses: the iterative
 planner, the two-stage kinematic plan and its execution.
+
+A row with a plant step also records what each contact did at the plant
+(:class:`coop.ContactReadings`): MuJoCo's own readings on the MuJoCo plant, and
+on the own plant the readings of its multipliers at the row's state
+(:func:`coop.contact_readings`).
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 import hqp
+from coop.dynamics.mujoco.plant import MujocoStep
 from coop.dynamics.simulator import SimulationStep
 from coop.exceptions import PlannerError
+from coop.model.contact_readings import ContactReadings, contact_readings
 from coop.model.poses import pose_error
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
@@ -40,7 +48,8 @@ class StepRecord(NamedTuple):
         v_d: Desired velocity, shape (nv,).
         lam_d: Desired contact forces, shape (r,) [N, N m].
         normal_matrix: ``N`` at the configuration, shape (n_contacts, r).
-        plant: The simulator's step from the state (applied torques, forces).
+        plant: The plant's step from the state (applied torques, forces, and on the
+            MuJoCo plant its contact readings).
     """
 
     configuration: hqp.Configuration
@@ -53,7 +62,7 @@ class StepRecord(NamedTuple):
     v_d: Array | None = None
     lam_d: Array | None = None
     normal_matrix: Array | None = None
-    plant: SimulationStep | None = None
+    plant: SimulationStep | MujocoStep | None = None
 
 
 class StateMeasures(NamedTuple):
@@ -129,6 +138,18 @@ class PlantMonitor:
         angular = np.bincount(self._contact_of_row, squares * ~self.linear_rows, count)
         return np.sqrt(linear), np.sqrt(angular)
 
+    def readings_of(
+        self, configuration: hqp.Configuration, v: Array, plant: SimulationStep | MujocoStep
+    ) -> ContactReadings:
+        """What each contact did at the plant in a step from ``(configuration, v)``.
+
+        MuJoCo's own readings, or those of the own plant's multipliers
+        (:func:`coop.contact_readings`).
+        """
+        if isinstance(plant, MujocoStep):
+            return plant.contacts
+        return contact_readings(self.scenario.system, configuration, v, plant.lam)
+
     def contact_error_at(self, configuration: hqp.Configuration) -> Array:
         """``Phi`` of the planner's contact tasks at ``configuration``."""
         if not self.planning.contacts:
@@ -167,6 +188,7 @@ class PlantMonitor:
             self.planning.level_names,
             self.linear_rows,
             monitor=self,
+            friction_coefficient=self.planning.settings.friction_coefficient,
         )
 
 
@@ -187,6 +209,7 @@ class TrajectoryRecorder:
         level_names: tuple[str, ...],
         linear_rows: npt.ArrayLike,
         monitor: PlantMonitor | None = None,
+        friction_coefficient: float = math.nan,
     ) -> None:
         """Allocate ``capacity + 1`` rows (the last for the final state).
 
@@ -201,6 +224,8 @@ class TrajectoryRecorder:
                 grasp's torques [N m]), shape (n_rows,).
             monitor: What :meth:`record` and :meth:`record_final` measure the
                 states with (:meth:`PlantMonitor.recorder` passes itself).
+            friction_coefficient: The cone the contact forces are measured against
+                (the settings'; NaN: none).
 
         Raises:
             PlannerError: ``linear_rows`` is not a boolean mask of shape (n_rows,).
@@ -213,6 +238,7 @@ class TrajectoryRecorder:
             )
         n = capacity + 1
         self.monitor = monitor
+        self.friction_coefficient = float(friction_coefficient)
         self.linear_rows = mask.copy()
         self.level_names = level_names
         self.count = 0
@@ -229,6 +255,11 @@ class TrajectoryRecorder:
         self.closure_error = np.full((n, n_contacts), nan)
         self.closure_angle = np.full((n, n_contacts), nan)
         self.normal_force = np.full((n, n_contacts), nan)
+        self.tangential_force = np.full((n, n_contacts), nan)
+        self.contact_gap = np.full((n, n_contacts), nan)
+        self.tip_drift = np.full((n, n_contacts), nan)
+        self.contact_drift = np.full((n, n_contacts), nan)
+        self.slip_speed = np.full((n, n_contacts), nan)
         self.object_error = np.full((n, 2), nan)
         self.waypoint = np.zeros(n, dtype=int)
         self.min_distance = np.full(n, nan)
@@ -261,6 +292,7 @@ class TrajectoryRecorder:
             self.tau[row], self.lam[row], self.lam_d[row] = plant.tau, plant.lam, step.lam_d
             self.saturated[row] = bool(plant.saturated.any())
             self.normal_force[row] = step.normal_matrix @ plant.lam
+            self._record_contacts(row, monitor.readings_of(step.configuration, step.v, plant))
         self._record_state(row, monitor.measure(step.configuration, step.phi))
 
     def record_final(
@@ -282,6 +314,13 @@ class TrajectoryRecorder:
         phi = monitor.contact_error_at(configuration)
         self._record_state(row, monitor.measure(configuration, phi))
         self.count = row + 1
+
+    def _record_contacts(self, row: int, readings: ContactReadings) -> None:
+        self.tangential_force[row] = readings.tangential_force
+        self.contact_gap[row] = readings.gap
+        self.tip_drift[row] = readings.tangential_drift
+        self.contact_drift[row] = readings.contact_point_drift
+        self.slip_speed[row] = readings.slip_speed
 
     def _record_state(self, row: int, state: StateMeasures) -> None:
         self.min_distance[row] = state.min_distance
@@ -314,6 +353,11 @@ class TrajectoryRecorder:
             closure_error=self.closure_error[:k].copy(),
             closure_angle=self.closure_angle[:k].copy(),
             normal_force=self.normal_force[:k].copy(),
+            tangential_force=self.tangential_force[:k].copy(),
+            contact_gap=self.contact_gap[:k].copy(),
+            tip_drift=self.tip_drift[:k].copy(),
+            contact_drift=self.contact_drift[:k].copy(),
+            slip_speed=self.slip_speed[:k].copy(),
             object_error=self.object_error[:k].copy(),
             waypoint=self.waypoint[:k].copy(),
             min_distance=self.min_distance[:k].copy(),
@@ -323,5 +367,6 @@ class TrajectoryRecorder:
             linear_rows=self.linear_rows.copy(),
             timings=self.timings[:k].copy(),
             iteration_time=self.iteration_time[:k].copy(),
+            friction_coefficient=self.friction_coefficient,
             extras=dict(extras or {}),
         )

@@ -1,17 +1,60 @@
-"""What both planners are run with: :class:`PlannerSettings`, checked once at construction."""
+"""What both planners are run with: :class:`PlannerSettings`, checked once at construction.
+
+The plant and its contacts are settings too (issue 9): ``plant="own"`` is the project's Eq. 12
+(:class:`coop.Simulator`, bilateral contacts), ``plant="mujoco"`` a MuJoCo model of the same
+system (:class:`coop.MujocoPlant`) with bilateral equalities (``contacts="bilateral"``) or real
+frictional tips (``contacts="friction"``, Coulomb ``friction_coefficient``). The contacts
+choose the defaults of what the planners do with them:
+
+* the force reference (``force_reference``): on bilateral contacts ``"squeeze"``, the
+  scenario's squeeze plus the minimum-norm load share (:func:`coop.internal_contact_forces`,
+  :func:`coop.load_contact_forces`), the reference every result before issue 9 was made with;
+  bilateral contacts can pull and have no cone, and the same reference on the own and the
+  MuJoCo plant keeps the two comparable. On frictional contacts ``"grasp_optimization"``
+  (:class:`coop.GraspForceOptimizer` at every state, design ``grasp_forces``): the squeeze
+  reference needs ``|f_t| / f_n = 1.55`` at three_pa10's side contacts, outside any real
+  cone of ``mu = 0.8``;
+* the tilt rows (``lock_tilt``, on by default on frictional contacts): the planner also
+  holds each sphere tip's rotation about its face's two tangents (:class:`TipTiltTask`,
+  :mod:`coop.planning.tilt`, which says why).
+
+The friction coefficient is also the cone every run's contact forces are measured against
+(:func:`coop.compute_metrics`), on bilateral contacts too: there it tells what a real contact
+of that coefficient would have needed.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 import hqp
 from coop._checks import is_count, is_finite_real, is_positive
 from coop.control.force_motion import ForceMotionGains
-from coop.exceptions import PlannerError
+from coop.dynamics.mujoco.options import MujocoOptions
+from coop.exceptions import ContactForceError, PlannerError
+from coop.model.grasp_cones import GraspForceSettings
 from coop.planning.scenario import Scenario
+
+PLANTS = ("own", "mujoco")
+"""The plants both planners can drive."""
+
+CONTACT_MODELS = ("bilateral", "friction")
+"""How the plant's contacts act: equalities that hold in every direction, or real tips."""
+
+FORCE_REFERENCES = ("squeeze", "grasp_optimization")
+"""The planners' desired contact forces (see the module docstring)."""
+
+DESIGN_FRICTION_FRACTION = 0.625
+"""Default ``mu_design / mu`` of the grasp-force design: 0.5 at ``mu = 0.8``. The remaining
+``(mu - mu_design) f_n`` is the margin the controllers' force errors may use."""
+
+DESIGN_MIN_NORMAL_FORCE = 5.0
+"""Default ``f_min`` of the grasp-force design [N]. Along three_pa10's run on the frictional
+MuJoCo plant the measured normal force dips up to 2 N below the reference (the controllers'
+force error), so 5 N keeps every tip pressing with about 3 N."""
 
 _POSITIVE = (
     "contact_gain",
@@ -63,6 +106,23 @@ class PlannerSettings:
             scenario's :attr:`~coop.Scenario.controller_gains` if ``None``).
         hold_time: The grasp is held this long before a run [s] (see
             :meth:`coop.planning.closed_loop.ClosedLoop.hold`).
+        plant: ``"own"`` (Eq. 12, :class:`coop.Simulator`) or ``"mujoco"``
+            (:class:`coop.MujocoPlant`).
+        contacts: ``"bilateral"`` or ``"friction"`` (MuJoCo only: the own plant's contacts
+            are Eq. 12's bilateral ones).
+        friction_coefficient: Coulomb ``mu`` of frictional contacts [-], finite and > 0; on
+            any plant, the cone the metrics measure the contact forces against.
+        force_reference: ``"squeeze"`` or ``"grasp_optimization"``; ``None``: squeeze on
+            bilateral contacts, grasp optimisation on frictional ones (module docstring).
+        grasp_forces: The grasp-force design; ``None``: ``mu_design`` =
+            :data:`DESIGN_FRICTION_FRACTION` ``* friction_coefficient``, ``f_min`` =
+            :data:`DESIGN_MIN_NORMAL_FORCE`. Its ``mu_design`` must be below
+            ``friction_coefficient``.
+        lock_tilt: Hold the sphere tips' tilt in the contact level (:mod:`coop.planning.tilt`);
+            ``None``: on frictional contacts only.
+        mujoco: The MuJoCo model's other options (cone, tip radius, solver...); ``None``:
+            :class:`coop.MujocoOptions` defaults. Its ``contacts`` and
+            ``friction_coefficient`` are replaced by these settings'.
     """
 
     solver: str = "proxsuite"
@@ -83,6 +143,13 @@ class PlannerSettings:
     integrator: str = "semi_implicit_euler"
     controller_gains: ForceMotionGains | None = None
     hold_time: float = 0.3
+    plant: str = "own"
+    contacts: str = "bilateral"
+    friction_coefficient: float = 0.8
+    force_reference: str | None = None
+    grasp_forces: GraspForceSettings | None = None
+    lock_tilt: bool | None = None
+    mujoco: MujocoOptions | None = None
 
     def __post_init__(self) -> None:
         problem = next(self._problems(), None)
@@ -113,12 +180,72 @@ class PlannerSettings:
                 "via_tolerance must be (position > 0 [m], orientation > 0 [rad]), "
                 f"got {tolerance!r}"
             )
+        yield from self._plant_problems()
+
+    def _plant_problems(self) -> Iterator[str]:
+        """The messages of the plant and contact options."""
+        if self.plant not in PLANTS:
+            yield f"plant={self.plant!r} is not one of {list(PLANTS)}"
+        if self.contacts not in CONTACT_MODELS:
+            yield f"contacts={self.contacts!r} is not one of {list(CONTACT_MODELS)}"
+        elif self.contacts == "friction" and self.plant == "own":
+            yield (
+                "contacts='friction' needs plant='mujoco' (the own plant solves Eq. 12, whose "
+                "contacts are bilateral)"
+            )
+        if self.plant == "mujoco" and self.integrator != "semi_implicit_euler":
+            yield (
+                f"integrator={self.integrator!r} is the own plant's; the MuJoCo plant steps "
+                "with MuJoCo's semi-implicit Euler (integrator='semi_implicit_euler')"
+            )
+        if not is_positive(self.friction_coefficient):
+            yield f"friction_coefficient must be finite and > 0, got {self.friction_coefficient!r}"
+        if self.force_reference is not None and self.force_reference not in FORCE_REFERENCES:
+            yield (
+                f"force_reference={self.force_reference!r} is not one of "
+                f"{list(FORCE_REFERENCES)} (or None)"
+            )
+        if self.grasp_forces is not None:
+            if not isinstance(self.grasp_forces, GraspForceSettings):
+                yield f"grasp_forces must be a coop.GraspForceSettings, got {self.grasp_forces!r}"
+            elif is_positive(self.friction_coefficient):
+                try:
+                    self.grasp_forces.check_against(self.friction_coefficient)
+                except ContactForceError as error:
+                    yield str(error)
+        if self.lock_tilt is not None and not isinstance(self.lock_tilt, bool):
+            yield f"lock_tilt must be True, False or None, got {self.lock_tilt!r}"
+        if self.mujoco is not None and not isinstance(self.mujoco, MujocoOptions):
+            yield f"mujoco must be a coop.MujocoOptions, got {self.mujoco!r}"
+
+    @property
+    def grasp_design(self) -> GraspForceSettings:
+        """The grasp-force design: :attr:`grasp_forces`, or the default for the coefficient."""
+        if self.grasp_forces is not None:
+            return self.grasp_forces
+        return GraspForceSettings(
+            mu_design=DESIGN_FRICTION_FRACTION * self.friction_coefficient,
+            f_min=DESIGN_MIN_NORMAL_FORCE,
+        )
+
+    @property
+    def mujoco_options(self) -> MujocoOptions:
+        """The MuJoCo model's options, with these settings' contacts and coefficient."""
+        options = MujocoOptions() if self.mujoco is None else self.mujoco
+        return replace(
+            options, contacts=self.contacts, friction_coefficient=self.friction_coefficient
+        )
 
     def resolved(self, scenario: Scenario) -> PlannerSettings:
         """These settings with the scenario's suggestions filled in.
 
+        The force reference and the tilt rows get their defaults for the contacts (module
+        docstring); a system without an object has no grasp to optimise, so its default
+        reference is the squeeze.
+
         Raises:
-            PlannerError: The resolved safety distance is not below the influence distance.
+            PlannerError: The resolved safety distance is not below the influence distance,
+                or ``force_reference="grasp_optimization"`` on a system without an object.
         """
         def pick(value, suggestion):
             return suggestion if value is None else value
@@ -129,10 +256,22 @@ class PlannerSettings:
             "safety_distance": pick(self.safety_distance, scenario.safety_distance),
             "influence_distance": pick(self.influence_distance, scenario.influence_distance),
             "controller_gains": pick(self.controller_gains, scenario.controller_gains),
+            "force_reference": pick(self.force_reference, self._default_reference(scenario)),
+            "lock_tilt": pick(self.lock_tilt, self.contacts == "friction"),
         }
+        if values["force_reference"] == "grasp_optimization" and scenario.system.object is None:
+            raise PlannerError(
+                f"PlannerSettings: force_reference='grasp_optimization' balances an object; "
+                f"scenario {scenario.name!r} has none (use 'squeeze')"
+            )
         if values["safety_distance"] >= values["influence_distance"]:
             raise PlannerError(
                 f"PlannerSettings: safety_distance {values['safety_distance']} m must be below "
                 f"influence_distance {values['influence_distance']} m"
             )
         return PlannerSettings(**{**self.__dict__, **values})
+
+    def _default_reference(self, scenario: Scenario) -> str:
+        """Grasp optimisation on frictional contacts with an object, else the squeeze."""
+        frictional = self.contacts == "friction" and scenario.system.object is not None
+        return "grasp_optimization" if frictional else "squeeze"

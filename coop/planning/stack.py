@@ -11,8 +11,13 @@ In decreasing priority:
 
 The decision variable is the velocity of the whole system, ``qdot``
 (``nv``, the object's 6 included). :meth:`PlanningStack.plan` is lines 1-3 of
-Algorithm 2 at one configuration: the stack, the force reference, the solve and
-``q_d = q + qdot_d dt``, returned as one :class:`PlanStep`.
+Algorithm 2 at one configuration: the stack, the solve, ``q_d = q + qdot_d dt``
+and the force reference there, returned as one :class:`PlanStep`.
+
+On a frictional plant the contact level also holds the sphere tips' tilt
+(:mod:`coop.planning.tilt`, ``PlannerSettings.lock_tilt``), after the contacts'
+rows; the force reference is the one the settings name
+(:mod:`coop.planning.force_reference`).
 """
 
 from __future__ import annotations
@@ -24,30 +29,14 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.model.contact_forces import (
-    internal_contact_forces,
-    load_contact_forces,
-    normal_force_matrix,
-)
 from coop.model.poses import pose_error
+from coop.planning.force_reference import ForceReference, make_force_reference
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
+from coop.planning.tilt import tilt_tasks
 from coop.planning.trajectory import Stopwatch
 
 Array = npt.NDArray[np.float64]
-
-
-class ForceReference(NamedTuple):
-    """Desired contact forces at a configuration.
-
-    Attributes:
-        lam_d: Squeeze plus load share, shape (n_contact_rows,) [N, N m].
-        normal_matrix: ``N``: ``N @ lam`` are the contacts' normal forces [N],
-            shape (n_contacts, n_contact_rows).
-    """
-
-    lam_d: Array
-    normal_matrix: Array
 
 
 class PlanStep(NamedTuple):
@@ -56,8 +45,8 @@ class PlanStep(NamedTuple):
     Attributes:
         q_d: ``q_c^d = q_c + qdot_c^d dt``, on the manifold, shape (nq,).
         v_d: ``qdot_c^d``, the stack's solution, shape (nv,) [rad/s, m/s].
-        lam_d: Desired contact forces there (squeeze plus load), shape (r,) [N, N m]
-            (``None`` for a kinematic plan).
+        lam_d: Desired contact forces there (the settings' reference), shape (r,)
+            [N, N m] (``None`` for a kinematic plan).
         normal_matrix: ``N`` there, shape (n_contacts, r) (``None`` for a kinematic plan).
         contact_jacobian: ``J_Phi`` there, the contact level's rows, shape (r, nv).
         phi: ``Phi`` there, the contact level's errors, shape (r,) [m, rad].
@@ -84,6 +73,9 @@ class PlanningStack:
         scenario: The problem.
         settings: Resolved settings.
         contacts: Contact tasks with the planner's gain, in the system's order.
+        tilts: The sphere tips' tilt rows (:mod:`coop.planning.tilt`), empty unless
+            ``settings.lock_tilt``; in the contact level after the contacts.
+        forces: The force reference (:mod:`coop.planning.force_reference`).
         joint_limits: The joint-limit task.
         collisions: The collision-avoidance task (every pair of the system).
         goal: The object's frame task (``None`` without an object).
@@ -117,7 +109,12 @@ class PlanningStack:
                 else min(settings.collision_rows, len(system.collision_model.collisionPairs))
             ),
         )
-        self._gravity_data = model.createData()
+        self.tilts = (
+            tilt_tasks(system, scenario.q0, settings.contact_gain) if settings.lock_tilt else ()
+        )
+        self.forces = make_force_reference(scenario, settings)
+        self._contact_rows = system.n_contact_rows
+        self._object_velocity = np.zeros(6)  # last commanded object velocity (LOCAL)
         self.waypoints = scenario.waypoints
         self.waypoint = 0
         self._commanded = np.zeros(6)  # last commanded goal-error rate, J_goal qdot [m/s, rad/s]
@@ -131,9 +128,13 @@ class PlanningStack:
         return self.LEVEL_NAMES[: 3 + (self.goal is not None)]
 
     def reset(self) -> None:
-        """Start again from the first waypoint."""
+        """Start again from the first waypoint, the object at rest.
+
+        The force reference keeps its memory (:meth:`reset_forces` clears it).
+        """
         self.waypoint = 0
         self._commanded = np.zeros(6)
+        self._object_velocity = np.zeros(6)
         if self.goal is not None:
             self.goal.set_target(self.waypoints[0])
 
@@ -191,6 +192,7 @@ class PlanningStack:
         self.advance_waypoint(system.object_placement(configuration.q))
         # After the target is final: the goal rows are in its error's coordinates.
         self._commanded = self.goal.compute_jacobian(configuration) @ np.asarray(v, dtype=float)
+        self.start_motion_from(v)
 
     def make_solver(self, name: str) -> hqp.HierarchicalSolver:
         """The hqp backend ``name`` for this stack.
@@ -242,7 +244,7 @@ class PlanningStack:
     def build(self, configuration: hqp.Configuration) -> hqp.Stack:
         """The stack at ``configuration`` (updated, with geometry)."""
         levels: list = [
-            list(self.contacts),
+            [*self.contacts, *self.tilts],
             self.joint_limits,
             self.collisions,
         ]
@@ -256,19 +258,24 @@ class PlanningStack:
         solver: hqp.HierarchicalSolver,
         watch: Stopwatch | None = None,
         forces: bool = True,
+        velocity: Array | None = None,
     ) -> PlanStep:
         """Lines 1-3 of Algorithm 2 at ``configuration``: the stack, solved, one step on.
 
-        Each call is one planner step (the goal rows' rate limiter moves on).
+        Each call is one planner step (the goal rows' rate limiter moves on, and so does
+        the commanded object velocity the force reference's inertial wrench is taken from).
 
         Args:
             configuration: The state's configuration, updated, with geometry.
             solver: A backend from :meth:`make_solver` (warm-started across calls).
             watch: Times the two stages: ``build_time`` is its lap up to the
                 built stack (so it includes what the caller did since its last
-                lap), ``solve_time`` the next one; a fresh one if ``None``.
+                lap) plus the force reference's, ``solve_time`` the solve's; a
+                fresh one if ``None``.
             forces: Whether to compute the force reference (a kinematic plan
                 has no forces: ``lam_d`` and ``normal_matrix`` are then ``None``).
+            velocity: The measured velocity, shape (nv,), for the force reference's
+                velocity terms (``None``: at rest).
 
         Returns:
             The desired state and forces, the contact rows and the residuals.
@@ -278,30 +285,69 @@ class PlanningStack:
         """
         watch = watch or Stopwatch()
         stack = self.build(configuration)
-        contacts = stack.levels[0]  # J_Phi qdot = -k Phi, in the system's contact order
-        lam_d, normal_matrix = (
-            self.force_reference(configuration, contacts.A) if forces else (None, None)
-        )
+        level = stack.levels[0]  # contacts (J_Phi qdot = -k Phi, system order), then tilts
+        jacobian = level.A[: self._contact_rows]
         build_time = watch.lap()
         solution = solver.solve(stack)
         q_d = pin.integrate(configuration.model, configuration.q, solution.x * self.settings.dt)
         solve_time = watch.lap()
+        lam_d = normal_matrix = None
+        if forces:
+            lam_d, normal_matrix = self.force_reference(
+                configuration, jacobian, velocity=velocity,
+                object_acceleration=self.commanded_object_acceleration(solution.x),
+            )
+            build_time += watch.lap()
         return PlanStep(
             q_d=q_d,
             v_d=solution.x,
             lam_d=lam_d,
             normal_matrix=normal_matrix,
-            contact_jacobian=contacts.A,
-            phi=contacts.b / -self.settings.contact_gain,
+            contact_jacobian=jacobian,
+            phi=level.b[: self._contact_rows] / -self.settings.contact_gain,
             residuals=solution.residuals,
             build_time=build_time,
             solve_time=solve_time,
         )
 
+    def commanded_object_acceleration(self, v_d: Array) -> Array | None:
+        """The object's commanded acceleration: the change of its commanded velocity over dt.
+
+        Args:
+            v_d: The new commanded velocity of the whole system, shape (nv,).
+
+        Returns:
+            ``(v_d[object] - previous) / dt`` (pinocchio's free-flyer convention, LOCAL),
+            shape (6,), and ``v_d[object]`` becomes the previous one; ``None`` without an
+            object.
+        """
+        system = self.scenario.system
+        if system.object is None:
+            return None
+        commanded = np.array(v_d, dtype=float)[system.object_v]
+        acceleration = (commanded - self._object_velocity) / self.settings.dt
+        self._object_velocity = commanded
+        return acceleration
+
+    def start_motion_from(self, v: Array) -> None:
+        """Take the next commanded object acceleration from the velocity ``v``, shape (nv,)."""
+        system = self.scenario.system
+        if system.object is not None:
+            self._object_velocity = np.array(v, dtype=float)[system.object_v]
+
+    def reset_forces(self) -> None:
+        """Forget the force reference's memory (the grasp optimisation's previous forces)."""
+        self.forces.reset()
+
     def force_reference(
-        self, configuration: hqp.Configuration, contact_jacobian: Array | None = None
+        self,
+        configuration: hqp.Configuration,
+        contact_jacobian: Array | None = None,
+        *,
+        velocity: Array | None = None,
+        object_acceleration: Array | None = None,
     ) -> ForceReference:
-        """``lambda_d``: the squeeze plus the load share, at ``configuration``.
+        """``lambda_d`` at the state, from the settings' reference.
 
         Recomputed at each configuration: a squeeze computed once stops being
         internal when the object turns (see :mod:`coop.control.force_motion`).
@@ -310,18 +356,17 @@ class PlanningStack:
             configuration: The system's configuration, updated.
             contact_jacobian: ``J_Phi`` there, if the caller has it (the
                 stack's first level holds it).
+            velocity: The measured velocity, shape (nv,) (``None``: at rest).
+            object_acceleration: The commanded object acceleration, shape (6,)
+                (``None``: zero).
 
         Returns:
             The reference and the normal-force map at ``configuration``.
-        """
-        system = self.scenario.system
-        normal_matrix = normal_force_matrix(system, configuration)
-        reference = internal_contact_forces(
-            system, configuration, self.scenario.contact_force, contact_jacobian, normal_matrix
-        )
-        if system.object is not None:
-            reference = reference + load_contact_forces(
-                system, configuration, contact_jacobian, self._gravity_data
-            )
-        return ForceReference(reference, normal_matrix)
 
+        Raises:
+            InfeasibleGraspError: The grasp optimisation found no forces inside the cones.
+        """
+        return self.forces(
+            configuration, contact_jacobian,
+            velocity=velocity, object_acceleration=object_acceleration,
+        )

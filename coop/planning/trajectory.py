@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -60,6 +61,16 @@ class Trajectory:
         closure_angle: Norm of the angular part (rigid grasps; 0 otherwise),
             shape (N, n_contacts) [rad].
         normal_force: Normal force per contact (> 0 compression), shape (N, n_contacts) [N].
+        tangential_force: Magnitude of its tangential part at the plant, shape
+            (N, n_contacts) [N] (this and the next four: :class:`coop.ContactReadings` of the
+            row's plant step; NaN on rows without one).
+        contact_gap: The tip's distance to the surface, shape (N, n_contacts) [m].
+        tip_drift: Tangential distance of the tip point from its contact point ``b``,
+            shape (N, n_contacts) [m].
+        contact_drift: Tangential distance from ``b`` of where the tip touches the surface,
+            shape (N, n_contacts) [m] (NaN while a frictional tip does not touch).
+        slip_speed: Tangential speed of the tip's material point relative to the surface at
+            that point, shape (N, n_contacts) [m/s].
         object_error: Object's position [m] and orientation [rad] distance to the
             final goal, shape (N, 2) (NaN without an object).
         waypoint: Index of the waypoint the goal task pulled to, shape (N,).
@@ -73,6 +84,8 @@ class Trajectory:
         timings: Wall time of each stage (:data:`STAGES`), shape (N, 4) [s].
         iteration_time: Wall time of the whole iteration, bookkeeping included,
             shape (N,) [s].
+        friction_coefficient: The cone the contact forces are measured against [-] (the
+            settings'; NaN: none).
         extras: Method-specific details (e.g. the two-stage rounds).
     """
 
@@ -91,6 +104,11 @@ class Trajectory:
     closure_error: Array
     closure_angle: Array
     normal_force: Array
+    tangential_force: Array
+    contact_gap: Array
+    tip_drift: Array
+    contact_drift: Array
+    slip_speed: Array
     object_error: Array
     waypoint: npt.NDArray[np.int_]
     min_distance: Array
@@ -100,6 +118,7 @@ class Trajectory:
     linear_rows: npt.NDArray[np.bool_]
     timings: Array
     iteration_time: Array
+    friction_coefficient: float = math.nan
     extras: dict = field(default_factory=dict)
 
     @property

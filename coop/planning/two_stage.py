@@ -250,14 +250,19 @@ class TwoStagePlanner:
         first executed row that breaks a constraint (:meth:`_violation`).
         """
         system = self.scenario.system
+        planning = self.planning
         watch = Stopwatch()
         violation = None
+        planning.start_motion_from(state.v)
         for j in range(plan.iterations):
             watch.restart()
             if row:
                 configuration.update(state.q)
             jacobian = system.contact_jacobian(configuration)
-            lam_d, normal_matrix = self.planning.force_reference(configuration, jacobian)
+            lam_d, normal_matrix = planning.force_reference(
+                configuration, jacobian, velocity=state.v,
+                object_acceleration=planning.commanded_object_acceleration(plan.v[j]),
+            )
             build_time = watch.lap()
             # Open execution: the plan's next configuration and its velocity.
             desired = LoopReference(plan.q[j + 1], plan.v[j], lam_d)

@@ -11,6 +11,11 @@ points as translucent boxes) in its own colour; the copies stand side by side al
 y axis (or all in one place with ``layout="overlay"``) and move in sync: frame ``i`` shows
 every run at ``t = i / fps``, at the last record row at or before that time (a finished run
 holds its final pose).
+
+A red sphere appears at a contact point while that contact is in trouble at the plant
+(:func:`contact_trouble`: separated, outside its friction cone, or drifted more than 2 mm
+from its contact point), and the caption gives each run's friction figures (the contact
+metrics of :mod:`coop.planning.metrics`).
 """
 
 from __future__ import annotations
@@ -30,10 +35,11 @@ import pinocchio as pin
 
 from coop._checks import is_finite_real, is_positive
 from coop.exceptions import VisualizationError
+from coop.planning.metrics import CONE_TOLERANCE, SEPARATION_GAP, compute_metrics
 from coop.planning.scenario import Scenario
 from coop.planning.trajectory import Trajectory
 from coop.viz.meshcat_page import RecordingWindow, import_meshcat
-from coop.viz.runs import METHOD_COLORS, check_trajectories, method_slug
+from coop.viz.runs import METHOD_COLORS, SLIP_LIMIT, check_trajectories, method_slug
 
 if TYPE_CHECKING:
     import meshcat
@@ -45,6 +51,9 @@ Layout = Literal["side_by_side", "overlay"]
 OBSTACLE_COLOR = 0x8C8C8C
 OBJECT_COLOR = 0xD4A017
 GOAL_COLOR = 0x2CA02C
+TROUBLE_COLOR = 0xE02020
+TROUBLE_RADIUS = 0.025
+"""Radius of the sphere that marks a contact in trouble [m]."""
 MAX_FRAMES = 20000
 """Frames per animation at most (``duration * fps``), to keep the file in the megabytes."""
 
@@ -99,6 +108,23 @@ def frame_rows(trajectory: Trajectory, times: npt.ArrayLike) -> npt.NDArray[np.i
     """
     index = np.searchsorted(trajectory.t, np.asarray(times, dtype=float) + 1e-12, side="right")
     return np.clip(index - 1, 0, len(trajectory) - 1).astype(np.intp)
+
+
+def contact_trouble(trajectory: Trajectory) -> npt.NDArray[np.bool_]:
+    """Rows where a contact is separated, outside its cone, or has drifted past 2 mm.
+
+    Args:
+        trajectory: The record (its contact readings and friction coefficient).
+
+    Returns:
+        Shape (N, n_contacts); ``False`` on rows without a plant step.
+    """
+    normal, tangential = trajectory.normal_force, trajectory.tangential_force
+    with np.errstate(invalid="ignore"):
+        separated = (normal <= 0.0) | (trajectory.contact_gap > SEPARATION_GAP)
+        outside = tangential > trajectory.friction_coefficient * normal + CONE_TOLERANCE
+        drifted = trajectory.contact_drift > SLIP_LIMIT
+    return np.isfinite(tangential) & (separated | outside | drifted)
 
 
 def _scene_extent(scenario: Scenario, runs: Mapping[str, Trajectory]) -> tuple[Array, Array]:
@@ -295,6 +321,9 @@ def _add_run(
         node.set_transform(placements[g].homogeneous)
         if geometry.parentJoint != 0:
             moving.append(g)
+    marker = import_meshcat().geometry.Sphere(TROUBLE_RADIUS)
+    for contact in scene.scenario.system.contacts:  # placed and shown by the keyframes
+        root[f"{contact.name}_trouble"].set_object(marker, _material(TROUBLE_COLOR, 0.8))
     return moving
 
 
@@ -309,6 +338,8 @@ def _animate_run(
 ) -> None:
     """The keyframes of the moving geometries: the record's row at or before each time."""
     objects = scene.scenario.system.collision_model.geometryObjects
+    system = scene.scenario.system
+    trouble = contact_trouble(trajectory)
     for frame, k in zip(frames, frame_rows(trajectory, times), strict=True):
         placements = scene.placements(trajectory.q[k])
         keyframe = animation.at_frame(root, float(frame))  # type: ignore[attr-defined]
@@ -317,6 +348,12 @@ def _animate_run(
             node = keyframe[objects[g].name]
             node.set_property("position", "vector3", xyzquat[:3].tolist())
             node.set_property("quaternion", "quaternion", xyzquat[3:].tolist())
+        for c, contact in enumerate(system.contacts):
+            frame_id = contact.task.frame_b_id
+            pin.updateFramePlacement(system.model, scene.data, frame_id)
+            node = keyframe[f"{contact.name}_trouble"]
+            node.set_property("position", "vector3", scene.data.oMf[frame_id].translation.tolist())
+            node.set_property("scale", "vector3", [1.0 if trouble[k, c] else 1e-3] * 3)
 
 
 def _set_camera(
@@ -351,12 +388,26 @@ def _caption(
             f'<div><span class="swatch" style="background:{colors[name]}"></span>'
             f"{html.escape(name)}{f' ({where})' if where else ''}: "
             f"{trajectory.iterations} iterations, {trajectory.t[-1] - trajectory.t[0]:.3g} s"
-            f"{status}</div>"
+            f"{status}{_friction_caption(trajectory)}</div>"
         )
     return (
         f"<b>{html.escape(scenario.name)}</b> at {fps:g} frames/s, real time"
         f"{''.join(rows)}<div>grey: obstacles; translucent green: the object's via points "
-        "and goal</div>"
+        "and goal; red sphere: a contact separated, outside its friction cone or drifted "
+        f"more than {SLIP_LIMIT * 1e3:g} mm at that moment</div>"
+    )
+
+
+def _friction_caption(trajectory: Trajectory) -> str:
+    """``; mu 0.8: min cone margin 1.6 N, 0 cone violations, ...`` (empty without contacts)."""
+    if not trajectory.normal_force.size:
+        return ""
+    metrics = compute_metrics(trajectory)
+    return (
+        f"; mu {trajectory.friction_coefficient:g}: min cone margin "
+        f"{metrics.min_cone_margin_N:.2f} N, {metrics.cone_violation_steps} cone-violation and "
+        f"{metrics.separation_steps} separation steps, max contact-point drift "
+        f"{metrics.max_slip_m * 1e3:.3f} mm"
     )
 
 

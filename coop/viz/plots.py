@@ -7,15 +7,18 @@
   and ``v_d`` (dashed), torques with the rows where some torque was clipped at its effort
   limit shaded (the record holds the applied torque only, there is no desired torque);
 * ``<method>_forces.png`` (when the system has contacts): one row per contact, the normal
-  force (``> 0`` compression) against the desired one, and every row of ``lambda`` against
-  ``lambda_d``. The desired normal force is ``N(q_k) lambda_d[k]``, with ``N`` the contact
-  tasks' normal-force rows (:func:`coop.normal_force_matrix`) at the row's configuration:
-  the map the planners use for the record's ``normal_force``;
+  force (``> 0`` compression) against the desired one, every row of ``lambda`` against
+  ``lambda_d``, and the contact's friction-cone margin ``mu f_n - |f_t|`` at the plant
+  against zero (``mu`` the run's friction coefficient). The desired normal force is
+  ``N(q_k) lambda_d[k]``, with ``N`` the contact tasks' normal-force rows
+  (:func:`coop.normal_force_matrix`) at the row's configuration: the map the planners use
+  for the record's ``normal_force``;
 
 then ``comparison.png``: all runs together, the minimum signed distances with the safety
 distance, the object's position and orientation distance to the goal, the largest contact
-closure error with the contact-loss threshold, the smallest normal force, and the arms'
-joint tracking error ``||q_d - q||``.
+closure error with the contact-loss threshold, the smallest normal force, the arms' joint
+tracking error ``||q_d - q||``, the smallest cone margin of any contact, and the largest
+contact-point drift (``max_slip_m`` of :mod:`coop.planning.metrics`) against 2 mm.
 
 Long records are decimated for drawing: each line keeps the minimum and the maximum of each
 of ``max_points / 2`` buckets of rows, so spikes (a dip of the distance, a force peak)
@@ -41,7 +44,7 @@ from coop.model.contact_forces import normal_force_matrix
 from coop.planning.metrics import CLOSURE_LOSS
 from coop.planning.scenario import Scenario
 from coop.planning.trajectory import Trajectory
-from coop.viz.runs import METHOD_COLORS, check_trajectories, method_slug
+from coop.viz.runs import METHOD_COLORS, SLIP_LIMIT, check_trajectories, method_slug
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -57,6 +60,7 @@ JOINT_COLORS = (
 
 DEFAULT_MAX_POINTS = 1200
 """Points drawn per line at most (see :func:`decimate`)."""
+
 
 _COMPONENT_LABELS = {
     "frictionless": ("n",),
@@ -192,11 +196,11 @@ def plot_trajectories(
         written.append(_save(figure, out / f"{slug}_joints.png", dpi, owner))
         if system.contacts:
             figure = Figure(
-                figsize=(13.0, 1.0 + 2.6 * len(system.contacts)), layout="constrained"
+                figsize=(17.0, 1.0 + 2.6 * len(system.contacts)), layout="constrained"
             )
             _draw_forces(figure, scenario, name, trajectory, int(max_points))
             written.append(_save(figure, out / f"{slug}_forces.png", dpi, owner))
-    figure = Figure(figsize=(14.0, 10.0), layout="constrained")
+    figure = Figure(figsize=(14.0, 13.0), layout="constrained")
     _draw_comparison(figure, scenario, runs, int(max_points))
     written.append(_save(figure, out / "comparison.png", dpi, owner))
     return written
@@ -290,11 +294,16 @@ def _draw_forces(
     system = scenario.system
     t = trajectory.t
     n = len(trajectory)
-    grid = figure.subplots(len(system.contacts), 2, sharex=True, squeeze=False)
+    grid = figure.subplots(len(system.contacts), 3, sharex=True, squeeze=False)
+    margins = cone_margins(trajectory)
     rows = np.unique(np.linspace(0, n - 1, min(n, max_points)).astype(np.intp))
     desired = desired_normal_forces(scenario, trajectory, rows)
     for c, contact in enumerate(system.contacts):
-        normal_axes, rows_axes = grid[c]
+        normal_axes, rows_axes, cone_axes = grid[c]
+        _lines(cone_axes, t, margins[:, c], ("black",), max_points, lw=1.2)
+        cone_axes.axhline(0.0, color="red", lw=1.0, ls="--")
+        cone_axes.set_ylabel(f"cone margin, mu = {trajectory.friction_coefficient:g}\n"
+                             "mu f_n - |f_t| [N]")
         _lines(normal_axes, t, trajectory.normal_force[:, c], ("black",), max_points, lw=1.2,
                label="actual")
         normal_axes.plot(t[rows], desired[:, c], color="tab:green", lw=1.2, ls="--",
@@ -323,7 +332,7 @@ def _draw_forces(
         axes.set_xlabel("t [s]")
     figure.suptitle(
         f"{scenario.name}, {name}: contact forces against lambda_d "
-        "(solid: actual, dashed: desired; > 0 compression)",
+        "(solid: actual, dashed: desired; > 0 compression) and their friction-cone margin",
         fontsize=12,
     )
 
@@ -331,7 +340,7 @@ def _draw_forces(
 def _draw_comparison(
     figure: Figure, scenario: Scenario, runs: Mapping[str, Trajectory], max_points: int
 ) -> None:
-    grid = figure.subplots(3, 2, sharex=True)
+    grid = figure.subplots(4, 2, sharex=True)
     actuated_q = np.concatenate([arm.q_indices for arm in scenario.system.arms])
     has_object = False
     for i, (name, trajectory) in enumerate(runs.items()):
@@ -353,8 +362,8 @@ def _draw_run(
     actuated_q: npt.NDArray[np.intp],
     max_points: int,
 ) -> bool:
-    """One run's lines on the comparison's six axes; whether it has an object error."""
-    (distance, closure), (position, normal), (orientation, tracking) = grid
+    """One run's lines on the comparison's eight axes; whether it has an object error."""
+    (distance, closure), (position, normal), (orientation, tracking), (cone, slip) = grid
     t = trajectory.t
     style = {"color": color, "lw": 1.3}
     obstacle = np.where(np.isfinite(trajectory.min_obstacle_distance),
@@ -368,6 +377,11 @@ def _draw_run(
     if trajectory.normal_force.size:
         weakest = np.min(trajectory.normal_force, axis=1)
         normal.plot(*decimate(t, weakest, max_points), label=name, **style)
+        margin = np.min(cone_margins(trajectory), axis=1)
+        cone.plot(*decimate(t, margin, max_points),
+                  label=f"{name} (mu = {trajectory.friction_coefficient:g})", **style)
+        drift = np.max(trajectory.contact_drift, axis=1) * 1e3
+        slip.plot(*decimate(t, drift, max_points), label=name, **style)
     has_object = bool(np.isfinite(trajectory.object_error).any())
     if has_object:
         position.plot(*decimate(t, trajectory.object_error[:, 0], max_points),
@@ -391,7 +405,7 @@ def _label_comparison(
     grid: npt.NDArray[np.object_], scenario: Scenario, has_object: bool
 ) -> None:
     """The comparison's thresholds, axis labels, legends and "no object/contacts" notes."""
-    (distance, closure), (position, normal), (orientation, tracking) = grid
+    (distance, closure), (position, normal), (orientation, tracking), (cone, slip) = grid
     distance.axhline(scenario.safety_distance, color="red", lw=1.0, ls="--",
                      label=f"safety distance d_s = {scenario.safety_distance:g} m")
     distance.axhline(0.0, color="black", lw=0.8)
@@ -405,9 +419,14 @@ def _label_comparison(
     position.set_ylabel("object position error [m]")
     orientation.set_ylabel("object orientation error [deg]")
     tracking.set_ylabel("arm tracking error |q_d - q| [rad]")
+    cone.axhline(0.0, color="red", lw=1.0, ls="--", label="cone edge")
+    cone.set_ylabel("smallest cone margin mu f_n - |f_t| [N]")
+    slip.axhline(SLIP_LIMIT * 1e3, color="red", lw=1.0, ls="--", label=f"{SLIP_LIMIT * 1e3:g} mm")
+    slip.set_ylabel("largest contact-point drift [mm]")
     notes = [] if has_object else [((position, orientation), "no object")]
     if not scenario.system.contacts:
         notes.append(((closure, normal), "no contacts"))
+        notes.append(((cone, slip), "no contacts"))
     for pair, text in notes:
         for axes in pair:
             axes.text(0.5, 0.5, text, ha="center", va="center", transform=axes.transAxes)
@@ -430,3 +449,11 @@ def _replanning_times(trajectory: Trajectory) -> list[float]:
         if isinstance(start, int | float) and math.isfinite(start):
             times.append(float(start))
     return times
+
+
+def cone_margins(trajectory: Trajectory) -> Array:
+    """``mu f_n - |f_t|`` per row and contact at the plant [N], shape (N, n_contacts).
+
+    NaN on rows without a plant step (a kinematic plan, the final row).
+    """
+    return trajectory.friction_coefficient * trajectory.normal_force - trajectory.tangential_force

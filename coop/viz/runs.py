@@ -20,6 +20,11 @@ METHOD_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b
 """Colour of the ``i``-th run (in the mapping's order), in the figures and the animation."""
 
 
+SLIP_LIMIT = 2e-3
+"""The largest contact-point drift issue 9 accepts [m]: a threshold in the figures and the
+animation (not a metric: :mod:`coop.planning.metrics` reports the drift itself)."""
+
+
 def method_slug(name: str) -> str:
     """A file-name-safe form of a run's name (``"two stage"`` -> ``"two_stage"``)."""
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "run"
@@ -79,7 +84,8 @@ def _record_widths(scenario: Scenario) -> dict[str, int]:
     return {
         "q": system.nq, "v": system.nv, "q_d": system.nq, "v_d": system.nv,
         "tau": system.nv, "lam": rows, "lam_d": rows, "normal_force": nc,
-        "closure_error": nc, "object_error": 2,
+        "closure_error": nc, "object_error": 2, "tangential_force": nc, "contact_gap": nc,
+        "tip_drift": nc, "contact_drift": nc, "slip_speed": nc,
     }
 
 
