@@ -2,7 +2,8 @@
 
 ``python -m benchmarks.compare_two_stage [--scenario three_pa10|two_panda]
 [--solver NAME] [--plant own|mujoco] [--contacts bilateral|friction]
-[--friction MU] [--json PATH] [--plots DIR] [--html PATH]``
+[--friction MU] [--force-reference squeeze|grasp_optimization] [--lock-tilt on|off]
+[--json PATH] [--plots DIR] [--html PATH]``
 
 Both methods run on the same scenario with the same stack, controllers and
 plant, in this run, on this machine; the table has a row per metric and a
@@ -15,7 +16,9 @@ steps a MuJoCo model of the same system, with bilateral equalities
 (``--contacts bilateral``) or real frictional tips (``--contacts friction``,
 Coulomb ``--friction MU``, rigid grasps stay welds). The contact figures
 (separations, cone violations, cone margin, slip) are measured at the plant,
-against ``MU`` on every plant (:mod:`coop.planning.metrics`).
+against ``MU`` on every plant (:mod:`coop.planning.metrics`). The contacts choose the
+force reference and the tilt rows (:class:`coop.PlannerSettings`);
+``--force-reference`` and ``--lock-tilt`` override them, to measure what each does.
 """
 
 from __future__ import annotations
@@ -32,7 +35,12 @@ import hqp
 from coop._checks import is_positive
 from coop.planning.iterative import IterativePlanner
 from coop.planning.metrics import Metrics, compute_metrics
-from coop.planning.settings import CONTACT_MODELS, PLANTS, PlannerSettings
+from coop.planning.settings import (
+    CONTACT_MODELS,
+    FORCE_REFERENCES,
+    PLANTS,
+    PlannerSettings,
+)
 from coop.planning.two_stage import TwoStagePlanner
 from coop.scenarios import three_pa10, two_panda
 
@@ -131,6 +139,8 @@ def run(
     plant: str = "own",
     contacts: str = "bilateral",
     friction: float = 0.8,
+    force_reference: str | None = None,
+    lock_tilt: bool | None = None,
 ) -> dict:
     """Run both methods and return the report (also what ``--json`` writes)."""
     if scenario_name not in SCENARIOS:
@@ -140,7 +150,7 @@ def run(
     scenario = SCENARIOS[scenario_name]()
     settings = PlannerSettings(
         solver=solver, max_iterations=max_iterations, plant=plant, contacts=contacts,
-        friction_coefficient=friction,
+        friction_coefficient=friction, force_reference=force_reference, lock_tilt=lock_tilt,
     )
     resolved = settings.resolved(scenario)
 
@@ -247,6 +257,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--friction", type=_friction, default=0.8,
                         help="Coulomb coefficient of frictional tips, and the cone every "
                              "plant's forces are measured against (default 0.8)")
+    parser.add_argument("--force-reference", choices=FORCE_REFERENCES,
+                        help="desired contact forces (default: squeeze on bilateral contacts, "
+                             "grasp_optimization on frictional ones)")
+    parser.add_argument("--lock-tilt", choices=("on", "off"),
+                        help="hold the sphere tips' tilt in the contact level (default: on "
+                             "with frictional contacts only)")
     args = parser.parse_args(argv)
     if args.contacts == "friction" and args.plant != "mujoco":
         parser.error("--contacts friction needs --plant mujoco (the own plant's contacts are "
@@ -256,7 +272,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
           f"plan with {args.kinematic_solver}; {args.plant} plant, {args.contacts} contacts, "
           f"friction {args.friction:g}; timings on this shared 2-core machine.")
     result = run(args.scenario, args.solver, args.max_iterations, args.kinematic_solver,
-                 args.rounds, plant=args.plant, contacts=args.contacts, friction=args.friction)
+                 args.rounds, plant=args.plant, contacts=args.contacts, friction=args.friction,
+                 force_reference=args.force_reference,
+                 lock_tilt=None if args.lock_tilt is None else args.lock_tilt == "on")
     report, metrics = result["report"], result["metrics"]
     methods = report["methods"]
     two = methods["two_stage"]

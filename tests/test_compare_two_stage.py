@@ -14,6 +14,11 @@ METRIC_KEYS = {
     "min_pair_distance_m",
     "collision_steps",
     "contact_loss_steps",
+    "separation_steps",
+    "cone_violation_steps",
+    "min_cone_margin_N",
+    "max_slip_m",
+    "slip_distance_m",
     "max_closure_error_m",
     "max_closure_angle_rad",
     "force_rms_error_N",
@@ -52,6 +57,9 @@ def test_json_has_the_schema_of_the_issue(outputs):
     written = json.loads(paths["json"].read_text())
     assert written == json.loads(json.dumps(report))
     assert written["scenario"] == "two_panda"
+    assert (written["plant"], written["contacts"], written["friction_coefficient"]) == (
+        "own", "bilateral", 0.8)
+    assert written["settings"]["force_reference"] == "squeeze"
     assert set(written["methods"]) == {"iterative", "two_stage"}
     factor = written["settings"]["two_stage_budget_factor"]
     for name, method in written["methods"].items():
@@ -79,6 +87,43 @@ def test_table_has_a_row_per_metric_and_a_column_per_method(outputs, capsys):
     assert header.split()[1:] == ["iterative", "two_stage"]
     for _, label, *_ in compare_two_stage.ROWS:
         assert label in printed
+
+
+def test_frictional_mujoco_plant_from_the_command_line(tmp_path, capsys):
+    """--plant mujoco --contacts friction --friction MU: the report says so, and the contact
+    figures are MuJoCo's against MU."""
+    path = tmp_path / "friction.json"
+    report = compare_two_stage.main([
+        "--scenario", "two_panda", "--max-iterations", "40", "--plant", "mujoco",
+        "--contacts", "friction", "--friction", "0.9", "--json", str(path),
+    ])
+    written = json.loads(path.read_text())
+    assert written == json.loads(json.dumps(report))
+    assert (written["plant"], written["contacts"], written["friction_coefficient"]) == (
+        "mujoco", "friction", 0.9)
+    settings = written["settings"]
+    assert settings["force_reference"] == "grasp_optimization"
+    assert settings["grasp_design"]["mu_design"] == pytest.approx(0.625 * 0.9)
+    assert settings["mujoco"]["cone"] == "elliptic"
+    for method in written["methods"].values():
+        assert method["separation_steps"] == 0 and method["cone_violation_steps"] == 0
+    assert "friction-cone violation steps" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--contacts", "friction"], "--contacts friction needs --plant mujoco"),
+        (["--friction", "0"], "must be a finite number > 0"),
+        (["--friction", "nan"], "must be a finite number > 0"),
+        (["--plant", "bullet"], "invalid choice: 'bullet'"),
+    ],
+)
+def test_bad_plant_flags_exit_with_a_message(arguments, message, capsys):
+    with pytest.raises(SystemExit) as caught:
+        compare_two_stage.main(["--scenario", "two_panda", *arguments])
+    assert caught.value.code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_unknown_scenario_and_solver_are_refused():

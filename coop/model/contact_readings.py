@@ -92,13 +92,14 @@ def contact_readings(
     velocity = np.asarray(v, dtype=float)
     maps = contact_force_maps(system, configuration)
     normal = maps.normal @ lam
-    tangential = np.linalg.norm(maps.tangent @ lam, axis=1) if count else np.zeros(0)
+    tangential = np.sqrt(np.square(maps.tangent @ lam).sum(axis=1))
     gap, drift, slip = np.zeros(count), np.zeros(count), np.zeros(count)
     model, data = configuration.model, configuration.data
+    oMf = data.oMf
     for k, contact in enumerate(system.contacts):
         task = contact.task
-        n_world = task.compute_normal_in_world(configuration)
-        offset = data.oMf[task.frame_a_id].translation - data.oMf[task.frame_b_id].translation
+        n_world = maps.normal_world[k]
+        offset = oMf[task.frame_a_id].translation - oMf[task.frame_b_id].translation
         gap[k] = float(n_world @ offset)
         drift[k] = tangential_norm(offset, n_world)
         tip = pin.getFrameJacobian(model, data, task.frame_a_id, _LWA)[:3] @ velocity

@@ -10,10 +10,11 @@ solve is in :mod:`coop.model.grasp_forces`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
+import daqp
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -135,10 +136,13 @@ class ContactForceMaps(NamedTuple):
     Attributes:
         normal: ``N``, shape (n_contacts, r): normal forces ``N @ lam`` [N].
         tangent: ``T``, shape (n_contacts, 2, r): the two tangential components.
+        normal_world: Each contact's outward surface normal, world frame, shape
+            (n_contacts, 3).
     """
 
     normal: Array
     tangent: Array
+    normal_world: Array
 
 
 def contact_force_maps(
@@ -157,22 +161,26 @@ def contact_force_maps(
     count, rows = len(system.contacts), system.n_contact_rows
     normal = np.zeros((count, rows))
     tangent = np.zeros((count, 2, rows))
+    normals = np.zeros((count, 3))
     oMf = configuration.data.oMf
     for k, contact in enumerate(system.contacts):
-        task = contact.task
-        n_world = task.compute_normal_in_world(configuration)
+        task, block = contact.task, contact.rows
+        oMb = oMf[task.frame_b_id]
+        n_world = oMb.rotation @ task.normal
+        normals[k] = n_world
         if contact.kind == "frictionless":
-            normal[k, contact.rows] = 1.0
+            normal[k, block] = 1.0
             continue
-        if contact.kind == "point":
-            force_map = np.eye(3)
-        else:
-            oMa, oMb = oMf[task.frame_a_id], oMf[task.frame_b_id]
-            force_map = oMa.rotation @ pin.Jlog6(oMb.actInv(oMa)).T[:3]
         basis = _tangent_basis(n_world)
-        normal[k, contact.rows] = n_world @ force_map
-        tangent[k, :, contact.rows] = basis @ force_map
-    return ContactForceMaps(normal, tangent)
+        if contact.kind == "point":  # the rows are the world force on the tip
+            normal[k, block] = n_world
+            tangent[k, :, block] = basis
+            continue
+        oMa = oMf[task.frame_a_id]
+        force_map = oMa.rotation @ pin.Jlog6(oMb.actInv(oMa)).T[:3]
+        normal[k, block] = n_world @ force_map
+        tangent[k, :, block] = basis @ force_map
+    return ContactForceMaps(normal, tangent, normals)
 
 
 def _tangent_basis(normal: Array) -> Array:
@@ -192,28 +200,45 @@ def _tangent_basis(normal: Array) -> Array:
 
 def cone_rows(
     system: CooperativeSystem, maps: ContactForceMaps, settings: GraspForceSettings
-) -> tuple[Array, Array, list[int]]:
-    """``C lam <= d`` of the pyramids and minimum normal forces, and each row's contact."""
-    edges = settings.edges
+) -> tuple[Array, Array, Array]:
+    """``C lam <= d`` of the minimum (and maximum) normal forces and the pyramids.
+
+    Returns:
+        ``(C, d, owners)``: the rows, their bounds, and the contact of each row (shape
+        (rows,)): first every contact's ``-f_n <= -f_min``, then (with a finite ``f_max``)
+        ``f_n <= f_max``, then the facets of every frictional contact's pyramid.
+    """
+    count = len(system.contacts)
+    normal = maps.normal
+    blocks, bounds, owners = [-normal], [np.full(count, -settings.f_min)], [np.arange(count)]
+    if np.isfinite(settings.f_max):
+        blocks.append(normal)
+        bounds.append(np.full(count, settings.f_max))
+        owners.append(np.arange(count))
+    frictional = np.array([c.kind != "frictionless" for c in system.contacts], dtype=bool)
+    if frictional.any():
+        directions, slope = _facets(settings.edges, settings.mu_design)
+        # facet j of contact c: a_j . f_t <= slope f_n, i.e. (a_j T_c - slope N_c) lam <= 0
+        facets = np.einsum("ej,cjr->cer", directions, maps.tangent[frictional])
+        facets -= slope * normal[frictional][:, None, :]
+        blocks.append(facets.reshape(-1, normal.shape[1]))
+        bounds.append(np.zeros(facets.shape[0] * facets.shape[1]))
+        owners.append(np.repeat(np.flatnonzero(frictional), settings.edges))
+    return np.vstack(blocks), np.concatenate(bounds), np.concatenate(owners)
+
+
+@functools.lru_cache(maxsize=16)
+def _facets(edges: int, mu_design: float) -> tuple[Array, float]:
+    """The pyramid's facet normals in the tangent plane, shape (edges, 2), and its slope.
+
+    The regular polygon of ``edges`` sides inscribed in the circle of radius
+    ``mu_design f_n``: facet ``j`` at angle ``2 pi j / edges``, at distance
+    ``mu_design cos(pi / edges) f_n`` from the centre.
+    """
     angles = 2.0 * np.pi * np.arange(edges) / edges
-    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # facet normals
-    slope = settings.mu_design * np.cos(np.pi / edges)
-    blocks, bounds, owners = [], [], []
-    for k, contact in enumerate(system.contacts):
-        normal = maps.normal[k]
-        blocks.append(-normal[None, :])
-        bounds.append([-settings.f_min])
-        owners.append(k)
-        if np.isfinite(settings.f_max):
-            blocks.append(normal[None, :])
-            bounds.append([settings.f_max])
-            owners.append(k)
-        if contact.kind == "frictionless":
-            continue
-        blocks.append(directions @ maps.tangent[k] - slope * normal[None, :])
-        bounds.append(np.zeros(edges))
-        owners.extend([k] * edges)
-    return np.vstack(blocks), np.concatenate(bounds), owners
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    directions.setflags(write=False)
+    return directions, float(mu_design * np.cos(np.pi / edges))
 
 
 def solve_pyramid(
@@ -224,7 +249,10 @@ def solve_pyramid(
     target: Array,
     settings: GraspForceSettings,
 ) -> Array:
-    """The forces of the pyramid QP (``qpsolvers``), or the error that names the binding cone.
+    """The forces of the pyramid QP, or the error that names the binding cone.
+
+    ``settings.solver`` ``"daqp"`` (the default) calls daqp directly; any other name goes
+    through ``qpsolvers``.
 
     Args:
         system: The system.
@@ -241,14 +269,16 @@ def solve_pyramid(
         InfeasibleGraspError: No forces satisfy the balance and the cones.
     """
     rows = grasp.shape[1]
-    rho = settings.regularization
-    hessian = (1.0 + rho) * np.eye(rows)
-    linear = -target
+    hessian = (1.0 + settings.regularization) * np.eye(rows)
     inequalities, bounds, owners = cone_rows(system, maps, settings)
-    problem = qpsolvers.Problem(hessian, linear, inequalities, bounds, grasp, wrench)
-    solution = qpsolvers.solve_problem(problem, solver=settings.solver)
-    if solution.found and solution.x is not None and np.isfinite(solution.x).all():
-        lam = np.asarray(solution.x, dtype=float)
+    if settings.solver == "daqp":
+        lam = _solve_daqp(hessian, -target, inequalities, bounds, grasp, wrench)
+    else:
+        problem = qpsolvers.Problem(hessian, -target, inequalities, bounds, grasp, wrench)
+        solution = qpsolvers.solve_problem(problem, solver=settings.solver)
+        lam = solution.x if solution.found else None
+    if lam is not None and np.isfinite(lam).all():
+        lam = np.asarray(lam, dtype=float)
         violation = max(
             float(np.max(inequalities @ lam - bounds, initial=0.0)),
             float(np.abs(grasp @ lam - wrench).max()),
@@ -258,13 +288,30 @@ def solve_pyramid(
     raise _infeasible(system, grasp, wrench, inequalities, bounds, owners, settings)
 
 
+def _solve_daqp(
+    hessian: Array, linear: Array, inequalities: Array, bounds: Array,
+    equalities: Array, values: Array,
+) -> Array | None:
+    """``min 1/2 x^T H x + f^T x`` s.t. ``C x <= d``, ``A x = b`` with daqp.
+
+    Returns ``None`` when daqp finds no optimum.
+    """
+    matrix = np.vstack([equalities, inequalities])
+    upper = np.concatenate([values, bounds])
+    lower = np.concatenate([values, np.full(bounds.size, -1e30)])  # daqp's -inf
+    sense = np.zeros(upper.size, dtype=np.int32)
+    sense[: values.size] = 5  # equality rows
+    x, _, exitflag, _ = daqp.solve(hessian, linear, matrix, upper, lower, sense)
+    return x if exitflag == 1 else None
+
+
 def _infeasible(
     system: CooperativeSystem,
     grasp: Array,
     wrench: Array,
     inequalities: Array,
     bounds: Array,
-    owners: Sequence[int],
+    owners: npt.NDArray[np.intp],
     settings: GraspForceSettings,
 ) -> InfeasibleGraspError:
     """The contact whose cone binds: the one that needs the largest relaxation.

@@ -1,0 +1,74 @@
+"""contact_readings (what the own plant's contacts did) against geometry and finite differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import coop
+
+
+def offset_in_object(system, contact, q):
+    """``R_b^T (p_a - p_b)``: the tip point in the contact frame, which moves with the object."""
+    data = system.model.createData()
+    pin.framesForwardKinematics(system.model, data, q)
+    task = contact.task
+    oMb = data.oMf[task.frame_b_id]
+    return oMb.rotation.T @ (data.oMf[task.frame_a_id].translation - oMb.translation), oMb
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_readings_of_the_own_plant(name, request):
+    """Away from the contact manifold, with a random velocity and random forces: the forces
+    split along the surface normal, the gap and drift of the tip point, and the slip speed as
+    the central difference of the tip point seen from the object."""
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(4)
+    q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.02, size=system.nv))
+    v = rng.normal(scale=0.2, size=system.nv)
+    lam = rng.normal(scale=5.0, size=system.n_contact_rows)
+    configuration = system.configuration(q, geometry=False)
+    readings = coop.contact_readings(system, configuration, v, lam)
+    step = 1e-6
+    for k, contact in enumerate(system.contacts):
+        local, oMb = offset_in_object(system, contact, q)
+        n_world = oMb.rotation @ contact.task.normal
+        force = lam[contact.rows] if contact.kind == "point" else None
+        if force is not None:  # point rows are the world force on the tip
+            along = force @ n_world
+            assert readings.normal_force[k] == pytest.approx(along, rel=1e-12)
+            assert readings.tangential_force[k] == pytest.approx(
+                np.linalg.norm(force - along * n_world), rel=1e-12)
+        offset = oMb.rotation @ local
+        assert readings.gap[k] == pytest.approx(offset @ n_world, abs=1e-15)
+        assert readings.tangential_drift[k] == pytest.approx(
+            np.linalg.norm(offset - (offset @ n_world) * n_world), rel=1e-9)
+        plus, _ = offset_in_object(system, contact, pin.integrate(system.model, q, v * step))
+        minus, _ = offset_in_object(system, contact, pin.integrate(system.model, q, -v * step))
+        relative = oMb.rotation @ ((plus - minus) / (2 * step))
+        expected = np.linalg.norm(relative - (relative @ n_world) * n_world)
+        assert readings.slip_speed[k] == pytest.approx(expected, rel=1e-6, abs=1e-9)
+    np.testing.assert_array_equal(readings.contact_point_drift, readings.tangential_drift)
+    assert readings.in_contact.all()
+
+
+def test_rigid_readings_are_the_grasp_force_along_the_face(two_panda):
+    """A weld's normal force is its force on the fingertip along the face normal
+    (hqp.ContactTask.compute_normal_force), the tangential one the rest of that force."""
+    system = two_panda.system
+    configuration = system.configuration(two_panda.q0, geometry=False)
+    lam = np.random.default_rng(1).normal(scale=3.0, size=system.n_contact_rows)
+    readings = coop.contact_readings(system, configuration, np.zeros(system.nv), lam)
+    data = configuration.data
+    for k, contact in enumerate(system.contacts):
+        task = contact.task
+        oMa, oMb = data.oMf[task.frame_a_id], data.oMf[task.frame_b_id]
+        force = oMa.rotation @ (pin.Jlog6(oMb.actInv(oMa)).T @ lam[contact.rows])[:3]
+        n_world = oMb.rotation @ task.normal
+        assert readings.normal_force[k] == pytest.approx(
+            task.compute_normal_force(configuration, lam[contact.rows]), rel=1e-12)
+        assert readings.tangential_force[k] == pytest.approx(
+            np.linalg.norm(force - (force @ n_world) * n_world), rel=1e-10)
+        assert readings.slip_speed[k] == 0.0
