@@ -208,23 +208,41 @@ def cone_rows(
         (rows,)): first every contact's ``-f_n <= -f_min``, then (with a finite ``f_max``)
         ``f_n <= f_max``, then the facets of every frictional contact's pyramid.
     """
-    count = len(system.contacts)
+    kinds = tuple(contact.kind for contact in system.contacts)
+    frictional, bounds, owners = _cone_layout(kinds, settings.edges, settings.f_min,
+                                              settings.f_max)
     normal = maps.normal
-    blocks, bounds, owners = [-normal], [np.full(count, -settings.f_min)], [np.arange(count)]
-    if np.isfinite(settings.f_max):
-        blocks.append(normal)
-        bounds.append(np.full(count, settings.f_max))
-        owners.append(np.arange(count))
-    frictional = np.array([c.kind != "frictionless" for c in system.contacts], dtype=bool)
-    if frictional.any():
+    blocks = [-normal, normal] if np.isfinite(settings.f_max) else [-normal]
+    if frictional.size:
         directions, slope = _facets(settings.edges, settings.mu_design)
         # facet j of contact c: a_j . f_t <= slope f_n, i.e. (a_j T_c - slope N_c) lam <= 0
         facets = np.einsum("ej,cjr->cer", directions, maps.tangent[frictional])
         facets -= slope * normal[frictional][:, None, :]
         blocks.append(facets.reshape(-1, normal.shape[1]))
-        bounds.append(np.zeros(facets.shape[0] * facets.shape[1]))
-        owners.append(np.repeat(np.flatnonzero(frictional), settings.edges))
-    return np.vstack(blocks), np.concatenate(bounds), np.concatenate(owners)
+    return np.vstack(blocks), bounds, owners
+
+
+@functools.lru_cache(maxsize=16)
+def _cone_layout(
+    kinds: tuple[str, ...], edges: int, f_min: float, f_max: float
+) -> tuple[npt.NDArray[np.intp], Array, npt.NDArray[np.intp]]:
+    """What :func:`cone_rows` builds from the contact kinds alone (read-only arrays).
+
+    Returns:
+        The frictional contacts' indices, the rows' bounds ``d`` and each row's contact.
+    """
+    count = len(kinds)
+    frictional = np.flatnonzero([kind != "frictionless" for kind in kinds]).astype(np.intp)
+    bounds, owners = [np.full(count, -f_min)], [np.arange(count)]
+    if np.isfinite(f_max):
+        bounds.append(np.full(count, f_max))
+        owners.append(np.arange(count))
+    bounds.append(np.zeros(frictional.size * edges))
+    owners.append(np.repeat(frictional, edges))
+    layout = (frictional, np.concatenate(bounds), np.concatenate(owners).astype(np.intp))
+    for array in layout:
+        array.setflags(write=False)
+    return layout
 
 
 @functools.lru_cache(maxsize=16)
