@@ -93,22 +93,33 @@ def contact_readings(
     maps = contact_force_maps(system, configuration)
     normal = maps.normal @ lam
     tangential = np.sqrt(np.square(maps.tangent @ lam).sum(axis=1))
-    gap, drift, slip = np.zeros(count), np.zeros(count), np.zeros(count)
     model, data = configuration.model, configuration.data
     oMf = data.oMf
+    tip_points, surface_points = np.empty((count, 3)), np.empty((count, 3))
+    tip_jacobians = np.empty((count, 3, model.nv))
+    surface_jacobians = np.empty((count, 6, model.nv))
     for k, contact in enumerate(system.contacts):
         task = contact.task
-        n_world = maps.normal_world[k]
-        offset = oMf[task.frame_a_id].translation - oMf[task.frame_b_id].translation
-        gap[k] = float(n_world @ offset)
-        drift[k] = tangential_norm(offset, n_world)
-        tip = pin.getFrameJacobian(model, data, task.frame_a_id, _LWA)[:3] @ velocity
-        surface = pin.getFrameJacobian(model, data, task.frame_b_id, _LWA) @ velocity
-        under_tip = surface[:3] + _cross(surface[3:], offset)
-        slip[k] = tangential_norm(tip - under_tip, n_world)
+        tip_points[k] = oMf[task.frame_a_id].translation
+        surface_points[k] = oMf[task.frame_b_id].translation
+        tip_jacobians[k] = pin.getFrameJacobian(model, data, task.frame_a_id, _LWA)[:3]
+        surface_jacobians[k] = pin.getFrameJacobian(model, data, task.frame_b_id, _LWA)
+    normals = maps.normal_world
+    offset = tip_points - surface_points
+    gap = np.einsum("ci,ci->c", normals, offset)
+    drift = _norm_along_surface(offset, normals)
+    surface = surface_jacobians @ velocity  # (count, 6): [v_b, w_b]
+    under_tip = surface[:, :3] + np.cross(surface[:, 3:], offset)  # the object's point there
+    slip = _norm_along_surface(tip_jacobians @ velocity - under_tip, normals)
     return ContactReadings(
         normal, tangential, gap, drift, drift.copy(), slip, np.ones(count, dtype=bool)
     )
+
+
+def _norm_along_surface(vectors: Array, normals: Array) -> Array:
+    """Row-wise ``|x - (x . n) n|`` of vectors ``x`` and unit normals ``n``, (count, 3) each."""
+    along = np.einsum("ci,ci->c", vectors, normals)
+    return np.sqrt(np.maximum(np.einsum("ci,ci->c", vectors, vectors) - along * along, 0.0))
 
 
 def tangential_norm(vector: Array, normal: Array) -> float:
@@ -116,9 +127,3 @@ def tangential_norm(vector: Array, normal: Array) -> float:
     along = float(vector @ normal)
     return math.sqrt(max(float(vector @ vector) - along * along, 0.0))
 
-
-def _cross(a: Array, b: Array) -> Array:
-    """Cross product of two 3-vectors (np.cross costs about 15 us of overhead)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
