@@ -24,7 +24,7 @@ from coop.viz.meshcat_page import viewer_bundle
 
 ROW_FIELDS = [
     f.name for f in fields(Trajectory)
-    if f.name not in ("method", "dt", "level_names", "extras")
+    if f.name not in ("method", "dt", "level_names", "friction_coefficient", "extras")
 ]
 FPS = 250.0  # [1/s]: a frame every 4 ms, every 4th row of the short 1 ms runs
 

@@ -17,7 +17,7 @@ from coop.viz.plots import decimate, desired_normal_forces, plot_trajectories
 
 ROW_FIELDS = [
     f.name for f in fields(Trajectory)
-    if f.name not in ("method", "dt", "level_names", "extras")
+    if f.name not in ("method", "dt", "level_names", "friction_coefficient", "extras")
 ]
 
 
