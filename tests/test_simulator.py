@@ -315,5 +315,5 @@ def test_the_planners_contact_rows_are_the_plants_contact_jacobian(three_pa10):
         q = pin.integrate(system.model, three_pa10.q0, 0.02 * rng.normal(size=system.nv))
         stack = planner.planning.build(system.configuration(q))
         v, tau = rng.normal(size=system.nv), np.zeros(system.nv)
-        step = planner.loop.simulator.step(q, v, tau, three_pa10.dt)
+        step = planner.loop.plant.step(q, v, tau, three_pa10.dt)
         assert np.array_equal(stack.levels[0].A, step.dynamics.jacobian)
