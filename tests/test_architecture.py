@@ -109,3 +109,42 @@ def test_the_checker_sees_an_upward_import(tmp_path):
     names = [name for _, name in imported_modules(fake)]
     assert "coop.planning.iterative" in names and "coop.viz" in names
     assert max(layer_of(n) for n in names if n.startswith("coop")) > COOP_LAYERS["coop.model"]
+
+
+MAX_FILE_LINES = 500
+MAX_BODY_LINES = 60  # a function's body, its docstring excluded
+
+
+def body_lines(function: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    body = function.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        if isinstance(body[0].value.value, str):
+            body = body[1:]
+    return 0 if not body else function.end_lineno - body[0].lineno + 1
+
+
+def size_offences(path: Path) -> list[str]:
+    text = path.read_text()
+    offences = []
+    if (lines := len(text.splitlines())) > MAX_FILE_LINES:
+        offences.append(f"{path}: {lines} lines > {MAX_FILE_LINES}")
+    for node in ast.walk(ast.parse(text, filename=str(path))):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            if (lines := body_lines(node)) > MAX_BODY_LINES:
+                offences.append(f"{path}:{node.lineno} {node.name}: body of {lines} lines")
+    return offences
+
+
+def test_no_file_or_function_body_over_the_size_limits():
+    paths = sources("hqp") + sources("coop")
+    offences = [offence for path in paths for offence in size_offences(path)]
+    assert not offences, "\n".join(offences)
+
+
+def test_the_size_check_sees_a_long_body(tmp_path):
+    fake = tmp_path / "long.py"
+    statements = "".join(f"    x{k} = {k}\n" for k in range(MAX_BODY_LINES + 1))
+    fake.write_text(f'def f():\n    """Doc."""\n{statements}')
+    assert size_offences(fake) == [f"{fake}:1 f: body of {MAX_BODY_LINES + 1} lines"]
+    fake.write_text(f'def f():\n    """Doc."""\n{statements[: statements.rindex("    x")]}')
+    assert size_offences(fake) == []
