@@ -103,24 +103,30 @@ def reference_cascade(
         q = np.zeros(n + m)
         q[:n] = -we * A.T @ b
         G_rows, h_rows = [], []
+        E_rows, f_rows = [np.concatenate([E, np.zeros((E.shape[0], m))], axis=1)], [f]
         for rows, low, high, slack in ((D, lo, hi, False), (C, lower, upper, True)):
             full = np.zeros((rows.shape[0], n + m))
             full[:, :n] = rows
             if slack:
                 full[:, n:] = -np.eye(m)
-            up, down = np.isfinite(high), np.isfinite(low)
+            # A row with l = u is an equality row (quadprog rejects the two
+            # opposite inequalities as inconsistent).
+            fixed = np.isfinite(low) & (low == high)
+            up, down = np.isfinite(high) & ~fixed, np.isfinite(low) & ~fixed
             G_rows += [full[up], -full[down]]
             h_rows += [high[up], -low[down]]
+            E_rows.append(full[fixed])
+            f_rows.append(low[fixed])
         G = np.concatenate(G_rows)
         h = np.concatenate(h_rows)
-        Aeq = np.concatenate([E, np.zeros((E.shape[0], m))], axis=1) if E.shape[0] else None
+        E_full, f_full = np.concatenate(E_rows), np.concatenate(f_rows)
         y = _qp(
             P + 1e-12 * np.eye(n + m),
             q,
             G if G.shape[0] else None,
             h if G.shape[0] else None,
-            Aeq,
-            f if E.shape[0] else None,
+            E_full if E_full.shape[0] else None,
+            f_full if E_full.shape[0] else None,
             np.concatenate([lb, np.full(m, -np.inf)]),
             np.concatenate([ub, np.full(m, np.inf)]),
         )

@@ -259,7 +259,7 @@ def test_dls_is_section_iv_c_damped_and_keeps_priorities():
 
 def test_solver_error_carries_the_level_and_the_backend_status():
     stack = mixed_stack(1)
-    solver = hqp.make_solver("proxsuite", max_iter=1, reuse_active_set=False)
+    solver = hqp.make_solver("proxsuite", max_iter=1, reuse_active_set=False, fallback=False)
     with pytest.raises(hqp.SolverError) as caught:
         solver.solve(stack)
     error = caught.value

@@ -154,12 +154,16 @@ def equality_qp(
     lu, pivots, solution, info = lapack.dgesv(regular, rhs)
     if info != 0 or not np.isfinite(solution).all():
         return None, False, None
-    # The dual term moves each active row off its bound by 1e-12 |mu|, which
-    # large multipliers make visible: one refinement step against the
-    # system without it removes that (and converges at dependent rows).
-    correction, info = lapack.dgetrs(lu, pivots, rhs - kkt @ solution)
-    if info == 0 and np.isfinite(correction).all():
-        solution = solution + correction
+    solution = _refined(kkt, lu, pivots, rhs, solution)
+    # The proximal term biases the directions whose only curvature comes
+    # through the rows (a slack that a flat direction could remove): one
+    # proximal-point step, centred on the answer, removes that bias to
+    # order delta^2, and leaves the directions without any curvature at
+    # the centre.
+    rhs[:ny] = delta * solution[:ny] - g
+    again, info = lapack.dgetrs(lu, pivots, rhs)
+    if info == 0 and np.isfinite(again).all():
+        solution = _refined(kkt, lu, pivots, rhs, again)
     y, mu = solution[:ny], solution[ny:]
     scale = tol * (1.0 + np.abs(g).max(initial=0.0) + np.abs(mu).max(initial=0.0))
     passed = (
@@ -169,6 +173,19 @@ def equality_qp(
         and np.abs(H @ y + g + C_w.T @ mu).max(initial=0.0) <= scale
     )
     return y, passed, mu
+
+
+def _refined(kkt: Array, lu: Array, pivots: Array, rhs: Array, solution: Array) -> Array:
+    """One refinement step of ``solution`` against ``kkt`` (factored with the dual term).
+
+    The dual term moves each active row off its bound by 1e-12 |mu|, which
+    large multipliers make visible: one step against the system without it
+    removes that (and converges at dependent rows).
+    """
+    correction, info = lapack.dgetrs(lu, pivots, rhs - kkt @ solution)
+    if info == 0 and np.isfinite(correction).all():
+        return solution + correction
+    return solution
 
 
 class ActiveSetMemory:

@@ -11,12 +11,32 @@ described exactly by frozen rows: the optimal :math:`A_k x` and slack
 :math:`w^*` are unique (the objective is strictly convex in them), so
 
 .. math:: S_k = S_{k-1} \cap \{A_k x = A_k x_k^*\}
-   \cap \{l_k + w^* \le C_k x \le u_k + w^*\}.
+   \cap \{l_k + w^* \le C_k x \le u_k + w^*\},
+
+and a row with :math:`w^*_i \ne 0` holds with equality on :math:`S_k`
+(a point of :math:`S_k` off it would violate the row less, so that
+:math:`w^*` would not be optimal).
 
 The frozen equalities are eliminated: ``x = x_k + Z_k z`` with ``Z_k`` an
 orthonormal basis of their null space (from the SVD of ``A_k Z_{k-1}``), so
-every QP is small, dense and has inequality rows only. The last step is the
-tie-break ``min ||x||^2`` over :math:`S_K`.
+every QP is small, dense and has inequality rows only. Three exact
+rewritings keep those QPs well posed:
+
+* an inequality row with ``l_i = u_i`` is an equality row of its level (its
+  violation is ``|c_i x - l_i|``), eliminated like the others;
+* a row whose optimal slack is nonzero is frozen as an equality (eliminated
+  too), not as an interval whose width is round-off: such intervals made
+  degenerate QPs on which first-order backends stall;
+* each level is normalised (its rows and bounds times a power of two, exact)
+  so that its largest entry is of order one: every rank and feasibility
+  decision is then relative to the level's own scale, and scaling a level's
+  rows by any positive factor leaves the solution unchanged.
+
+A level's equality rows enter its QP through their SVD in the current null
+space, ``A_k Z = U S V^T``: singular values below ``rank_tolerance`` (times
+the level's scale) are dropped, both from the closed-form step and from the
+QP's Hessian, so that both paths agree on what the level can move. The last
+step is the tie-break ``min ||x||^2`` over :math:`S_K`.
 
 Exact shortcuts avoid most backend calls; each returns the QP's optimum:
 
@@ -33,20 +53,34 @@ Exact shortcuts avoid most backend calls; each returns the QP's optimum:
   backend's job is then to find the active set; an approximate answer (or one
   reported as a failure: false infeasibility reports, iteration limits at
   degenerate vertices) still yields the exact optimum.
-  ``Solution.extras`` lists which slots went which way.
+* fallback: a QP that the backend fails on, or whose answer cannot be
+  polished, goes to DAQP (a dual active-set method, exact on these small
+  dense QPs), then to a fresh proxsuite workspace (proximal, robust where
+  DAQP's infeasibility test misfires at degenerate vertices), each answer
+  through the same polish; only if every one fails does the solve raise
+  :class:`~hqp.SolverError`.
 
-Small objective regularisation (``regularization``, for backends that need a
-positive definite Hessian) applies to the reduced step only; it is never
-frozen into the constraints of lower levels, because only the task's own
-rows ``A_k`` are frozen (the trap of OpenSoT issue 159).
+``Solution.extras`` lists which slots went which way.
+
+Damping (``damping``, per level, off by default) keeps the strict order and
+damps each level's own directions: level ``k`` minimises
+:math:`r_k(x)^2 + \epsilon_k s_k^2 \|P_k x\|^2`, with :math:`s_k` the largest
+entry of its rows and :math:`P_k` the orthogonal projector onto the
+directions its equality rows move in the freedom the levels above leave
+(``Z V``). Only ``A_k x`` is frozen, so the lower levels keep the same
+freedom. Small objective regularisation (``regularization``, for backends
+that need a positive definite Hessian) applies to the reduced step only; it
+is never frozen into the constraints of lower levels, because only the
+task's own rows ``A_k`` are frozen (the trap of OpenSoT issue 159).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -55,19 +89,75 @@ from scipy.linalg import lapack
 from hqp.exceptions import SolverError, SolverOptionError
 from hqp.solution import Solution, make_solution
 from hqp.solvers.active_set import ActiveSetMemory, widened, within
+from hqp.solvers.daqp_level import DaqpLevelBackend
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPBackend, LevelQPResult
+from hqp.solvers.proxsuite_backend import ProxsuiteBackend
 from hqp.stack import Level, Stack
 
 Array = npt.NDArray[np.float64]
+
+# A level whose largest entry lies in this range is used as it is; outside, it
+# is multiplied by the power of two that brings that entry into [1/2, 1).
+_SCALE_WINDOW = (2.0**-4, 2.0**4)
+
+
+def damping_per_level(
+    damping: float | Sequence[float], levels: int, owner: str
+) -> tuple[float, ...]:
+    """``damping`` as one value per level (a scalar applies to every level).
+
+    Args:
+        damping: A number >= 0, or one per level.
+        levels: Number of levels of the stack.
+        owner: Solver name, for the message.
+
+    Returns:
+        One value per level.
+
+    Raises:
+        SolverOptionError: A sequence of another length.
+    """
+    if isinstance(damping, int | float):
+        return (float(damping),) * levels
+    if len(damping) != levels:
+        raise SolverOptionError(
+            f"{owner}: damping has {len(damping)} entries for a stack of {levels} levels"
+        )
+    return tuple(float(value) for value in damping)
+
+
+def checked_damping(damping: Any, owner: str) -> float | tuple[float, ...]:
+    """``damping`` validated: a finite number >= 0, or a sequence of them.
+
+    Raises:
+        SolverOptionError: Anything else.
+    """
+    values = damping if isinstance(damping, list | tuple | np.ndarray) else [damping]
+    for value in values:
+        real = isinstance(value, int | float | np.integer | np.floating)
+        if not (real and not isinstance(value, bool) and math.isfinite(value) and value >= 0):
+            raise SolverOptionError(
+                f"{owner}: damping must be a finite number >= 0 or one per level, "
+                f"got {damping!r}"
+            )
+    if isinstance(damping, list | tuple | np.ndarray):
+        return tuple(float(value) for value in damping)
+    return float(damping)
 
 
 @dataclass(frozen=True)
 class CascadeOptions:
     """Numerical settings of the cascade.
 
+    Every tolerance is relative to the level's own scale (its rows are
+    normalised first, see the module docstring).
+
     Attributes:
-        rank_tolerance: A singular value counts when above
-            ``rank_tolerance * max(1, sigma_max)``.
+        rank_tolerance: A singular value of a level's reduced rows counts when
+            above ``rank_tolerance * max(1, sigma_max)`` (normalised units).
+            Below 1e-9 the level's residual changes by less than the backends'
+            accuracy over a unit motion: a step along such a direction is a
+            round-off decision, left to the tie-break.
         feasibility_tolerance: Relative constraint violation (per row, times
             ``1 + |C x|``) accepted when a closed-form step is checked against
             the inequalities.
@@ -79,20 +169,28 @@ class CascadeOptions:
             (sets :attr:`Solution.status`).
         regularization: Added to the reduced Hessian of each level QP
             (objective only).
+        damping: ``epsilon_k`` of the damped levels (module docstring): one
+            number for every level or one per level; 0 (default) is the exact
+            lexicographic optimum.
         reuse_active_set: Try the slot's previous active set (KKT-checked)
             before calling the backend.
         polish: Replace a backend's successful answer by the exact optimum on
             its active set when that passes the KKT test (an answer the
             backend reports as failed is always tried this way).
+        fallback: Send a QP the backend failed on (or whose answer could not
+            be polished) to DAQP, then to a fresh proxsuite workspace, before
+            giving up.
     """
 
-    rank_tolerance: float = 1e-10
+    rank_tolerance: float = 1e-9
     feasibility_tolerance: float = 1e-8
     freeze_margin: float = 1e-9
     residual_tolerance: float = 1e-6
     regularization: float = 0.0
+    damping: float | tuple[float, ...] = 0.0
     reuse_active_set: bool = True
     polish: bool = True
+    fallback: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rank_tolerance", "feasibility_tolerance", "freeze_margin",
@@ -102,7 +200,8 @@ class CascadeOptions:
                 raise SolverOptionError(
                     f"cascade option {name} must be a finite number >= 0, got {value!r}"
                 )
-        for name in ("reuse_active_set", "polish"):
+        object.__setattr__(self, "damping", checked_damping(self.damping, "cascade"))
+        for name in ("reuse_active_set", "polish", "fallback"):
             if not isinstance(getattr(self, name), bool):
                 raise SolverOptionError(f"cascade option {name} must be True or False")
 
@@ -151,23 +250,99 @@ class _Frozen:
         return within(self.D @ x, self.low_ok, self.high_ok) if self.D.shape[0] else True
 
 
-def _null_space_step(M: Array, r: Array, rtol: float) -> tuple[Array, Array]:
-    """Min-norm least-squares step of ``M dz ~ r`` and an orthonormal basis of null(M).
+class _LevelRows(NamedTuple):
+    """A level's rows as the cascade uses them: normalised, fixed rows moved to ``A``.
+
+    Attributes:
+        A: Equality rows, then the inequality rows with ``l = u``, shape (m_eq, n).
+        b: Their targets, shape (m_eq,).
+        C: The other inequality rows, shape (m_in, n).
+        lower: Their lower bounds, shape (m_in,).
+        upper: Their upper bounds, shape (m_in,).
+        damping: The damping weight ``epsilon_k s_k^2`` in these units.
+    """
+
+    A: Array
+    b: Array
+    C: Array
+    lower: Array
+    upper: Array
+    damping: float
+
+
+def _level_rows(level: Level, damping: float) -> _LevelRows:
+    """The level's rows normalised by a power of two (exact), ``l = u`` rows as equalities."""
+    A, b, C, lower, upper = level.A, level.b, level.C, level.lower, level.upper
+    if C.shape[0]:
+        fixed = lower == upper
+        if fixed.any():
+            free = ~fixed
+            A = np.concatenate([A, C[fixed]])
+            b = np.concatenate([b, lower[fixed]])
+            C, lower, upper = C[free], lower[free], upper[free]
+    size = max(
+        float(np.abs(A).max()) if A.size else 0.0, float(np.abs(C).max()) if C.size else 0.0
+    )
+    if size > 0.0 and not (_SCALE_WINDOW[0] <= size <= _SCALE_WINDOW[1]):
+        factor = math.ldexp(1.0, -math.frexp(size)[1])  # size * factor in [1/2, 1)
+        A, b, C = A * factor, b * factor, C * factor
+        lower, upper = lower * factor, upper * factor
+        size *= factor
+    return _LevelRows(A, b, C, lower, upper, damping * size * size)
+
+
+class _EqualityStep(NamedTuple):
+    """A level's equality rows in the current null space, through their SVD ``U S V^T``.
+
+    Attributes:
+        V: The rows of ``V^T`` kept (singular values above the rank tolerance),
+            shape (r, nz).
+        gain: ``S^2 + damping``, shape (r,): the reduced Hessian is
+            ``V^T diag(gain) V``.
+        target: ``S U^T residual - damping V Z^T x``, shape (r,): the linear
+            cost is ``-V^T target``.
+        null_basis: Orthonormal basis of the null space of the kept rows,
+            shape (nz, nz - r).
+        step: The closed-form step ``V^T (target / gain)``, shape (nz,).
+    """
+
+    V: Array
+    gain: Array
+    target: Array
+    null_basis: Array
+    step: Array
+
+
+def _equality_step(
+    M: Array, residual: Array, rtol: float, damping: float, coordinates: Array | None
+) -> _EqualityStep:
+    """Damped least-squares step of ``M dz ~ residual`` and the null space it leaves.
 
     Args:
-        M: Shape (m, nz), m >= 1.
-        r: Shape (m,).
+        M: The level's equality rows in reduced coordinates, shape (m, nz), m >= 1.
+        residual: ``b - A x``, shape (m,).
         rtol: Relative rank tolerance.
-
-    Returns:
-        ``(N, dz)``: ``N`` shape (nz, nz - rank), ``dz`` shape (nz,).
+        damping: ``epsilon_k s_k^2`` (0: the min-norm least-squares step).
+        coordinates: ``Z^T x``, shape (nz,), when ``damping`` is nonzero.
     """
     u, s, vt, info = lapack.dgesdd(M, full_matrices=1)
     if info != 0:  # LAPACK did not converge: numpy's driver as a fallback
         u, s, vt = np.linalg.svd(M, full_matrices=True)
-    rank = int(np.count_nonzero(s > rtol * max(1.0, s[0])))
-    dz = vt[:rank].T @ ((u[:, :rank].T @ r) / s[:rank])
-    return vt[rank:].T, dz
+    rank = int(np.count_nonzero(s > rtol * max(1.0, s[0]))) if s.size else 0
+    V = vt[:rank]
+    target = s[:rank] * (u[:, :rank].T @ residual)
+    gain = s[:rank] * s[:rank]
+    if damping:
+        gain = gain + damping
+        target = target - damping * (V @ coordinates)
+    return _EqualityStep(V, gain, target, vt[rank:].T, V.T @ (target / gain))
+
+
+def _null_basis(M: Array, rtol: float) -> Array:
+    """Orthonormal basis of the null space of ``M`` (shape (m, nz)), shape (nz, nz - rank)."""
+    _, s, vt = np.linalg.svd(M, full_matrices=True)
+    rank = int(np.count_nonzero(s > rtol * max(1.0, s[0]))) if s.size else 0
+    return vt[rank:].T
 
 
 class _Solve:
@@ -186,12 +361,13 @@ class _Solve:
         backend_qps: Slots whose QP went to the backend, in order.
         reused_active_sets: Slots solved on their previous active set.
         polished_answers: Slots whose backend answer was polished.
+        fallback_qps: Slots whose QP the backend failed on and a fallback solved.
         skipped_levels: Levels skipped for want of freedom.
         iterations: Backend iterations per slot.
     """
 
     __slots__ = ("x", "Z", "frozen", "backend_qps", "reused_active_sets", "polished_answers",
-                 "skipped_levels", "iterations")
+                 "fallback_qps", "skipped_levels", "iterations")
 
     def __init__(self, n: int, feasibility_tolerance: float) -> None:
         self.x = np.zeros(n)
@@ -200,6 +376,7 @@ class _Solve:
         self.backend_qps: list[int] = []
         self.reused_active_sets: list[int] = []
         self.polished_answers: list[int] = []
+        self.fallback_qps: list[int] = []
         self.skipped_levels: list[int] = []
         self.iterations: dict[int, int] = {}
 
@@ -225,7 +402,7 @@ class _Solve:
         return np.zeros_like(self.x) if self.Z is None else self.x - self.Z @ (self.Z.T @ self.x)
 
     def restrict(self, basis: Array) -> None:
-        """``Z <- Z N``: keep the null space of a level's rows too (``N``: (nz, nz')).."""
+        """``Z <- Z N``: keep the null space of a level's rows too (``N``: (nz, nz'))."""
         self.Z = basis if self.Z is None else self.Z @ basis
 
     def extras(self) -> dict[str, Any]:
@@ -234,6 +411,7 @@ class _Solve:
             "backend_qps": tuple(self.backend_qps),
             "reused_active_sets": tuple(self.reused_active_sets),
             "polished_answers": tuple(self.polished_answers),
+            "fallback_qps": tuple(self.fallback_qps),
             "skipped_levels": tuple(self.skipped_levels),
             "iterations": self.iterations,
             "null_space_dim": self.dim,
@@ -260,6 +438,8 @@ class CascadeSolver:
         # last active set (reuse).
         self._previous: dict[int, tuple[Array, Array]] = {}
         self._active = ActiveSetMemory(options.feasibility_tolerance)
+        fallbacks = (DaqpLevelBackend(), ProxsuiteBackend()) if options.fallback else ()
+        self._fallbacks = tuple(b for b in fallbacks if b.name != backend.name)
 
     def reset(self) -> None:
         """Drop the backend's workspaces, warm-start points and active sets."""
@@ -277,10 +457,12 @@ class CascadeSolver:
             The lexicographic optimum, ties broken by ``min ||x||^2``.
 
         Raises:
-            SolverError: A level's QP failed; ``partial`` holds the best point
-                for the levels above it.
+            SolverError: A level's QP failed (backend and fallback); ``partial``
+                holds the best point for the levels above it.
+            SolverOptionError: ``damping`` has neither one entry nor one per level.
         """
         start = time.perf_counter()
+        damping = damping_per_level(self.options.damping, len(stack.levels), self.name)
         run = _Solve(stack.n, self.options.feasibility_tolerance)
         self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):
@@ -289,7 +471,7 @@ class CascadeSolver:
             if run.dim == 0:
                 run.skipped_levels.append(k)
                 continue
-            self._solve_level(k, level, run)
+            self._solve_level(k, _level_rows(level, damping[k]), run)
         x = self._tie_break(run)
         elapsed = time.perf_counter() - start
         return make_solution(
@@ -313,110 +495,162 @@ class CascadeSolver:
         rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
         frozen.add(np.eye(n)[rows], lb[rows], ub[rows])
 
-    def _solve_level(self, k: int, level: Level, run: _Solve) -> None:
+    def _solve_level(self, k: int, rows: _LevelRows, run: _Solve) -> None:
         """Level ``k``: its optimum over the set of the levels above, then freeze it.
 
-        The closed-form step (min-norm least squares in the null space) is
-        kept when it meets the level's and the frozen inequalities (its slack
-        is then zero); else the level's QP decides.
+        The closed-form step (least squares in the null space) is kept when it
+        meets the level's and the frozen inequalities (its slack is then
+        zero); else the level's QP decides.
         """
         opt = self.options
         x = run.x
         # Rows with both bounds infinite stay: a fixed row count keeps the
         # warm-started workspaces' dimensions from one call to the next.
-        A, b = level.A, level.b
-        C, lower, upper = level.C, level.lower, level.upper
-        residual = b - A @ x
+        A, C, lower, upper = rows.A, rows.C, rows.lower, rows.upper
         if A.shape[0]:
-            AZ = run.reduce(A)
-            null_basis, step = _null_space_step(AZ, residual, opt.rank_tolerance)
-            x_try = x + run.lift(step)
+            coordinates = run.coordinates(x) if rows.damping else None
+            equalities = _equality_step(
+                run.reduce(A), rows.b - A @ x, opt.rank_tolerance, rows.damping, coordinates
+            )
+            x_try = x + run.lift(equalities.step)
         else:
-            AZ, null_basis, x_try = A, None, x
+            equalities, x_try = None, x
         level_ok = widened(lower, upper, opt.feasibility_tolerance) if C.shape[0] else None
+        exact = True
         if (level_ok is None or within(C @ x_try, *level_ok)) and run.frozen.admits(x_try):
             self._previous[k] = (x_try, np.zeros(C.shape[0]))  # the next warm start
         else:
-            x_try = self._solve_level_qp(k, run, AZ, residual, level)
+            x_try, exact = self._solve_level_qp(k, run, equalities, rows)
         run.x = x = x_try
-        if null_basis is not None:
-            run.restrict(null_basis)
+        if equalities is not None:
+            run.restrict(equalities.null_basis)
         run.frozen.include(x, opt.freeze_margin)
         if C.shape[0]:
-            y = C @ x
-            slack = y - np.minimum(np.maximum(y, lower), upper)
-            margin = opt.freeze_margin * (1.0 + np.abs(y))
-            run.frozen.add(C, lower + slack - margin, upper + slack + margin)
+            self._freeze_inequalities(rows, run, exact)
+
+    def _freeze_inequalities(self, rows: _LevelRows, run: _Solve, exact: bool) -> None:
+        """Rows with a nonzero optimal slack become equalities, the others shifted intervals.
+
+        Only an exact answer (closed form, or an active-set solve that passed
+        the KKT test) tells a nonzero slack from the backend's tolerance; an
+        answer accepted as the backend gave it freezes every row as an interval.
+        """
+        opt = self.options
+        C, lower, upper = rows.C, rows.lower, rows.upper
+        y = C @ run.x
+        slack = y - np.minimum(np.maximum(y, lower), upper)
+        scale = 1.0 + np.abs(y)
+        violated = np.abs(slack) > 10.0 * opt.feasibility_tolerance * scale
+        if exact and violated.any() and run.dim:
+            run.restrict(_null_basis(run.reduce(C[violated]), opt.rank_tolerance))
+            kept = ~violated
+            C, lower, upper = C[kept], lower[kept], upper[kept]
+            slack, scale = slack[kept], scale[kept]
+        margin = opt.freeze_margin * scale
+        run.frozen.add(C, lower + slack - margin, upper + slack + margin)
 
     def _solve_level_qp(
-        self, k: int, run: _Solve, AZ: Array, residual: Array, level: Level
-    ) -> Array:
-        """Level ``k``'s QP in ``y = [z; w]``; returns the new full-space point."""
+        self, k: int, run: _Solve, equalities: _EqualityStep | None, rows: _LevelRows
+    ) -> tuple[Array, bool]:
+        """Level ``k``'s QP in ``y = [z; w]``: the new full-space point, and whether exact."""
         x, frozen = run.x, run.frozen
-        C, lower, upper = level.C, level.lower, level.upper
+        C, lower, upper = rows.C, rows.lower, rows.upper
         nz, mw = run.dim, C.shape[0]
         DZ = run.reduce(frozen.D)
         Dx = frozen.D @ x
+        H = np.zeros((nz + mw, nz + mw))
+        g = np.zeros(nz + mw)
+        if equalities is not None and equalities.V.shape[0]:
+            V = equalities.V
+            H[:nz, :nz] = (V.T * equalities.gain) @ V
+            g[:nz] = -V.T @ equalities.target
+        if self.options.regularization:
+            H[:nz, :nz] += self.options.regularization * np.eye(nz)
         if mw == 0:  # equality level under frozen inequalities: no slack block
-            H = AZ.T @ AZ
-            if self.options.regularization:
-                H = H + self.options.regularization * np.eye(nz)
-            g = -AZ.T @ residual
             problem = LevelQP(H, g, DZ, frozen.low - Dx, frozen.high - Dx, None)
         else:
-            H = np.zeros((nz + mw, nz + mw))
-            if AZ.shape[0]:
-                H[:nz, :nz] = AZ.T @ AZ
-            if self.options.regularization:
-                H[:nz, :nz] += self.options.regularization * np.eye(nz)
             H[nz:, nz:] = np.eye(mw)
-            g = np.zeros(nz + mw)
-            if AZ.shape[0]:
-                g[:nz] = -AZ.T @ residual
             m_d = DZ.shape[0]
-            rows = np.zeros((m_d + mw, nz + mw))
-            rows[:m_d, :nz] = DZ
-            rows[m_d:, :nz] = run.reduce(C)
-            rows[m_d:, nz:] = -np.eye(mw)
+            constraint = np.zeros((m_d + mw, nz + mw))
+            constraint[:m_d, :nz] = DZ
+            constraint[m_d:, :nz] = run.reduce(C)
+            constraint[m_d:, nz:] = -np.eye(mw)
             Cx = C @ x
             low = np.concatenate([frozen.low - Dx, lower - Cx])
             high = np.concatenate([frozen.high - Dx, upper - Cx])
-            problem = LevelQP(H, g, rows, low, high, None)
-        y = self._solve_qp(k, problem, run, mw)
+            problem = LevelQP(H, g, constraint, low, high, None)
+        y, exact = self._solve_qp(k, problem, run, mw)
         x_new = x + run.lift(y[:nz])
         self._previous[k] = (x_new, y[nz:])
-        return x_new
+        return x_new, exact
 
-    def _solve_qp(self, slot: int, problem: LevelQP, run: _Solve, mw: int) -> Array:
-        """Active-set reuse, else the backend (warm-started) and a polish; returns ``y``."""
+    def _solve_qp(
+        self, slot: int, problem: LevelQP, run: _Solve, mw: int
+    ) -> tuple[Array, bool]:
+        """Active-set reuse, else the backend (warm-started), a polish and the fallback.
+
+        Returns:
+            ``y``, and whether it is exact (KKT-tested on its active set) rather
+            than the backend's answer as it is.
+        """
         if self.options.reuse_active_set:
             y = self._reuse_active_sets(slot, problem, run, mw)
             if y is not None:
                 run.reused_active_sets.append(slot)
-                return y
+                return y, True
         problem = problem._replace(y0=self._warm_start(slot, run, mw))
         result = self.backend.solve(slot, problem)
         run.backend_qps.append(slot)
         run.iterations[slot] = result.iterations
+        y = self._polished(slot, problem, result, run, mw)
+        if y is not None:
+            return y, True
+        succeeded = result.y is not None and bool(np.isfinite(result.y).all())
+        if not (succeeded and not self.options.polish):
+            # The backend failed, or its answer did not pass the KKT test.
+            for fallback in self._fallbacks:
+                fallback.reset()
+                y = self._polished(slot, problem, fallback.solve(slot, problem), run, mw, True)
+                if y is not None:
+                    run.fallback_qps.append(slot)
+                    return y, True
+        if succeeded:
+            self._active.remember(slot, problem, result.y)
+            return result.y, False
+        what = f"the QP of level {slot}" if slot != TIE_BREAK_SLOT else "the tie-break QP"
+        raise SolverError(
+            f"{self.name}: {what} failed with status {result.status!r} "
+            f"({problem.g.size} variables, {mw} slacks, {problem.C.shape[0]} rows)"
+            + (f"; so did {', '.join(b.name for b in self._fallbacks)}" if self._fallbacks else ""),
+            level=slot,
+            status=result.status,
+            solver=self.name,
+            partial=run.x,
+        )
+
+    def _polished(
+        self,
+        slot: int,
+        problem: LevelQP,
+        result: LevelQPResult,
+        run: _Solve,
+        mw: int,
+        always: bool = False,
+    ) -> Array | None:
+        """A backend's answer made exact on its active set, or ``None``.
+
+        The polish is tried when ``polish`` is on, ``always``, or when the
+        backend reported a failure (its candidate point may still reveal the
+        active set).
+        """
         answer = result.y if result.y is not None else result.candidate
-        wanted = self.options.polish or result.y is None
-        if wanted and answer is not None and np.isfinite(answer).all():
-            polished = self._polish(slot, problem, result, answer, run, mw)
-            if polished is not None:
-                run.polished_answers.append(slot)
-                return polished
-        if result.y is None or not np.isfinite(result.y).all():
-            what = f"the QP of level {slot}" if slot != TIE_BREAK_SLOT else "the tie-break QP"
-            raise SolverError(
-                f"{self.name}: {what} failed with status {result.status!r} "
-                f"({problem.g.size} variables, {mw} slacks, {problem.C.shape[0]} rows)",
-                level=slot,
-                status=result.status,
-                solver=self.name,
-                partial=run.x,
-            )
-        self._active.remember(slot, problem, result.y)
-        return result.y
+        wanted = self.options.polish or always or result.y is None
+        if not (wanted and answer is not None and np.isfinite(answer).all()):
+            return None
+        polished = self._polish(slot, problem, result, answer, run, mw)
+        if polished is not None:
+            run.polished_answers.append(slot)
+        return polished
 
     def _polish(
         self,
@@ -488,7 +722,7 @@ class CascadeSolver:
         problem = LevelQP(
             np.eye(run.dim), g, run.reduce(frozen.D), frozen.low - Dx, frozen.high - Dx, None
         )
-        y = self._solve_qp(TIE_BREAK_SLOT, problem, run, 0)
+        y, _ = self._solve_qp(TIE_BREAK_SLOT, problem, run, 0)
         x_new = x + run.lift(y)
         self._previous[TIE_BREAK_SLOT] = (x_new, np.zeros(0))
         return x_new

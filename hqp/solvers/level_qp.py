@@ -76,3 +76,37 @@ class LevelQPBackend(Protocol):
     def reset(self) -> None:
         """Drop every workspace kept between calls."""
         ...
+
+
+class LevelQPBudget(NamedTuple):
+    """What one level QP may cost a backend.
+
+    Attributes:
+        iterations: Iteration limit.
+        seconds: Wall-time limit [s], where the backend takes one.
+    """
+
+    iterations: int
+    seconds: float
+
+
+def qp_budget(variables: int, rows: int) -> LevelQPBudget:
+    """The budget of a QP with ``variables`` unknowns and ``rows`` constraint rows.
+
+    An active-set method changes one row per iteration and visits each row a
+    few times on the cascade's QPs, so ``100 + 10 (ny + nc)`` iterations is
+    ample; an iteration costs at most about ``(ny + nc)^2`` flops, so the time
+    limit is ``0.01 s + 1e-8 s`` times iterations times that. The QPs of the
+    paper-shaped stacks (ny <= 50, nc <= 60) get 1200 iterations and 0.16 s,
+    against well under 100 iterations and 1 ms when they are solved.
+
+    Args:
+        variables: ``ny``.
+        rows: ``nc``.
+
+    Returns:
+        The budget.
+    """
+    size = variables + rows
+    iterations = 100 + 10 * size
+    return LevelQPBudget(iterations, 0.01 + 1e-8 * iterations * size * size)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import proxsuite
 
 from hqp.exceptions import SolverOptionError
-from hqp.solvers.level_qp import LevelQP, LevelQPResult
+from hqp.solvers.level_qp import LevelQP, LevelQPResult, qp_budget
 
 _PQ = proxsuite.proxqp
 
@@ -28,23 +30,31 @@ class ProxsuiteBackend:
     A solve that does not converge is retried on a fresh workspace from
     ``y = 0`` (the current point, which the cascade keeps feasible): first as
     is; then with proxsuite's closest-feasible mode, because its approximate
-    infeasibility test misfires on these degenerate, row-dependent problems
+    infeasibility test misfires on degenerate, row-dependent problems
     (proxsuite issue 445) while that mode itself can stall on others; last
     with a 100x looser tolerance. ``LevelQPResult.status`` is the answer's.
+
+    Each QP has a budget sized to it
+    (:func:`~hqp.solvers.level_qp.qp_budget`): a tenth of the budget's
+    iterations as outer iterations (or ``max_iter``), 50 inner ones per outer
+    iteration, and no retry starts once the budget's time is spent. (The QPs
+    of the paper-shaped stacks take at most 16 inner and 13 outer
+    iterations.) The cascade's data are normalised per level, so
+    the absolute ``eps_abs`` is relative to the level's scale.
 
     Attributes:
         name: ``"proxsuite"``.
         eps_abs: Absolute tolerance of each QP (primal, dual residuals and gap).
-        max_iter: Iteration limit of each QP.
+        max_iter: Outer-iteration limit of each QP, or ``None`` for the budget's.
     """
 
     name = "proxsuite"
 
-    def __init__(self, eps_abs: float = 1e-9, max_iter: int = 1000) -> None:
+    def __init__(self, eps_abs: float = 1e-9, max_iter: int | None = None) -> None:
         real = int | float | np.integer | np.floating
         if not (isinstance(eps_abs, real) and not isinstance(eps_abs, bool) and 0 < eps_abs < 1):
             raise SolverOptionError(f"proxsuite: eps_abs must be in (0, 1), got {eps_abs!r}")
-        if not (
+        if max_iter is not None and not (
             isinstance(max_iter, int | np.integer)
             and not isinstance(max_iter, bool)
             and max_iter >= 1
@@ -53,7 +63,7 @@ class ProxsuiteBackend:
                 f"proxsuite: max_iter must be an integer >= 1, got {max_iter!r}"
             )
         self.eps_abs = float(eps_abs)
-        self.max_iter = int(max_iter)
+        self.max_iter = None if max_iter is None else int(max_iter)
         self._workspaces: dict[int, _PQ.dense.QP] = {}
         # (eps_abs, closest-feasible mode) of the fresh attempts, in order.
         eps = self.eps_abs
@@ -70,7 +80,9 @@ class ProxsuiteBackend:
         settings = qp.settings
         settings.eps_abs = eps_abs
         settings.eps_rel = 0.0
-        settings.max_iter = self.max_iter
+        budget = qp_budget(ny, nc)
+        settings.max_iter = budget.iterations // 10 if self.max_iter is None else self.max_iter
+        settings.max_iter_in = 50
         settings.verbose = False
         settings.compute_timings = False
         settings.check_duality_gap = True
@@ -89,6 +101,7 @@ class ProxsuiteBackend:
         """Solve ``problem`` on slot ``slot``'s workspace."""
         H, g, C, lower, upper, y0 = problem
         ny, nc = g.size, C.shape[0]
+        deadline = time.perf_counter() + qp_budget(ny, nc).seconds
         qp = self._workspaces.get(slot)
         if qp is not None and qp.model.dim == ny and qp.model.n_in == nc:
             qp.update(H, g, None, None, C, lower, upper)
@@ -99,7 +112,7 @@ class ProxsuiteBackend:
             qp = self._new_workspace(ny, nc, eps_abs, closest_feasible)
             qp.init(H, g, None, None, C, lower, upper)
             qp.solve(np.zeros(ny), None, np.zeros(nc))
-            if qp.results.info.status in _SOLVED:
+            if qp.results.info.status in _SOLVED or time.perf_counter() > deadline:
                 break
         result = self._result(qp)
         # The kept workspace warm-starts the next calls with the nominal settings.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -11,12 +12,12 @@ import qpsolvers
 import scipy.sparse
 
 from hqp.exceptions import SolverOptionError
-from hqp.solvers.level_qp import LevelQP, LevelQPResult
+from hqp.solvers.level_qp import LevelQP, LevelQPBudget, LevelQPResult, qp_budget
 
 Array = npt.NDArray[np.float64]
 
 # Backends that factor the Hessian and need it positive definite.
-_NEEDS_DEFINITE = frozenset({"quadprog", "cvxopt", "qpswift", "hpipm", "qpalm"})
+_NEEDS_DEFINITE = frozenset({"cvxopt", "daqp", "hpipm", "qpalm", "qpswift", "quadprog"})
 
 # Tolerances tight enough for a cascade: a level's optimum becomes a constraint
 # of the next ones. First-order methods (osqp, scs) stay looser by nature.
@@ -27,8 +28,22 @@ DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
         "check_duality_gap": True,
         "initial_guess": proxsuite.proxqp.InitialGuess.WARM_START,
     },
-    "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 50000, "raise_error": False},
+    "daqp": {"primal_tol": 1e-9},
+    "osqp": {"eps_abs": 1e-6, "eps_rel": 1e-6, "raise_error": False},
     "scs": {"eps_abs": 1e-7, "eps_rel": 1e-7},
+}
+
+# Each backend's own words for the budget of one QP (qp_budget). First-order
+# methods (osqp, scs) take a hundred times more, cheaper iterations; ProxQP
+# counts outer iterations, each of a few inner ones.
+BUDGET_OPTIONS: dict[str, Callable[[LevelQPBudget], dict[str, Any]]] = {
+    "clarabel": lambda b: {"max_iter": b.iterations, "time_limit": b.seconds},
+    "daqp": lambda b: {"iter_limit": b.iterations, "time_limit": b.seconds},
+    "highs": lambda b: {"time_limit": b.seconds},
+    "osqp": lambda b: {"max_iter": 100 * b.iterations, "time_limit": 10 * b.seconds},
+    "piqp": lambda b: {"max_iter": b.iterations},
+    "proxqp": lambda b: {"max_iter": b.iterations // 10},
+    "scs": lambda b: {"max_iters": 100 * b.iterations, "time_limit_secs": 10 * b.seconds},
 }
 
 
@@ -38,6 +53,9 @@ class QpsolversBackend:
     qpsolvers wants ``G y <= h`` and ``A y = b``: two-sided rows are split,
     rows with ``lower == upper`` become equalities and infinite sides are dropped. The
     previous primal point is passed as ``initvals``; nothing else persists.
+    Each QP gets the iteration and time limits of its size
+    (:data:`BUDGET_OPTIONS`, :func:`~hqp.solvers.level_qp.qp_budget`) unless
+    ``solver_options`` set them.
 
     Attributes:
         name: ``"qpsolvers:<backend>"``.
@@ -91,9 +109,11 @@ class QpsolversBackend:
         )
         # y = 0 is the cascade's current point: a feasible start when nothing better.
         start = y0 if y0 is not None else np.zeros(g.size)
-        solution = qpsolvers.solve_problem(
-            qp, solver=self.backend, initvals=start, **self.solver_options
-        )
+        budget = BUDGET_OPTIONS.get(self.backend)
+        options = self.solver_options
+        if budget is not None:
+            options = {**budget(qp_budget(g.size, C.shape[0])), **options}
+        solution = qpsolvers.solve_problem(qp, solver=self.backend, initvals=start, **options)
         x = solution.x
         finite = x is not None and np.isfinite(x).all()
         if solution.found and finite:
