@@ -10,6 +10,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg.blas import dnrm2
 
 from hqp.stack import Level, Stack
 
@@ -20,7 +21,8 @@ class Status(str, enum.Enum):
     """Outcome of a solve that returned a point (failures raise SolverError).
 
     Attributes:
-        OPTIMAL: Every level is met: each residual is below the tolerance.
+        OPTIMAL: Every level is met: each residual is below the tolerance,
+            relative to the level's scale (:func:`make_solution`).
         RESIDUAL: The lexicographic optimum leaves some level unmet (the levels
             conflict or a level cannot be met); higher levels keep priority.
     """
@@ -78,16 +80,35 @@ def violation(y: Array, lower: Array, upper: Array) -> Array:
     return y - np.minimum(np.maximum(y, lower), upper)
 
 
+def norm(v: Array) -> float:
+    """``||v||`` by BLAS ``dnrm2``, which scales as it sums: no overflow, no underflow."""
+    return float(dnrm2(v)) if v.size else 0.0
+
+
 def level_result(level: Level, x: Array) -> LevelResult:
     """Residuals of ``level`` at ``x``."""
-    eq = ineq = 0.0
+    return _level_result_and_scale(level, x)[0]
+
+
+def _level_result_and_scale(level: Level, x: Array) -> tuple[LevelResult, float]:
+    """Residuals of ``level`` at ``x``, and the scale its residual is judged against.
+
+    The scale is ``||A||_F ||x|| + ||b||`` for the equality rows and
+    ``||C||_F ||x|| + ||clip(C x, l, u)||`` for the inequality rows: it grows
+    with the level's rows, so that a level scaled by any factor is met or not
+    alike.
+    """
+    eq = ineq = scale = 0.0
+    x_norm = norm(x)
     if level.A.shape[0]:
-        r = level.A @ x - level.b
-        eq = math.sqrt(r @ r)
+        eq = norm(level.A @ x - level.b)
+        scale = norm(level.A.reshape(-1)) * x_norm + norm(level.b)
     if level.C.shape[0]:
-        v = violation(level.C @ x, level.lower, level.upper)
-        ineq = math.sqrt(v @ v)
-    return LevelResult(level.name, math.hypot(eq, ineq), eq, ineq)
+        y = level.C @ x
+        v = violation(y, level.lower, level.upper)
+        ineq = norm(v)
+        scale += norm(level.C.reshape(-1)) * x_norm + norm(y - v)
+    return LevelResult(level.name, math.hypot(eq, ineq), eq, ineq), scale
 
 
 def bound_violation(stack: Stack, x: Array) -> float:
@@ -95,8 +116,7 @@ def bound_violation(stack: Stack, x: Array) -> float:
     if stack.lb is None and stack.ub is None:
         return 0.0
     lb, ub = stack.full_bounds()
-    v = violation(x, lb, ub)
-    return math.sqrt(v @ v)
+    return norm(violation(x, lb, ub))
 
 
 def make_solution(
@@ -115,7 +135,8 @@ def make_solution(
         x: The solution, shape (n,).
         solve_time: Wall time of the solve [s].
         solver: Backend name.
-        tolerance: A level whose residual is at most this counts as met.
+        tolerance: A level whose residual is at most this times its scale
+            counts as met (relative, see :func:`_level_result_and_scale`).
         extras: Backend-specific details.
 
     Returns:
@@ -123,8 +144,9 @@ def make_solution(
     """
     x = np.asarray(x, dtype=float)
     x.setflags(write=False)
-    levels = tuple(level_result(level, x) for level in stack.levels)
-    met = all(level.residual <= tolerance for level in levels)
+    judged = [_level_result_and_scale(level, x) for level in stack.levels]
+    levels = tuple(result for result, _ in judged)
+    met = all(result.residual <= tolerance * scale for result, scale in judged)
     return Solution(
         x=x,
         levels=levels,

@@ -44,7 +44,8 @@ class Equality:
         try:
             A = _checks.matrix(self.A, "A")
             b = _checks.vector(self.b, A.shape[0], "b")
-            if not math.isfinite(b.sum()):
+            # One reduction; the sum of finite entries may overflow, hence the exact test.
+            if not math.isfinite(b.sum()) and not np.isfinite(b).all():
                 raise InvalidTask(f"b contains {'NaN' if np.isnan(b).any() else 'inf'}")
         except InvalidTask as error:
             raise InvalidTask(f"Equality {self.name!r}: {error}") from None

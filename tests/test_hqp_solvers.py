@@ -20,21 +20,8 @@ def residuals_at(stack: hqp.Stack, x: np.ndarray) -> np.ndarray:
     return make_solution(stack, x, solve_time=0.0, solver="reference", tolerance=0.0).residuals
 
 
-def solve(stack: hqp.Stack, solver: str) -> hqp.Solution | None:
-    """``hqp.solve``, except for one known limitation, which returns ``None``.
-
-    qpsolvers' one-shot ProxQP interface does not expose ``eps_primal_inf``,
-    and ProxQP's default infeasibility test misfires on the degenerate
-    vertices cascades produce ("not found" on a feasible QP); the stateful
-    ``"proxsuite"`` backend sets it and must solve the same stack.
-    """
-    try:
-        return hqp.solve(stack, solver=solver)
-    except hqp.SolverError as error:
-        if solver != "qpsolvers:proxqp" or error.status != "not found":
-            raise
-        hqp.solve(stack, solver="proxsuite")
-        return None
+def solve(stack: hqp.Stack, solver: str) -> hqp.Solution:
+    return hqp.solve(stack, solver=solver)
 
 
 def random_equality_stack(rng: np.random.Generator, n: int, sizes: list[tuple[int, int]]):
@@ -91,8 +78,6 @@ def test_inequality_stacks_match_the_reference_cascade(qp_solver, seed):
     stack = mixed_stack(seed)
     x_ref = reference_cascade(stack)
     solution = solve(stack, qp_solver)
-    if solution is None:
-        return
     tol = solver_tolerance(qp_solver)
     np.testing.assert_allclose(solution.residuals, residuals_at(stack, x_ref), rtol=tol, atol=tol)
     np.testing.assert_allclose(solution.x, x_ref, atol=10 * tol)
@@ -105,8 +90,6 @@ def test_backends_agree_with_each_other(seed):
     results = {name: solve(stack, name) for name in QP_SOLVERS}
     first = results["proxsuite"].residuals
     for name, solution in results.items():
-        if solution is None:
-            continue
         residuals = solution.residuals
         tol = solver_tolerance(name)
         np.testing.assert_allclose(residuals, first, rtol=tol, atol=tol, err_msg=name)
@@ -139,10 +122,7 @@ def test_a_conflicting_lower_level_never_changes_higher_levels(qp_solver, seed):
     rng = np.random.default_rng(100 + seed)
     conflict = hqp.Level([hqp.Equality(rng.standard_normal((6, 6)), 10 * rng.standard_normal(6))])
     extended = hqp.Stack([*stack.levels, conflict], lb=stack.lb, ub=stack.ub)
-    base, more = solve(stack, qp_solver), solve(extended, qp_solver)
-    if base is None or more is None:
-        return
-    base, more = base.residuals, more.residuals
+    base, more = solve(stack, qp_solver).residuals, solve(extended, qp_solver).residuals
     tol = solver_tolerance(qp_solver)
     np.testing.assert_allclose(more[: len(base)], base, rtol=tol, atol=tol)
 
@@ -290,21 +270,41 @@ def test_daqp_hierarchical_undoes_row_normalisation_of_equalities():
     np.testing.assert_allclose(hqp.solve(stack, solver="daqp-hierarchical").x, x_raw, atol=1e-6)
 
 
-def test_daqp_hierarchical_measures_inequality_violation_as_a_distance():
-    """The documented difference: a violated row counts as viol / ||c_i||.
+def test_daqp_hierarchical_weighs_violated_rows_as_the_cascades():
+    """DAQP measures a violated row as viol / ||c_i||; the backend re-weighs such levels.
 
     10 x >= 10 and x <= 0 conflict. Raw violations, 100 (1 - x)^2 + x^2, give
-    x = 100/101; distances, (1 - x)^2 + x^2, give x = 1/2.
+    x = 100/101 (the cascades'); distances, (1 - x)^2 + x^2, would give 1/2.
     """
     C = np.array([[10.0, 0.0], [1.0, 0.0]])
     stack = hqp.Stack([hqp.Level([hqp.Inequality(C, [10.0, -np.inf], [np.inf, 0.0], "far")])])
     np.testing.assert_allclose(reference_cascade(stack), [100 / 101, 0.0], atol=1e-6)
-    np.testing.assert_allclose(hqp.solve(stack, solver="proxsuite").x, [100 / 101, 0.0], atol=1e-6)
     weights = [1.0 / np.sum(C**2, axis=1)]
-    x_daqp = hqp.solve(stack, solver="daqp-hierarchical").x
-    np.testing.assert_allclose(x_daqp, [0.5, 0.0], atol=1e-6)
-    x_weighted = reference_cascade(stack, inequality_weights=weights)
-    np.testing.assert_allclose(x_daqp, x_weighted, atol=1e-6)
+    np.testing.assert_allclose(
+        reference_cascade(stack, inequality_weights=weights), [0.5, 0.0], atol=1e-6
+    )
+    solution = hqp.solve(stack, solver="daqp-hierarchical")
+    np.testing.assert_allclose(solution.x, [100 / 101, 0.0], atol=1e-6)
+    assert solution.extras["augmented_levels"] == (0,)
+
+
+def test_daqp_hierarchical_mixed_levels_match_the_cascade():
+    """Unmet levels mixing equalities with a unit inequality row (issue 14's 1-level case)."""
+    stack = hqp.Stack(
+        [
+            hqp.Level(
+                [
+                    hqp.Equality([[1.0, 2.0], [2.0, -1.0]], [1.0, 0.5], "goal"),
+                    hqp.Inequality([[0.6, 0.8]], [-np.inf], [0.1], "cap"),
+                ]
+            )
+        ]
+    )
+    x_ref = reference_cascade(stack)
+    solution = hqp.solve(stack, solver="daqp-hierarchical")
+    np.testing.assert_allclose(solution.residuals, residuals_at(stack, x_ref), atol=1e-8)
+    assert solution.levels[0].inequality_violation > 0.1  # the weighting matters here
+    assert solution.extras["augmented_levels"] == (0,)
 
 
 # -- hypothesis: random stacks of small integers (unambiguous ranks) ---------------
@@ -370,13 +370,8 @@ HYPOTHESIS = settings(
 @HYPOTHESIS
 @given(stack=integer_stacks())
 def test_random_stacks_match_the_reference(qp_solver, stack):
-    mixed = any(level.equalities and level.inequalities for level in stack.levels)
-    if qp_solver == "daqp-hierarchical" and mixed:
-        return  # mixed levels: DAQP's distance weighting, covered above
     x_ref = reference_cascade(stack)
-    solution = solve(stack, qp_solver)
-    if solution is None:
-        return
+    solution = hqp.solve(stack, solver=qp_solver)
     # QP accuracy is relative to the data: integer products reach the hundreds.
     tol = 10 * solver_tolerance(qp_solver) * (1 + data_scale(stack))
     np.testing.assert_allclose(solution.residuals, residuals_at(stack, x_ref), rtol=tol, atol=tol)

@@ -104,7 +104,9 @@ def make_solver(name: str, **options: Any) -> HierarchicalSolver:
         backend = QpsolversBackend(name[len(QPSOLVERS_PREFIX) :], **rest)
         return CascadeSolver(name, backend, cascade)
     if name == "daqp-hierarchical":
-        _reject_unknown(name, options, {"residual_tolerance", *DAQP_SETTINGS})
+        _reject_unknown(
+            name, options, {"residual_tolerance", "damping", "rank_tolerance", *DAQP_SETTINGS}
+        )
         return DaqpHierarchicalSolver(**options)
     if name in ("pinv", "dls"):
         allowed = {"rcond", "residual_tolerance", "inequalities"}
