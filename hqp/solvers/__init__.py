@@ -109,7 +109,7 @@ def make_solver(name: str, **options: Any) -> HierarchicalSolver:
         )
         return DaqpHierarchicalSolver(**options)
     if name in ("pinv", "dls"):
-        allowed = {"rcond", "residual_tolerance", "inequalities"}
+        allowed = {"rcond", "residual_tolerance", "inequalities", "damping"}
         if name == "dls":
             allowed |= {"bias", "error_gain"}
         _reject_unknown(name, options, allowed)

@@ -11,7 +11,9 @@ r"""The paper's Algorithm 1: the pseudoinverse recursion over equality levels.
         7: qdot <- qdot + qdot_i
         8: P_i <- P_{i-1} - Jhat_i^+ Jhat_i
 
-``"pinv"`` uses the Moore-Penrose pseudoinverse. ``"dls"`` replaces line 6's
+``"pinv"`` uses the Moore-Penrose pseudoinverse, its cut-off relative to the
+level's own scale (``rcond`` times the largest singular value of ``J_i``), so
+that scaling a level's rows leaves the answer unchanged. ``"dls"`` replaces line 6's
 pseudoinverse by the damped mixed minimisation of Section IV.C,
 ``(Jhat^T Jhat + W)^-1 Jhat^T`` with ``W = ||e_i|| I + W_bar``,
 ``W_bar = 1e-3 I``. The rows only carry the level's target ``b_i = edot_i``
@@ -19,6 +21,12 @@ pseudoinverse by the damped mixed minimisation of Section IV.C,
 ``error_gain = k`` (default 1, as in the paper; one per level where the
 levels' gains differ, ``inf`` for rows that are not errors). Line 8 keeps the exact
 projector, so damping never lets a lower level disturb a higher one.
+
+``damping`` (every backend's per-level option, off by default) damps line 6
+in both: ``Jhat^T (Jhat Jhat^T + epsilon_k s_k^2 I)^-1`` for ``"pinv"`` (``s_k``
+the largest entry of ``J_i``), ``epsilon_k s_k^2`` added to ``W`` for
+``"dls"``; line 8 keeps the exact projector. The step of level ``k`` lies in
+its own new directions, so this is the cascades' damping of ``||P_k x||``.
 
 The recursion takes equality rows only. Inequality levels are either refused
 (``inequalities="reject"``, the default: :class:`~hqp.UnsupportedTask`) or
@@ -38,6 +46,7 @@ import numpy.typing as npt
 
 from hqp.exceptions import SolverOptionError, UnsupportedTask
 from hqp.solution import Solution, make_solution
+from hqp.solvers.cascade import checked_damping, damping_per_level
 from hqp.stack import Equality, Level, Stack
 
 Array = npt.NDArray[np.float64]
@@ -46,16 +55,24 @@ INEQUALITY_MODES = ("reject", "active_set")
 """How :class:`PseudoinverseSolver` treats inequality levels."""
 
 
-def _pinv(M: Array, cutoff: float) -> Array:
-    """Moore-Penrose pseudoinverse dropping singular values below ``cutoff``.
+def _pinv(M: Array, cutoff: float, damping: float = 0.0) -> tuple[Array, Array]:
+    """Moore-Penrose pseudoinverse dropping singular values below ``cutoff``, and its damped form.
 
-    The cut-off is absolute, from the scale of ``J_i`` rather than of
-    ``J_i P_{i-1}``: once a level has used up the freedom, ``J_i P`` is pure
-    round-off, which a relative cut-off would invert.
+    The cut-off comes from the scale of ``J_i`` rather than of ``J_i
+    P_{i-1}``: once a level has used up the freedom, ``J_i P`` is pure
+    round-off, which a cut-off relative to it would invert.
+
+    Returns:
+        ``(pinv, damped)``: ``V S^-1 U^T`` and ``V S (S^2 + damping)^-1 U^T``
+        over the kept singular values (the same array when ``damping`` is 0).
     """
     U, s, Vt = np.linalg.svd(M, full_matrices=False)
     keep = s > cutoff
-    return (Vt[keep].T / s[keep]) @ U[:, keep].T
+    pinv = (Vt[keep].T / s[keep]) @ U[:, keep].T
+    if not damping:
+        return pinv, pinv
+    kept = s[keep]
+    return pinv, (Vt[keep].T * (kept / (kept * kept + damping))) @ U[:, keep].T
 
 
 class PseudoinverseSolver:
@@ -69,7 +86,10 @@ class PseudoinverseSolver:
             or one per level, shape (levels,).
         rcond: Cut-off of the Moore-Penrose pseudoinverse, relative to the
             largest singular value of the level's own rows ``J_i``.
-        residual_tolerance: A level whose residual is at most this counts as met.
+        damping: ``epsilon_k`` per level (or one for all; 0: none), see the
+            module docstring.
+        residual_tolerance: A level whose residual is at most this (relative to
+            its scale) counts as met.
         inequalities: ``"reject"`` or ``"active_set"`` (see the module docstring).
         supports_inequalities: Whether :meth:`solve` takes inequality levels
             (with the active set).
@@ -86,6 +106,7 @@ class PseudoinverseSolver:
         rcond: float = 1e-10,
         residual_tolerance: float = 1e-6,
         inequalities: str = "reject",
+        damping: float | tuple[float, ...] = 0.0,
     ) -> None:
         gains = np.atleast_1d(np.asarray(error_gain, dtype=float))
         if not (np.isfinite(bias) and bias >= 0.0):
@@ -109,6 +130,7 @@ class PseudoinverseSolver:
         self.residual_tolerance = residual_tolerance
         self.inequalities = inequalities
         self.supports_inequalities = inequalities == "active_set"
+        self.damping = checked_damping(damping, self.name)
 
     def reset(self) -> None:
         """Stateless."""
@@ -129,10 +151,12 @@ class PseudoinverseSolver:
         Raises:
             UnsupportedTask: The stack has hard bounds, or inequalities that
                 this solver rejects.
-            SolverOptionError: ``error_gain`` has neither one entry nor one per level.
+            SolverOptionError: ``error_gain`` or ``damping`` has neither one entry
+                nor one per level.
         """
         start = time.perf_counter()
         self._check(stack)
+        damping_per_level(self.damping, len(stack.levels), self.name)
         if self.supports_inequalities:
             solved, x = self._active_set(stack)
         else:
@@ -168,6 +192,7 @@ class PseudoinverseSolver:
     def _recursion(self, stack: Stack) -> Array:
         """Algorithm 1 on an equality stack: ``qdot``, shape (n,)."""
         gains = self.error_gain
+        damping = damping_per_level(self.damping, len(stack.levels), self.name)
         n = stack.n
         P = np.eye(n)  # line 1
         qdot = np.zeros(n)  # line 2
@@ -176,15 +201,18 @@ class PseudoinverseSolver:
             if J.shape[0] == 0:
                 continue
             J_hat = J @ P  # line 4
-            J_hat_pinv = _pinv(J_hat, self.rcond * max(1.0, np.linalg.norm(J, 2)))  # line 5
+            size = float(np.abs(J).max())
+            eps = damping[k] * size * size
+            cutoff = self.rcond * np.linalg.norm(J, 2)
+            J_hat_pinv, J_hat_damped = _pinv(J_hat, cutoff, 0.0 if self.damped else eps)  # line 5
             if self.damped:
                 # (Jh^T Jh + w I)^-1 Jh^T == Jh^T (Jh Jh^T + w I)^-1: the m x m form.
                 gain = gains[0] if gains.size == 1 else gains[k]
-                w = float(np.linalg.norm(edot)) / gain + self.bias
+                w = float(np.linalg.norm(edot)) / gain + self.bias + eps
                 gram = J_hat @ J_hat.T + w * np.eye(J.shape[0])
                 qdot_i = J_hat.T @ np.linalg.solve(gram, edot - J @ qdot)  # line 6, IV.C
             else:
-                qdot_i = J_hat_pinv @ (edot - J @ qdot)  # line 6
+                qdot_i = J_hat_damped @ (edot - J @ qdot)  # line 6
             qdot = qdot + qdot_i  # line 7
             P = P - J_hat_pinv @ J_hat  # line 8
         return qdot
