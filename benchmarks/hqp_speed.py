@@ -17,6 +17,12 @@ Stages, all measured in this run on this machine:
    and DAQP's native hierarchy.
 3. The stack-build stage of a planner step on three_pa10
    (:func:`benchmarks.stack_build_speed.measure_stack_build`).
+4. Issue 11's ratios: the ``proxsuite`` cascade and ``daqp-hierarchical``
+   against one direct ``daqp.solve`` call with ``break_points`` on the same
+   paper-shaped sequence, array assembly from the ``Stack`` included
+   (:func:`daqp_direct`). The three are interleaved problem by problem, so
+   that the machine's noise falls on all alike; the ratio of the medians is
+   printed with its targets (<= 2 and <= 1.5).
 
 Each solve's residuals are compared with the proxsuite cascade's; the table
 prints the largest difference. Failures are counted, not hidden.
@@ -26,10 +32,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
 
+import daqp
 import numpy as np
 
 import hqp
@@ -38,6 +46,10 @@ from benchmarks.stack_build_speed import measure_stack_build
 
 TARGET_MEDIAN_MS = 0.3  # proxsuite at n = 27
 TARGET_RATIO = 2.0  # proxsuite median / daqp-hierarchical median
+# Issue 11: medians over one direct daqp.solve call (assembly included).
+TARGET_PROXSUITE_OVER_DAQP = 2.0
+TARGET_HIERARCHICAL_OVER_DAQP = 1.5
+_DAQP_INF = 1e30
 
 
 def equality_levels(stack: hqp.Stack) -> hqp.Stack:
@@ -79,6 +91,78 @@ def measure(
         "problems": len(stacks),
         "max_residual_difference": max(errors) if errors else None,
         **{f"{key}_per_solve": value / solved for key, value in counts.items()},
+    }
+
+
+def daqp_direct(stack: hqp.Stack) -> np.ndarray:
+    """One ``daqp.solve`` call on the stack as it is: the floor issue 11 measures against.
+
+    Every level's rows in order (equalities as ``l = u``), ``break_points`` at
+    the end of each level, no bounds, ``H = I``: DAQP's own hierarchy with its
+    own row normalisation (a violated inequality row weighed by ``1/||c_i||``,
+    unlike the cascades), so it is a time floor, not a reference.
+
+    Args:
+        stack: The stack (levels without hard bounds).
+
+    Returns:
+        DAQP's point, shape (n,).
+    """
+    rows, upper, lower, break_points, count = [], [], [], [], 0
+    for level in stack.levels:
+        A, C = level.A, level.C
+        rows += [A, C]
+        upper += [level.b, level.upper]
+        lower += [level.b, level.lower]
+        count += A.shape[0] + C.shape[0]
+        break_points.append(count)
+    up = np.clip(np.concatenate(upper), -_DAQP_INF, _DAQP_INF)
+    x, _, _, _ = daqp.solve(
+        None,
+        None,
+        np.concatenate(rows),
+        up,
+        np.clip(np.concatenate(lower), -_DAQP_INF, _DAQP_INF),
+        np.zeros(up.size, dtype=np.int32),
+        break_points=np.asarray(break_points, dtype=np.intc),
+    )
+    return np.asarray(x)
+
+
+def ratio_stage(count: int) -> dict:
+    """The proxsuite cascade, daqp-hierarchical and :func:`daqp_direct`, interleaved.
+
+    Returns:
+        Medians [ms] of each, and the two ratios of issue 11 with their targets.
+    """
+    stacks = list(paper_shaped_stacks(27, count, seed=1))
+    solvers = {name: hqp.make_solver(name) for name in ("proxsuite", "daqp-hierarchical")}
+    calls = {
+        "daqp.solve (direct)": daqp_direct,
+        **{name: solver.solve for name, solver in solvers.items()},
+    }
+    for stack in stacks[: min(50, count)]:  # warm-up, not counted
+        for call in calls.values():
+            call(stack)
+    for solver in solvers.values():  # the timed sequence starts cold, as in stage 1
+        solver.reset()
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    for stack in stacks:
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call(stack)
+            times[name].append(time.perf_counter() - start)
+    medians = {name: float(np.median(t)) * 1e3 for name, t in times.items()}
+    floor = medians["daqp.solve (direct)"]
+    return {
+        "problems": count,
+        "median_ms": medians,
+        "proxsuite_over_daqp": medians["proxsuite"] / floor,
+        "daqp_hierarchical_over_daqp": medians["daqp-hierarchical"] / floor,
+        "targets": {
+            "proxsuite_over_daqp": TARGET_PROXSUITE_OVER_DAQP,
+            "daqp_hierarchical_over_daqp": TARGET_HIERARCHICAL_OVER_DAQP,
+        },
     }
 
 
@@ -136,9 +220,17 @@ def print_table(results: dict[str, dict]) -> None:
         )
 
 
+def _writable(path: str) -> str:
+    """``--json PATH`` checked before anything is computed (argparse exits with code 2)."""
+    directory = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path) or not os.path.isdir(directory) or not os.access(directory, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {path!r}")
+    return path
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--json", help="write the results to this file")
+    parser.add_argument("--json", type=_writable, help="write the results to this file")
     parser.add_argument("--count", type=int, default=1000, help="problems per sequence")
     parser.add_argument("--quick", action="store_true", help="100 problems, short sweep")
     args = parser.parse_args(argv)
@@ -172,6 +264,16 @@ def main(argv: Sequence[str] | None = None) -> dict:
           f"({build['collision_pairs']} collision pairs, nv {build['nv']}; "
           f"target <= {build['target_ms']} ms)")
 
+    print(f"\nissue 11 ratios ({count} problems, interleaved; n = 27, seed 1):")
+    ratios = ratio_stage(count)
+    for name, median in ratios["median_ms"].items():
+        print(f"  {name:22s} median {median:.3f} ms")
+    for key, label in (("proxsuite_over_daqp", "proxsuite / daqp.solve"),
+                       ("daqp_hierarchical_over_daqp", "daqp-hierarchical / daqp.solve")):
+        target = ratios["targets"][key]
+        print(f"  {label:32s} {ratios[key]:6.2f} (target <= {target}): "
+              f"{'met' if ratios[key] <= target else 'NOT met'}")
+
     report = {
         "machine_note": "2-core shared machine; medians vary by about 30% between runs",
         "count": count,
@@ -183,6 +285,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         },
         "scaling": sweep,
         "stack_build": build,
+        "issue_11_ratios": ratios,
     }
     if args.json:
         with open(args.json, "w") as handle:

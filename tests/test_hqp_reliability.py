@@ -112,6 +112,21 @@ def test_the_panda_conflicting_goals_have_one_answer():
     )  # the direction the tolerance drops is worth less than 1e-9 of the residual
 
 
+def test_at_the_exact_rank_daqp_hierarchical_returns_the_active_set_cascades_point():
+    """Issue 11's figure: with the direction kept (rank tolerance 1e-12), |x| = 1.78, not 3.50.
+
+    The exact active-set cascades (quadprog, DAQP level QPs) step along the
+    ill-conditioned direction as far as the level's optimum asks; DAQP's own
+    hierarchy now returns the same point (it returned 3.50, at a velocity limit).
+    """
+    stack = load_stack("panda_conflicting_goals_stack")
+    quadprog = hqp.solve(stack, solver="qpsolvers:quadprog", rank_tolerance=1e-12).x
+    assert np.linalg.norm(quadprog) == pytest.approx(1.78158, abs=1e-4)
+    for name in ("daqp-hierarchical", "qpsolvers:daqp"):
+        x = hqp.solve(stack, solver=name, rank_tolerance=1e-12).x
+        np.testing.assert_allclose(x, quadprog, atol=1e-6, err_msg=name)
+
+
 # -- scale invariance ----------------------------------------------------------------
 
 SCALED = settings(
@@ -348,3 +363,36 @@ def test_damping_bounds_the_panda_step_and_keeps_the_higher_levels():
     equalities = hqp.Stack(stack.levels[1:])
     x_pinv = hqp.solve(equalities, solver="pinv", damping=(0.0, 1e-6)).x
     np.testing.assert_allclose(x_pinv, reference, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    import robot_models
+
+    return robot_models.panda_arm()
+
+
+@pytest.mark.parametrize("name", QP_SOLVERS)
+def test_solve_ik_passes_the_damping_to_every_backend(name, panda):
+    """``hqp.solve_ik(..., damping=...)`` is ``make_solver(name, damping=...)`` on its stack."""
+    import pinocchio as pin
+    import robot_models as rm
+
+    dt = 0.01
+    configuration = hqp.Configuration(panda, rm.PANDA_READY)
+    goal = hqp.FrameTask(
+        panda, "panda_hand_tcp", target=pin.SE3(np.eye(3), np.array([0.5, 0.1, 0.4]))
+    )
+    levels = [
+        [hqp.ConfigurationLimits(panda, dt), hqp.VelocityLimits(panda)],
+        [goal],
+        [hqp.PostureTask(panda, rm.PANDA_READY)],
+    ]
+    stack = hqp.build_stack(configuration, levels)
+    exact = hqp.solve_ik(configuration, levels, dt, solver=name).velocity
+    tol = 10 * solver_tolerance(name)
+    for damping in (1e-2, (0.0, 0.1, 0.0)):
+        damped = hqp.solve_ik(configuration, levels, dt, solver=name, damping=damping)
+        expected = hqp.make_solver(name, damping=damping).solve(stack).x
+        np.testing.assert_allclose(damped.velocity, expected, atol=tol)
+        assert np.linalg.norm(damped.velocity) < np.linalg.norm(exact) - 0.1
