@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from test_hqp_solvers import integer_stacks, residuals_at
 
 import hqp
-from hqp.solvers.level_qp import LevelQP, qp_budget
+from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, qp_budget
 from hqp.solvers.proxsuite_backend import ProxsuiteBackend
 
 DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -300,6 +300,78 @@ def test_the_cascade_falls_back_when_a_backend_fails():
     solution = hqp.make_solver("proxsuite", max_iter=1, reuse_active_set=False).solve(stack)
     assert solution.extras["fallback_qps"]
     np.testing.assert_allclose(solution.x, reference_cascade(stack), atol=1e-8)
+
+
+# -- a vertex too ill-conditioned for the polish -----------------------------------
+
+
+def collision_tie_break_stack() -> hqp.Stack:
+    """Step 157 of test_collision_avoidance's kinematic loop (a Panda pressed against d_s).
+
+    In the tie-break, three joint-limit rows and the damper row are active at
+    their frozen margins (a few 1e-9); in the reduced coordinates the damper
+    row has norm 7e-4 against rows of norm 1, and the active rows' condition
+    number is 4.5e7. Proxsuite stops at its iteration limit; DAQP solves the
+    QP, but the active-set polish of its answer fails the KKT test. Before the
+    cascade took the fallback's own answer, proxsuite, qpsolvers:osqp and
+    qpsolvers:proxqp raised SolverError here.
+    """
+    joints = hqp.Inequality(
+        np.eye(7),
+        [-2.175, -2.175, -2.175, -2.175, -2.61, -2.61, -2.61],
+        [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61],
+        "joint_limits",
+    )
+    damper = np.array(
+        [
+            [
+                0.1559886196780137, -0.0007817884798965887, 0.11844498490056866,
+                -0.247558042035655, 0.03504890052209772, -0.1988736895499566,
+                -9.388302991588228e-18,
+            ],
+        ]
+    )
+    collisions = hqp.Inequality(
+        np.concatenate([np.zeros((4, 7)), damper]),
+        [-np.inf] * 4 + [-0.007872983410173945],
+        [np.inf] * 5,
+        "collision_avoidance",
+    )
+    goal = hqp.Equality(
+        np.array(
+            [
+                [
+                    -0.18552661665228706, 0.19309752838188907, -0.11828901295266081,
+                    -0.030879550671899843, -0.023376781466698957, 0.10768990565019412,
+                    0.02883846793879651,
+                ],
+                [
+                    0.009109382519560592, 0.6048480428670827, 0.07558823598108509,
+                    -0.8750524297978092, 0.06487612946881054, -0.3153986388924068,
+                    0.0763545901343959,
+                ],
+                [
+                    0.5932740604042256, 0.040100086369182594, 0.4368454684144088,
+                    0.24864015396324968, 0.16619994221891068, 0.0018611999594526708,
+                    -0.11879837212996483,
+                ],
+            ]
+        ),
+        np.array([0.1556485881084216, -0.04851393619849174, 0.006382426097322683]),
+        "goal",
+    )
+    return hqp.Stack([hqp.Level([joints]), hqp.Level([collisions]), hqp.Level([goal])])
+
+
+def test_a_fallbacks_own_answer_is_taken_where_the_polish_fails(qp_solver):
+    stack = collision_tie_break_stack()
+    quadprog = hqp.solve(stack, solver="qpsolvers:quadprog")
+    solution = hqp.solve(stack, solver=qp_solver)
+    tol = 10 * solver_tolerance(qp_solver)
+    np.testing.assert_allclose(solution.residuals, quadprog.residuals, atol=tol)
+    if qp_solver == "proxsuite":
+        assert TIE_BREAK_SLOT in solution.extras["fallback_qps"]
+        np.testing.assert_allclose(solution.x, quadprog.x, atol=1e-8)
 
 
 # -- damping (issue 13) ---------------------------------------------------------------

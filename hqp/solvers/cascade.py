@@ -57,7 +57,10 @@ Exact shortcuts avoid most backend calls; each returns the QP's optimum:
   polished, goes to DAQP (a dual active-set method, exact on these small
   dense QPs), then to a fresh proxsuite workspace (proximal, robust where
   DAQP's infeasibility test misfires at degenerate vertices), each answer
-  through the same polish; only if every one fails does the solve raise
+  through the same polish. Where the backend failed and a fallback succeeded
+  but its answer cannot be polished (a vertex whose active rows are too
+  ill-conditioned for the KKT test), the fallback's own answer is taken, as
+  it gave it; only if every one fails does the solve raise
   :class:`~hqp.SolverError`.
 
 ``Solution.extras`` lists which slots went which way.
@@ -610,10 +613,18 @@ class CascadeSolver:
             # The backend failed, or its answer did not pass the KKT test.
             for fallback in self._fallbacks:
                 fallback.reset()
-                y = self._polished(slot, problem, fallback.solve(slot, problem), run, mw, True)
+                answer = fallback.solve(slot, problem)
+                y = self._polished(slot, problem, answer, run, mw, True)
                 if y is not None:
                     run.fallback_qps.append(slot)
                     return y, True
+                if not succeeded and answer.y is not None and np.isfinite(answer.y).all():
+                    # The fallback solved what the backend could not, at a
+                    # vertex too ill-conditioned for the polish (active rows
+                    # of very different norms): its own answer, as it gave it.
+                    run.fallback_qps.append(slot)
+                    self._active.remember(slot, problem, answer.y)
+                    return answer.y, False
         if succeeded:
             self._active.remember(slot, problem, result.y)
             return result.y, False
