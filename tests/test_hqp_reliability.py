@@ -234,6 +234,36 @@ def test_daqp_hierarchical_takes_rows_of_any_norm():
         np.testing.assert_allclose(daqp.residuals, cascade.residuals, atol=1e-5 * scale)
 
 
+def test_daqp_hierarchical_places_an_unmet_level_as_exactly_as_its_rows_allow():
+    """An unmet level is flat at its optimum: DAQP places it to about eps / rho_soft.
+
+    With rho_soft = 1e-9 x was off by 2.4e-6 here (the scaled copy of the
+    stack was exact); the default 1e-8 leaves it within 1e-6.
+    """
+    s = 1 / np.sqrt(2.0)
+    stack = hqp.Stack(
+        [
+            hqp.Level([hqp.Equality([[2.0, 2.0], [1.0, 1.0]], [-2.0, 2.0])]),
+            hqp.Level(
+                [hqp.Inequality([[1.0, 0.0], [1.0, 0.0], [s, s]], [-np.inf, -0.5, -0.5],
+                                [1.5, 1.0, np.inf])]
+            ),
+            hqp.Level(
+                [hqp.Inequality([[-s, -s], [-1.0, 0.0], [1 / np.sqrt(10), -3 / np.sqrt(10)]],
+                                [1.0, -np.inf, -np.inf], [np.inf, 1.5, 0.5])]
+            ),
+            hqp.Level([hqp.Equality([[4.0, 4.0]], [2.0])]),
+        ],
+        lb=-3 * np.ones(2),
+        ub=3 * np.ones(2),
+    )
+    np.testing.assert_allclose(reference_cascade(stack), [-0.2, -0.2], atol=1e-9)
+    x = hqp.solve(stack, solver="daqp-hierarchical").x
+    np.testing.assert_allclose(x, [-0.2, -0.2], atol=1e-6)
+    loose = hqp.solve(stack, solver="daqp-hierarchical", rho_soft=1e-9).x
+    assert np.abs(loose - [-0.2, -0.2]).max() > 1e-6  # the trade-off the default avoids
+
+
 def _tiny_rows(rng: np.random.Generator, factors: np.random.Generator) -> hqp.Stack:
     """A small mixed stack whose every row is scaled by 1e-9 to 1e-6."""
     n = 5

@@ -34,8 +34,13 @@ objective unchanged) so that DAQP's absolute tolerances are relative to the
 rows: rows of norm 1e-9 are as good as rows of norm 1.
 
 DAQP softens each level with slack weight ``1/rho_soft`` before freezing it,
-so a level is met only up to about ``rho_soft`` times its multiplier; the
-default here is tighter than DAQP's own (1e-6). The remaining freedom goes to
+so a level is met only up to about ``rho_soft`` times its multiplier, while
+the point of a level that stays unmet is accurate only to about round-off
+over ``rho_soft`` (its residual is flat there). The default, 1e-8, balances
+the two: on 300 random integer stacks, 1e-9 left one such point 2e-6 off the
+exact one (relative), 1e-8 at most 2e-7, with met levels to about 1e-10 of
+their scale on the shared Panda stacks (DAQP's own default is 1e-6). The
+remaining freedom goes to
 ``min ||x||^2`` (``H = I``, ``f = 0``), as in the cascades. Damping
 (``damping``) adds, to a level's equality block, the rows
 ``sqrt(epsilon_k) s_k P_k x = 0`` in the directions the level's rows move
@@ -249,7 +254,7 @@ class DaqpHierarchicalSolver:
         self.residual_tolerance = residual_tolerance
         self.damping = checked_damping(damping, self.name)
         self.rank_tolerance = float(rank_tolerance)
-        self.settings = {"rho_soft": 1e-9, "primal_tol": 1e-9, **settings}
+        self.settings = {"rho_soft": 1e-8, "primal_tol": 1e-9, **settings}
 
     def reset(self) -> None:
         """DAQP keeps no state between calls here."""
