@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 import hqp
 from hqp.solution import make_solution
-from hqp.solvers.daqp_hierarchy import equal_norm_rows
+from hqp.solvers.daqp_rows import equal_norm_rows
 
 
 def residuals_at(stack: hqp.Stack, x: np.ndarray) -> np.ndarray:

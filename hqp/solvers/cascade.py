@@ -79,346 +79,33 @@ task's own rows ``A_k`` are frozen (the trap of OpenSoT issue 159).
 
 from __future__ import annotations
 
-import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
 
-from hqp.exceptions import SolverError, SolverOptionError
+from hqp.exceptions import SolverError
 from hqp.solution import Solution, make_solution
 from hqp.solvers.active_set import ActiveSetMemory, widened, within
+from hqp.solvers.cascade_options import (
+    CascadeOptions,
+    damping_per_level,
+)
+from hqp.solvers.cascade_state import (
+    CascadeRun,
+    EqualityStep,
+    FrozenRows,
+    LevelRows,
+    equality_step,
+    level_rows,
+    null_basis,
+)
 from hqp.solvers.daqp_level import DaqpLevelBackend
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPBackend, LevelQPResult
 from hqp.solvers.proxsuite_backend import ProxsuiteBackend
-from hqp.stack import Level, Stack
+from hqp.stack import Stack
 
 Array = npt.NDArray[np.float64]
-
-# A level whose largest entry lies in this range is used as it is; outside, it
-# is multiplied by the power of two that brings that entry into [1/2, 1).
-_SCALE_WINDOW = (2.0**-4, 2.0**4)
-
-
-def damping_per_level(
-    damping: float | Sequence[float], levels: int, owner: str
-) -> tuple[float, ...]:
-    """``damping`` as one value per level (a scalar applies to every level).
-
-    Args:
-        damping: A number >= 0, or one per level.
-        levels: Number of levels of the stack.
-        owner: Solver name, for the message.
-
-    Returns:
-        One value per level.
-
-    Raises:
-        SolverOptionError: A sequence of another length.
-    """
-    if isinstance(damping, int | float):
-        return (float(damping),) * levels
-    if len(damping) != levels:
-        raise SolverOptionError(
-            f"{owner}: damping has {len(damping)} entries for a stack of {levels} levels"
-        )
-    return tuple(float(value) for value in damping)
-
-
-def checked_damping(damping: Any, owner: str) -> float | tuple[float, ...]:
-    """``damping`` validated: a finite number >= 0, or a sequence of them.
-
-    Raises:
-        SolverOptionError: Anything else.
-    """
-    values = damping if isinstance(damping, list | tuple | np.ndarray) else [damping]
-    for value in values:
-        real = isinstance(value, int | float | np.integer | np.floating)
-        if not (real and not isinstance(value, bool) and math.isfinite(value) and value >= 0):
-            raise SolverOptionError(
-                f"{owner}: damping must be a finite number >= 0 or one per level, "
-                f"got {damping!r}"
-            )
-    if isinstance(damping, list | tuple | np.ndarray):
-        return tuple(float(value) for value in damping)
-    return float(damping)
-
-
-@dataclass(frozen=True)
-class CascadeOptions:
-    """Numerical settings of the cascade.
-
-    Every tolerance is relative to the level's own scale (its rows are
-    normalised first, see the module docstring).
-
-    Attributes:
-        rank_tolerance: A singular value of a level's reduced rows counts when
-            above ``rank_tolerance * max(1, sigma_max)`` (normalised units).
-            Below 1e-9 the level's residual changes by less than the backends'
-            accuracy over a unit motion: a step along such a direction is a
-            round-off decision, left to the tie-break.
-        feasibility_tolerance: Relative constraint violation (per row, times
-            ``1 + |C x|``) accepted when a closed-form step is checked against
-            the inequalities.
-        freeze_margin: Frozen inequality bounds are relaxed by this (relative,
-            times ``1 + |C x|``) and so as to contain the point a level QP
-            returned, so that its round-off cannot make a lower level
-            infeasible.
-        residual_tolerance: A level whose residual is at most this counts as met
-            (sets :attr:`Solution.status`).
-        regularization: Added to the reduced Hessian of each level QP
-            (objective only).
-        damping: ``epsilon_k`` of the damped levels (module docstring): one
-            number for every level or one per level; 0 (default) is the exact
-            lexicographic optimum.
-        reuse_active_set: Try the slot's previous active set (KKT-checked)
-            before calling the backend.
-        polish: Replace a backend's successful answer by the exact optimum on
-            its active set when that passes the KKT test (an answer the
-            backend reports as failed is always tried this way).
-        fallback: Send a QP the backend failed on (or whose answer could not
-            be polished) to DAQP, then to a fresh proxsuite workspace, before
-            giving up.
-    """
-
-    rank_tolerance: float = 1e-9
-    feasibility_tolerance: float = 1e-8
-    freeze_margin: float = 1e-9
-    residual_tolerance: float = 1e-6
-    regularization: float = 0.0
-    damping: float | tuple[float, ...] = 0.0
-    reuse_active_set: bool = True
-    polish: bool = True
-    fallback: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("rank_tolerance", "feasibility_tolerance", "freeze_margin",
-                     "residual_tolerance", "regularization"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise SolverOptionError(
-                    f"cascade option {name} must be a finite number >= 0, got {value!r}"
-                )
-        object.__setattr__(self, "damping", checked_damping(self.damping, "cascade"))
-        for name in ("reuse_active_set", "polish", "fallback"):
-            if not isinstance(getattr(self, name), bool):
-                raise SolverOptionError(f"cascade option {name} must be True or False")
-
-
-class _Frozen:
-    """Frozen inequality rows ``low <= D x <= high`` (full coordinates).
-
-    ``low_ok``/``high_ok`` are the bounds widened by the feasibility tolerance,
-    kept so that the many feasibility tests are two comparisons each.
-    """
-
-    def __init__(self, n: int, tol: float) -> None:
-        self.D = np.zeros((0, n))
-        self.low = np.zeros(0)
-        self.high = np.zeros(0)
-        self.tol = tol
-        self.low_ok = self.low
-        self.high_ok = self.high
-
-    def add(self, D: Array, low: Array, high: Array) -> None:
-        if D.shape[0]:
-            self.D = np.concatenate([self.D, D])
-            self.low = np.concatenate([self.low, low])
-            self.high = np.concatenate([self.high, high])
-            self._widen()
-
-    def include(self, x: Array, margin: float) -> None:
-        """Relax the rows just enough that ``x`` satisfies them with ``margin``.
-
-        A level QP meets the frozen rows only to its tolerance; without this,
-        that round-off (about ``eps_abs``) could leave a lower level with an
-        empty feasible set once the frozen equalities pin the null space.
-        """
-        if self.D.shape[0]:
-            y = self.D @ x
-            pad = margin * (1.0 + np.abs(y))
-            np.minimum(self.low, y - pad, out=self.low)
-            np.maximum(self.high, y + pad, out=self.high)
-            self._widen()
-
-    def _widen(self) -> None:
-        self.low_ok, self.high_ok = widened(self.low, self.high, self.tol)
-
-    def admits(self, x: Array) -> bool:
-        """Whether ``x`` satisfies every frozen row up to the tolerance."""
-        return within(self.D @ x, self.low_ok, self.high_ok) if self.D.shape[0] else True
-
-
-class _LevelRows(NamedTuple):
-    """A level's rows as the cascade uses them: normalised, fixed rows moved to ``A``.
-
-    Attributes:
-        A: Equality rows, then the inequality rows with ``l = u``, shape (m_eq, n).
-        b: Their targets, shape (m_eq,).
-        C: The other inequality rows, shape (m_in, n).
-        lower: Their lower bounds, shape (m_in,).
-        upper: Their upper bounds, shape (m_in,).
-        damping: The damping weight ``epsilon_k s_k^2`` in these units.
-    """
-
-    A: Array
-    b: Array
-    C: Array
-    lower: Array
-    upper: Array
-    damping: float
-
-
-def _level_rows(level: Level, damping: float) -> _LevelRows:
-    """The level's rows normalised by a power of two (exact), ``l = u`` rows as equalities."""
-    A, b, C, lower, upper = level.A, level.b, level.C, level.lower, level.upper
-    if C.shape[0]:
-        fixed = lower == upper
-        if fixed.any():
-            free = ~fixed
-            A = np.concatenate([A, C[fixed]])
-            b = np.concatenate([b, lower[fixed]])
-            C, lower, upper = C[free], lower[free], upper[free]
-    size = max(
-        float(np.abs(A).max()) if A.size else 0.0, float(np.abs(C).max()) if C.size else 0.0
-    )
-    if size > 0.0 and not (_SCALE_WINDOW[0] <= size <= _SCALE_WINDOW[1]):
-        factor = math.ldexp(1.0, -math.frexp(size)[1])  # size * factor in [1/2, 1)
-        A, b, C = A * factor, b * factor, C * factor
-        lower, upper = lower * factor, upper * factor
-        size *= factor
-    return _LevelRows(A, b, C, lower, upper, damping * size * size)
-
-
-class _EqualityStep(NamedTuple):
-    """A level's equality rows in the current null space, through their SVD ``U S V^T``.
-
-    Attributes:
-        V: The rows of ``V^T`` kept (singular values above the rank tolerance),
-            shape (r, nz).
-        gain: ``S^2 + damping``, shape (r,): the reduced Hessian is
-            ``V^T diag(gain) V``.
-        target: ``S U^T residual - damping V Z^T x``, shape (r,): the linear
-            cost is ``-V^T target``.
-        null_basis: Orthonormal basis of the null space of the kept rows,
-            shape (nz, nz - r).
-        step: The closed-form step ``V^T (target / gain)``, shape (nz,).
-    """
-
-    V: Array
-    gain: Array
-    target: Array
-    null_basis: Array
-    step: Array
-
-
-def _equality_step(
-    M: Array, residual: Array, rtol: float, damping: float, coordinates: Array | None
-) -> _EqualityStep:
-    """Damped least-squares step of ``M dz ~ residual`` and the null space it leaves.
-
-    Args:
-        M: The level's equality rows in reduced coordinates, shape (m, nz), m >= 1.
-        residual: ``b - A x``, shape (m,).
-        rtol: Relative rank tolerance.
-        damping: ``epsilon_k s_k^2`` (0: the min-norm least-squares step).
-        coordinates: ``Z^T x``, shape (nz,), when ``damping`` is nonzero.
-    """
-    u, s, vt, info = lapack.dgesdd(M, full_matrices=1)
-    if info != 0:  # LAPACK did not converge: numpy's driver as a fallback
-        u, s, vt = np.linalg.svd(M, full_matrices=True)
-    rank = int(np.count_nonzero(s > rtol * max(1.0, s[0]))) if s.size else 0
-    V = vt[:rank]
-    target = s[:rank] * (u[:, :rank].T @ residual)
-    gain = s[:rank] * s[:rank]
-    if damping:
-        gain = gain + damping
-        target = target - damping * (V @ coordinates)
-    return _EqualityStep(V, gain, target, vt[rank:].T, V.T @ (target / gain))
-
-
-def _null_basis(M: Array, rtol: float) -> Array:
-    """Orthonormal basis of the null space of ``M`` (shape (m, nz)), shape (nz, nz - rank)."""
-    _, s, vt = np.linalg.svd(M, full_matrices=True)
-    rank = int(np.count_nonzero(s > rtol * max(1.0, s[0]))) if s.size else 0
-    return vt[rank:].T
-
-
-class _Solve:
-    """What one call of :meth:`CascadeSolver.solve` carries from level to level.
-
-    The point is ``x + Z z`` over the optimal set of the levels so far. ``Z``
-    starts as ``None``, which stands for the identity (nothing frozen yet):
-    the methods below apply it, so that the first level skips products with
-    ``I``.
-
-    Attributes:
-        x: Current point, full coordinates, shape (n,).
-        Z: Orthonormal basis of the frozen equalities' null space, shape
-            (n, nz), or ``None`` for the identity.
-        frozen: The frozen inequality rows.
-        backend_qps: Slots whose QP went to the backend, in order.
-        reused_active_sets: Slots solved on their previous active set.
-        polished_answers: Slots whose backend answer was polished.
-        fallback_qps: Slots whose QP the backend failed on and a fallback solved.
-        skipped_levels: Levels skipped for want of freedom.
-        iterations: Backend iterations per slot.
-    """
-
-    __slots__ = ("x", "Z", "frozen", "backend_qps", "reused_active_sets", "polished_answers",
-                 "fallback_qps", "skipped_levels", "iterations")
-
-    def __init__(self, n: int, feasibility_tolerance: float) -> None:
-        self.x = np.zeros(n)
-        self.Z: Array | None = None
-        self.frozen = _Frozen(n, feasibility_tolerance)
-        self.backend_qps: list[int] = []
-        self.reused_active_sets: list[int] = []
-        self.polished_answers: list[int] = []
-        self.fallback_qps: list[int] = []
-        self.skipped_levels: list[int] = []
-        self.iterations: dict[int, int] = {}
-
-    @property
-    def dim(self) -> int:
-        """``nz``, the freedom left."""
-        return self.x.size if self.Z is None else self.Z.shape[1]
-
-    def reduce(self, M: Array) -> Array:
-        """``M Z``: rows ``M`` (shape (m, n)) in the reduced coordinates, shape (m, nz)."""
-        return M if self.Z is None else M @ self.Z
-
-    def lift(self, z: Array) -> Array:
-        """``Z z``: a reduced step (shape (nz,)) in full coordinates, shape (n,)."""
-        return z if self.Z is None else self.Z @ z
-
-    def coordinates(self, x: Array) -> Array:
-        """``Z^T x``: a full vector's reduced coordinates, shape (nz,)."""
-        return x if self.Z is None else self.Z.T @ x
-
-    def min_norm_point(self) -> Array:
-        """``x - Z Z^T x``: the smallest point of ``x + range(Z)``."""
-        return np.zeros_like(self.x) if self.Z is None else self.x - self.Z @ (self.Z.T @ self.x)
-
-    def restrict(self, basis: Array) -> None:
-        """``Z <- Z N``: keep the null space of a level's rows too (``N``: (nz, nz'))."""
-        self.Z = basis if self.Z is None else self.Z @ basis
-
-    def extras(self) -> dict[str, Any]:
-        """What :attr:`Solution.extras` reports about the solve."""
-        return {
-            "backend_qps": tuple(self.backend_qps),
-            "reused_active_sets": tuple(self.reused_active_sets),
-            "polished_answers": tuple(self.polished_answers),
-            "fallback_qps": tuple(self.fallback_qps),
-            "skipped_levels": tuple(self.skipped_levels),
-            "iterations": self.iterations,
-            "null_space_dim": self.dim,
-        }
 
 
 class CascadeSolver:
@@ -466,7 +153,7 @@ class CascadeSolver:
         """
         start = time.perf_counter()
         damping = damping_per_level(self.options.damping, len(stack.levels), self.name)
-        run = _Solve(stack.n, self.options.feasibility_tolerance)
+        run = CascadeRun(stack.n, self.options.feasibility_tolerance)
         self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):
             if not level.tasks:
@@ -474,7 +161,7 @@ class CascadeSolver:
             if run.dim == 0:
                 run.skipped_levels.append(k)
                 continue
-            self._solve_level(k, _level_rows(level, damping[k]), run)
+            self._solve_level(k, level_rows(level, damping[k]), run)
         x = self._tie_break(run)
         elapsed = time.perf_counter() - start
         return make_solution(
@@ -489,7 +176,7 @@ class CascadeSolver:
     # -- pieces ---------------------------------------------------------------
 
     @staticmethod
-    def _freeze_bounds(stack: Stack, frozen: _Frozen) -> None:
+    def _freeze_bounds(stack: Stack, frozen: FrozenRows) -> None:
         """Hard bounds become the first frozen rows (identity rows, finite ones)."""
         if not stack.has_bounds:
             return
@@ -498,7 +185,7 @@ class CascadeSolver:
         rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
         frozen.add(np.eye(n)[rows], lb[rows], ub[rows])
 
-    def _solve_level(self, k: int, rows: _LevelRows, run: _Solve) -> None:
+    def _solve_level(self, k: int, rows: LevelRows, run: CascadeRun) -> None:
         """Level ``k``: its optimum over the set of the levels above, then freeze it.
 
         The closed-form step (least squares in the null space) is kept when it
@@ -512,7 +199,7 @@ class CascadeSolver:
         A, C, lower, upper = rows.A, rows.C, rows.lower, rows.upper
         if A.shape[0]:
             coordinates = run.coordinates(x) if rows.damping else None
-            equalities = _equality_step(
+            equalities = equality_step(
                 run.reduce(A), rows.b - A @ x, opt.rank_tolerance, rows.damping, coordinates
             )
             x_try = x + run.lift(equalities.step)
@@ -531,7 +218,7 @@ class CascadeSolver:
         if C.shape[0]:
             self._freeze_inequalities(rows, run, exact)
 
-    def _freeze_inequalities(self, rows: _LevelRows, run: _Solve, exact: bool) -> None:
+    def _freeze_inequalities(self, rows: LevelRows, run: CascadeRun, exact: bool) -> None:
         """Rows with a nonzero optimal slack become equalities, the others shifted intervals.
 
         Only an exact answer (closed form, or an active-set solve that passed
@@ -545,7 +232,7 @@ class CascadeSolver:
         scale = 1.0 + np.abs(y)
         violated = np.abs(slack) > 10.0 * opt.feasibility_tolerance * scale
         if exact and violated.any() and run.dim:
-            run.restrict(_null_basis(run.reduce(C[violated]), opt.rank_tolerance))
+            run.restrict(null_basis(run.reduce(C[violated]), opt.rank_tolerance))
             kept = ~violated
             C, lower, upper = C[kept], lower[kept], upper[kept]
             slack, scale = slack[kept], scale[kept]
@@ -553,7 +240,7 @@ class CascadeSolver:
         run.frozen.add(C, lower + slack - margin, upper + slack + margin)
 
     def _solve_level_qp(
-        self, k: int, run: _Solve, equalities: _EqualityStep | None, rows: _LevelRows
+        self, k: int, run: CascadeRun, equalities: EqualityStep | None, rows: LevelRows
     ) -> tuple[Array, bool]:
         """Level ``k``'s QP in ``y = [z; w]``: the new full-space point, and whether exact."""
         x, frozen = run.x, run.frozen
@@ -588,7 +275,7 @@ class CascadeSolver:
         return x_new, exact
 
     def _solve_qp(
-        self, slot: int, problem: LevelQP, run: _Solve, mw: int
+        self, slot: int, problem: LevelQP, run: CascadeRun, mw: int
     ) -> tuple[Array, bool]:
         """Active-set reuse, else the backend (warm-started), a polish and the fallback.
 
@@ -644,7 +331,7 @@ class CascadeSolver:
         slot: int,
         problem: LevelQP,
         result: LevelQPResult,
-        run: _Solve,
+        run: CascadeRun,
         mw: int,
         always: bool = False,
     ) -> Array | None:
@@ -669,7 +356,7 @@ class CascadeSolver:
         problem: LevelQP,
         result: LevelQPResult,
         answer: Array,
-        run: _Solve,
+        run: CascadeRun,
         mw: int,
     ) -> Array | None:
         """The exact optimum on the active set of the backend's answer, if KKT-optimal.
@@ -686,7 +373,7 @@ class CascadeSolver:
         return self._active.first_optimal(slot, problem, candidates, center)
 
     def _reuse_active_sets(
-        self, slot: int, problem: LevelQP, run: _Solve, mw: int
+        self, slot: int, problem: LevelQP, run: CascadeRun, mw: int
     ) -> Array | None:
         """Try the slot's last active set, then the tie-break's (KKT-tested)."""
         candidates = self._active.previous(slot, problem.C.shape[0])
@@ -696,14 +383,14 @@ class CascadeSolver:
         return self._active.first_optimal(slot, problem, candidates, center)
 
     @staticmethod
-    def _center(slot: int, problem: LevelQP, run: _Solve, mw: int) -> Array:
+    def _center(slot: int, problem: LevelQP, run: CascadeRun, mw: int) -> Array:
         """Where the proximal term of an active-set solve pulls: the tie-break's aim."""
         center = np.zeros(problem.g.size)
         if slot != TIE_BREAK_SLOT:
             center[: center.size - mw] = -run.coordinates(run.x)
         return center
 
-    def _warm_start(self, slot: int, run: _Solve, mw: int) -> Array | None:
+    def _warm_start(self, slot: int, run: CascadeRun, mw: int) -> Array | None:
         """Primal guess from the previous solve of this slot, mapped to this basis.
 
         The null-space basis may rotate between calls, so the previous point is
@@ -719,7 +406,7 @@ class CascadeSolver:
         w0 = w_prev if w_prev.size == mw else np.zeros(mw)
         return np.concatenate([z0, w0])
 
-    def _tie_break(self, run: _Solve) -> Array:
+    def _tie_break(self, run: CascadeRun) -> Array:
         """``min ||x||^2`` over the optimal set of the last level."""
         x, frozen = run.x, run.frozen
         if run.Z is not None and run.dim == 0:

@@ -11,7 +11,8 @@ padded) gives ``p`` rows of norm :math:`\|A\|_F/\sqrt p` and
 :math:`\|\mathcal{H}U^T(Ax - b)\| = \|Ax - b\|`. DAQP's objective for that
 block is then the raw one divided by a constant, which leaves the optimum
 unchanged. Row combinations with a constant residual are dropped first
-(:func:`rows_outside`, :func:`equal_norm_rows`): DAQP mishandles rows parallel
+(:func:`~hqp.solvers.daqp_rows.rows_outside`,
+:func:`~hqp.solvers.daqp_rows.equal_norm_rows`): DAQP mishandles rows parallel
 to others with a conflicting target, within a level or across levels. The
 rank decisions are the cascade's: each level normalised by the same power of
 two, singular values below ``rank_tolerance * max(1, sigma_max)`` dropped. An
@@ -54,24 +55,23 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from functools import lru_cache
 from typing import Any, NamedTuple
 
 import daqp
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
 
 from hqp.exceptions import SolverError, SolverOptionError
 from hqp.solution import Solution, make_solution
-from hqp.solvers.cascade import (
-    _SCALE_WINDOW,
+from hqp.solvers.cascade import CascadeSolver
+from hqp.solvers.cascade_options import (
+    SCALE_WINDOW,
     CascadeOptions,
-    CascadeSolver,
     checked_damping,
     damping_per_level,
 )
 from hqp.solvers.daqp_level import DaqpLevelBackend
+from hqp.solvers.daqp_rows import RANK_TOLERANCE, mixed_rows, orthogonal_rows, rows_outside
 from hqp.solvers.level_qp import qp_budget
 from hqp.stack import Level, Stack
 
@@ -81,100 +81,6 @@ _INF = 1e30  # DAQP's infinity
 
 DAQP_SETTINGS = frozenset(daqp.Model().settings)
 """Names of the settings DAQP takes (``daqp.Model().settings``)."""
-
-RANK_TOLERANCE = 1e-9
-"""The cascade's default ``rank_tolerance`` (relative, on normalised levels)."""
-
-
-@lru_cache(maxsize=16)
-def _hadamard(order: int) -> Array:
-    matrix = scipy.linalg.hadamard(order).astype(float) / np.sqrt(order)
-    matrix.setflags(write=False)
-    return matrix
-
-
-def _rank(s: Array, rtol: float) -> int:
-    return int(np.count_nonzero(s > rtol * max(1.0, s[0]))) if s.size else 0
-
-
-def equal_norm_rows(A: Array, b: Array, rtol: float = RANK_TOLERANCE) -> tuple[Array, Array]:
-    """Rows of one common norm with the same residual ``||A x - b||`` (+ constant).
-
-    Args:
-        A: Equality rows, shape (m, n).
-        b: Targets, shape (m,).
-        rtol: Relative rank tolerance.
-
-    Returns:
-        ``(A2, b2)`` with ``||A2 x - b2||^2 = ||A x - b||^2 - c`` for a constant
-        ``c >= 0`` and all rows of ``A2`` of one norm: shape (p, n), ``p`` the
-        next power of two at or above ``rank(A)``. Directions of zero singular
-        value (zero rows, the conflicting part of parallel rows) only add a
-        constant and are dropped: DAQP stops at conflicting parallel rows.
-    """
-    W, c = orthogonal_rows(A, b, rtol)
-    return _mixed(W, c)
-
-
-def orthogonal_rows(A: Array, b: Array, rtol: float = RANK_TOLERANCE) -> tuple[Array, Array]:
-    """``(U_r^T A, U_r^T b)`` from the SVD ``A = U S V^T``: orthogonal rows, same residual.
-
-    Directions of singular value below ``rtol * max(1, sigma_max)`` are
-    dropped (they only add a constant to the residual).
-    """
-    if A.shape[0] == 0:
-        return A, b
-    U, s, Vt = np.linalg.svd(A, full_matrices=False)
-    rank = _rank(s, rtol)
-    return s[:rank, None] * Vt[:rank], U[:, :rank].T @ b
-
-
-def _mixed(W: Array, c: Array) -> tuple[Array, Array]:
-    """Orthogonal rows mixed by a Hadamard matrix into rows of one norm (same residual)."""
-    rank = W.shape[0]
-    if rank <= 1:
-        return W, c
-    order = 1 << (rank - 1).bit_length()
-    mix = _hadamard(order)[:, :rank]
-    return mix @ W, mix @ c
-
-
-def rows_outside(
-    A: Array, b: Array, basis: Array | None, rtol: float = RANK_TOLERANCE
-) -> tuple[Array, Array, Array | None, Array]:
-    """Drop the combinations of ``A``'s rows that lie in the span of ``basis``.
-
-    Over the set where higher levels keep ``basis^T x`` fixed, such
-    combinations have a constant residual: dropping them leaves the level's
-    optimum unchanged, and keeps DAQP from meeting a row parallel to a higher
-    one with a conflicting target (where it returns a wrong point).
-
-    Args:
-        A: The level's equality rows, shape (m, n).
-        b: Targets, shape (m,).
-        basis: Orthonormal basis of the higher levels' equality rows, shape
-            (n, r), or ``None`` for none.
-        rtol: Relative rank tolerance, on the singular values of ``A``
-            projected out of the span of ``basis``.
-
-    Returns:
-        ``(A2, b2, basis2, new, s)``: the kept combinations, the basis
-        extended by this level's new row directions, those new directions,
-        shape (n, rank), and the kept singular values of the projected rows,
-        shape (rank,).
-    """
-    n = A.shape[1]
-    if A.shape[0] == 0:
-        return A, b, basis, np.zeros((n, 0)), np.zeros(0)
-    projected = A if basis is None else A - (A @ basis) @ basis.T
-    U, s, Vt = np.linalg.svd(projected, full_matrices=False)
-    rank = _rank(s, rtol)
-    new_directions = Vt[:rank].T
-    extended = new_directions if basis is None else np.concatenate([basis, new_directions], 1)
-    if rank == A.shape[0]:
-        return A, b, extended, new_directions, s[:rank]
-    keep = U[:, :rank]
-    return keep.T @ A, keep.T @ b, extended, new_directions, s[:rank]
 
 
 class _LevelBlock(NamedTuple):
@@ -362,7 +268,7 @@ def _level_blocks(
             A = np.concatenate([A, weight * new.T])
             b = np.concatenate([b, np.zeros(new.shape[1])])
         W, c = orthogonal_rows(A, b, rtol)
-        A, b = _mixed(W, c)
+        A, b = mixed_rows(W, c)
         rho = float(np.linalg.norm(A[0])) if A.shape[0] else 0.0
         if A.shape[0] + C.shape[0] == 0:
             blocks.append(None)
@@ -391,7 +297,7 @@ def _normalised(level: Level) -> tuple[Array, Array, Array, Array, Array, float]
     size = max(
         float(np.abs(A).max()) if A.size else 0.0, float(np.abs(C).max()) if C.size else 0.0
     )
-    if size > 0.0 and not (_SCALE_WINDOW[0] <= size <= _SCALE_WINDOW[1]):
+    if size > 0.0 and not (SCALE_WINDOW[0] <= size <= SCALE_WINDOW[1]):
         factor = math.ldexp(1.0, -math.frexp(size)[1])
         A, b, C = A * factor, b * factor, C * factor
         lower, upper = lower * factor, upper * factor

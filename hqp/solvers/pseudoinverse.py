@@ -46,7 +46,7 @@ import numpy.typing as npt
 
 from hqp.exceptions import SolverOptionError, UnsupportedTask
 from hqp.solution import Solution, make_solution
-from hqp.solvers.cascade import checked_damping, damping_per_level
+from hqp.solvers.cascade_options import checked_damping, damping_per_level
 from hqp.stack import Equality, Level, Stack
 
 Array = npt.NDArray[np.float64]
