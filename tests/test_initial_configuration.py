@@ -127,3 +127,93 @@ def test_bad_arguments():
     lonely = build_system([pa10_arm(pin.SE3.Identity())])
     with pytest.raises(coop.SystemDefinitionError, match="no contact"):
         coop.solve_initial_configuration(lonely)
+
+
+def tip_distances(system: coop.CooperativeSystem, arm_index: int, samples: int) -> np.ndarray:
+    """Distance of an arm's tip from its first joint at random configurations (pinocchio FK)."""
+    model, data = system.model, system.model.createData()
+    arm = system.arms[arm_index]
+    origin = model.jointPlacements[arm.joint_ids[0]].translation
+    rng = np.random.default_rng(0)
+    distances = []
+    for _ in range(samples):
+        q = system.q_reference.copy()
+        q[arm.q_indices] = rng.uniform(arm.lower_limit, arm.upper_limit)
+        pin.framesForwardKinematics(model, data, q)
+        distances.append(np.linalg.norm(data.oMf[arm.tip_frame_id].translation - origin))
+    return np.array(distances)
+
+
+def test_the_reach_bound_holds_every_sampled_tip_and_refuses_before_any_search(monkeypatch):
+    system = two_pa10(pin.SE3(np.eye(3), np.array([0.0, 3.0, 0.6])))
+    unreachable = coop.find_unreachable_contact(system)
+    assert unreachable is not None and unreachable.contact.name == "contact0"
+    assert unreachable.distance > unreachable.reach
+    sampled = tip_distances(system, 0, 500)
+    assert sampled.max() <= unreachable.reach
+    assert sampled.max() >= 0.8 * unreachable.reach  # a bound, not a guess far above
+    near = two_pa10(pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.6])))
+    assert coop.find_unreachable_contact(near) is None
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("searched")
+
+    monkeypatch.setattr("coop.model.initial_configuration._newton", no_search)
+    with pytest.raises(coop.InitialConfigurationError, match="beyond the arm's reach bound"):
+        coop.solve_initial_configuration(system)
+
+
+def test_an_object_placed_in_an_obstacle_is_refused_before_any_search(monkeypatch):
+    block = ObstacleSpec(coal.Box(0.3, 0.3, 0.2), pin.SE3(np.eye(3), np.array([0.5, 0, 0.6])))
+    system = two_pa10(pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.6])), [block])
+    # q_start's object pose is kept: here inside the block (build_system refuses the same
+    # for the initial placement, and for an arm's base).
+    inside = pin.SE3(np.eye(3), np.array([0.45, 0.0, 0.6]))
+    q_start = system.with_object_placement(system.q_reference, inside)
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("searched")
+
+    monkeypatch.setattr("coop.model.initial_configuration._newton", no_search)
+    with pytest.raises(
+        coop.InitialConfigurationError, match=r"object and obstacle0 collide \(signed distance -"
+    ):
+        coop.solve_initial_configuration(system, q_start)
+
+
+def test_a_search_that_fails_continues_from_nearby_placements(monkeypatch):
+    """The direct search is made to fail: a solution comes back from a nearby placement."""
+    from coop.model import initial_configuration as module
+
+    placement = pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.6]))
+    system = two_pa10(placement)
+    attempt, starts = module._Search.attempt, []
+
+    def first_fails(search, q, budget):
+        starts.append(system.object_placement(q).translation.copy())
+        if len(starts) == 1:
+            error = coop.InitialConfigurationError("forced", contact="contact0", q=q)
+            return module._Attempt(q, error, True)
+        return attempt(search, q, budget)
+
+    monkeypatch.setattr(module._Search, "attempt", first_fails)
+    q = coop.solve_initial_configuration(system)
+    assert_valid(system, q)
+    assert (system.object_placement(q).inverse() * placement).isIdentity(1e-12)
+    # From 5 cm up, carried back in 1 cm steps to the placement.
+    heights = [start[2] for start in starts[1:]]
+    np.testing.assert_allclose(heights, [0.65, 0.64, 0.63, 0.62, 0.61, 0.60], atol=1e-12)
+
+
+def test_two_pandas_grasp_a_box_at_045m():
+    """The issue's newcomer case: two Pandas from their default postures, the box at z = 0.45 m."""
+    from coop.model.arms import panda_arm
+
+    half = np.array([0.125, 0.15, 0.10])
+    wall = ObstacleSpec(coal.Box(0.04, 0.20, 0.43), pin.SE3(np.eye(3), np.array([0, 0, 0.215])))
+    box = ObjectSpec("box", tuple(2 * half), 1.5, pin.SE3(np.eye(3), np.array([-0.2, 0, 0.45])))
+    arms = [panda_arm(yaw(np.pi / 2, 0.0, -0.6)), panda_arm(yaw(-np.pi / 2, 0.0, 0.6))]
+    contacts = [ContactSpec(0, (0, -half[1], 0), "rigid"), ContactSpec(1, (0, half[1], 0), "rigid")]
+    system = build_system(arms, box, contacts, [wall])
+    assert coop.find_unreachable_contact(system) is None
+    assert_valid(system, coop.solve_initial_configuration(system))

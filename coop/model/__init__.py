@@ -51,6 +51,10 @@ from coop.model.pa10 import (
 from coop.model.poses import (
     pose_error,
 )
+from coop.model.reach import (
+    Unreachable,
+    find_unreachable_contact,
+)
 from coop.model.specs import (
     CONTACT_KINDS,
     ContactKind,
@@ -90,9 +94,11 @@ __all__ = [
     "PA10_JOINTS",
     "PA10_TIP_FRAME",
     "PANDA_READY",
+    "Unreachable",
     "build_system",
     "contact_force_maps",
     "contact_readings",
+    "find_unreachable_contact",
     "grasp_matrix",
     "internal_contact_forces",
     "load_arm",

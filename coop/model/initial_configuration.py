@@ -12,9 +12,20 @@ the hqp stack, one solve per step ``q <- integrate(q, x)``:
 with hard bounds on ``x``: the object's 6 coordinates fixed, each arm joint covering at most
 half the distance to its limits and at most ``max_step`` per iteration. A final Gauss-Newton
 polish on the contact residual alone (object still fixed) brings it to machine precision.
+
+Before the search, a reach bound (:func:`find_unreachable_contact`) rejects a contact point
+that no configuration of its arm can touch. When the search from the start leaves a contact
+open (or its backend gives up), it continues from nearby problems: the object moved by 5 cm,
+then 10 cm, along each axis; the first of these that closes is carried back to the object's
+pose in 1 cm steps, each search starting from the last solution. Only when that fails too
+does it give up, and the error says what held the search: the joints at their limits, a pair
+held at the safety distance, the backend's failures, or the iteration budget.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -23,9 +34,18 @@ import pinocchio as pin
 import hqp
 from coop._checks import is_positive
 from coop.exceptions import InitialConfigurationError, SystemDefinitionError
+from coop.model.reach import find_unreachable_contact
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
+
+NEARBY_OFFSETS = (0.05, 0.10)
+"""Distances [m] the object is moved along each axis to find a nearby problem that closes."""
+
+CONTINUATION_STEP = 0.01
+"""Largest move of the object [m] between two searches when carrying a solution back."""
+
+_AXES = np.array([[0, 0, 1], [0, 0, -1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], float)
 
 
 def solve_initial_configuration(
@@ -39,6 +59,7 @@ def solve_initial_configuration(
     posture_gain: float = 0.2,
     safety_distance: float = 0.005,
     influence_distance: float = 0.05,
+    continuation: bool = True,
 ) -> Array:
     """Configuration that satisfies every contact, within limits and free of collision.
 
@@ -49,34 +70,224 @@ def solve_initial_configuration(
             placement).
         tolerance: Largest admissible ``|Phi|`` per contact [m, rad].
         solver: hqp backend for the Newton steps.
-        max_iterations: Newton steps before giving up.
+        max_iterations: Newton steps before giving up on one search (a nearby problem
+            gets a third of them, at least 30).
         max_step: Largest change of one joint per step [rad].
         posture_gain: Fraction of the distance to the preferred posture asked per step.
         safety_distance: Pairs are kept at least this far apart [m] during the search.
         influence_distance: Pairs closer than this are damped [m].
+        continuation: When the search from ``q_start`` leaves a contact open, search from
+            nearby object placements and carry a solution back (see the module's docstring).
 
     Returns:
         The configuration, shape (nq,): every contact within ``tolerance``, every arm joint
         within its limits, every collision pair at a positive distance.
 
     Raises:
-        InitialConfigurationError: No such configuration was found from ``q_start``; the
-            message names the worst contact, its arm and residual, or the colliding pair or
-            the joint out of its limits.
+        InitialConfigurationError: Before any search: a contact point is beyond its arm's
+            reach bound (:func:`find_unreachable_contact`), or two geometries that cannot
+            move in the search (an arm's base, an obstacle, the object) collide. After it:
+            no such configuration was found; the message names the worst
+            contact, its arm and residual and what held the search, or the colliding pair
+            or the joint out of its limits.
         SystemDefinitionError: ``q_start`` has the wrong shape or is not finite, a
             non-positive ``tolerance`` or ``max_step``, a ``posture_gain`` outside (0, 1],
             or the system has no contact.
     """
     q = _checked_start(system, q_start, tolerance, max_step, posture_gain)
-    levels, limits = _newton_levels(
-        system, max_step, posture_gain, safety_distance, influence_distance
+    _check_reach(system, q)
+    _check_fixed_pairs(system, q)
+    search = _Search(
+        system, solver, tolerance, max_step, posture_gain, safety_distance, influence_distance
     )
-    configuration = system.configuration(q)
-    _newton(system, configuration, levels, limits, solver, tolerance, max_iterations)
-    q = _polish(system, configuration, tolerance)
-    configuration.update(q)
-    _check(system, configuration, tolerance)
-    return configuration.q.copy()
+    first = search.attempt(q, max_iterations)
+    if first.error is None:
+        return first.q
+    tried = 0
+    # Nearby problems help a search that could not close a contact (or whose backend gave
+    # up), not one that closed them into a collision or beyond a limit.
+    if continuation and system.object is not None and first.nearby_may_help:
+        solution, tried = _continue_from_nearby(search, q, max(30, max_iterations // 3))
+        if solution is not None:
+            return solution
+    error = first.error
+    if tried:
+        raise InitialConfigurationError(
+            f"{error} (searched from q_start and from {tried} nearby object placements)",
+            contact=error.contact, arm=error.arm, residual=error.residual, q=error.q,
+        )
+    raise error
+
+
+class _Attempt(NamedTuple):
+    """One search: the configuration it ended at, and why it is not a solution (or ``None``).
+
+    ``nearby_may_help``: the search left a contact open or its backend gave up.
+    """
+
+    q: Array
+    error: InitialConfigurationError | None
+    nearby_may_help: bool = False
+
+
+class _Search:
+    """The damped Newton search and its checks, for one system and one set of options."""
+
+    def __init__(
+        self,
+        system: CooperativeSystem,
+        solver: str,
+        tolerance: float,
+        max_step: float,
+        posture_gain: float,
+        safety_distance: float,
+        influence_distance: float,
+    ) -> None:
+        self.system, self.solver, self.tolerance = system, solver, tolerance
+        self.safety_distance = safety_distance
+        self.levels, self.limits = _newton_levels(
+            system, max_step, posture_gain, safety_distance, influence_distance
+        )
+
+    def attempt(self, q: Array, budget: int) -> _Attempt:
+        """Newton steps from ``q`` (object held where ``q`` puts it), polish, check."""
+        system = self.system
+        configuration = system.configuration(q)
+        end = _newton(
+            system, configuration, self.levels, self.limits, self.solver, self.tolerance, budget
+        )
+        if end.aborted is not None:
+            return _Attempt(configuration.q.copy(), end.aborted, True)
+        q = _polish(system, configuration, self.tolerance)
+        configuration.update(q)
+        try:
+            _check(system, configuration, self.tolerance, lambda: self._cause(configuration, end))
+        except InitialConfigurationError as error:
+            return _Attempt(configuration.q.copy(), error, error.contact is not None)
+        return _Attempt(configuration.q.copy(), None)
+
+    def _cause(self, configuration: hqp.Configuration, end: _NewtonEnd) -> str:
+        """What held a search that left a contact open, from where it stopped."""
+        system, causes = self.system, []
+        q = configuration.q
+        for arm in system.arms:
+            qa = q[arm.q_indices]
+            margin = 1e-6 * np.maximum(1.0, arm.upper_limit - arm.lower_limit)
+            stuck = (qa - arm.lower_limit <= margin) | (arm.upper_limit - qa <= margin)
+            if stuck.any():
+                names = ", ".join(np.asarray(arm.joint_names)[stuck])
+                causes.append(f"{arm.name}'s joints {names} at their limits")
+        if configuration.geometry_data is not None and len(system.collision_model.collisionPairs):
+            distances = np.array(
+                [r.min_distance for r in configuration.geometry_data.distanceResults]
+            )
+            k = int(np.argmin(distances))
+            if distances[k] <= 2.0 * self.safety_distance:
+                first, second = system.collision_pair_names()[k]
+                causes.append(
+                    f"{first} and {second} held {1e3 * distances[k]:.1f} mm apart (safety "
+                    f"distance {1e3 * self.safety_distance:.1f} mm)"
+                )
+        if end.solver_failures:
+            causes.append(
+                f"the {self.solver} backend failed at {end.solver_failures} of {end.steps} "
+                f"steps (last: {end.last_solver_error})"
+            )
+        if not causes:
+            causes.append(f"the search ran out of its {end.steps} steps")
+        return "; ".join(causes)
+
+
+def _check_fixed_pairs(system: CooperativeSystem, q: Array) -> None:
+    """Raise before any search when two geometries that cannot move collide at ``q``."""
+    collision = _fixed_collision(system, q)
+    if collision is not None:
+        first, second, distance = collision
+        raise InitialConfigurationError(
+            f"solve_initial_configuration: {first} and {second} collide (signed distance "
+            f"{distance:.4g} m) and neither can move during the search (an arm's base, an "
+            "obstacle or the object held at its placement): move the obstacle or the object",
+            q=q.copy(),
+        )
+
+
+def _check_reach(system: CooperativeSystem, q: Array) -> None:
+    """Raise before any search when a contact point is beyond its arm's reach bound."""
+    placement = system.object_placement(q) if system.object is not None else None
+    unreachable = find_unreachable_contact(system, placement)
+    if unreachable is None:
+        return
+    contact = unreachable.contact
+    arm = system.arms[contact.arm].name
+    residual = float(np.linalg.norm(contact.task.compute_error(system.configuration(q))))
+    raise InitialConfigurationError(
+        f"solve_initial_configuration: {contact.name} ({arm} tip on {contact.surface}) is out "
+        f"of reach: its point is {unreachable.distance:.3f} m from {arm}'s first joint, "
+        f"beyond the arm's reach bound of {unreachable.reach:.3f} m (|Phi| = {residual:.3g} "
+        "at the start)",
+        contact=contact.name,
+        arm=arm,
+        residual=residual,
+        q=q.copy(),
+    )
+
+
+def _continue_from_nearby(
+    search: _Search, q: Array, budget: int
+) -> tuple[Array | None, int]:
+    """A solution carried back from a nearby object placement, and how many were tried.
+
+    Nearby: the object moved by each of :data:`NEARBY_OFFSETS` along each axis (those with a
+    contact out of reach or the object touching an obstacle are skipped). The first nearby
+    problem that closes is carried back to the object's pose in steps of at most
+    :data:`CONTINUATION_STEP`, each search from the last solution.
+    """
+    system = search.system
+    target = system.object_placement(q)
+    tried = 0
+    for offset in NEARBY_OFFSETS:
+        for axis in _AXES:
+            near = pin.SE3(target.rotation, target.translation + offset * axis)
+            q_near = system.with_object_placement(q, near)
+            if find_unreachable_contact(system, near) is not None or _fixed_collision(
+                system, q_near
+            ):
+                continue
+            tried += 1
+            attempt = search.attempt(q_near, budget)
+            steps = int(np.ceil(offset / CONTINUATION_STEP))
+            for k in range(1, steps + 1):
+                if attempt.error is not None:
+                    break
+                placement = pin.SE3(target.rotation, near.translation + k / steps * (
+                    target.translation - near.translation
+                ))
+                attempt = search.attempt(system.with_object_placement(attempt.q, placement), budget)
+            if attempt.error is None:
+                return attempt.q, tried
+    return None, tried
+
+
+def _fixed_collision(system: CooperativeSystem, q: Array) -> tuple[str, str, float] | None:
+    """A colliding pair that no search can separate, with its signed distance [m], or ``None``.
+
+    Fixed during the search: the obstacles, the object (held at its placement) and every
+    geometry on an arm's fixed base (no joint above it).
+    """
+    geometry = system.collision_model
+    fixed = {o.geometry_id for o in system.obstacles}
+    if system.object is not None:
+        fixed.add(system.object.geometry_id)
+    fixed |= {k for k, g in enumerate(geometry.geometryObjects) if g.parentJoint == 0}
+    pairs = [k for k, p in enumerate(geometry.collisionPairs) if {p.first, p.second} <= fixed]
+    if not pairs:
+        return None
+    distances = system.compute_distances(q)
+    names = system.collision_pair_names()
+    k = min(pairs, key=lambda index: distances[index])
+    if distances[k] > 0.0:
+        return None
+    return (*names[k], float(distances[k]))
 
 
 def _checked_start(
@@ -148,6 +359,15 @@ def _newton_levels(
     return levels, limits
 
 
+class _NewtonEnd(NamedTuple):
+    """How a Newton search ended: steps taken, the backend's failures, an abort."""
+
+    steps: int
+    solver_failures: int
+    last_solver_error: str
+    aborted: InitialConfigurationError | None
+
+
 def _newton(
     system: CooperativeSystem,
     configuration: hqp.Configuration,
@@ -156,15 +376,20 @@ def _newton(
     solver: str,
     tolerance: float,
     max_iterations: int,
-) -> None:
-    """Damped Newton steps on ``configuration`` (updated in place), the object held fixed."""
+) -> _NewtonEnd:
+    """Damped Newton steps on ``configuration`` (updated in place), the object held fixed.
+
+    A step the backend fails on moves by its partial solution; a failure without one
+    aborts the search.
+    """
     model = system.model
     fixed = system.object.v_indices if system.object is not None else np.zeros(0, dtype=int)
     object_q = system.object.q_indices if system.object is not None else np.zeros(0, dtype=int)
     object_pose = configuration.q[object_q].copy()
     q_arms, lower, upper = _arm_box(system)
     backend = hqp.make_solver(solver)
-    for _ in range(max_iterations):
+    failures, last_error, steps = 0, "", 0
+    for steps in range(1, max_iterations + 1):
         lb, ub = limits.compute_bounds(configuration)
         lb[fixed] = ub[fixed] = 0.0
         stack = hqp.build_stack(configuration, levels, lb=lb, ub=ub)
@@ -172,10 +397,12 @@ def _newton(
             x = backend.solve(stack).x
         except hqp.SolverError as error:
             if error.partial is None:
-                raise InitialConfigurationError(
+                aborted = InitialConfigurationError(
                     f"solve_initial_configuration: the {solver} backend failed: {error}",
                     q=configuration.q.copy(),
-                ) from error
+                )
+                return _NewtonEnd(steps, failures + 1, str(error), aborted)
+            failures, last_error = failures + 1, str(error)
             x = np.asarray(error.partial)
         q = pin.integrate(model, configuration.q, x)
         # The backend meets the bounds to its tolerance (~1e-9): clip onto the box and put
@@ -187,6 +414,7 @@ def _newton(
         # Settled: the polish below removes what the backend's own tolerance leaves.
         if residual <= tolerance and float(np.max(np.abs(x))) < 1e-5:
             break
+    return _NewtonEnd(steps, failures, last_error, None)
 
 
 def _arm_box(system: CooperativeSystem) -> tuple[npt.NDArray[np.intp], Array, Array]:
@@ -220,7 +448,13 @@ def _polish(
     return q
 
 
-def _check(system: CooperativeSystem, configuration: hqp.Configuration, tolerance: float) -> None:
+def _check(
+    system: CooperativeSystem,
+    configuration: hqp.Configuration,
+    tolerance: float,
+    cause: Callable[[], str],
+) -> None:
+    """Raise for the first way ``configuration`` is not a solution (``cause``: what held it)."""
     q = configuration.q
     worst, worst_value = None, -1.0
     for contact in system.contacts:
@@ -231,8 +465,8 @@ def _check(system: CooperativeSystem, configuration: hqp.Configuration, toleranc
         arm = system.arms[worst.arm].name
         raise InitialConfigurationError(
             f"solve_initial_configuration: no configuration closes {worst.name} ({arm} tip on "
-            f"{worst.surface}): |Phi| = {worst_value:.3g} > tolerance {tolerance:.3g}; the "
-            "point may be out of the arm's reach or only reachable outside its limits",
+            f"{worst.surface}): |Phi| = {worst_value:.3g} > tolerance {tolerance:.3g}; where "
+            f"the search stopped: {cause()}",
             contact=worst.name,
             arm=arm,
             residual=worst_value,
