@@ -106,6 +106,7 @@ from coop.model import (
     solve_initial_configuration,
 )
 from coop.planning import (
+    RUN_STATUSES,
     ClosedLoop,
     ForceReference,
     GraspForceReference,
@@ -121,6 +122,7 @@ from coop.planning import (
     PlantState,
     Progress,
     Round,
+    RunStop,
     Scenario,
     SqueezeReference,
     StateMeasures,
@@ -213,7 +215,9 @@ __all__ = [
     "PlantState",
     "Progress",
     "ProximalSettings",
+    "RUN_STATUSES",
     "Round",
+    "RunStop",
     "Scenario",
     "SimulationStep",
     "Simulator",

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from coop.exceptions import PlannerError
 from coop.planning.metrics import CLOSURE_LOSS, SEPARATION_GAP, compute_metrics
 from coop.planning.recording import TrajectoryRecorder
 from coop.planning.trajectory import STAGES
@@ -84,8 +85,10 @@ def test_json_values_have_no_nan():
     recorder.object_error[:] = np.nan  # no object
     values = compute_metrics(recorder.finish("iterative", 0.01)).as_dict()
     assert values["final_position_error_m"] is None
-    assert all(v is not None for k, v in values.items() if k != "final_position_error_m"
-               and k != "final_orientation_error_rad")
+    assert values["hold_min_normal_force_N"] is None  # a hand-made record has no hold
+    undefined = {"final_position_error_m", "final_orientation_error_rad",
+                 "hold_min_normal_force_N"}
+    assert all(v is not None for k, v in values.items() if k not in undefined)
 
 
 def test_a_rigid_grasp_splits_forces_from_torques():
@@ -152,3 +155,9 @@ def test_cone_figures_follow_the_friction_coefficient():
     m = compute_metrics(recorder.finish("iterative", 0.01))
     assert m.cone_violation_steps == 4
     assert m.min_cone_margin_N == pytest.approx(-0.5)
+
+
+@pytest.mark.parametrize("tolerance", [(-1.0, 0.0), (0.01,), (0.01, float("nan")), "tight"])
+def test_a_bad_goal_tolerance_is_refused(tolerance):
+    with pytest.raises(PlannerError, match="goal_tolerance must be"):
+        compute_metrics(record().finish("iterative", 0.01), tolerance)

@@ -45,6 +45,8 @@ from coop.planning.tilt import (
     TipTiltTask,
 )
 from coop.planning.trajectory import (
+    RUN_STATUSES,
+    RunStop,
     Stopwatch,
     Trajectory,
 )
@@ -69,7 +71,9 @@ __all__ = [
     "PlantMonitor",
     "PlantState",
     "Progress",
+    "RUN_STATUSES",
     "Round",
+    "RunStop",
     "Scenario",
     "SqueezeReference",
     "StateMeasures",

@@ -11,13 +11,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
+import numpy as np
+
 import hqp
 from coop.planning.closed_loop import ClosedLoop, LoopReference, LoopStep, PlantState
 from coop.planning.recording import PlantMonitor, StepRecord, TrajectoryRecorder
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
 from coop.planning.stack import PlanningStack, PlanStep
-from coop.planning.trajectory import Stopwatch, Trajectory
+from coop.planning.trajectory import RunStop, Stopwatch, Trajectory
 
 Progress = Callable[[int, int, float], None]
 """Called as ``progress(iteration, max_iterations, object_position_error)``."""
@@ -29,7 +31,7 @@ class _LoopEnd(NamedTuple):
     row: int
     state: PlantState
     converged: bool
-    error: hqp.SolverError | None
+    stop: RunStop | None
 
 
 class IterativePlanner:
@@ -42,6 +44,8 @@ class IterativePlanner:
         solver: The hqp backend (stateful: warm-started across iterations).
         loop: The controllers and the plant.
         monitor: What is recorded about each state.
+        last_run: The record of the last :meth:`run`, kept also when an interrupt or an
+            error stopped it (``None`` before the first run).
     """
 
     method = "iterative"
@@ -53,6 +57,7 @@ class IterativePlanner:
         self.solver = self.planning.make_solver(self.settings.solver)
         self.loop = ClosedLoop(scenario, self.settings, self.planning)
         self.monitor = PlantMonitor(scenario, self.planning)
+        self.last_run: Trajectory | None = None
 
     def run(self, progress: Progress | None = None) -> Trajectory:
         """Hold the grasp, then run Algorithm 2 until the object reaches its goal.
@@ -61,12 +66,24 @@ class IterativePlanner:
             progress: Called after each iteration (for a progress bar).
 
         Returns:
-            The trajectory record, from the end of the hold;
-            ``extras["converged"]`` tells whether the object reached the goal
-            within the scenario's tolerance, ``extras["hold"]`` what the hold did,
-            ``extras["solver_error"]`` (if present) why the stack could not be solved.
+            The trajectory record, from the end of the hold, also left in
+            :attr:`last_run`. Its ``status`` (:data:`~coop.planning.trajectory.RUN_STATUSES`)
+            says how the run ended: ``"converged"`` (the object within the scenario's
+            tolerance of its goal, also ``extras["converged"]``), ``"not_converged"`` (the
+            budget spent), ``"solver_error"`` (a stack could not be solved) or
+            ``"step_error"`` (the controller or the plant refused a state); its
+            ``failure_cause`` says why in words (also ``extras["solver_error"]`` for a
+            solver error). The rows up to a failure are kept. ``extras["hold"]`` says what
+            the hold did.
+
+        Raises:
+            KeyboardInterrupt: The run was interrupted; :attr:`last_run` holds the rows up
+                to the interrupt, with ``status="interrupted"``. Any other exception of an
+                iteration (a bug) is raised likewise, after the rows are kept
+                (``status="error"``).
         """
         scenario, settings = self.scenario, self.settings
+        self.last_run = None
         self.planning.reset()
         self.solver.reset()
         self.loop.reset()
@@ -82,9 +99,23 @@ class IterativePlanner:
             "solver": settings.solver,
             "hold": {"steps": held.steps, "min_normal_force": held.min_normal_force},
         }
-        if end.error is not None:
-            extras["solver_error"] = str(end.error)
-        return recorder.finish(self.method, settings.dt, extras)
+        status, cause = self._outcome(end, recorder)
+        if status == "solver_error":
+            extras["solver_error"] = cause
+        self.last_run = recorder.finish(self.method, settings.dt, extras, status, cause)
+        if end.stop is not None and end.stop.raised is not None:
+            raise end.stop.raised
+        return self.last_run
+
+    def _outcome(self, end: _LoopEnd, recorder: TrajectoryRecorder) -> tuple[str, str]:
+        """The run's status and failure cause, from how its loop ended."""
+        if end.stop is not None:
+            return end.stop.status, end.stop.failure_cause
+        if end.converged:
+            return "converged", ""
+        distance = float(recorder.object_error[end.row, 0])  # the final row's; NaN: no object
+        left = "" if np.isnan(distance) else f", the object {1e3 * distance:.1f} mm from its goal"
+        return "not_converged", f"the budget of {end.row} iterations was spent{left}"
 
     def _loop(
         self,
@@ -95,8 +126,9 @@ class IterativePlanner:
     ) -> _LoopEnd:
         """Algorithm 2's loop from ``state``: one recorded row per iteration.
 
-        It stops when the object arrives, when the budget is spent, or when the
-        stack cannot be solved (the state and row where that happened are kept).
+        It stops when the object arrives, when the budget is spent, or when an
+        iteration raises (a solver error, a refused state, an interrupt): the state and
+        row where that happened are kept, with the reason.
         """
         planning, budget = self.planning, self.settings.max_iterations
         watch = Stopwatch()  # each iteration's stages; restarted at its end
@@ -117,14 +149,13 @@ class IterativePlanner:
                 step = self.loop.step(state, desired, plan.contact_jacobian)
                 recorder.record(row, self._record(configuration, state, plan, step))
                 # Line 7: the new state, fed back to the planner.
-                state = step.state
-                row += 1
+                recorder.iteration_time[row] = watch.total()
+                state, row = step.state, row + 1
                 if progress is not None:
                     progress(row, budget, float(recorder.object_error[row - 1, 0]))
-                recorder.iteration_time[row - 1] = watch.total()
                 watch.restart()
-        except hqp.SolverError as error:
-            return _LoopEnd(row, state, False, error)
+        except BaseException as error:  # kept with the rows; run() says or raises it
+            return _LoopEnd(row, state, False, RunStop.of(error, f"iteration {row}"))
         return _LoopEnd(row, state, converged, None)
 
     def _record(

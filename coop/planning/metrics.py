@@ -36,6 +36,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from coop._checks import is_positive
+from coop.exceptions import PlannerError
 from coop.planning.trajectory import STAGES, Trajectory
 
 CLOSURE_LOSS = 1e-3
@@ -54,6 +56,12 @@ class Metrics:
 
     Attributes:
         converged: The object ended within the goal tolerance.
+        status: How the run ended, :attr:`coop.Trajectory.status`: one of
+            :data:`coop.RUN_STATUSES` (``"converged"``, ``"not_converged"``,
+            ``"solver_error"``, ``"step_error"``, ``"interrupted"``, ``"error"``). The
+            record's own outcome, independent of ``goal_tolerance``.
+        failure_cause: Why the run stopped short, in words
+            (:attr:`coop.Trajectory.failure_cause`); empty for a converged run.
         final_position_error_m: Object's distance to the goal at the end [m].
         final_orientation_error_rad: Its rotation angle to the goal at the end [rad].
         min_obstacle_distance_m: Smallest signed distance of any pair with a static
@@ -71,6 +79,9 @@ class Metrics:
         slip_distance_m: Largest integrated true slip of a contact over the run [m].
         max_closure_error_m: Largest linear closure error ``||Phi_c||`` [m].
         max_closure_angle_rad: Largest angular closure error of a rigid grasp [rad].
+        hold_min_normal_force_N: Smallest normal force of any contact during the grasp hold
+            before the record (``extras["hold"]``) [N] (< 0: a contact pulled; NaN if the
+            run has no hold).
         force_rms_error_N: RMS of ``lambda - lambda_d`` over rows and force components [N].
         torque_rms_error_Nm: The same over a rigid grasp's torque components [N m]
             (0 without).
@@ -83,6 +94,8 @@ class Metrics:
     """
 
     converged: bool
+    status: str
+    failure_cause: str
     final_position_error_m: float
     final_orientation_error_rad: float
     min_obstacle_distance_m: float
@@ -96,6 +109,7 @@ class Metrics:
     slip_distance_m: float
     max_closure_error_m: float
     max_closure_angle_rad: float
+    hold_min_normal_force_N: float
     force_rms_error_N: float
     torque_rms_error_Nm: float
     max_joint_limit_excess_rad: float
@@ -116,6 +130,15 @@ class Metrics:
             return value
 
         return {k: clean(v) for k, v in asdict(self).items()}
+
+
+def _check_tolerance(goal_tolerance: object) -> None:
+    pair = isinstance(goal_tolerance, tuple | list | np.ndarray) and len(goal_tolerance) == 2
+    if not (pair and all(is_positive(value) for value in goal_tolerance)):  # type: ignore[union-attr]
+        raise PlannerError(
+            "compute_metrics: goal_tolerance must be (position > 0 [m], orientation > 0 [rad]), "
+            f"got {goal_tolerance!r}"
+        )
 
 
 def _finite_max(values: np.ndarray, empty: float = 0.0) -> float:
@@ -140,7 +163,12 @@ def compute_metrics(
 
     Returns:
         The metrics.
+
+    Raises:
+        PlannerError: ``goal_tolerance`` is not two finite values > 0.
     """
+    if goal_tolerance is not None:
+        _check_tolerance(goal_tolerance)
     final_error = trajectory.object_error[-1] if len(trajectory) else np.full(2, np.nan)
     if goal_tolerance is None:
         converged = bool(trajectory.extras.get("converged", False))
@@ -169,6 +197,8 @@ def compute_metrics(
     contacts = _contact_figures(trajectory)
     return Metrics(
         converged=converged,
+        status=trajectory.status,
+        failure_cause=trajectory.failure_cause,
         final_position_error_m=float(final_error[0]),
         final_orientation_error_rad=float(final_error[1]),
         min_obstacle_distance_m=_finite_min(trajectory.min_obstacle_distance),
@@ -178,6 +208,9 @@ def compute_metrics(
         **contacts,
         max_closure_error_m=_finite_max(trajectory.closure_error),
         max_closure_angle_rad=_finite_max(trajectory.closure_angle),
+        hold_min_normal_force_N=float(
+            trajectory.extras.get("hold", {}).get("min_normal_force", math.nan)
+        ),
         force_rms_error_N=float(np.sqrt(np.mean(force_error**2))) if force_error.size else 0.0,
         torque_rms_error_Nm=(
             float(np.sqrt(np.mean(torque_error**2))) if torque_error.size else 0.0

@@ -27,7 +27,7 @@ from coop.model.contact_readings import ContactReadings, contact_readings
 from coop.model.poses import pose_error
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
-from coop.planning.trajectory import STAGES, Trajectory
+from coop.planning.trajectory import RUN_STATUSES, STAGES, Trajectory
 
 Array = npt.NDArray[np.float64]
 
@@ -307,6 +307,7 @@ class TrajectoryRecorder:
             waypoint: The waypoint the goal task pulls to there.
         """
         monitor = self._monitor()
+        self._clear_commands(row)
         self.t[row] = row * monitor.dt
         self.q[row] = configuration.q
         self.v[row] = v
@@ -322,6 +323,15 @@ class TrajectoryRecorder:
         self.contact_drift[row] = readings.contact_point_drift
         self.slip_speed[row] = readings.slip_speed
 
+    def _clear_commands(self, row: int) -> None:
+        """Empty the command columns of ``row``: an interrupted iteration may have begun it."""
+        for column in (self.q_d, self.v_d, self.tau, self.lam, self.lam_d, self.level_residuals,
+                       self.normal_force, self.tangential_force, self.contact_gap,
+                       self.tip_drift, self.contact_drift, self.slip_speed, self.timings,
+                       self.iteration_time):
+            column[row] = np.nan
+        self.saturated[row] = False
+
     def _record_state(self, row: int, state: StateMeasures) -> None:
         self.min_distance[row] = state.min_distance
         self.min_obstacle_distance[row] = state.min_obstacle_distance
@@ -334,8 +344,30 @@ class TrajectoryRecorder:
             raise PlannerError("TrajectoryRecorder: recording a row needs a monitor")
         return self.monitor
 
-    def finish(self, method: str, dt: float, extras: dict | None = None) -> Trajectory:
-        """The rows written so far as a :class:`Trajectory`."""
+    def finish(
+        self,
+        method: str,
+        dt: float,
+        extras: dict | None = None,
+        status: str = "not_converged",
+        failure_cause: str = "",
+    ) -> Trajectory:
+        """The rows written so far as a :class:`Trajectory`.
+
+        Args:
+            method: The trajectory's method.
+            dt: Its step [s].
+            extras: Method-specific details.
+            status: How the run ended, one of :data:`~coop.planning.trajectory.RUN_STATUSES`.
+            failure_cause: Why a run that did not converge stopped, in words.
+
+        Raises:
+            PlannerError: ``status`` is not one of them.
+        """
+        if status not in RUN_STATUSES:
+            raise PlannerError(
+                f"TrajectoryRecorder.finish: status must be one of {RUN_STATUSES}, got {status!r}"
+            )
         k = self.count
         return Trajectory(
             method=method,
@@ -368,5 +400,7 @@ class TrajectoryRecorder:
             timings=self.timings[:k].copy(),
             iteration_time=self.iteration_time[:k].copy(),
             friction_coefficient=self.friction_coefficient,
+            status=status,
+            failure_cause=failure_cause,
             extras=dict(extras or {}),
         )

@@ -5,14 +5,68 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+
+import hqp
+from coop.exceptions import CoopError
 
 Array = npt.NDArray[np.float64]
 
 STAGES = ("stack_build", "hqp", "controller", "dynamics")
 """The four stages of a planner iteration, in the order of :attr:`Trajectory.timings`."""
+
+RUN_STATUSES = (
+    "converged", "not_converged", "solver_error", "step_error", "interrupted", "error"
+)
+"""How a run ended, :attr:`Trajectory.status` (and :attr:`coop.Metrics.status`); the
+reason in words is :attr:`Trajectory.failure_cause`:
+
+* ``"converged"``: the object reached its goal within the scenario's tolerance (a system
+  without an object: its contacts held to the end of the budget);
+* ``"not_converged"``: the run ended without it, the budget spent (for the two-stage method
+  also: its last round ended by a violation, :attr:`coop.Round.violation`);
+* ``"solver_error"``: the hqp backend could not solve a stack (:class:`hqp.SolverError`);
+  the rows up to that iteration are kept and the run returns;
+* ``"step_error"``: the controller, the plant or the model refused the state of an iteration
+  (a :class:`coop.CoopError` or :class:`hqp.HQPError`, e.g. a singular contact projection
+  or a NaN state after a step too large for the dynamics); the rows up to it are kept and
+  the run returns;
+* ``"interrupted"``: a ``KeyboardInterrupt`` (Ctrl-C, SIGINT) stopped the run; the planner
+  keeps the rows up to it in its ``last_run`` and raises the interrupt again;
+* ``"error"``: any other exception (a bug) stopped the run; kept in ``last_run`` likewise,
+  then raised again.
+"""
+
+
+class RunStop(NamedTuple):
+    """Why a planner's loop stopped before its end, and what to raise once the rows are kept.
+
+    Attributes:
+        status: ``"solver_error"``, ``"step_error"``, ``"interrupted"`` or ``"error"``
+            (:data:`RUN_STATUSES`).
+        failure_cause: Where and why, in words: ``"<where>: <exception type>: <message>"``.
+        raised: The exception to raise again once the record is closed (``None`` for a
+            solver or step error, which the record reports instead).
+    """
+
+    status: str
+    failure_cause: str
+    raised: BaseException | None
+
+    @classmethod
+    def of(cls, error: BaseException, where: str) -> RunStop:
+        """The stop for ``error`` caught at ``where`` (e.g. ``"iteration 12"``)."""
+        cause = f"{where}: {type(error).__name__}: {error}".rstrip(": ")
+        if isinstance(error, hqp.SolverError):
+            return cls("solver_error", cause, None)
+        if isinstance(error, CoopError | hqp.HQPError):
+            return cls("step_error", cause, None)
+        if isinstance(error, KeyboardInterrupt):
+            return cls("interrupted", cause, error)
+        return cls("error", cause, error)
 
 
 class Stopwatch:
@@ -86,6 +140,11 @@ class Trajectory:
             shape (N,) [s].
         friction_coefficient: The cone the contact forces are measured against [-] (the
             settings'; NaN: none).
+        status: How the run ended, one of :data:`RUN_STATUSES`.
+        failure_cause: Why a run that did not converge stopped, in words
+            (``"<where>: <exception type>: <message>"`` for a stop by an exception, e.g.
+            ``"iteration 1: SolverError: ..."``; for ``"not_converged"`` what was left);
+            empty for a converged run.
         extras: Method-specific details (e.g. the two-stage rounds).
     """
 
@@ -119,6 +178,8 @@ class Trajectory:
     timings: Array
     iteration_time: Array
     friction_coefficient: float = math.nan
+    status: str = "not_converged"
+    failure_cause: str = ""
     extras: dict = field(default_factory=dict)
 
     @property

@@ -27,7 +27,7 @@ from coop.planning.recording import PlantMonitor, StepRecord, TrajectoryRecorder
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
 from coop.planning.stack import PlanningStack
-from coop.planning.trajectory import Stopwatch, Trajectory
+from coop.planning.trajectory import RunStop, Stopwatch, Trajectory
 
 Array = npt.NDArray[np.float64]
 
@@ -47,8 +47,11 @@ class Round:
         executed_iterations: Steps executed before the round ended.
         execution_time_s: Wall time of stage 2 [s].
         violation: ``None``, or what ended it: ``"collision"``, ``"contact_loss"``,
-            ``"joint_limit"`` or ``"goal_missed"``.
-        violation_time: Time of the violation [s], or ``None``.
+            ``"joint_limit"`` or ``"goal_missed"``; ``"solver_error"`` (its plan could not
+            be solved, nothing executed), ``"step_error"``, ``"interrupted"`` or ``"error"``
+            when the run stopped there (:attr:`Trajectory.status`).
+        violation_time: Time of the violation [s] (of the step a stop interrupted), or
+            ``None``.
         final_position_error_m: Object's distance to the goal at the round's end [m].
     """
 
@@ -72,6 +75,7 @@ class _Execution(NamedTuple):
     state: PlantState
     row: int
     violation: str | None
+    stop: RunStop | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,6 +138,7 @@ class TwoStagePlanner:
         self.planning = PlanningStack(scenario, self.settings)
         self.loop = ClosedLoop(scenario, self.settings, self.planning)
         self.monitor = PlantMonitor(scenario, self.planning)
+        self.last_run: TwoStageResult | None = None
 
     # -- stage 1 ----------------------------------------------------------------
 
@@ -156,7 +161,8 @@ class TwoStagePlanner:
             waypoint: Waypoint the executed state was heading to (replanning).
 
         Returns:
-            The kinematic trajectory (``q``, ``v``; no forces).
+            The kinematic trajectory (``q``, ``v``; no forces). A stack the backend
+            cannot solve ends it: ``status="solver_error"``, the steps before it kept.
         """
         system = self.scenario.system
         solver = self.planning.make_solver(self.kinematic_solver)
@@ -168,23 +174,30 @@ class TwoStagePlanner:
         recorder = self.monitor.recorder(budget)
         q = np.array(q_start, dtype=float)
         watch = Stopwatch()
-        row = 0
-        while not (reached := self.planning.arrived(q)) and row < budget:
-            watch.restart()
-            if row:
-                configuration.update(q)
-            step = self.planning.plan(configuration, solver, watch, forces=False)
-            timings = (step.build_time, step.solve_time, 0.0, 0.0)
-            recorder.record(row, StepRecord(
-                configuration, step.v_d, step.phi, step.residuals, self.planning.waypoint, timings
-            ))
-            recorder.iteration_time[row] = watch.total()
-            q = step.q_d
-            row += 1
+        row, reached, failure = 0, False, ""
+        try:
+            while not (reached := self.planning.arrived(q)) and row < budget:
+                watch.restart()
+                if row:
+                    configuration.update(q)
+                step = self.planning.plan(configuration, solver, watch, forces=False)
+                timings = (step.build_time, step.solve_time, 0.0, 0.0)
+                recorder.record(row, StepRecord(
+                    configuration, step.v_d, step.phi, step.residuals, self.planning.waypoint,
+                    timings,
+                ))
+                recorder.iteration_time[row] = watch.total()
+                q = step.q_d
+                row += 1
+        except hqp.SolverError as error:
+            failure = RunStop.of(error, f"plan step {row}").failure_cause
         configuration.update(q)
         # A kinematic plan ends where it stops: no velocity after the last step.
         recorder.record_final(row, configuration, np.zeros(system.nv), self.planning.waypoint)
-        return recorder.finish("kinematic", self.settings.dt, {"converged": reached})
+        status = "solver_error" if failure else ("converged" if reached else "not_converged")
+        return recorder.finish(
+            "kinematic", self.settings.dt, {"converged": reached}, status, failure
+        )
 
     # -- stage 2 ----------------------------------------------------------------
 
@@ -199,10 +212,22 @@ class TwoStagePlanner:
             progress: Called after each executed step (for a progress bar).
 
         Returns:
-            The joined executed trajectory, the rounds and the plans.
+            The joined executed trajectory, the rounds and the plans, also left in
+            :attr:`last_run`. The trajectory's ``status`` says how the run ended
+            (:data:`~coop.planning.trajectory.RUN_STATUSES`), its ``failure_cause`` why:
+            ``"solver_error"`` when a plan could not be solved (its round executes nothing;
+            the rows before it kept), ``"step_error"`` when the controller or the plant
+            refused a state, ``"not_converged"`` when the last round ended by a violation
+            or the budget was spent.
+
+        Raises:
+            KeyboardInterrupt: The run was interrupted; :attr:`last_run` holds the rows up
+                to the interrupt, with ``status="interrupted"``. Any other exception (a
+                bug) is raised likewise, after the rows are kept (``status="error"``).
         """
         scenario, settings = self.scenario, self.settings
         budget = self.budget_factor * settings.max_iterations
+        self.last_run = None
         self.loop.reset()
         held = self.loop.hold(scenario.q0, settings.hold_time)
         state = held.state
@@ -210,29 +235,52 @@ class TwoStagePlanner:
         configuration = scenario.system.configuration(state.q)
         rounds: list[Round] = []
         plans: list[Trajectory] = []
-        row = 0
+        row, stop = 0, None
         for index in range(self.max_rounds):
             if row >= budget:
                 break
             watch = Stopwatch()
-            if index == 0:
-                plan = self.plan(state.q, budget - row)
-            else:
-                plan = self.plan(state.q, budget - row, state.v, int(recorder.waypoint[row - 1]))
+            try:
+                if index == 0:
+                    plan = self.plan(state.q, budget - row)
+                else:
+                    waypoint = int(recorder.waypoint[row - 1])
+                    plan = self.plan(state.q, budget - row, state.v, waypoint)
+            except BaseException as error:  # kept with the rows; said or raised below
+                stop = RunStop.of(error, f"round {index}, planning")
+                break
             planning_time = watch.total()
             plans.append(plan)
             watch.restart()
-            execution = self._execute(plan, state, configuration, recorder, row, budget, progress)
+            if plan.status == "solver_error":
+                stop = RunStop("solver_error", f"round {index}, {plan.failure_cause}", None)
+                execution = _Execution(state, row, None, stop)
+            else:
+                execution = self._execute(
+                    plan, state, configuration, recorder, row, budget, progress
+                )
             configuration.update(execution.state.q)
             rounds.append(self._round(index, plan, planning_time, row, execution, watch))
-            state, row = execution.state, execution.row
-            if rounds[-1].violation is None:
+            state, row, stop = execution.state, execution.row, execution.stop
+            if stop is not None or rounds[-1].violation is None:
                 break
         final_waypoint = int(recorder.waypoint[row - 1]) if row else 0
         recorder.record_final(row, configuration, state.v, final_waypoint)
         extras = self._extras(rounds, held, state)
-        trajectory = recorder.finish(self.method, settings.dt, extras)
-        return TwoStageResult(trajectory, tuple(rounds), tuple(plans))
+        if stop is not None:
+            status, cause = stop.status, stop.failure_cause
+            extras["converged"] = False
+        elif extras["converged"]:
+            status, cause = "converged", ""
+        else:
+            last = rounds[-1] if rounds else None
+            ended = f"ended by {last.violation}" if last and last.violation else "spent"
+            status, cause = "not_converged", f"{len(rounds)} rounds, the last {ended}"
+        trajectory = recorder.finish(self.method, settings.dt, extras, status, cause)
+        self.last_run = TwoStageResult(trajectory, tuple(rounds), tuple(plans))
+        if stop is not None and stop.raised is not None:
+            raise stop.raised
+        return self.last_run
 
     def _execute(
         self,
@@ -254,33 +302,35 @@ class TwoStagePlanner:
         watch = Stopwatch()
         violation = None
         planning.start_motion_from(state.v)
-        for j in range(plan.iterations):
-            watch.restart()
-            if row:
-                configuration.update(state.q)
-            jacobian = system.contact_jacobian(configuration)
-            lam_d, normal_matrix = planning.force_reference(
-                configuration, jacobian, velocity=state.v,
-                object_acceleration=planning.commanded_object_acceleration(plan.v[j]),
-            )
-            build_time = watch.lap()
-            # Open execution: the plan's next configuration and its velocity.
-            desired = LoopReference(plan.q[j + 1], plan.v[j], lam_d)
-            step = self.loop.step(state, desired, jacobian)
-            recorder.record(row, StepRecord(
-                configuration, state.v, self.monitor.contact_error_at(configuration),
-                plan.level_residuals[j], int(plan.waypoint[j]),
-                (build_time, 0.0, step.controller_time, step.dynamics_time),
-                desired.q_d, desired.v_d, lam_d, normal_matrix, step.plant,
-            ))
-            recorder.iteration_time[row] = watch.total()
-            violation = self._violation(recorder, row)
-            state = step.state
-            row += 1
-            if progress is not None:
-                progress(row, budget, float(recorder.object_error[row - 1, 0]))
-            if violation is not None:
-                break
+        try:
+            for j in range(plan.iterations):
+                watch.restart()
+                if row:
+                    configuration.update(state.q)
+                jacobian = system.contact_jacobian(configuration)
+                lam_d, normal_matrix = planning.force_reference(
+                    configuration, jacobian, velocity=state.v,
+                    object_acceleration=planning.commanded_object_acceleration(plan.v[j]),
+                )
+                build_time = watch.lap()
+                # Open execution: the plan's next configuration and its velocity.
+                desired = LoopReference(plan.q[j + 1], plan.v[j], lam_d)
+                step = self.loop.step(state, desired, jacobian)
+                recorder.record(row, StepRecord(
+                    configuration, state.v, self.monitor.contact_error_at(configuration),
+                    plan.level_residuals[j], int(plan.waypoint[j]),
+                    (build_time, 0.0, step.controller_time, step.dynamics_time),
+                    desired.q_d, desired.v_d, lam_d, normal_matrix, step.plant,
+                ))
+                recorder.iteration_time[row] = watch.total()
+                violation = self._violation(recorder, row)
+                state, row = step.state, row + 1
+                if progress is not None:
+                    progress(row, budget, float(recorder.object_error[row - 1, 0]))
+                if violation is not None:
+                    break
+        except BaseException as error:  # kept with the rows; run() says or raises it
+            return _Execution(state, row, None, RunStop.of(error, f"executed step {row}"))
         return _Execution(state, row, violation)
 
     def _round(
@@ -295,13 +345,15 @@ class TwoStagePlanner:
         """Round ``index`` from its plan and its execution (the configuration updated).
 
         An execution that ends without a violation but short of the goal is
-        ``"goal_missed"``.
+        ``"goal_missed"``; one that a stop ended has the stop's status.
         """
         dt = self.settings.dt
         q = execution.state.q
         position = self.monitor.object_error(q)[0]
-        violation = execution.violation
-        if violation is None and not self.planning.arrived(q):
+        violation, last_row = execution.violation, execution.row - 1
+        if execution.stop is not None:
+            violation, last_row = execution.stop.status, execution.row
+        elif violation is None and not self.planning.arrived(q):
             violation = "goal_missed"
         return Round(
             index=index,
@@ -314,7 +366,7 @@ class TwoStagePlanner:
             executed_iterations=execution.row - start_row,
             execution_time_s=execution_watch.total(),
             violation=violation,
-            violation_time=None if violation is None else (execution.row - 1) * dt,
+            violation_time=None if violation is None else last_row * dt,
             final_position_error_m=float(position),
         )
 
