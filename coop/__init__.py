@@ -107,6 +107,7 @@ from coop.model import (
 )
 from coop.planning import (
     RUN_STATUSES,
+    START_CLOSURE_TOLERANCE,
     ClosedLoop,
     ForceReference,
     GraspForceReference,
@@ -134,6 +135,7 @@ from coop.planning import (
     TwoStagePlanner,
     TwoStageResult,
     compute_metrics,
+    make_scenario,
 )
 from coop.scenarios import (
     pa10_planar_posture,
@@ -218,6 +220,7 @@ __all__ = [
     "RUN_STATUSES",
     "Round",
     "RunStop",
+    "START_CLOSURE_TOLERANCE",
     "Scenario",
     "SimulationStep",
     "Simulator",
@@ -249,6 +252,7 @@ __all__ = [
     "load_arm",
     "load_contact_forces",
     "load_pa10",
+    "make_scenario",
     "merge_capsules",
     "normal_force_matrix",
     "object_gravity_wrench",

@@ -4,10 +4,10 @@
 * :func:`two_panda`: two Franka Panda arms lift a box over a low wall;
 * :func:`pa10_wall`: one PA10 pressing its tip on a rigid wall, for controller tests.
 
-Each returns a :class:`Scenario`: the system, a contact-satisfying start ``q0`` (from
-:func:`coop.solve_initial_configuration`), the object's goal and via points, the desired
-contact forces, and suggested planner settings. World frame: z up, floor at z = 0 (the floor
-is not an obstacle).
+Each returns a :class:`Scenario` made by :func:`coop.make_scenario`: the system, a
+contact-satisfying start ``q0`` (from :func:`coop.solve_initial_configuration`), the object's
+goal and via points, the squeeze, and suggested planner settings. World frame: z up, floor at
+z = 0 (the floor is not an obstacle).
 """
 
 from __future__ import annotations
@@ -19,47 +19,17 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-import hqp
 from coop.control.force_motion_law import ForceMotionGains
 from coop.exceptions import SystemDefinitionError
 from coop.model.arms import ArmSpec, pa10_arm, panda_arm
 from coop.model.build import build_system
-from coop.model.contact_forces import internal_contact_forces, load_contact_forces
 from coop.model.initial_configuration import solve_initial_configuration
 from coop.model.pa10 import PA10_ARMATURE, load_pa10
 from coop.model.specs import ContactSpec, ObjectSpec, ObstacleSpec
 from coop.model.system import CooperativeSystem
-from coop.planning.scenario import Scenario
+from coop.planning.scenario import Scenario, make_scenario
 
 Array = npt.NDArray[np.float64]
-
-
-def _finish(
-    name: str,
-    system: CooperativeSystem,
-    q0: Array,
-    contact_force: float,
-    **settings: object,
-) -> Scenario:
-    """Package a scenario: the forces at ``q0`` and the read-only start."""
-    configuration = hqp.Configuration(system.model, q0)
-    forces = np.full(len(system.contacts), float(contact_force))
-    lambda_d = internal_contact_forces(system, configuration, forces)
-    if system.object is not None:
-        lambda_load = load_contact_forces(system, configuration)
-    else:
-        lambda_load = np.zeros(system.n_contact_rows)
-    for array in (q0, forces, lambda_d, lambda_load):
-        array.setflags(write=False)
-    return Scenario(
-        name=name,
-        system=system,
-        q0=q0,
-        contact_force=forces,
-        lambda_d=lambda_d,
-        lambda_load=lambda_load,
-        **settings,  # type: ignore[arg-type]
-    )
 
 
 def _paragraph(function: object) -> str:
@@ -175,16 +145,15 @@ def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenar
         ContactSpec(2, (0.0, half[1], 0.0), "point"),
     ]
     system = build_system(arms, box, contacts, [shelf])
-    q0 = solve_initial_configuration(system, solver=solver)
     goal = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2] + lift]))
     via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
-    return _finish(
-        "three_pa10",
+    return make_scenario(
         system,
-        q0,
-        contact_force,
-        object_goal=goal,
-        via_points=(via,),
+        goal,
+        (via,),
+        contact_force=contact_force,
+        name="three_pa10",
+        solver=solver,
         dt=1e-3,
         max_iterations=10000,
         safety_distance=0.01,
@@ -246,14 +215,13 @@ def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenari
         for spec, info in zip(arms, probe.arms, strict=True)
     ]
     system = make(arms, pin.SE3(np.eye(3), start))
-    q0 = solve_initial_configuration(system, solver=solver)
-    return _finish(
-        "two_panda",
+    return make_scenario(
         system,
-        q0,
-        contact_force,
-        object_goal=goal,
-        via_points=(via,),
+        goal,
+        (via,),
+        contact_force=contact_force,
+        name="two_panda",
+        solver=solver,
         dt=1e-3,
         max_iterations=10000,
         safety_distance=0.01,
@@ -287,21 +255,17 @@ def pa10_wall(contact_force: float = 20.0, solver: str = "proxsuite") -> Scenari
         0, (-0.025, 0.0, height - 0.50), "frictionless", surface="obstacle0"
     )
     system = build_system([arm], None, [contact], [wall])
-    q0 = solve_initial_configuration(system, solver=solver)
-    tangent = np.array([0.0, 1.0, 0.0])
-    tangent.setflags(write=False)
-    return _finish(
-        "pa10_wall",
+    return make_scenario(
         system,
-        q0,
-        contact_force,
-        object_goal=None,
-        via_points=(),
+        None,
+        contact_force=contact_force,
+        name="pa10_wall",
+        solver=solver,
         dt=1e-3,
         max_iterations=5000,
         safety_distance=0.01,
         influence_distance=0.05,
         controller_gains=_pa10_gains(),
-        tangent=tangent,
+        tangent=np.array([0.0, 1.0, 0.0]),
         description=_paragraph(pa10_wall),
     )

@@ -32,7 +32,9 @@ from coop.planning.recording import (
     TrajectoryRecorder,
 )
 from coop.planning.scenario import (
+    START_CLOSURE_TOLERANCE,
     Scenario,
+    make_scenario,
 )
 from coop.planning.settings import (
     PlannerSettings,
@@ -74,6 +76,7 @@ __all__ = [
     "RUN_STATUSES",
     "Round",
     "RunStop",
+    "START_CLOSURE_TOLERANCE",
     "Scenario",
     "SqueezeReference",
     "StateMeasures",
@@ -85,4 +88,5 @@ __all__ = [
     "TwoStagePlanner",
     "TwoStageResult",
     "compute_metrics",
+    "make_scenario",
 ]
