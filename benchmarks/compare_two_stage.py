@@ -25,28 +25,35 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
+from typing import TYPE_CHECKING
 
-import hqp
-from coop._checks import is_positive
-from coop.planning.iterative import IterativePlanner
-from coop.planning.metrics import Metrics, compute_metrics
-from coop.planning.settings import (
-    CONTACT_MODELS,
-    FORCE_REFERENCES,
-    PLANTS,
-    PlannerSettings,
+from benchmarks._cli import (
+    Parser,
+    check_outputs,
+    output_directory,
+    output_file,
+    run_main,
+    write_outputs,
+    write_text,
 )
-from coop.planning.two_stage import TwoStagePlanner
-from coop.scenarios import three_pa10, two_panda
 
-SCENARIOS = {"three_pa10": three_pa10, "two_panda": two_panda}
+if TYPE_CHECKING:
+    from coop.planning.metrics import Metrics
+    from coop.planning.settings import PlannerSettings
+
+# The library is imported in run() and main(), after the output paths are checked: its
+# import takes seconds, a bad --json must not wait for it.
+
+PROG = "compare_two_stage"
+SCENARIOS = ("three_pa10", "two_panda")
 
 ROWS = (
+    ("status", "status", "{}"),
     ("converged", "converged", "{}"),
     ("final_position_error_m", "final position error [mm]", "{:.2f}", 1e3),
     ("final_orientation_error_rad", "final orientation error [deg]", "{:.2f}", 57.29577951308232),
@@ -143,11 +150,18 @@ def run(
     lock_tilt: bool | None = None,
 ) -> dict:
     """Run both methods and return the report (also what ``--json`` writes)."""
+    import coop.scenarios
+    import hqp
+    from coop.planning.iterative import IterativePlanner
+    from coop.planning.metrics import compute_metrics
+    from coop.planning.settings import PlannerSettings
+    from coop.planning.two_stage import TwoStagePlanner
+
     if scenario_name not in SCENARIOS:
         raise SystemExit(f"unknown scenario {scenario_name!r}; choose from {sorted(SCENARIOS)}")
     if solver not in hqp.available_solvers():
         raise SystemExit(f"unknown solver {solver!r}; available: {hqp.available_solvers()}")
-    scenario = SCENARIOS[scenario_name]()
+    scenario = getattr(coop.scenarios, scenario_name)()
     settings = PlannerSettings(
         solver=solver, max_iterations=max_iterations, plant=plant, contacts=contacts,
         friction_coefficient=friction, force_reference=force_reference, lock_tilt=lock_tilt,
@@ -234,18 +248,25 @@ def _friction(text: str) -> float:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not is_positive(value):
+    if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
     return value
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    argv = sys.argv[1:] if argv is None else list(argv)
+    check_outputs(PROG, argv, files=("--json", "--html"), directories=("--plots",))
+    import hqp
+    from coop.planning.settings import CONTACT_MODELS, FORCE_REFERENCES, PLANTS
+
+    parser = Parser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="three_pa10", choices=sorted(SCENARIOS))
     parser.add_argument("--solver", default="proxsuite", help="hqp backend of both stacks")
-    parser.add_argument("--json", help="write the report to this file")
-    parser.add_argument("--plots", help="write PNG figures to this directory")
-    parser.add_argument("--html", help="write an HTML animation of both motions to this file")
+    parser.add_argument("--json", type=output_file, help="write the report to this file")
+    parser.add_argument("--plots", type=output_directory,
+                        help="write PNG figures to this directory")
+    parser.add_argument("--html", type=output_file,
+                        help="write an HTML animation of both motions to this file")
     parser.add_argument("--max-iterations", type=int, help="iteration budget (scenario's if unset)")
     parser.add_argument("--kinematic-solver", default="dls",
                         help="backend of the two-stage kinematic plan (Algorithm 1 + DLS)")
@@ -267,6 +288,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if args.contacts == "friction" and args.plant != "mujoco":
         parser.error("--contacts friction needs --plant mujoco (the own plant's contacts are "
                      "Eq. 12's bilateral ones)")
+    if args.solver not in hqp.available_solvers():
+        parser.error(f"unknown solver {args.solver!r}; available: {hqp.available_solvers()}")
 
     print(f"compare_two_stage: {args.scenario}, stack solver {args.solver}, two-stage kinematic "
           f"plan with {args.kinematic_solver}; {args.plant} plant, {args.contacts} contacts, "
@@ -292,23 +315,38 @@ def main(argv: Sequence[str] | None = None) -> dict:
         print(f"two-stage round {r['index']}: planned {r['planned_iterations']} steps in "
               f"{r['planning_time_s']:.2f} s (reached goal: {r['plan_reached_goal']}), executed "
               f"{r['executed_iterations']}, ended by {r['violation'] or 'success'}")
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.json, "w") as handle:
-            json.dump(report, handle, indent=2)
-        print(f"wrote {args.json}")
-    if args.plots:
-        from coop.viz.plots import plot_trajectories
-
-        written = plot_trajectories(result["scenario"], result["trajectories"], args.plots)
-        print(f"wrote {len(written)} figures to {args.plots}")
-    if args.html:
-        from coop.viz.animation import write_html_animation
-
-        path = write_html_animation(result["scenario"], result["trajectories"], args.html)
-        print(f"wrote {path}")
+    for name, trajectory in result["trajectories"].items():
+        if trajectory.failure_cause:
+            print(f"{name}: {trajectory.status}: {trajectory.failure_cause}")
+    if not write_outputs(parser.prog, _writers(args, result)):
+        raise SystemExit(2)
     return report
 
 
+def _writers(args: argparse.Namespace, result: dict) -> list[tuple[str, object]]:
+    """The requested outputs, each a ``(what, write)`` pair for :func:`write_outputs`."""
+    scenario, trajectories = result["scenario"], result["trajectories"]
+    writers: list[tuple[str, object]] = []
+    if args.json:
+        report = json.dumps(result["report"], indent=2)
+        writers.append(("--json", lambda: write_text(args.json, report)))
+    if args.plots:
+        def plots() -> str:
+            from coop.viz.plots import plot_trajectories
+
+            written = plot_trajectories(scenario, trajectories, args.plots)
+            return f"wrote {len(written)} figures to {args.plots}"
+
+        writers.append(("--plots", plots))
+    if args.html:
+        def html() -> str:
+            from coop.viz.animation import write_html_animation
+
+            return f"wrote {write_html_animation(scenario, trajectories, args.html)}"
+
+        writers.append(("--html", html))
+    return writers
+
+
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(run_main(PROG, main, sys.argv[1:]))

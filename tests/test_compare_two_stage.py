@@ -1,12 +1,19 @@
 """The main job's CLI end to end, with a short iteration limit, and its JSON schema."""
 
 import json
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
 from benchmarks import compare_two_stage
 
 METRIC_KEYS = {
+    "status",
+    "failure_cause",
+    "hold_min_normal_force_N",
     "converged",
     "final_position_error_m",
     "final_orientation_error_rad",
@@ -126,11 +133,99 @@ def test_bad_plant_flags_exit_with_a_message(arguments, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_unknown_scenario_and_solver_are_refused():
-    with pytest.raises(SystemExit):
+def test_unknown_scenario_and_solver_are_refused(capsys):
+    with pytest.raises(SystemExit) as caught:
         compare_two_stage.main(["--scenario", "nowhere"])
-    with pytest.raises(SystemExit, match="unknown solver"):
+    assert caught.value.code == 2
+    with pytest.raises(SystemExit) as caught:
         compare_two_stage.main(["--solver", "gurobi", "--max-iterations", "5"])
+    assert caught.value.code == 2
+    assert "unknown solver 'gurobi'" in capsys.readouterr().err
+
+
+@pytest.fixture
+def no_run(monkeypatch):
+    def run(*args, **kwargs):
+        raise AssertionError("computed")
+
+    monkeypatch.setattr(compare_two_stage, "run", run)
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--json", "/proc/no/such/dir/report.json"], "argument --json: cannot write in /proc"),
+        (["--json", "{tmp}"], "is a directory, not a file"),
+        (["--json", "{tmp}/file.txt/report.json"], "file.txt is not a directory"),
+        (["--json", "{tmp}/file.txt/deeper/report.json"], "cannot write in"),
+        (["--html", "{tmp}/file.txt/motion.html"], "argument --html: "),
+        (["--plots", "{tmp}/file.txt"], "argument --plots: "),
+    ],
+)
+def test_a_bad_output_path_exits_2_in_one_line_before_computing(
+    arguments, message, tmp_path, no_run, capsys
+):
+    (tmp_path / "file.txt").write_text("in the way")
+    arguments = [a.replace("{tmp}", str(tmp_path)) for a in arguments]
+    with pytest.raises(SystemExit) as caught:
+        compare_two_stage.main(["--scenario", "two_panda", *arguments])
+    assert caught.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""  # nothing computed, nothing printed
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("compare_two_stage: error: ")
+    assert message in lines[0]
+
+
+def test_the_program_exits_2_with_one_line_for_an_unwritable_json():
+    """The acceptance: a bad --json path, run as a program (5 s is the issue's bound)."""
+    started = time.perf_counter()
+    process = subprocess.run(
+        [sys.executable, "-m", "benchmarks.compare_two_stage", "--json", "/proc/x/report.json"],
+        capture_output=True, text=True, timeout=60, cwd=Path(__file__).parents[1],
+    )
+    elapsed = time.perf_counter() - started
+    assert process.returncode == 2, process.stderr
+    assert process.stdout == "" and len(process.stderr.splitlines()) == 1
+    assert "Traceback" not in process.stderr
+    assert elapsed < 5.0  # the issue's bound; it checks the path before importing the library
+
+
+def test_each_output_is_written_on_its_own(tmp_path, monkeypatch, capsys):
+    """Plots that fail while written do not prevent the JSON and the animation."""
+    import coop.viz.plots
+
+    def broken(*args, **kwargs):
+        raise coop.VisualizationError("the test's plots fail")
+
+    monkeypatch.setattr(coop.viz.plots, "plot_trajectories", broken)
+    json_path, html_path = tmp_path / "report.json", tmp_path / "motion.html"
+    with pytest.raises(SystemExit) as caught:
+        compare_two_stage.main([
+            "--scenario", "two_panda", "--max-iterations", "5", "--json", str(json_path),
+            "--plots", str(tmp_path / "plots"), "--html", str(html_path),
+        ])
+    assert caught.value.code == 2
+    assert json.loads(json_path.read_text())["scenario"] == "two_panda"
+    assert "<script" in html_path.read_text()
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["compare_two_stage: error: could not write --plots: the test's plots fail"]
+
+
+def test_the_table_and_the_json_report_each_methods_status(outputs, capsys):
+    report, _ = outputs
+    iterative, two_stage = report["methods"]["iterative"], report["methods"]["two_stage"]
+    assert iterative["status"] == "not_converged"
+    assert iterative["failure_cause"].startswith("the budget of 150 iterations was spent")
+    assert two_stage["status"] == "not_converged" and two_stage["failure_cause"]
+    last = two_stage["rounds"][-1]
+    assert f"ended by {last['violation']}" in two_stage["failure_cause"] or (
+        "budget" in two_stage["failure_cause"])
+    compare_two_stage.main(["--scenario", "two_panda", "--max-iterations", "5"])
+    printed = capsys.readouterr().out
+    status_row = next(line for line in printed.splitlines() if line.startswith("status"))
+    assert status_row.split()[1:] == ["not_converged", "not_converged"]
+    assert "iterative: not_converged: the budget of 5 iterations was spent" in printed
 
 
 @pytest.mark.slow

@@ -273,9 +273,7 @@ class TwoStagePlanner:
         elif extras["converged"]:
             status, cause = "converged", ""
         else:
-            last = rounds[-1] if rounds else None
-            ended = f"ended by {last.violation}" if last and last.violation else "spent"
-            status, cause = "not_converged", f"{len(rounds)} rounds, the last {ended}"
+            status, cause = "not_converged", self._shortfall(rounds, row, budget)
         trajectory = recorder.finish(self.method, settings.dt, extras, status, cause)
         self.last_run = TwoStageResult(trajectory, tuple(rounds), tuple(plans))
         if stop is not None and stop.raised is not None:
@@ -368,6 +366,16 @@ class TwoStagePlanner:
             violation=violation,
             violation_time=None if violation is None else last_row * dt,
             final_position_error_m=float(position),
+        )
+
+    def _shortfall(self, rounds: list[Round], row: int, budget: int) -> str:
+        """Why a run that was not stopped did not converge, in words."""
+        if row >= budget:
+            return f"the budget of {budget} executed steps was spent in {len(rounds)} round(s)"
+        last = rounds[-1]
+        return (
+            f"round {last.index} (of at most {self.max_rounds}) ended by {last.violation}, "
+            f"the object {1e3 * last.final_position_error_m:.1f} mm from its goal"
         )
 
     def _extras(self, rounds: list[Round], held: HoldResult, state: PlantState) -> dict:
