@@ -18,14 +18,15 @@ the caches between control steps; the first arm's controller pays most of it). R
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
-from pathlib import Path
+from collections.abc import Sequence
 
 import numpy as np
 
 import coop
+from benchmarks._cli import Parser, output_file, run_main, write_outputs, write_text
 
 STAGES = {
     "force_motion_arm": "force-motion controller (Eq. 13), one arm",
@@ -105,12 +106,12 @@ def measure(steps: int = 2000) -> dict[str, object]:
     }
 
 
-def main() -> None:
-    """Print the table (and write ``--json``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Print the table (and write ``--json PATH``); the results."""
+    parser = Parser(prog="controller_cost", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="control steps to time")
-    parser.add_argument("--json", type=Path, default=None, help="write the results here")
-    arguments = parser.parse_args()
+    parser.add_argument("--json", type=output_file, default=None, help="write the results here")
+    arguments = parser.parse_args(argv)
     if arguments.steps < 1:
         parser.error("--steps must be >= 1")
     results = measure(arguments.steps)
@@ -119,9 +120,11 @@ def main() -> None:
     for key, label in STAGES.items():
         print(f"{label:<48} {results['median_us'][key]:>12.1f} {results['p90_us'][key]:>10.1f}")
     if arguments.json is not None:
-        arguments.json.write_text(json.dumps(results, indent=2) + "\n")
-        print(f"wrote {arguments.json}")
+        text = json.dumps(results, indent=2) + "\n"
+        if not write_outputs(parser.prog, [("--json", lambda: write_text(arguments.json, text))]):
+            raise SystemExit(2)
+    return results
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main("controller_cost", main, sys.argv[1:]))

@@ -30,9 +30,7 @@ prints the largest difference. Failures are counted, not hidden.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -41,6 +39,7 @@ import daqp
 import numpy as np
 
 import hqp
+from benchmarks._cli import Parser, output_file, run_main, write_outputs, write_text
 from benchmarks.paper_shaped_stacks import level_sizes, paper_shaped_stacks
 from benchmarks.stack_build_speed import measure_stack_build
 
@@ -220,17 +219,9 @@ def print_table(results: dict[str, dict]) -> None:
         )
 
 
-def _writable(path: str) -> str:
-    """``--json PATH`` checked before anything is computed (argparse exits with code 2)."""
-    directory = os.path.dirname(os.path.abspath(path))
-    if os.path.isdir(path) or not os.path.isdir(directory) or not os.access(directory, os.W_OK):
-        raise argparse.ArgumentTypeError(f"cannot write {path!r}")
-    return path
-
-
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--json", type=_writable, help="write the results to this file")
+    parser = Parser(prog="hqp_speed", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", type=output_file, help="write the results to this file")
     parser.add_argument("--count", type=int, default=1000, help="problems per sequence")
     parser.add_argument("--quick", action="store_true", help="100 problems, short sweep")
     args = parser.parse_args(argv)
@@ -288,11 +279,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "issue_11_ratios": ratios,
     }
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(report, handle, indent=2, default=float)
-        print(f"\nwrote {args.json}")
+        text = json.dumps(report, indent=2, default=float)
+        if not write_outputs(parser.prog, [("--json", lambda: write_text(args.json, text))]):
+            raise SystemExit(2)
     return report
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    sys.exit(run_main("hqp_speed", main, sys.argv[1:]))

@@ -27,9 +27,7 @@ round-off where the weighted problem trades it against the posture.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -39,6 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 import hqp
+from benchmarks._cli import Parser, output_file, run_main, write_outputs, write_text
 
 DT = 0.01  # [s]
 READY = np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])  # [rad]
@@ -186,16 +185,9 @@ def strictness(model: pin.Model, steps: int, pink_solver: str) -> dict:
     return errors
 
 
-def _writable(path: str) -> str:
-    directory = os.path.dirname(os.path.abspath(path))
-    if os.path.isdir(path) or not os.path.isdir(directory) or not os.access(directory, os.W_OK):
-        raise argparse.ArgumentTypeError(f"cannot write {path!r}")
-    return path
-
-
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--json", type=_writable, help="write the results to this file")
+    parser = Parser(prog="ik_speed", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--json", type=output_file, help="write the results to this file")
     parser.add_argument("--steps", type=int, default=300, help="states of the recorded run")
     parser.add_argument("--repeats", type=int, default=3, help="passes over the states")
     parser.add_argument("--solver", default="proxsuite", help="hqp's backend")
@@ -235,11 +227,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "python": sys.version.split()[0],
     }
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(report, handle, indent=2)
-        print(f"\nwrote {args.json}")
+        text = json.dumps(report, indent=2)
+        if not write_outputs(parser.prog, [("--json", lambda: write_text(args.json, text))]):
+            raise SystemExit(2)
     return report
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main("ik_speed", main, sys.argv[1:]))

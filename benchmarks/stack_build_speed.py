@@ -24,9 +24,10 @@ little each step so that no cache can hold. Run
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import coal
@@ -35,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 import hqp
+from benchmarks._cli import Parser, output_file, run_main, write_outputs, write_text
 
 N_ARMS = 3
 ARM_RADIUS = 0.75  # [m] distance of each arm base from the object's vertical axis
@@ -350,12 +352,12 @@ def measure_collision_rows(repeats: int = 1000, system: str = "three_pa10") -> d
     return timings
 
 
-def main() -> None:
-    """Print the stage's table (or ``--json``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Print the stage's table (and write ``--json PATH``); the results."""
+    parser = Parser(prog="stack_build_speed", description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=1000)
-    parser.add_argument("--json", action="store_true", help="print the results as JSON")
-    arguments = parser.parse_args()
+    parser.add_argument("--json", type=output_file, help="write the results to this file")
+    arguments = parser.parse_args(argv)
     results, rows = {}, {}
     for system in SYSTEMS:
         results[system] = measure_stack_build(arguments.repeats, system)
@@ -363,9 +365,6 @@ def main() -> None:
             arguments.repeats, system, all_pairs_active=True
         )
         rows[system] = measure_collision_rows(arguments.repeats, system)
-    if arguments.json:
-        print(json.dumps({"stack_build": results, "collision_rows": rows}, indent=2))
-        return
     print("stack build = configuration.update(q) + hqp.build_stack, 4 levels "
           "(contacts, joint limits, collision avoidance, object goal)")
     header = (f"{'case':<32}{'nv':>4}{'rows per level':>18}{'active':>8}"
@@ -386,7 +385,13 @@ def main() -> None:
         median = results[system]["median_ms"]
         verdict = "met" if median <= TARGET_MS else "NOT met"
         print(f"target median <= {TARGET_MS} ms, {system}: {median:.3f} ms, {verdict}")
+    report = {"stack_build": results, "collision_rows": rows}
+    if arguments.json:
+        text = json.dumps(report, indent=2)
+        if not write_outputs(parser.prog, [("--json", lambda: write_text(arguments.json, text))]):
+            raise SystemExit(2)
+    return report
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main("stack_build_speed", main, sys.argv[1:]))
