@@ -234,3 +234,42 @@ def test_full_paper_experiment(tmp_path):
     iterative = report["methods"]["iterative"]
     assert iterative["converged"] and iterative["collision_steps"] == 0
     assert iterative["contact_loss_steps"] == 0 and iterative["max_closure_error_m"] <= 1e-3
+
+
+def test_a_solver_failure_is_in_the_table_and_the_json(tmp_path, monkeypatch, capsys):
+    """Every backend fails at its fourth solve: both methods stop there, kept and reported."""
+    import hqp
+    from coop.planning.stack import PlanningStack
+
+    make_solver = PlanningStack.make_solver
+
+    def failing(self, name):
+        solver, calls = make_solver(self, name), [0]
+        solve = solver.solve
+
+        def solve_until_the_fourth(stack):
+            calls[0] += 1
+            if calls[0] == 4:
+                raise hqp.SolverError("the test's backend gives up", level=1, status="test",
+                                      solver=name)
+            return solve(stack)
+
+        solver.solve = solve_until_the_fourth
+        return solver
+
+    monkeypatch.setattr(PlanningStack, "make_solver", failing)
+    path = tmp_path / "report.json"
+    compare_two_stage.main(["--scenario", "two_panda", "--max-iterations", "50",
+                            "--json", str(path)])
+    methods = json.loads(path.read_text())["methods"]
+    assert methods["iterative"]["status"] == "solver_error"
+    assert methods["iterative"]["iterations"] == 3  # the rows before the failure
+    assert methods["iterative"]["failure_cause"].startswith("iteration 3: SolverError: the test's")
+    assert methods["two_stage"]["status"] == "solver_error"
+    assert methods["two_stage"]["failure_cause"].startswith("round 0, plan step 3: SolverError")
+    assert methods["two_stage"]["rounds"][0]["violation"] == "solver_error"
+    printed = capsys.readouterr().out
+    status_row = next(line for line in printed.splitlines() if line.startswith("status"))
+    assert status_row.split()[1:] == ["solver_error", "solver_error"]
+    assert "iterative: solver_error: iteration 3: SolverError: the test's backend gives up" in (
+        printed)
