@@ -126,3 +126,16 @@ def test_a_two_stage_plan_the_solver_fails_on_ends_the_run(short, monkeypatch):
     assert not trajectory.extras["converged"]
     assert compute_metrics(trajectory).status == "solver_error"
 
+
+
+def test_a_bug_in_a_run_is_raised_again_with_its_rows_kept(short):
+    def broken(done: int, total: int, error: float) -> None:
+        if done == 2:
+            raise RuntimeError("the test's progress bar is broken")
+
+    planner = IterativePlanner(short)
+    with pytest.raises(RuntimeError, match="progress bar is broken"):
+        planner.run(progress=broken)
+    run = planner.last_run
+    assert run.status == "error" and run.iterations == 2
+    assert run.failure_cause == "iteration 2: RuntimeError: the test's progress bar is broken"
