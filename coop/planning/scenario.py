@@ -331,8 +331,10 @@ def _pose_problem(pose: object, label: str) -> str | None:
         )
         return f"{label} must be a pinocchio.SE3, got {type(pose).__name__}{hint}"
     rotation, translation = pose.rotation, pose.translation
-    if not (np.isfinite(rotation).all() and np.isfinite(translation).all()):
-        return f"{label} must be finite, got translation {translation} and a rotation with NaN/inf"
+    if not np.isfinite(translation).all():
+        return f"{label} must be finite, got translation {translation}"
+    if not np.isfinite(rotation).all():
+        return f"{label} must be finite, got a rotation with NaN or inf"
     if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-6) or np.linalg.det(
         rotation
     ) < 0:
