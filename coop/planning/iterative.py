@@ -80,7 +80,8 @@ class IterativePlanner:
             KeyboardInterrupt: The run was interrupted; :attr:`last_run` holds the rows up
                 to the interrupt, with ``status="interrupted"``. Any other exception of an
                 iteration (a bug) is raised likewise, after the rows are kept
-                (``status="error"``).
+                (``status="error"``). During the hold, before the first row, nothing is
+                kept (:attr:`last_run` stays ``None``).
         """
         scenario, settings = self.scenario, self.settings
         self.last_run = None

@@ -224,6 +224,8 @@ class TwoStagePlanner:
             KeyboardInterrupt: The run was interrupted; :attr:`last_run` holds the rows up
                 to the interrupt, with ``status="interrupted"``. Any other exception (a
                 bug) is raised likewise, after the rows are kept (``status="error"``).
+                During the hold, before the first row, nothing is kept (:attr:`last_run`
+                stays ``None``).
         """
         scenario, settings = self.scenario, self.settings
         budget = self.budget_factor * settings.max_iterations
