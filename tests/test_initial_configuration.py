@@ -217,3 +217,10 @@ def test_two_pandas_grasp_a_box_at_045m():
     system = build_system(arms, box, contacts, [wall])
     assert coop.find_unreachable_contact(system) is None
     assert_valid(system, coop.solve_initial_configuration(system))
+
+
+def test_a_search_short_of_steps_says_so_and_does_not_blame_reach():
+    system = two_pa10(pin.SE3(pin.utils.rotate("z", 0.3), np.array([0.1, 0.0, 0.6])))
+    with pytest.raises(coop.InitialConfigurationError, match="its budget of 1 Newton") as info:
+        coop.solve_initial_configuration(system, max_iterations=1, continuation=False)
+    assert "reach" not in str(info.value)

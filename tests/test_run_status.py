@@ -139,3 +139,16 @@ def test_a_bug_in_a_run_is_raised_again_with_its_rows_kept(short):
     run = planner.last_run
     assert run.status == "error" and run.iterations == 2
     assert run.failure_cause == "iteration 2: RuntimeError: the test's progress bar is broken"
+
+
+def test_a_sigint_is_an_interrupt_with_the_rows_kept(short):
+    import signal
+
+    def sigint(done: int, total: int, error: float) -> None:
+        if done == 3:
+            signal.raise_signal(signal.SIGINT)
+
+    planner = IterativePlanner(short)
+    with pytest.raises(KeyboardInterrupt):
+        planner.run(progress=sigint)
+    assert planner.last_run.status == "interrupted" and planner.last_run.iterations == 3

@@ -194,7 +194,7 @@ class _Search:
                 f"steps (last: {end.last_solver_error})"
             )
         if not causes:
-            causes.append(f"the search ran out of its {end.steps} steps")
+            causes.append(f"the search spent its budget of {end.steps} Newton steps")
         return "; ".join(causes)
 
 
