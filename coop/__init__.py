@@ -5,7 +5,7 @@
 branches of the same tree) with one coal geometry model, the contact tasks and the collision
 pairs; :func:`solve_initial_configuration` closes the contacts; :func:`internal_contact_forces`
 and :func:`load_contact_forces` give the desired contact forces; :func:`three_pa10`,
-:func:`two_panda` and :func:`pa10_wall` return ready :class:`Scenario` s.
+:func:`two_panda`, :func:`six_pa10` and :func:`pa10_wall` return ready :class:`Scenario` s.
 :func:`compute_constrained_dynamics` solves the constrained dynamics (paper Eq. 12) and
 :class:`Simulator` integrates them; :class:`ForceMotionController` is the model-free
 force-motion law (Eq. 13) and :class:`ComputedTorqueController` the model-based baseline.
@@ -140,6 +140,7 @@ from coop.planning import (
 from coop.scenarios import (
     pa10_planar_posture,
     pa10_wall,
+    six_pa10,
     three_pa10,
     two_panda,
 )
@@ -267,6 +268,7 @@ __all__ = [
     "pose_error",
     "smooth_sign",
     "solve_initial_configuration",
+    "six_pa10",
     "solve_kkt",
     "three_pa10",
     "two_panda",

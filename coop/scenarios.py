@@ -2,6 +2,8 @@
 
 * :func:`three_pa10`: three PA10-7C arms pull a box out from under a shelf (paper Section V);
 * :func:`two_panda`: two Franka Panda arms lift a box over a low wall;
+* :func:`six_pa10`: six PA10-7C arms, three a side, pull a long box out from under a shelf
+  (the paper's problem at twice the arms, for the planner's cost per arm);
 * :func:`pa10_wall`: one PA10 pressing its tip on a rigid wall, for controller tests.
 
 Each returns a :class:`Scenario` made by :func:`coop.make_scenario`: the system, a
@@ -160,6 +162,76 @@ def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenar
         influence_distance=0.05,
         controller_gains=_pa10_gains(),
         description=_paragraph(three_pa10),
+    )
+
+
+def six_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario:
+    """Six PA10-7C arms, three on each long side, pull a long box out from under a shelf.
+
+    A 0.80 x 0.40 x 0.30 m box of 6.0 kg (uniform) starts with its centre at
+    (-0.25, 0, 0.50) m, its top 3 cm under a static shelf board (obstacle0, 0.60 x 0.44 x
+    0.04 m, centred at (-0.75, 0, 0.70) m: edge at x = -0.45 m, underside at z = 0.68 m),
+    its last 20 cm under the board. The goal pulls it out and up to (-0.01, 0, 0.60) m, its
+    -x face 4 cm beyond the edge with its top above the board; a straight line there drags
+    it through the edge. The via point (-0.01, 0, 0.50) m slides it out first (top 3 cm
+    under the board), then lifts it: both segments are collision-free.
+
+    Arms: arm0-arm2 based at y = -1.0 m and arm3-arm5 at y = +1.0 m, facing +y and -y, at
+    x = -0.43, -0.13 and 0.17 m (the box's path middle plus -0.30, 0 and 0.30 m); each
+    presses the -y or +y face at x = -0.30, 0 or 0.30 m from the box's centre with a 3D
+    point contact ("point", 18 rows in all); preferred postures put each probe horizontal at
+    the contact, 0.30 m from its neighbours (link capsules of radius <= 0.06 m, bases 0.115
+    m). The whole system has nv = 48 (6 x 7 + 6) and nq = 49.
+
+    Args:
+        contact_force: Squeeze per contact [N].
+        solver: hqp backend of the initial-configuration search.
+
+    Returns:
+        The scenario.
+    """
+    half = np.array([0.40, 0.20, 0.15])
+    start = np.array([-0.25, 0.0, 0.50])
+    clearance_top, clearance_edge, lift, under = 0.03, 0.04, 0.10, 0.20
+    board = 0.04
+    edge_x = start[0] - half[0] + under
+    goal_x = edge_x + half[0] + clearance_edge
+    shelf = ObstacleSpec(
+        coal.Box(0.60, 2 * half[1] + 0.04, board),
+        pin.SE3(
+            np.eye(3),
+            np.array([edge_x - 0.30, 0.0, start[2] + half[2] + clearance_top + board / 2]),
+        ),
+    )
+    box = ObjectSpec("box", tuple(2 * half), 6.0, pin.SE3(np.eye(3), start))
+    middle_x = 0.5 * (start[0] + goal_x)
+    side_base = 1.0  # |y| of the bases [m]
+    spacing = 0.30  # along x between neighbouring contacts and bases [m]
+    posture = pa10_planar_posture(side_base - half[1], start[2])
+    offsets = (-spacing, 0.0, spacing)
+    arms = [pa10_arm(_yaw(np.pi / 2, middle_x + dx, -side_base), posture) for dx in offsets]
+    arms += [pa10_arm(_yaw(-np.pi / 2, middle_x + dx, side_base), posture) for dx in offsets]
+    contacts = [ContactSpec(k, (dx, -half[1], 0.0), "point") for k, dx in enumerate(offsets)]
+    contacts += [
+        ContactSpec(3 + k, (dx, half[1], 0.0), "point") for k, dx in enumerate(offsets)
+    ]
+    system = build_system(arms, box, contacts, [shelf])
+    q0 = solve_initial_configuration(system, solver=solver)
+    goal = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2] + lift]))
+    via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
+    return _finish(
+        "six_pa10",
+        system,
+        q0,
+        contact_force,
+        object_goal=goal,
+        via_points=(via,),
+        dt=1e-3,
+        max_iterations=10000,
+        safety_distance=0.01,
+        influence_distance=0.05,
+        controller_gains=_pa10_gains(),
+        description=_paragraph(six_pa10),
     )
 
 

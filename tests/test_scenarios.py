@@ -340,3 +340,66 @@ def test_holding_still_at_the_start_is_within_the_effort_limits(name, request):
         np.testing.assert_allclose(tau[system.object_v], 0.0, atol=1e-9)  # unactuated
     for arm in system.arms:
         assert np.all(np.abs(tau[arm.v_indices]) < 0.6 * arm.effort_limit)
+
+
+# --- six_pa10: twice the paper's arms ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def six_pa10() -> coop.Scenario:
+    return coop.six_pa10()
+
+
+def test_six_pa10_counts(six_pa10):
+    system = six_pa10.system
+    assert (system.nv, system.nq) == (48, 49)
+    assert len(system.arms) == 6 and all(c.kind == "point" for c in system.contacts)
+    assert system.n_contact_rows == 18
+    jacobian = system.contact_jacobian(system.configuration(six_pa10.q0))
+    assert np.linalg.matrix_rank(jacobian) == 18
+    assert "shelf" in six_pa10.description and "6.0 kg" in six_pa10.description
+
+
+def test_six_pa10_start_is_valid_and_tight(six_pa10):
+    system = six_pa10.system
+    assert_feasible(system, six_pa10.q0)
+    clearance = object_clearance(six_pa10, system.object_placement(six_pa10.q0))
+    assert clearance == pytest.approx(0.03, abs=1e-6)
+    assert system.compute_distances(six_pa10.q0).min() == pytest.approx(clearance, abs=1e-6)
+
+
+def test_six_pa10_straight_line_collides_but_the_via_point_clears(six_pa10):
+    start = six_pa10.system.object.placement
+    (via,) = six_pa10.via_points
+    goal = six_pa10.object_goal
+    assert segment_clearance(six_pa10, start, goal) < 0.0
+    assert segment_clearance(six_pa10, start, via) > 0.02
+    assert segment_clearance(six_pa10, via, goal) > 0.02
+    assert 0.0 < object_clearance(six_pa10, goal) < 0.06
+
+
+def test_six_pa10_forces_hold_the_box(six_pa10):
+    system = six_pa10.system
+    configuration = system.configuration(six_pa10.q0)
+    np.testing.assert_allclose(
+        coop.grasp_matrix(system, configuration) @ six_pa10.lambda_d, 0.0, atol=1e-10
+    )
+    np.testing.assert_allclose(
+        coop.normal_force_matrix(system, configuration) @ six_pa10.lambda_d, 10.0, atol=1e-10
+    )
+    total = sum(six_pa10.lambda_load[c.rows] for c in system.contacts)
+    np.testing.assert_allclose(total, [0.0, 0.0, -6.0 * 9.81], atol=1e-10)
+
+
+def test_six_pa10_arms_can_follow_the_via_path(six_pa10):
+    q_goal = reach_along(six_pa10, path(six_pa10.system.object.placement, six_pa10.waypoints, 3))
+    assert six_pa10.system.compute_distances(q_goal).min() > 0.01
+
+
+@pytest.mark.slow
+def test_six_pa10_algorithm_2_reaches_the_goal(six_pa10):
+    trajectory = coop.IterativePlanner(six_pa10).run()
+    assert trajectory.extras["converged"]
+    assert trajectory.object_error[-1, 0] <= six_pa10.goal_tolerance[0]
+    assert trajectory.min_distance.min() > six_pa10.safety_distance
+    assert trajectory.closure_error.max() < 1e-4
