@@ -60,13 +60,14 @@ from coop.planning.iterative import IterativePlanner
 from coop.planning.settings import PlannerSettings
 from coop.planning.stack import PlanningStack
 from coop.planning.trajectory import STAGES
+from coop.scenarios import six_pa10, three_pa10, two_panda
 
 Array = npt.NDArray[np.float64]
 
 SCENARIOS: dict[str, Callable[[], coop.Scenario]] = {
-    "three_pa10": coop.three_pa10,
-    "two_panda": coop.two_panda,
-    "six_pa10": coop.six_pa10,
+    "three_pa10": three_pa10,
+    "two_panda": two_panda,
+    "six_pa10": six_pa10,
 }
 TARGET_RATIO = 3.0
 TARGET_GROWTH = 2.5

@@ -119,6 +119,7 @@ class PlanningStack:
         self.waypoint = 0
         self._commanded = np.zeros(6)  # last commanded goal-error rate, J_goal qdot [m/s, rad/s]
         self.goal = None
+        self._builder: hqp.StackBuilder | None = None
         if system.object is not None and self.waypoints:
             self.goal = hqp.FrameTask(model, "object", self.waypoints[0], settings.goal_gain)
 
@@ -220,6 +221,11 @@ class PlanningStack:
         commanded rate moves toward ``-k e`` by at most the acceleration caps
         times ``dt``, each part's norm within its speed cap.
         """
+        jacobian, target = self._goal_target(configuration)
+        return hqp.Equality(jacobian, target, self.goal.name)
+
+    def _goal_target(self, configuration: hqp.Configuration) -> tuple[Array, Array]:
+        """The goal rows' ``(J, target)`` of :meth:`goal_rows`; the rate limiter moves on."""
         settings = self.settings
         error = self.goal.compute_error(configuration)
         jacobian = self.goal.compute_jacobian(configuration)
@@ -239,18 +245,25 @@ class PlanningStack:
             if step > largest:
                 target[part] = commanded[part] + change * (largest / step)
         self._commanded = target
-        return hqp.Equality(jacobian, target, self.goal.name)
+        return jacobian, target
 
     def build(self, configuration: hqp.Configuration) -> hqp.Stack:
-        """The stack at ``configuration`` (updated, with geometry)."""
-        levels: list = [
-            [*self.contacts, *self.tilts],
-            self.joint_limits,
-            self.collisions,
-        ]
-        if self.goal is not None:
-            levels.append(self.goal_rows(configuration))
-        return hqp.build_stack(configuration, levels, level_names=self.LEVEL_NAMES[: len(levels)])
+        """The stack at ``configuration`` (updated, with geometry).
+
+        The first call builds it with every check (:class:`hqp.StackBuilder`); the
+        next ones have the tasks write their rows into that stack's buffers, so the
+        returned stack (the same object each time) holds this call's rows until
+        the next call.
+        """
+        if self._builder is None:
+            levels: list = [[*self.contacts, *self.tilts], self.joint_limits, self.collisions]
+            if self.goal is not None:
+                levels.append(_GoalRows(self))
+            self._builder = hqp.StackBuilder(
+                configuration, levels, level_names=self.LEVEL_NAMES[: len(levels)]
+            )
+            return self._builder.stack
+        return self._builder.update(configuration)
 
     def plan(
         self,
@@ -303,7 +316,7 @@ class PlanningStack:
             v_d=solution.x,
             lam_d=lam_d,
             normal_matrix=normal_matrix,
-            contact_jacobian=jacobian,
+            contact_jacobian=jacobian.copy(),  # the stack's rows change at the next build
             phi=level.b[: self._contact_rows] / -self.settings.contact_gain,
             residuals=solution.residuals,
             build_time=build_time,
@@ -370,3 +383,33 @@ class PlanningStack:
             configuration, contact_jacobian,
             velocity=velocity, object_acceleration=object_acceleration,
         )
+
+
+class _GoalRows(hqp.EqualityTask):
+    """The goal level as a task: :meth:`PlanningStack.goal_rows`, written in place.
+
+    Each evaluation is one planner step of the stack's goal-rate limiter.
+    """
+
+    def __init__(self, planning: PlanningStack) -> None:
+        super().__init__(planning.goal.name, planning.settings.goal_gain)
+        self._bind_model(planning.scenario.system.model)
+        self._planning = planning
+
+    def compute_error(self, configuration: hqp.Configuration) -> Array:
+        """The goal task's pose error (``log6``), shape (6,)."""
+        return self._planning.goal.compute_error(configuration)
+
+    def compute_jacobian(self, configuration: hqp.Configuration) -> Array:
+        """The goal task's Jacobian, shape (6, nv)."""
+        return self._planning.goal.compute_jacobian(configuration)
+
+    def compute_rows(self, configuration: hqp.Configuration) -> hqp.Equality:
+        """The rate-limited rows (:meth:`PlanningStack.goal_rows`)."""
+        return self._planning.goal_rows(configuration)
+
+    def write_rows(self, configuration: hqp.Configuration, A: Array, b: Array) -> None:
+        """The rows of :meth:`compute_rows`, written into ``A`` (6, nv) and ``b`` (6,)."""
+        jacobian, target = self._planning._goal_target(configuration)
+        A[...] = jacobian
+        b[...] = target
