@@ -31,7 +31,10 @@ For each scenario, in this run:
    algebra of the controllers and of Eq. 12's Schur solve, ``pin.integrate``, and any
    Python at all. The floor is a per-state sum; its median over the states is reported,
    and the median of each part.
-3. The ratio *iteration / floor* (target <= 3 on three_pa10 and two_panda); with
+3. The ratio *iteration / floor* (target <= 3 on three_pa10 and two_panda), of the wall-time
+   medians; and the same ratio of CPU times (``time.thread_time``: the mean CPU time of an
+   iteration, between consecutive progress calls, over the mean CPU time of the floor's
+   pass over the states), which other jobs on a busy machine disturb less; with
    ``six_pa10`` in the run (three_pa10 is then added), the growth of the iteration from
    three_pa10 to six_pa10 (target <= 2.5), and of the floor, for comparison.
 
@@ -186,7 +189,8 @@ def measure(name: str, iterations: int, solver: str = "proxsuite") -> dict:
     setup_s = time.perf_counter() - start
     planner = IterativePlanner(scenario, PlannerSettings(solver=solver,
                                                          max_iterations=iterations))
-    trajectory = planner.run()
+    cpu_marks: list[float] = []
+    trajectory = planner.run(progress=lambda *_: cpu_marks.append(time.thread_time()))
     count = trajectory.iterations
     if count == 0:
         raise SystemExit(f"iteration_floor: {name}: the planner ran no iteration")
@@ -194,7 +198,12 @@ def measure(name: str, iterations: int, solver: str = "proxsuite") -> dict:
     stages = trajectory.timings[:count]
     states_q, states_v = trajectory.q[:count], trajectory.v[:count]
     capture = _replayed_stacks(scenario, planner.settings, states_q)
+    cpu_start = time.thread_time()
     floor = _time_floor(scenario.system, states_q, states_v, capture.problems)
+    floor_cpu_ms = 1e3 * (time.thread_time() - cpu_start) / count
+    iteration_cpu_ms = (
+        1e3 * (cpu_marks[-1] - cpu_marks[0]) / (count - 1) if count > 1 else float("nan")
+    )
     total = sum(floor.values())
     daqp_points = [problem.solve() for problem in capture.problems]
     flags = [flag for _, flag in daqp_points]
@@ -225,6 +234,9 @@ def measure(name: str, iterations: int, solver: str = "proxsuite") -> dict:
             part: 1e3 * float(np.median(times)) for part, times in floor.items()
         },
         "ratio": iteration_ms / floor_ms,
+        "iteration_cpu_mean_ms": iteration_cpu_ms,
+        "floor_cpu_mean_ms": floor_cpu_ms,
+        "cpu_ratio": iteration_cpu_ms / floor_cpu_ms,
         "daqp_exit_flags": sorted(set(flags)),
         "daqp_max_abs_difference_to_planner": max(differences) if differences else None,
     }
@@ -244,6 +256,9 @@ def _print_scenario(result: dict) -> None:
     verdict = "met" if result["ratio"] <= TARGET_RATIO else "not met"
     print(f"  {'ratio iteration / floor':<40}{result['ratio']:>10.2f}"
           f"   (target <= {TARGET_RATIO:g}: {verdict})")
+    print(f"  {'CPU time: iteration, floor [ms] (means)':<40}"
+          f"{result['iteration_cpu_mean_ms']:>10.3f}{result['floor_cpu_mean_ms']:>10.3f}"
+          f"   ratio {result['cpu_ratio']:.2f}")
     difference = result["daqp_max_abs_difference_to_planner"]
     print(f"  DAQP exit flags {result['daqp_exit_flags']}; max |x_daqp - x_planner| = "
           f"{'n/a' if difference is None else f'{difference:.2e}'}")
@@ -257,6 +272,7 @@ def growth(results: dict[str, dict]) -> dict | None:
     return {
         "iteration": six["iteration_median_ms"] / three["iteration_median_ms"],
         "floor": six["floor_median_ms"] / three["floor_median_ms"],
+        "iteration_cpu": six["iteration_cpu_mean_ms"] / three["iteration_cpu_mean_ms"],
         "stages": {
             stage: six["stage_median_ms"][stage] / three["stage_median_ms"][stage]
             for stage in STAGES
@@ -293,7 +309,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     if grown is not None:
         verdict = "met" if grown["iteration"] <= TARGET_GROWTH else "not met"
         print(f"\nthree_pa10 -> six_pa10: iteration x{grown['iteration']:.2f} (target <= "
-              f"{TARGET_GROWTH:g}: {verdict}), floor x{grown['floor']:.2f}; stages "
+              f"{TARGET_GROWTH:g}: {verdict}), CPU time x{grown['iteration_cpu']:.2f}, "
+              f"floor x{grown['floor']:.2f}; stages "
               + ", ".join(f"{s} x{g:.2f}" for s, g in grown["stages"].items()))
     report = {
         "machine": {

@@ -230,3 +230,22 @@ def test_max_rows_keeps_the_nearest_pairs_within_the_influence_distance(box_syst
 def test_bad_max_rows_is_named(box_system, max_rows):
     with pytest.raises(hqp.TaskDefinitionError, match="max_rows"):
         hqp.CollisionAvoidance(box_system.model, box_system.geometry_model, max_rows=max_rows)
+
+
+@pytest.mark.parametrize("max_rows", [None, 1, 3])
+@pytest.mark.parametrize("influence", [1e-3, 0.3, 10.0])  # no pair, some, every pair active
+def test_write_rows_equals_compute_rows_to_the_last_bit(box_system, max_rows, influence):
+    model, geometry = box_system.model, box_system.geometry_model
+    task = hqp.CollisionAvoidance(model, geometry, safety_distance=influence / 4,
+                                  influence_distance=influence, max_rows=max_rows)
+    rng = np.random.default_rng(5)
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    rows = max_rows or len(geometry.collisionPairs)
+    C, lower, upper = np.full((rows, model.nv), 7.0), np.full(rows, 7.0), np.full(rows, 7.0)
+    for _ in range(3):  # the buffers keep the previous step's rows: all are overwritten
+        configuration.update(rm.random_configuration(model, rng))
+        expected = task.compute_rows(configuration)
+        task.write_rows(configuration, C, lower, upper)
+        np.testing.assert_array_equal(C, expected.C)
+        np.testing.assert_array_equal(lower, expected.lower)
+        np.testing.assert_array_equal(upper, expected.upper)

@@ -51,14 +51,17 @@ def test_cli_prints_the_ratio_and_writes_json(tmp_path, capsys):
         result["iteration_median_ms"] / result["floor_median_ms"]
     )
     assert json.loads(path.read_text())["scenarios"]["two_panda"]["ratio"] == result["ratio"]
+    assert result["cpu_ratio"] == pytest.approx(
+        result["iteration_cpu_mean_ms"] / result["floor_cpu_mean_ms"]
+    )
     assert "ratio iteration / floor" in capsys.readouterr().out
     assert report["growth_three_to_six_pa10"] is None
 
 
 def test_growth_needs_both_scenarios():
-    three = {"iteration_median_ms": 2.0, "floor_median_ms": 0.1,
+    three = {"iteration_median_ms": 2.0, "floor_median_ms": 0.1, "iteration_cpu_mean_ms": 1.0,
              "stage_median_ms": dict.fromkeys(STAGES, 1.0)}
-    six = {"iteration_median_ms": 5.0, "floor_median_ms": 0.3,
+    six = {"iteration_median_ms": 5.0, "floor_median_ms": 0.3, "iteration_cpu_mean_ms": 2.0,
            "stage_median_ms": dict.fromkeys(STAGES, 2.0)}
     grown = iteration_floor.growth({"three_pa10": three, "six_pa10": six})
     assert grown["iteration"] == pytest.approx(2.5) and grown["floor"] == pytest.approx(3.0)

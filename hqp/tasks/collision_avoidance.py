@@ -382,32 +382,77 @@ class CollisionAvoidance(PairDistanceTask):
         """
         results = self._results(configuration)
         distances = self._pair_distances(configuration)
-        active = np.flatnonzero(distances < self.influence_distance)
-        damper = -self.damper_gain * (distances - self.safety_distance) * self._inverse_band
+        active = self._active_pairs(distances)
+        count = distances.size if self.max_rows is None else self.max_rows
         nv = configuration.nv
-        if self.max_rows is not None:
-            if active.size > self.max_rows:
-                nearest = np.argpartition(distances[active], self.max_rows - 1)[: self.max_rows]
-                active = np.sort(active[nearest])
-            matrix = np.zeros((self.max_rows, nv))
-            lower = np.full(self.max_rows, -np.inf)
-            if active.size:
-                matrix[: active.size] = self._distance_jacobian(
-                    configuration, results, distances, active
-                )
-                lower[: active.size] = damper[active]
-            return Inequality(matrix, lower, self._upper[: self.max_rows], self.name)
-        count = distances.size
-        if active.size == count:
+        if active.size == count:  # every row in use: no zero rows to lay out
             matrix = self._distance_jacobian(configuration, results, distances, active)
-            lower = damper
-        else:
-            matrix = np.zeros((count, nv))
-            lower = np.full(count, -np.inf)
-            if active.size:
-                matrix[active] = self._distance_jacobian(configuration, results, distances, active)
-                lower[active] = damper[active]
-        return Inequality(matrix, lower, self._upper, self.name)
+            return Inequality(matrix, self._damper(distances, active), self._upper[:count],
+                              self.name)
+        matrix = np.zeros((count, nv))
+        lower = np.full(count, -np.inf)
+        self._fill_rows(configuration, results, distances, active, matrix, lower)
+        return Inequality(matrix, lower, self._upper[:count], self.name)
+
+    def write_rows(
+        self, configuration: Configuration, C: Array, lower: Array, upper: Array
+    ) -> None:
+        """The rows of :meth:`compute_rows`, written in place (the fast path).
+
+        Args:
+            configuration: A configuration updated with a geometry model.
+            C: Where the matrix goes, shape (rows, nv).
+            lower: Where the lower bounds go, shape (rows,).
+            upper: Where the upper bounds go, shape (rows,).
+
+        Raises:
+            ConfigurationError: The configuration has no geometry model.
+        """
+        results = self._results(configuration)
+        distances = self._pair_distances(configuration)
+        active = self._active_pairs(distances)
+        C.fill(0.0)
+        lower.fill(-np.inf)
+        upper.fill(np.inf)
+        self._fill_rows(configuration, results, distances, active, C, lower)
+
+    def _active_pairs(self, distances: Array) -> npt.NDArray[np.intp]:
+        """The pairs that get a row, in pair order: within ``d_i`` (the nearest ``max_rows``)."""
+        active = np.flatnonzero(distances < self.influence_distance)
+        if self.max_rows is not None and active.size > self.max_rows:
+            nearest = np.argpartition(distances[active], self.max_rows - 1)[: self.max_rows]
+            active = np.sort(active[nearest])
+        return active
+
+    def _damper(self, distances: Array, active: npt.NDArray[np.intp]) -> Array:
+        """``-xi (d - d_s) / (d_i - d_s)`` of the pairs ``active``."""
+        if active.size == distances.size:
+            return -self.damper_gain * (distances - self.safety_distance) * self._inverse_band
+        return (
+            -self.damper_gain
+            * (distances[active] - self.safety_distance[active])
+            * self._inverse_band[active]
+        )
+
+    def _fill_rows(
+        self,
+        configuration: Configuration,
+        results: list,
+        distances: Array,
+        active: npt.NDArray[np.intp],
+        matrix: Array,
+        lower: Array,
+    ) -> None:
+        """The active pairs' rows and bounds into zeroed ``matrix`` and ``-inf`` ``lower``.
+
+        With ``max_rows`` the active pairs fill the first rows in pair order; otherwise
+        each pair has its own row.
+        """
+        if not active.size:
+            return
+        rows = slice(0, active.size) if self.max_rows is not None else active
+        matrix[rows] = self._distance_jacobian(configuration, results, distances, active)
+        lower[rows] = self._damper(distances, active)
 
 
 def _pair_names(
