@@ -128,17 +128,17 @@ class _CapturingSolver:
 
 
 def _replayed_stacks(
-    scenario: coop.Scenario, settings: PlannerSettings, states: Array
+    scenario: coop.Scenario, settings: PlannerSettings, states: Array, velocities: Array
 ) -> _CapturingSolver:
-    """The planner's stacks at the recorded configurations, by replaying its stack."""
+    """The planner's stacks at the recorded states, by replaying its stack."""
     planning = PlanningStack(scenario, settings)
     capture = _CapturingSolver(planning.make_solver(settings.solver))
     configuration = scenario.system.configuration(states[0])
-    for k, q in enumerate(states):
+    for k, (q, v) in enumerate(zip(states, velocities, strict=True)):
         planning.arrived(q)  # the loop's test: advances the waypoint as the run did
         if k:
             configuration.update(q)
-        planning.plan(configuration, capture)
+        planning.plan(configuration, capture, velocity=v)
     return capture
 
 
@@ -197,7 +197,7 @@ def measure(name: str, iterations: int, solver: str = "proxsuite") -> dict:
     iteration = trajectory.iteration_time[:count]
     stages = trajectory.timings[:count]
     states_q, states_v = trajectory.q[:count], trajectory.v[:count]
-    capture = _replayed_stacks(scenario, planner.settings, states_q)
+    capture = _replayed_stacks(scenario, planner.settings, states_q, states_v)
     cpu_start = time.thread_time()
     floor = _time_floor(scenario.system, states_q, states_v, capture.problems)
     floor_cpu_ms = 1e3 * (time.thread_time() - cpu_start) / count

@@ -27,7 +27,7 @@ def test_replay_reproduces_the_planners_stacks(three_pa10):
     trajectory = planner.run()
     count = trajectory.iterations
     capture = iteration_floor._replayed_stacks(
-        three_pa10, planner.settings, trajectory.q[:count]
+        three_pa10, planner.settings, trajectory.q[:count], trajectory.v[:count]
     )
     np.testing.assert_array_equal(np.array(capture.solutions), trajectory.v_d[:count])
     for problem, x in zip(capture.problems, capture.solutions, strict=True):
