@@ -1,3 +1,5 @@
+import copy
+
 import coal
 import numpy as np
 import pinocchio as pin
@@ -249,3 +251,57 @@ def test_write_rows_equals_compute_rows_to_the_last_bit(box_system, max_rows, in
         np.testing.assert_array_equal(C, expected.C)
         np.testing.assert_array_equal(lower, expected.lower)
         np.testing.assert_array_equal(upper, expected.upper)
+
+
+def _every_pair_read(task):
+    """The same task with its broad phase off: every pair's distance is read."""
+    reference = copy.copy(task)
+    reference._broad_phase = copy.copy(task._broad_phase)
+    reference._broad_phase.lower_bounds = lambda data: np.full(task.pair_indices.size, -np.inf)
+    reference._near = None
+    return reference
+
+
+@pytest.mark.parametrize("max_rows", [None, 2])
+def test_broad_phase_bounds_hold_and_rows_are_unchanged(box_system, max_rows):
+    model, geometry = box_system.model, box_system.geometry_model
+    task = hqp.CollisionAvoidance(model, geometry, safety_distance=0.02,
+                                  influence_distance=0.15, max_rows=max_rows)
+    reference = _every_pair_read(task)
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    rng = np.random.default_rng(6)
+    read = []
+    for _ in range(20):
+        configuration.update(rm.random_configuration(model, rng))
+        distances = task.compute_value(configuration)
+        bounds = task._broad_phase.lower_bounds(configuration.geometry_data)
+        assert (bounds <= distances + 1e-9).all()  # a lower bound of coal's distance
+        rows, expected = task.compute_rows(configuration), reference.compute_rows(configuration)
+        np.testing.assert_array_equal(rows.C, expected.C)
+        np.testing.assert_array_equal(rows.lower, expected.lower)
+        assert task.smallest_distance(configuration) == distances.min()
+        among = np.array([0, 2])
+        assert task.smallest_distance(configuration, among) == distances[among].min()
+        read.append(task._near.near.size)
+    assert min(read) < task.pair_indices.size  # the broad phase did skip pairs
+
+
+def test_broad_phase_on_the_planner_rows_of_six_pa10():
+    import coop
+
+    scenario = coop.six_pa10()
+    system = scenario.system
+    task = hqp.CollisionAvoidance(system.model, system.collision_model, safety_distance=0.01,
+                                  influence_distance=0.05, max_rows=20)
+    reference = _every_pair_read(task)
+    configuration = system.configuration(scenario.q0)
+    rng = np.random.default_rng(7)
+    for k in range(10):
+        q = scenario.q0 + (0.05 * k) * rng.standard_normal(system.nq) * 0.1
+        q = pin.normalize(system.model, q)
+        configuration.update(q)
+        rows, expected = task.compute_rows(configuration), reference.compute_rows(configuration)
+        np.testing.assert_array_equal(rows.C, expected.C)
+        np.testing.assert_array_equal(rows.lower, expected.lower)
+        assert task.smallest_distance(configuration) == configuration.distances.min()
+    assert task._near.near.size < 0.5 * task.pair_indices.size

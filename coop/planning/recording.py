@@ -166,11 +166,13 @@ class PlantMonitor:
         Returns:
             What a row records about the state.
         """
-        distances = configuration.distances
+        # The planner's collision task holds every pair in order: its broad phase reads
+        # only the pairs near the influence distance (the minima are the same numbers).
+        collisions = self.planning.collisions
         joints = configuration.q[self._limited_q]
         return StateMeasures(
-            distances.min() if distances.size else np.inf,
-            distances[self.obstacle_pairs].min() if self.obstacle_pairs.size else np.inf,
+            collisions.smallest_distance(configuration),
+            collisions.smallest_distance(configuration, self.obstacle_pairs),
             max(0.0, float(np.max(joints - self._upper)), float(np.max(self._lower - joints))),
             self.object_error(configuration.q),
             *self.closure_of(phi),

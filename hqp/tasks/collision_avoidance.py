@@ -31,6 +31,7 @@ from hqp import _checks
 from hqp.configuration import Configuration
 from hqp.exceptions import ConfigurationError, TaskDefinitionError
 from hqp.stack import Inequality
+from hqp.tasks._pair_geometry import NearDistances, SphereBroadPhase, joint_supports, pair_names
 from hqp.tasks.task import InequalityTask
 
 Array = npt.NDArray[np.float64]
@@ -78,7 +79,7 @@ class PairDistanceTask(InequalityTask):
         self.pair_indices.setflags(write=False)
         self._pair_list = indices
         self._all_pairs_in_order = indices == list(range(len(geometry_model.collisionPairs)))
-        self.pairs = _pair_names(geometry_model, indices)
+        self.pairs = pair_names(geometry_model, indices)
 
     def describe_row(self, row: int) -> str:
         """The pair of row ``row`` (with ``max_rows``, the row's slot).
@@ -148,7 +149,7 @@ class PairDistanceTask(InequalityTask):
                 )
             joints_1.append(joint_1)
             joints_2.append(joint_2)
-        supports = _joint_supports(model)
+        supports = joint_supports(model)
         return supports[joints_1], supports[joints_2]
 
     def _results(self, configuration: Configuration) -> list:
@@ -173,7 +174,7 @@ class PairDistanceTask(InequalityTask):
                 f"pairs, but this task reads pair {int(self.pair_indices.max())}: it is not the "
                 "geometry model the task was built on"
             )
-        theirs = _pair_names(geometry_model, self._pair_list)
+        theirs = pair_names(geometry_model, self._pair_list)
         for k, (mine, other) in enumerate(zip(self.pairs, theirs, strict=True)):
             if mine != other:
                 raise ConfigurationError(
@@ -330,6 +331,8 @@ class CollisionAvoidance(PairDistanceTask):
         self._inverse_band = 1.0 / (self.influence_distance - self.safety_distance)
         self._upper = np.full(len(self._pair_list), np.inf)
         self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
+        self._broad_phase = SphereBroadPhase(geometry_model, self._pair_list)
+        self._near: NearDistances | None = None
         for array in (self.safety_distance, self.influence_distance, self._upper):
             array.setflags(write=False)
 
@@ -381,7 +384,7 @@ class CollisionAvoidance(PairDistanceTask):
             ConfigurationError: The configuration has no geometry model.
         """
         results = self._results(configuration)
-        distances = self._pair_distances(configuration)
+        distances = self._near_distances(configuration, results).distances
         active = self._active_pairs(distances)
         count = distances.size if self.max_rows is None else self.max_rows
         nv = configuration.nv
@@ -409,12 +412,52 @@ class CollisionAvoidance(PairDistanceTask):
             ConfigurationError: The configuration has no geometry model.
         """
         results = self._results(configuration)
-        distances = self._pair_distances(configuration)
+        distances = self._near_distances(configuration, results).distances
         active = self._active_pairs(distances)
         C.fill(0.0)
         lower.fill(-np.inf)
         upper.fill(np.inf)
         self._fill_rows(configuration, results, distances, active, C, lower)
+
+    def smallest_distance(
+        self, configuration: Configuration, among: npt.NDArray[np.intp] | None = None
+    ) -> float:
+        """``min(compute_value(configuration)[among])``, exactly, reading few pairs.
+
+        The broad phase's pairs suffice when one is within ``d_i`` (the others are farther).
+
+        Args:
+            configuration: A configuration updated with a geometry model.
+            among: Indices of the task's pairs, or ``None`` for every pair.
+
+        Returns:
+            The distance [m] (``inf`` for no pair).
+        """
+        if among is not None and not among.size:
+            return float("inf")
+        near = self._near_distances(configuration, self._results(configuration))
+        smallest = near.smallest(self.influence_distance, among)
+        if smallest is None:
+            distances = self._pair_distances(configuration)
+            return float((distances if among is None else distances[among]).min())
+        return smallest
+
+    def _near_distances(self, configuration: Configuration, results: list) -> NearDistances:
+        """The broad phase's near pairs' distances (others ``inf``), once per update.
+
+        Every pair's when the configuration's geometry model is not the task's own.
+        """
+        near = self._near
+        if near is not None and near.q is configuration.q:
+            return near
+        if configuration.geometry_model is self._broad_phase.geometry_model:
+            bounds = self._broad_phase.lower_bounds(configuration.geometry_data)
+            near = NearDistances.read(configuration.q, bounds, self.influence_distance, results)
+        else:
+            distances = self._pair_distances(configuration)
+            near = NearDistances(configuration.q, np.arange(distances.size), distances)
+        self._near = near
+        return near
 
     def _active_pairs(self, distances: Array) -> npt.NDArray[np.intp]:
         """The pairs that get a row, in pair order: within ``d_i`` (the nearest ``max_rows``)."""
@@ -454,24 +497,3 @@ class CollisionAvoidance(PairDistanceTask):
         matrix[rows] = self._distance_jacobian(configuration, results, distances, active)
         lower[rows] = self._damper(distances, active)
 
-
-def _pair_names(
-    geometry_model: pin.GeometryModel, indices: list[int]
-) -> tuple[tuple[str, str], ...]:
-    """Geometry names of the collision pairs ``indices``."""
-    objects, pairs = geometry_model.geometryObjects, geometry_model.collisionPairs
-    return tuple((objects[pairs[k].first].name, objects[pairs[k].second].name) for k in indices)
-
-
-def _joint_supports(model: pin.Model) -> Array:
-    """``supports[j, c] = 1`` when velocity coordinate ``c`` moves the body of joint ``j``.
-
-    Returns:
-        The matrix, shape (njoints, nv).
-    """
-    supports = np.zeros((model.njoints, model.nv))
-    for joint in range(1, model.njoints):
-        for ancestor in model.supports[joint][1:]:
-            start = model.idx_vs[ancestor]
-            supports[joint, start:start + model.nvs[ancestor]] = 1.0
-    return supports

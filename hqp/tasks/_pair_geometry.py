@@ -1,0 +1,161 @@
+"""Geometry of collision pairs: names, joint supports, and a bounding-sphere broad phase.
+
+Each geometry gets a sphere that contains it (centre and radius in its own frame). The
+signed distance of two shapes is at least ``|c_1 - c_2| - R_1 - R_2`` (if the spheres are
+apart the shapes are at least that far apart; if they overlap, moving one sphere along the
+line of centres by ``R_1 + R_2 - |c_1 - c_2|`` separates them, so no penetration is deeper).
+:meth:`SphereBroadPhase.lower_bounds` gives that bound for every pair from the geometry
+placements pinocchio computed, in a few array operations: a pair whose bound is at least a
+threshold has a distance of at least the threshold, and its coal result need not be read.
+"""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+Array = npt.NDArray[np.float64]
+
+
+def bounding_sphere(shape: coal.CollisionGeometry) -> tuple[Array, float]:
+    """A sphere containing ``shape``: its centre in the shape's frame and its radius [m].
+
+    Exact circumscribed spheres for the primitives pinocchio models use (capsule, sphere,
+    box, cylinder); coal's local AABB sphere otherwise.
+    """
+    if isinstance(shape, coal.Capsule):
+        return np.zeros(3), float(shape.radius + shape.halfLength)
+    if isinstance(shape, coal.Sphere):
+        return np.zeros(3), float(shape.radius)
+    if isinstance(shape, coal.Box):
+        return np.zeros(3), float(np.linalg.norm(shape.halfSide))
+    if isinstance(shape, coal.Cylinder):
+        return np.zeros(3), float(np.hypot(shape.radius, shape.halfLength))
+    shape.computeLocalAABB()
+    return np.array(shape.aabb_center, dtype=float), float(shape.aabb_radius)
+
+
+class SphereBroadPhase:
+    """Lower bounds on the distances of chosen collision pairs of one geometry model.
+
+    Attributes:
+        geometry_model: The geometry model the spheres are of.
+    """
+
+    def __init__(self, geometry_model: pin.GeometryModel, pair_indices: list[int]) -> None:
+        """Fit the spheres and lay out the pairs.
+
+        Args:
+            geometry_model: Geometries and collision pairs.
+            pair_indices: Indices into ``geometry_model.collisionPairs``, in row order.
+        """
+        self.geometry_model = geometry_model
+        objects = geometry_model.geometryObjects
+        pairs = [geometry_model.collisionPairs[k] for k in pair_indices]
+        self._first = np.array([p.first for p in pairs], dtype=np.intp)
+        self._second = np.array([p.second for p in pairs], dtype=np.intp)
+        used = np.unique(np.concatenate([self._first, self._second])).tolist()
+        self._centres = np.zeros((geometry_model.ngeoms, 3))
+        radii = np.zeros(geometry_model.ngeoms)
+        self._moving: list[tuple[int, Array | None]] = []
+        for g in used:
+            centre, radii[g] = bounding_sphere(objects[g].geometry)
+            offset = centre if centre.any() else None
+            if objects[g].parentJoint == 0:  # fixed in the world: its centre never moves
+                self._centres[g] = objects[g].placement.act(centre)
+            else:
+                self._moving.append((g, offset))
+        self._radius_sum = radii[self._first] + radii[self._second]
+
+    def lower_bounds(self, geometry_data: pin.GeometryData) -> Array:
+        """``|c_1 - c_2| - R_1 - R_2`` of each pair at the placements of ``geometry_data``.
+
+        Args:
+            geometry_data: Data of :attr:`geometry_model` with updated placements.
+
+        Returns:
+            The bounds, shape (P,) [m].
+        """
+        centres, placements = self._centres, geometry_data.oMg
+        for g, offset in self._moving:
+            placement = placements[g]
+            centres[g] = placement.translation if offset is None else placement.act(offset)
+        difference = centres[self._first] - centres[self._second]
+        return np.sqrt(np.einsum("ij,ij->i", difference, difference)) - self._radius_sum
+
+
+MARGIN = 1e-4
+"""[m] A pair is read when its bound is below the threshold plus this: far more than
+coal's distance tolerances, so that no pair closer than the threshold is skipped."""
+
+
+class NearDistances:
+    """The pairs that may be within a threshold at one configuration, and their distances.
+
+    Attributes:
+        q: The configuration array these are of (``Configuration.q``, a new array at each
+            update, so identity tells whether they are current).
+        near: Indices of the pairs read (bound below the threshold + :data:`MARGIN`).
+        distances: Signed distance of each pair, shape (P,) [m]: coal's for the pairs
+            ``near``, ``+inf`` for the others (each at least its threshold away).
+    """
+
+    def __init__(self, q: Array, near: npt.NDArray[np.intp], distances: Array) -> None:
+        self.q, self.near, self.distances = q, near, distances
+
+    @classmethod
+    def read(
+        cls, q: Array, bounds: Array, threshold: Array, results: list
+    ) -> NearDistances:
+        """Read coal's distance of each pair whose bound is below its threshold.
+
+        Args:
+            q: The configuration array the results are of.
+            bounds: :meth:`SphereBroadPhase.lower_bounds`, shape (P,) [m].
+            threshold: Per pair, shape (P,) [m].
+            results: The pairs' ``coal.DistanceResult``, in row order.
+        """
+        near = np.flatnonzero(bounds < threshold + MARGIN)
+        distances = np.full(bounds.size, np.inf)
+        distances[near] = [results[k].min_distance for k in near.tolist()]
+        return cls(q, near, distances)
+
+    def smallest(self, threshold: Array, among: npt.NDArray[np.intp] | None) -> float | None:
+        """The smallest distance of the pairs ``among`` (all if ``None``), if it is known.
+
+        It is known when a read pair is closer than every threshold: the pairs not read
+        are each farther than their threshold.
+
+        Returns:
+            The smallest distance, or ``None`` when every pair would have to be read.
+        """
+        near = self.near if among is None else np.intersect1d(self.near, among)
+        if not near.size:
+            return None
+        smallest = float(self.distances[near].min())
+        limit = threshold.min() if among is None else threshold[among].min()
+        return smallest if smallest < limit else None
+
+
+def pair_names(
+    geometry_model: pin.GeometryModel, indices: list[int]
+) -> tuple[tuple[str, str], ...]:
+    """Geometry names of the collision pairs ``indices``."""
+    objects, pairs = geometry_model.geometryObjects, geometry_model.collisionPairs
+    return tuple((objects[pairs[k].first].name, objects[pairs[k].second].name) for k in indices)
+
+
+def joint_supports(model: pin.Model) -> Array:
+    """``supports[j, c] = 1`` when velocity coordinate ``c`` moves the body of joint ``j``.
+
+    Returns:
+        The matrix, shape (njoints, nv).
+    """
+    supports = np.zeros((model.njoints, model.nv))
+    for joint in range(1, model.njoints):
+        for ancestor in model.supports[joint][1:]:
+            start = model.idx_vs[ancestor]
+            supports[joint, start:start + model.nvs[ancestor]] = 1.0
+    return supports
