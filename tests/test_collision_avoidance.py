@@ -280,8 +280,10 @@ def test_broad_phase_bounds_hold_and_rows_are_unchanged(box_system, max_rows):
         np.testing.assert_array_equal(rows.C, expected.C)
         np.testing.assert_array_equal(rows.lower, expected.lower)
         assert task.smallest_distance(configuration) == distances.min()
-        among = np.array([0, 2])
+        among = np.zeros(distances.size, dtype=bool)
+        among[[0, 2]] = True
         assert task.smallest_distance(configuration, among) == distances[among].min()
+        assert task.smallest_distance(configuration, ~among) == distances[~among].min()
         read.append(task._near.near.size)
     assert min(read) < task.pair_indices.size  # the broad phase did skip pairs
 

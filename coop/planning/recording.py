@@ -106,6 +106,8 @@ class PlantMonitor:
             [k for k, p in enumerate(pairs) if p.first in obstacle_ids or p.second in obstacle_ids],
             dtype=np.intp,
         )
+        self._obstacle_mask = np.zeros(len(pairs), dtype=bool)
+        self._obstacle_mask[self.obstacle_pairs] = True
         model = system.model
         self._limited_q = np.concatenate([arm.q_indices for arm in system.arms])
         self._lower = model.lowerPositionLimit[self._limited_q]
@@ -172,7 +174,7 @@ class PlantMonitor:
         joints = configuration.q[self._limited_q]
         return StateMeasures(
             collisions.smallest_distance(configuration),
-            collisions.smallest_distance(configuration, self.obstacle_pairs),
+            collisions.smallest_distance(configuration, self._obstacle_mask),
             max(0.0, float(np.max(joints - self._upper)), float(np.max(self._lower - joints))),
             self.object_error(configuration.q),
             *self.closure_of(phi),

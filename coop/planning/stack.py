@@ -227,8 +227,7 @@ class PlanningStack:
     def _goal_target(self, configuration: hqp.Configuration) -> tuple[Array, Array]:
         """The goal rows' ``(J, target)`` of :meth:`goal_rows`; the rate limiter moves on."""
         settings = self.settings
-        error = self.goal.compute_error(configuration)
-        jacobian = self.goal.compute_jacobian(configuration)
+        error, jacobian = self.goal.compute_error_and_jacobian(configuration)  # one placement
         target = -settings.goal_gain * error
         commanded = self._commanded
         limits = (

@@ -122,8 +122,10 @@ class NearDistances:
         distances[near] = [results[k].min_distance for k in near.tolist()]
         return cls(q, near, distances)
 
-    def smallest(self, threshold: Array, among: npt.NDArray[np.intp] | None) -> float | None:
-        """The smallest distance of the pairs ``among`` (all if ``None``), if it is known.
+    def smallest(
+        self, threshold: Array, among: npt.NDArray[np.bool_] | None
+    ) -> float | None:
+        """The smallest distance of the pairs ``among`` (a mask; all if ``None``), if known.
 
         It is known when a read pair is closer than every threshold: the pairs not read
         are each farther than their threshold.
@@ -131,7 +133,7 @@ class NearDistances:
         Returns:
             The smallest distance, or ``None`` when every pair would have to be read.
         """
-        near = self.near if among is None else np.intersect1d(self.near, among)
+        near = self.near if among is None else self.near[among[self.near]]
         if not near.size:
             return None
         smallest = float(self.distances[near].min())

@@ -420,7 +420,7 @@ class CollisionAvoidance(PairDistanceTask):
         self._fill_rows(configuration, results, distances, active, C, lower)
 
     def smallest_distance(
-        self, configuration: Configuration, among: npt.NDArray[np.intp] | None = None
+        self, configuration: Configuration, among: npt.NDArray[np.bool_] | None = None
     ) -> float:
         """``min(compute_value(configuration)[among])``, exactly, reading few pairs.
 
@@ -428,12 +428,12 @@ class CollisionAvoidance(PairDistanceTask):
 
         Args:
             configuration: A configuration updated with a geometry model.
-            among: Indices of the task's pairs, or ``None`` for every pair.
+            among: Which of the task's pairs, a mask of shape (P,); ``None``: every pair.
 
         Returns:
             The distance [m] (``inf`` for no pair).
         """
-        if among is not None and not among.size:
+        if among is not None and not among.any():
             return float("inf")
         near = self._near_distances(configuration, self._results(configuration))
         smallest = near.smallest(self.influence_distance, among)
