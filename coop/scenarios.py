@@ -1,4 +1,4 @@
-"""Ready-made cooperative problems: the paper's experiment and two companions.
+"""Ready-made cooperative problems: the paper's experiment and three companions.
 
 * :func:`three_pa10`: three PA10-7C arms pull a box out from under a shelf (paper Section V);
 * :func:`two_panda`: two Franka Panda arms lift a box over a low wall;
@@ -216,16 +216,15 @@ def six_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario
         ContactSpec(3 + k, (dx, half[1], 0.0), "point") for k, dx in enumerate(offsets)
     ]
     system = build_system(arms, box, contacts, [shelf])
-    q0 = solve_initial_configuration(system, solver=solver)
     goal = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2] + lift]))
     via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
-    return _finish(
-        "six_pa10",
+    return make_scenario(
         system,
-        q0,
-        contact_force,
-        object_goal=goal,
-        via_points=(via,),
+        goal,
+        (via,),
+        contact_force=contact_force,
+        name="six_pa10",
+        solver=solver,
         dt=1e-3,
         max_iterations=10000,
         safety_distance=0.01,
