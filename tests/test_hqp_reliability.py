@@ -23,17 +23,14 @@ import hqp
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, qp_budget
 from hqp.solvers.proxsuite_backend import ProxsuiteBackend
 
-DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.is_dir():  # a worktree beside main: the shared folder is one level up
-    DATA = pathlib.Path(__file__).resolve().parents[3] / "shared" / "data"
+# The issue's regression stacks (copies of ../shared/data/, 34 kB), kept with the tests so
+# that a fresh clone runs them.
+DATA = pathlib.Path(__file__).resolve().parent / "data"
 
 
 def load_stack(name: str) -> hqp.Stack:
     """A stack saved as levels ``A{k}, b{k}, C{k}, lower{k}, upper{k}``."""
-    path = DATA / f"{name}.npz"
-    if not path.exists():
-        pytest.skip(f"shared data {path} not found")
-    data = np.load(path)
+    data = np.load(DATA / f"{name}.npz")
     levels = []
     for k in range(int(data["levels"])):
         tasks = []

@@ -144,11 +144,18 @@ def test_a_bug_in_a_run_is_raised_again_with_its_rows_kept(short):
 def test_a_sigint_is_an_interrupt_with_the_rows_kept(short):
     import signal
 
+    # Python's own handler, as in a terminal: a shell starts background jobs (a CI runner's
+    # too) with SIGINT ignored, and Python then installs none.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+
     def sigint(done: int, total: int, error: float) -> None:
         if done == 3:
             signal.raise_signal(signal.SIGINT)
 
     planner = IterativePlanner(short)
-    with pytest.raises(KeyboardInterrupt):
-        planner.run(progress=sigint)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            planner.run(progress=sigint)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert planner.last_run.status == "interrupted" and planner.last_run.iterations == 3
