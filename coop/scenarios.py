@@ -14,7 +14,7 @@ z = 0 (the floor is not an obstacle).
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import coal
 import numpy as np
@@ -32,6 +32,55 @@ from coop.model.system import CooperativeSystem
 from coop.planning.scenario import Scenario, make_scenario
 
 Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LayoutChange:
+    """Moves of a scenario's obstacle, goal and via point (a campaign's variant).
+
+    Attributes:
+        obstacle_offset: Translation of the obstacle's centre, world frame [m], 3 values.
+        obstacle_scale: Factors on the obstacle box's three side lengths (about its
+            centre), each > 0.
+        goal_offset: Translation of the goal position [m], 3 values.
+        via_offset: Translation of the via point's position [m], 3 values.
+    """
+
+    obstacle_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    obstacle_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    goal_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    via_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("obstacle_offset", "obstacle_scale", "goal_offset", "via_offset"):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != (3,) or not np.isfinite(value).all():
+                raise SystemDefinitionError(
+                    f"LayoutChange: {name} must be 3 finite values, got {getattr(self, name)!r}"
+                )
+            if name == "obstacle_scale" and (value <= 0).any():
+                raise SystemDefinitionError(
+                    f"LayoutChange: obstacle_scale must be > 0, got {self.obstacle_scale!r}"
+                )
+
+    def moved_obstacle(self, obstacle: ObstacleSpec) -> ObstacleSpec:
+        """The box obstacle moved and resized about its centre (a ``coal.Box`` only)."""
+        if not isinstance(obstacle.shape, coal.Box):
+            raise SystemDefinitionError("LayoutChange: only a coal.Box obstacle can be resized")
+        size = 2 * np.asarray(obstacle.shape.halfSide) * np.asarray(self.obstacle_scale)
+        placement = pin.SE3(
+            obstacle.placement.rotation,
+            obstacle.placement.translation + np.asarray(self.obstacle_offset),
+        )
+        return ObstacleSpec(coal.Box(*size), placement)
+
+    def moved_goal(self, goal: pin.SE3) -> pin.SE3:
+        """The goal translated by :attr:`goal_offset`."""
+        return pin.SE3(goal.rotation, goal.translation + np.asarray(self.goal_offset))
+
+    def moved_via(self, via: pin.SE3) -> pin.SE3:
+        """The via point translated by :attr:`via_offset`."""
+        return pin.SE3(via.rotation, via.translation + np.asarray(self.via_offset))
 
 
 def _paragraph(function: object) -> str:
@@ -89,7 +138,12 @@ def pa10_planar_posture(horizontal: float, height: float) -> Array:
     return np.array([0.0, shoulder, 0.0, elbow, 0.0, np.pi / 2 - shoulder - elbow, 0.0])
 
 
-def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario:
+def three_pa10(
+    contact_force: float = 10.0,
+    solver: str = "proxsuite",
+    *,
+    layout: LayoutChange | None = None,
+) -> Scenario:
     """The paper's experiment: three PA10-7C arms pull a box out from under a shelf.
 
     A 0.35 x 0.40 x 0.30 m box of 3.0 kg (uniform) starts with its centre at
@@ -112,6 +166,8 @@ def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenar
     Args:
         contact_force: Squeeze per contact [N].
         solver: hqp backend of the initial-configuration search.
+        layout: Moves of the shelf, the goal and the via point (a campaign's variant);
+            ``None``: the paper's layout above.
 
     Returns:
         The scenario.
@@ -128,6 +184,8 @@ def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenar
             np.array([edge_x - 0.30, 0.0, start[2] + half[2] + clearance_top + board / 2]),
         ),
     )
+    if layout is not None:
+        shelf = layout.moved_obstacle(shelf)
     box = ObjectSpec("box", tuple(2 * half), 3.0, pin.SE3(np.eye(3), start))
     middle_x = 0.5 * (start[0] + goal_x)
     front_reach = 1.0  # arm0's base axis to its contact point, horizontally [m]
@@ -149,6 +207,8 @@ def three_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenar
     system = build_system(arms, box, contacts, [shelf])
     goal = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2] + lift]))
     via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
+    if layout is not None:
+        goal, via = layout.moved_goal(goal), layout.moved_via(via)
     return make_scenario(
         system,
         goal,
@@ -234,7 +294,12 @@ def six_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario
     )
 
 
-def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario:
+def two_panda(
+    contact_force: float = 10.0,
+    solver: str = "proxsuite",
+    *,
+    layout: LayoutChange | None = None,
+) -> Scenario:
     """Two Franka Panda arms (example-robot-data) lift a box over a low wall.
 
     A 0.25 x 0.30 x 0.20 m box of 1.5 kg starts at (-0.20, 0, 0.50) m, 5.5 cm from a wall
@@ -256,6 +321,8 @@ def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenari
     Args:
         contact_force: Squeeze per contact [N].
         solver: hqp backend of the initial-configuration search.
+        layout: Moves of the wall, the goal and the via point (a campaign's variant);
+            ``None``: the layout above.
 
     Returns:
         The scenario.
@@ -265,6 +332,9 @@ def two_panda(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenari
     wall = ObstacleSpec(coal.Box(0.04, 0.20, 0.43), pin.SE3(np.eye(3), np.array([0, 0, 0.215])))
     via = pin.SE3(np.eye(3), np.array([0.0, 0.0, 0.70]))
     goal = pin.SE3(np.eye(3), np.array([0.20, 0.0, 0.50]))
+    if layout is not None:
+        wall = layout.moved_obstacle(wall)
+        goal, via = layout.moved_goal(goal), layout.moved_via(via)
     contacts = [
         ContactSpec(0, (0.0, -half[1], 0.0), "rigid"),
         ContactSpec(1, (0.0, half[1], 0.0), "rigid"),

@@ -10,6 +10,11 @@ from coop.dynamics.constrained_dynamics import (
     compute_contact_terms,
     solve_kkt,
 )
+from coop.dynamics.disturbances import (
+    PlantDisturbances,
+    WrenchPulse,
+    plant_model,
+)
 from coop.dynamics.mujoco import (
     MujocoContact,
     MujocoModel,
@@ -37,11 +42,14 @@ __all__ = [
     "MujocoOptions",
     "MujocoPlant",
     "MujocoStep",
+    "PlantDisturbances",
     "ProximalSettings",
     "SimulationStep",
     "Simulator",
+    "WrenchPulse",
     "build_mujoco_model",
     "compute_constrained_dynamics",
     "compute_contact_terms",
+    "plant_model",
     "solve_kkt",
 ]

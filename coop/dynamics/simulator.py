@@ -14,6 +14,12 @@ Configurations are always integrated with ``pinocchio.integrate``, so the object
 quaternion stays unit. Torques are saturated at each actuated joint's effort limit (the
 result says which joints saturated); the unactuated coordinates (the object's free-flyer)
 must receive zero torque.
+
+Optional plant-side effects the planner's model does not have (all off by default, which
+leaves every step exactly as before): viscous and Coulomb joint friction on the actuated
+joints (:func:`coop.dynamics.disturbances.joint_friction_torque`) and an external
+generalized force per step (``external_force``, e.g. a wrench pulse on the object), both
+evaluated at the start state and held over the step like the torques.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from coop._checks import checked_matrix, checked_vector
 from coop._numerics import FLOAT64, all_finite
 from coop.dynamics._kernel import ConstrainedDynamics, constrained_dynamics
 from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
+from coop.dynamics.disturbances import joint_friction_torque
 from coop.exceptions import DynamicsError
 from coop.model.system import CooperativeSystem
 
@@ -106,6 +113,8 @@ class Simulator:
         baumgarte: BaumgarteGains | None = None,
         proximal: ProximalSettings | None = None,
         effort_limit: npt.ArrayLike | None = None,
+        viscous_friction: npt.ArrayLike | None = None,
+        coulomb_friction: npt.ArrayLike | None = None,
     ) -> None:
         """Create the simulator.
 
@@ -118,10 +127,14 @@ class Simulator:
             proximal: Rank-deficient solve settings; defaults if ``None``.
             effort_limit: Torque bounds of the actuated coordinates [N m], shape (nv,);
                 ``model.effortLimit`` if ``None``. ``inf`` means no bound.
+            viscous_friction: Unmodelled viscous friction ``b`` of each actuated coordinate
+                [N m s/rad], a scalar or shape (nv,), >= 0; ``None``: none.
+            coulomb_friction: Unmodelled Coulomb friction ``c`` of each actuated coordinate
+                [N m], a scalar or shape (nv,), >= 0; ``None``: none.
 
         Raises:
-            DynamicsError: Unknown integrator, bad indices, or a non-positive or NaN effort
-                limit on an actuated coordinate.
+            DynamicsError: Unknown integrator, bad indices, a non-positive or NaN effort
+                limit on an actuated coordinate, or a negative or NaN friction.
         """
         if integrator not in INTEGRATORS:
             raise DynamicsError(
@@ -139,6 +152,7 @@ class Simulator:
         self._unactuated_index = _as_slice(self._unactuated)
         self._effort_limit = _effort_limits(model, effort_limit, actuated, self._unactuated)
         self._lower_limit = -self._effort_limit
+        self._friction = _friction(viscous_friction, coulomb_friction, nv, self._unactuated)
         self._configuration = hqp.Configuration(model)  # the validated state of each solve
         self._contact_rows = sum(c.dim for c in self.contacts)
         self._nv = nv
@@ -220,6 +234,7 @@ class Simulator:
         dt: float,
         *,
         contact_jacobian: npt.ArrayLike | None = None,
+        external_force: npt.ArrayLike | None = None,
     ) -> SimulationStep:
         """Advance the state by ``dt`` under the (saturated) torques.
 
@@ -234,28 +249,50 @@ class Simulator:
                 checked), which saves computing it here: the step is the same when it is
                 exactly the contacts' Jacobian. Only the start state uses it (the other RK4
                 stages compute their own). ``None``: computed here.
+            external_force: A generalized force added to the applied torques for this
+                step (not saturated), shape (nv,) [N m, N]; e.g. a wrench on the object
+                (:func:`coop.dynamics.disturbances.object_wrench_force`). ``None``: none.
 
         Returns:
             The :class:`SimulationStep`: next state, forces, applied torques, saturation.
 
         Raises:
             DynamicsError: Bad shapes, NaN, a non-unit quaternion, torque on the object, a
-                non-positive ``dt``, or a ``contact_jacobian`` not finite of shape (r, nv).
+                non-positive ``dt``, a ``contact_jacobian`` not finite of shape (r, nv), or
+                an ``external_force`` not finite of shape (nv,).
         """
         if not (math.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
-        first = self._solve(q, v, applied, contact_jacobian)
+        drive = applied
+        if self._friction is not None or external_force is not None:
+            drive = self._drive(applied, v, external_force)
+        first = self._solve(q, v, drive, contact_jacobian)
         q0, v0 = self._configuration.q, self._configuration.v  # validated copies
         if self.integrator == "semi_implicit_euler":
             v_next = v0 + first.qddot * dt
             q_next = pin.integrate(self.model, q0, v_next * dt)
             lam_mean = first.lam
         else:
-            q_next, v_next, lam_mean = self._rk4(q0, v0, applied, dt, first)
+            q_next, v_next, lam_mean = self._rk4(q0, v0, drive, dt, first)
         return SimulationStep(
             q_next, v_next, first.qddot, first.lam, lam_mean, applied, saturated, first
         )
+
+    def _drive(
+        self, applied: Array, v: npt.ArrayLike, external_force: npt.ArrayLike | None
+    ) -> Array:
+        """The applied torques plus the friction at ``v`` and the external force."""
+        drive = applied.copy()
+        if self._friction is not None:
+            velocity = np.asarray(v, dtype=float)
+            if velocity.shape == (self._nv,):  # other shapes: _solve names the error
+                drive += joint_friction_torque(velocity, *self._friction)
+        if external_force is not None:
+            drive += checked_vector(
+                external_force, self._nv, "Simulator.step: external_force", DynamicsError
+            )
+        return drive
 
     def _solve(
         self,
@@ -350,6 +387,29 @@ def _effort_limits(
     limits[unactuated] = 0.0
     limits.setflags(write=False)
     return limits
+
+
+def _friction(
+    viscous: npt.ArrayLike | None, coulomb: npt.ArrayLike | None, nv: int, unactuated: IndexArray
+) -> tuple[Array, Array] | None:
+    """``(b, c)`` per coordinate, zero on the unactuated ones; ``None`` when there is none."""
+    if viscous is None and coulomb is None:
+        return None
+    values = []
+    for name, value in (("viscous_friction", viscous), ("coulomb_friction", coulomb)):
+        try:
+            array = np.broadcast_to(np.asarray(0.0 if value is None else value, float), (nv,))
+        except ValueError:
+            array = np.full(nv, np.nan)  # a wrong shape: the error below names it
+        if not (np.isfinite(array).all() and (array >= 0).all()):
+            raise DynamicsError(
+                f"Simulator: {name} must be finite and >= 0, a scalar or shape ({nv},), "
+                f"got {value!r}"
+            )
+        array = array.copy()
+        array[unactuated] = 0.0
+        values.append(array)
+    return values[0], values[1]
 
 
 def _as_slice(indices: IndexArray) -> slice | IndexArray:

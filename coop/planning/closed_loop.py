@@ -18,6 +18,12 @@ import numpy as np
 import numpy.typing as npt
 
 from coop.control.force_motion import ForceMotionController
+from coop.dynamics.disturbances import (
+    PlantDisturbances,
+    object_wrench_force,
+    plant_model,
+    pulse_wrench,
+)
 from coop.dynamics.mujoco.plant import MujocoPlant, MujocoStep
 from coop.dynamics.simulator import SimulationStep, Simulator
 from coop.planning.scenario import Scenario
@@ -51,7 +57,40 @@ def make_plant(scenario: Scenario, settings: PlannerSettings) -> Plant:
     system = scenario.system
     if settings.plant == "mujoco":
         return MujocoPlant(system, settings.mujoco_options, contact_configuration=scenario.q0)
+    if settings.disturbances is not None:
+        return _disturbed_simulator(scenario, settings, settings.disturbances)
     return Simulator.for_system(system, integrator=settings.integrator)
+
+
+def _disturbed_simulator(
+    scenario: Scenario, settings: PlannerSettings, disturbances: PlantDisturbances
+) -> Simulator:
+    """The plant of ``disturbances``: object mass and inertia, friction, torque limits."""
+    system = scenario.system
+    model = system.model
+    if disturbances.changes_model and system.object is not None:
+        model = plant_model(
+            model,
+            system.object.joint_id,
+            disturbances.object_mass_factor,
+            disturbances.object_inertia_factor,
+        )
+    effort = np.array(system.model.effortLimit, dtype=float)
+    effort[system.actuated_v] *= disturbances.torque_limit_factor
+    friction = {}
+    if disturbances.has_friction:
+        friction = {
+            "viscous_friction": disturbances.viscous_friction,
+            "coulomb_friction": disturbances.coulomb_friction,
+        }
+    return Simulator(
+        model,
+        system.contact_tasks,
+        system.actuated_v,
+        integrator=settings.integrator,
+        effort_limit=effort,
+        **friction,
+    )
 
 
 class PlantState(NamedTuple):
@@ -129,9 +168,15 @@ class HoldResult(NamedTuple):
 class ClosedLoop:
     """Controllers (Eq. 13, one per arm) and the plant.
 
+    ``settings.disturbances`` (if any, own plant) make the plant differ from the
+    planner's model (:func:`make_plant`: the object's mass and inertia, joint friction,
+    torque limits); the controllers then read the contact forces with the sensor noise, and
+    the wrench pulses act on the object at their times, counted from :meth:`reset`.
+
     Attributes:
         controllers: One :class:`coop.ForceMotionController` per arm.
         plant: The plant (:func:`make_plant`).
+        disturbances: The plant's departures from the model (``None``: none).
     """
 
     def __init__(self, scenario: Scenario, settings: PlannerSettings, planning: PlanningStack):
@@ -142,7 +187,10 @@ class ClosedLoop:
             for k in range(len(system.arms))
         ]
         self.plant = make_plant(scenario, settings)
+        self.disturbances = settings.disturbances
         self._tau = np.zeros(system.nv)
+        self._steps = 0
+        self._noise: np.random.Generator | None = None
 
     def reset(self) -> None:
         """Start a run afresh.
@@ -156,6 +204,9 @@ class ClosedLoop:
         self.planning.reset_forces()
         if isinstance(self.plant, MujocoPlant):
             self.plant.reset()
+        self._steps = 0  # the wrench pulses' clock; the noise sequence restarts
+        if self.disturbances is not None and self.disturbances.force_noise_std > 0:
+            self._noise = np.random.default_rng(self.disturbances.noise_seed)
 
     def step(
         self, state: PlantState, reference: LoopReference, contact_jacobian: Array
@@ -179,12 +230,30 @@ class ClosedLoop:
         tau = self._tau
         tau[:] = 0.0
         dt = self.settings.dt
+        disturbed = {}
+        if self.disturbances is not None:
+            lam, disturbed = self._disturb(q, lam)
         for controller in self.controllers:
             command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
             tau[controller.channel.v_indices] = command.tau
         controlled = clock()
-        plant = self.plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian)
+        plant = self.plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian, **disturbed)
         return LoopStep(plant, controlled - start, clock() - controlled)
+
+    def _disturb(self, q: Array, lam: Array) -> tuple[Array, dict]:
+        """The force sensor's reading with its noise; the pulses' generalized force now."""
+        disturbances = self.disturbances
+        time_now = self._steps * self.settings.dt
+        self._steps += 1
+        if self._noise is not None:
+            lam = lam + self._noise.normal(0.0, disturbances.force_noise_std, lam.shape)
+        wrench = pulse_wrench(disturbances.wrench_pulses, time_now)
+        obj = self.scenario.system.object
+        if wrench is None or obj is None:
+            return lam, {}
+        external = np.zeros(self.scenario.system.nv)
+        external[obj.v_indices] = object_wrench_force(q[obj.q_indices[3:]], *wrench)
+        return lam, {"external_force": external}
 
     def hold(self, q0: Array, duration: float) -> HoldResult:
         """Hold still from ``q0`` for ``duration`` so that the controllers carry the load.

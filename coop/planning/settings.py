@@ -33,6 +33,7 @@ import numpy as np
 import hqp
 from coop._checks import is_count, is_finite_real, is_positive
 from coop.control.force_motion import ForceMotionGains
+from coop.dynamics.disturbances import PlantDisturbances
 from coop.dynamics.mujoco.options import MujocoOptions
 from coop.exceptions import ContactForceError, PlannerError
 from coop.model.grasp_cones import GraspForceSettings
@@ -123,6 +124,9 @@ class PlannerSettings:
         mujoco: The MuJoCo model's other options (cone, tip radius, solver...); ``None``:
             :class:`coop.MujocoOptions` defaults. Its ``contacts`` and
             ``friction_coefficient`` are replaced by these settings'.
+        disturbances: How the plant departs from the planner's model (object mass and
+            inertia, joint friction, torque limits, force-sensor noise, wrench pulses);
+            ``None``: the plant is the model.
     """
 
     solver: str = "proxsuite"
@@ -150,6 +154,7 @@ class PlannerSettings:
     grasp_forces: GraspForceSettings | None = None
     lock_tilt: bool | None = None
     mujoco: MujocoOptions | None = None
+    disturbances: PlantDisturbances | None = None
 
     def __post_init__(self) -> None:
         problem = next(self._problems(), None)
@@ -173,6 +178,12 @@ class PlannerSettings:
             value = getattr(self, name)
             if value is not None and not is_count(value):
                 yield f"{name} must be an integer >= 1 or None, got {value!r}"
+        if self.disturbances is not None and not isinstance(
+            self.disturbances, PlantDisturbances
+        ):
+            yield f"disturbances must be a PlantDisturbances or None, got {self.disturbances!r}"
+        elif self.disturbances is not None and self.plant != "own":
+            yield "disturbances are options of plant='own' only (the MuJoCo plant has no hooks yet)"
         tolerance = self.via_tolerance
         pair = isinstance(tolerance, tuple | list | np.ndarray) and len(tolerance) == 2
         if not (pair and all(is_positive(value) for value in tolerance)):
