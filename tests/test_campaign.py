@@ -1,0 +1,313 @@
+"""Campaigns (issue 10): ranges, variants, the results file, the summary, the engines.
+
+Kept short: 3 variants at a reduced iteration budget.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from benchmarks.campaign import (
+    CampaignConfig,
+    LocalEngine,
+    RangesError,
+    VariantRanges,
+    draw_variant,
+    run_campaign,
+    summarise,
+    wilson_interval,
+)
+from benchmarks.campaign.store import ResultsFile, dumps
+from benchmarks.campaign.variants import InvalidVariant, build_variant
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = 150  # iterations: enough for rows that differ, cheap enough for the suite
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+# -- ranges ---------------------------------------------------------------------------
+
+
+def test_ranges_defaults_and_toml_override(tmp_path):
+    defaults = VariantRanges()
+    assert defaults.object_mass_factor == (0.7, 1.3)
+    ranges = VariantRanges.from_toml(
+        write(tmp_path / "r.toml", "object_mass_factor = [0.9, 1.1]\nwrench_pulse_count = [1, 1]\n")
+    )
+    assert ranges.object_mass_factor == (0.9, 1.1)
+    assert ranges.wrench_pulse_count == (1, 1)
+    assert ranges.viscous_friction == defaults.viscous_friction
+    nested = VariantRanges.from_toml(
+        write(tmp_path / "n.toml", "[ranges]\nforce_noise_std = [0, 0]\n")
+    )
+    assert nested.force_noise_std == (0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("mass_factor = [0.9, 1.1]\n", r"unknown range name\(s\) \['mass_factor'\]"),
+        ("object_mass_factor = [1.2, 0.8]\n", "object_mass_factor: min 1.2 > max 0.8"),
+        ("object_mass_factor = [-0.1, 1.0]\n", "object_mass_factor must be > 0"),
+        ("viscous_friction = [-1.0, 1.0]\n", "viscous_friction must be >= 0"),
+        ("goal_offset_x = 0.1\n", r"goal_offset_x must be \[min, max\]"),
+        ("goal_offset_x = [0, 'a']\n", "two finite numbers"),
+        ("wrench_pulse_count = [0, 1.5]\n", "integers"),
+        ("this is not toml", "cannot read it"),
+    ],
+)
+def test_bad_ranges_are_named(tmp_path, text, match):
+    with pytest.raises(RangesError, match=match):
+        VariantRanges.from_toml(write(tmp_path / "bad.toml", text))
+
+
+def test_bad_ranges_stop_the_cli_before_anything_runs(tmp_path):
+    bad = write(tmp_path / "bad.toml", "object_mass_factor = [1.2, 0.8]\n")
+    out = tmp_path / "out"
+    result = subprocess.run(
+        [sys.executable, "-m", "benchmarks.campaign", "--variants", "3", "--out", str(out),
+         "--ranges", str(bad)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 2
+    assert "object_mass_factor: min 1.2 > max 0.8" in result.stderr
+    assert not out.exists()
+
+
+# -- variants -------------------------------------------------------------------------
+
+
+def test_variants_depend_on_seed_and_index_only():
+    ranges = VariantRanges()
+    first = draw_variant(ranges, 7, 3)
+    np.random.seed(123)  # noqa: NPY002 - the global state must not matter
+    draw_variant(ranges, 7, 2)
+    assert draw_variant(ranges, 7, 3) == first
+    assert draw_variant(ranges, 7, 4).params != first.params
+    assert draw_variant(ranges, 8, 3).params != first.params
+    for name, (low, high) in ranges.as_dict().items():
+        if name in first.params:
+            assert low <= first.params[name] <= high, name
+    fixed = VariantRanges(object_mass_factor=(1.1, 1.1))
+    assert draw_variant(fixed, 0, 0).params["object_mass_factor"] == 1.1
+    with pytest.raises(ValueError, match="index"):
+        draw_variant(ranges, 0, -1)
+
+
+def test_a_variant_draws_the_same_numbers_in_another_process():
+    code = (
+        "import json; from benchmarks.campaign import VariantRanges, draw_variant; "
+        "print(json.dumps(draw_variant(VariantRanges(), 11, 5).params, sort_keys=True))"
+    )
+    other = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                           text=True, check=True, timeout=120).stdout.strip()
+    assert other == json.dumps(draw_variant(VariantRanges(), 11, 5).params, sort_keys=True)
+
+
+def test_an_obstacle_on_the_start_is_invalid_with_its_reason():
+    params = draw_variant(VariantRanges(), 0, 0).params
+    params.update(obstacle_offset_x=0.0, obstacle_offset_y=0.0, obstacle_offset_z=-0.025,
+                  obstacle_scale_z=1.0)  # board underside 5 mm above the box
+    with pytest.raises(InvalidVariant, match="within the safety distance"):
+        build_variant("three_pa10", params)
+
+
+# -- results file ---------------------------------------------------------------------
+
+
+def test_results_file_cuts_a_torn_last_line(tmp_path):
+    store = ResultsFile(tmp_path / "results.jsonl")
+    rows = [{"index": i, "method": "iterative", "value": 0.1 * i} for i in range(3)]
+    for row in rows:
+        store.append(row)
+    with open(store.path, "ab") as handle:
+        handle.write(dumps({"index": 3, "method": "iterative"}).encode()[:10])  # a kill
+    loaded = ResultsFile(store.path).load()
+    assert list(loaded.values()) == rows
+    assert store.path.read_bytes().endswith(b"\n")
+    assert len(store.path.read_bytes().splitlines()) == 3
+    with open(store.path, "ab") as handle:
+        handle.write(b"garbage\n" + dumps(rows[0]).encode() + b"\n")
+    with pytest.raises(Exception, match="line 4 is not a result row"):
+        ResultsFile(store.path).load()
+
+
+# -- summary --------------------------------------------------------------------------
+
+
+def test_wilson_interval_against_its_closed_form_and_limits():
+    low, high = wilson_interval(8, 10)
+    # (p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n), z = 1.96: 0.4902, 0.9433
+    assert low == pytest.approx(0.4901625, abs=1e-6)
+    assert high == pytest.approx(0.9433178, abs=1e-6)
+    assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 1.0
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def fake_row(index, method, success, cause=None):
+    metrics = None if cause in ("invalid", "solver_error") else {
+        name: float(index) for name in (
+            "final_position_error_m", "final_orientation_error_rad", "min_obstacle_distance_m",
+            "min_pair_distance_m", "collision_steps", "contact_loss_steps",
+            "max_closure_error_m", "force_rms_error_N", "max_joint_limit_excess_rad",
+            "torque_saturation_steps", "iterations")
+    }
+    return {"index": index, "method": method, "success": success, "failure_cause": cause,
+            "metrics": metrics, "timing": {"run_wall_time_s": 1.0} if metrics else None}
+
+
+def test_summary_counts_causes_and_pairs():
+    rows = []
+    outcomes = {0: (True, True), 1: (True, False), 2: (True, False), 3: (False, False),
+                4: (True, True)}
+    for i, (a, b) in outcomes.items():
+        rows.append(fake_row(i, "iterative", a, None if a else "collision"))
+        rows.append(fake_row(i, "two_stage", b, None if b else "contact_loss"))
+    rows += [fake_row(5, "iterative", False, "invalid"), fake_row(5, "two_stage", False, "invalid")]
+    summary = summarise(rows, 6)
+    iterative, two_stage = summary["methods"]["iterative"], summary["methods"]["two_stage"]
+    assert (iterative["trials"], iterative["successes"]) == (5, 4)
+    assert iterative["wilson_95"] == list(wilson_interval(4, 5))
+    assert two_stage["failures_by_cause"]["contact_loss"] == 3
+    assert two_stage["failures_by_cause"]["invalid"] == 1
+    assert iterative["metrics"]["iterations"]["median"] == 2.0
+    assert iterative["metrics"]["iterations"]["p95"] == pytest.approx(np.percentile(range(5), 95))
+    paired = summary["paired"]
+    assert (paired["pairs"], paired["both"], paired["neither"]) == (5, 2, 1)
+    assert paired["only_iterative_variants"] == [1, 2] and paired["only_two_stage"] == 0
+    assert paired["mcnemar_exact_p"] == pytest.approx(binomtest(2, 2, 0.5).pvalue)
+    assert summary["invalid_variants"] == [5]
+
+
+# -- the runs and the engines ---------------------------------------------------------
+
+
+def short_config(**changes) -> CampaignConfig:
+    values = {"scenario": "three_pa10", "variants": 3, "seed": 5, "max_iterations": SHORT}
+    values.update(changes)
+    return CampaignConfig(**values)
+
+
+def without_timing(rows):
+    return [{k: v for k, v in row.items() if k != "timing"} for row in rows]
+
+
+def read_rows(directory: Path) -> list[dict]:
+    return [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def local_campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    summary = run_campaign(short_config(), out, LocalEngine(2))
+    return out, summary
+
+
+def test_local_campaign_writes_every_row_once_and_its_summary(local_campaign):
+    out, summary = local_campaign
+    rows = read_rows(out)
+    keys = sorted((r["index"], r["method"]) for r in rows)
+    assert keys == [(i, m) for i in range(3) for m in ("iterative", "two_stage")]
+    for row in rows:
+        assert row["failure_cause"] in (None, "collision", "contact_loss", "joint_limit",
+                                        "not_converged", "solver_error", "invalid")
+        assert row["success"] == (row["failure_cause"] is None)
+        if row["metrics"] is not None:
+            assert row["metrics"]["iterations"] <= 3 * SHORT
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["runs"] == 6 and on_disk["methods"] == summary["methods"]
+    for name in ("report.html", "success_rates.png", "failure_causes.png", "metrics.png"):
+        assert (out / name).stat().st_size > 0
+    # A rerun finds everything done and writes nothing.
+    again = run_campaign(short_config(), out, LocalEngine(2), report=False)
+    assert again["runs_this_session"] == 0 and read_rows(out) == rows
+
+
+def test_a_run_alone_gives_the_campaign_row(local_campaign):
+    from benchmarks.campaign.runs import run_task
+
+    out, _ = local_campaign
+    row = next(r for r in read_rows(out) if r["index"] == 1 and r["method"] == "iterative")
+    alone = run_task(short_config(), 1, "iterative")
+    assert without_timing([json.loads(dumps(alone))]) == without_timing([row])
+
+
+def test_a_directory_of_another_campaign_is_refused(local_campaign):
+    from benchmarks.campaign.store import CampaignDirectoryError
+
+    out, _ = local_campaign
+    with pytest.raises(CampaignDirectoryError, match="differs in"):
+        run_campaign(short_config(seed=6), out, LocalEngine(1))
+
+
+def test_dask_local_cluster_gives_the_local_rows(local_campaign, tmp_path):
+    from benchmarks.campaign import DaskEngine
+
+    out, _ = local_campaign
+    run_campaign(short_config(), tmp_path, DaskEngine(2), report=False)
+    key = lambda row: (row["index"], row["method"])  # noqa: E731
+    assert without_timing(sorted(read_rows(tmp_path), key=key)) == without_timing(
+        sorted(read_rows(out), key=key)
+    )
+
+
+def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path):
+    out, _ = local_campaign
+    command = [sys.executable, "-m", "benchmarks.campaign", "--variants", "3", "--seed", "5",
+               "--max-iterations", str(SHORT), "--workers", "1", "--out", str(tmp_path),
+               "--no-report"]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    results = tmp_path / "results.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not (results.exists() and results.read_bytes().count(
+            b"\n") >= 2):
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)  # the campaign and its worker, mid-run
+    process.wait()
+    before = results.read_bytes().count(b"\n")
+    assert 2 <= before < 6
+    with open(results, "ab") as handle:  # as if the kill tore a line being written
+        handle.write(b'{"index": 2, "meth')
+    subprocess.run(command, cwd=ROOT, check=True, capture_output=True, timeout=600)
+    rows = read_rows(tmp_path)
+    keys = [(r["index"], r["method"]) for r in rows]
+    assert sorted(keys) == sorted(set(keys)) and len(keys) == 6
+    key = lambda row: (row["index"], row["method"])  # noqa: E731
+    assert without_timing(sorted(rows, key=key)) == without_timing(
+        sorted(read_rows(out), key=key)
+    )
+
+
+def test_a_dying_worker_is_retried_once_then_recorded(tmp_path, monkeypatch):
+    import benchmarks.campaign.engines as engines
+
+    attempts = tmp_path / "attempts"
+    attempts.mkdir()
+
+    def dies(config, index, method):
+        (attempts / f"{index}-{method}-{time.monotonic_ns()}").touch()
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    monkeypatch.setattr(engines, "run_task", dies)
+    config = short_config(variants=1)
+    rows = [row for _, row in LocalEngine(2).run(config, [(0, "iterative")])]
+    assert len(rows) == 1 and rows[0]["failure_cause"] == "solver_error"
+    assert "died twice (exit code -9)" in rows[0]["reason"]
+    assert len(list(attempts.iterdir())) == 2
+    assert not math.isnan(rows[0]["params"]["object_mass_factor"])
