@@ -239,12 +239,13 @@ def test_local_campaign_writes_every_row_once_and_its_summary(local_campaign):
 
 
 def test_a_run_alone_gives_the_campaign_row(local_campaign):
-    from benchmarks.campaign.runs import run_task
+    from benchmarks.campaign.worker import run_isolated
 
     out, _ = local_campaign
-    row = next(r for r in read_rows(out) if r["index"] == 1 and r["method"] == "iterative")
-    alone = run_task(short_config(), 1, "iterative")
-    assert without_timing([json.loads(dumps(alone))]) == without_timing([row])
+    rows = read_rows(out)
+    ran = next(r for r in rows if r["metrics"] is not None and r["method"] == "iterative")
+    alone = run_isolated(short_config(), ran["index"], "iterative", timeout=600)
+    assert without_timing([alone]) == without_timing([ran])
 
 
 def test_a_directory_of_another_campaign_is_refused(local_campaign):
@@ -294,20 +295,65 @@ def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path)
     )
 
 
-def test_a_dying_worker_is_retried_once_then_recorded(tmp_path, monkeypatch):
-    import benchmarks.campaign.engines as engines
+def test_a_killed_worker_is_retried_once_then_recorded():
+    import threading
 
-    attempts = tmp_path / "attempts"
-    attempts.mkdir()
+    engine = LocalEngine(1)
+    killed: list[int] = []
 
-    def dies(config, index, method):
-        (attempts / f"{index}-{method}-{time.monotonic_ns()}").touch()
-        os.kill(os.getpid(), signal.SIGKILL)
+    def kill_each_worker():
+        deadline = time.monotonic() + 300
+        while len(killed) < 2 and time.monotonic() < deadline:
+            for pid in list(engine.running):
+                if pid not in killed:
+                    time.sleep(0.5)
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+            time.sleep(0.05)
 
-    monkeypatch.setattr(engines, "run_task", dies)
-    config = short_config(variants=1)
-    rows = [row for _, row in LocalEngine(2).run(config, [(0, "iterative")])]
-    assert len(rows) == 1 and rows[0]["failure_cause"] == "solver_error"
-    assert "died twice (exit code -9)" in rows[0]["reason"]
-    assert len(list(attempts.iterdir())) == 2
+    killer = threading.Thread(target=kill_each_worker, daemon=True)
+    killer.start()
+    config = short_config(variants=1, max_iterations=5000)
+    rows = [row for _, row in engine.run(config, [(0, "iterative")])]
+    killer.join()
+    assert len(killed) == 2 and len(rows) == 1
+    assert rows[0]["failure_cause"] == "solver_error"
+    assert "died twice" in rows[0]["reason"] and "exit code -9" in rows[0]["reason"]
     assert not math.isnan(rows[0]["params"]["object_mass_factor"])
+
+
+def test_a_run_past_its_time_budget_is_stopped_and_recorded():
+    from benchmarks.campaign.runs import run_task
+
+    config = short_config(variants=1, max_iterations=2000, run_time_budget=1e-3)
+    index = next(i for i in range(5) if _valid(config, i))
+    row = run_task(config, index, "iterative")
+    assert row["failure_cause"] == "solver_error" and not row["success"]
+    assert "wall-time budget was spent after 200 executed iterations" in row["reason"]
+
+
+def _valid(config, index):
+    try:
+        build_variant(config.scenario, draw_variant(config.ranges, config.seed, index).params)
+    except InvalidVariant:
+        return False
+    return True
+
+
+def test_animate_writes_the_linked_animation(local_campaign):
+    from benchmarks.campaign.__main__ import main
+    from benchmarks.campaign.report import animation_path
+
+    out, summary = local_campaign
+    failing = summary["methods"]["iterative"]["failing_variants"]
+    valid = [r["index"] for r in read_rows(out) if r["metrics"] is not None]
+    index = failing[0] if failing else valid[0]
+    if failing:
+        assert f"animations/variant_{index:04d}.html" in (out / "report.html").read_text()
+    main(["--out", str(out), "--animate", str(index)])
+    page = animation_path(out, index)
+    invalid = summary["invalid_variants"]
+    if invalid:
+        with pytest.raises(SystemExit):
+            main(["--out", str(out), "--animate", str(invalid[0])])
+    assert page.stat().st_size > 10_000 and "<html" in page.read_text()[:2000].lower()

@@ -31,13 +31,15 @@ from benchmarks.campaign.engines import make_engine
 from benchmarks.campaign.ranges import RangesError, VariantRanges
 from benchmarks.campaign.runs import CampaignConfig
 from benchmarks.campaign.store import CampaignDirectoryError
-from benchmarks.campaign.variants import SCENARIOS
+from benchmarks.campaign.variants import SCENARIOS, InvalidVariant
+from benchmarks.campaign.worker import config_from_identity
 
 
 def _config_from_directory(directory: Path) -> CampaignConfig:
-    values = json.loads((directory / "campaign.json").read_text())
-    values["ranges"] = VariantRanges.from_mapping(values["ranges"])
-    return CampaignConfig(**values)
+    path = directory / "campaign.json"
+    if not path.exists():
+        raise FileNotFoundError(f"--animate needs a campaign in --out: no {path}")
+    return config_from_identity(json.loads(path.read_text()))
 
 
 def main(argv: Sequence[str] | None = None) -> dict | None:
@@ -65,7 +67,10 @@ def main(argv: Sequence[str] | None = None) -> dict | None:
         if args.animate is not None:
             from benchmarks.campaign.report import animate
 
-            path = animate(out, _config_from_directory(out), args.animate)
+            try:
+                path = animate(out, _config_from_directory(out), args.animate)
+            except InvalidVariant as error:
+                parser.error(f"--animate {args.animate}: the variant is invalid: {error}")
             print(f"wrote {path}")
             return None
         ranges = VariantRanges.from_toml(args.ranges) if args.ranges else VariantRanges()
