@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -83,6 +84,8 @@ def main(argv: Sequence[str] | None = None) -> dict | None:
         engine = make_engine(args.engine, args.workers, args.address)
     except (RangesError, CampaignConfigError, ValueError, FileNotFoundError) as error:
         parser.error(str(error))
+    # A terminated campaign unwinds (its engine kills the worker processes it started).
+    signal.signal(signal.SIGTERM, lambda number, frame: sys.exit(128 + number))
     start = time.monotonic()
     try:
         summary = run_campaign(config, out, engine, report=not args.no_report)
