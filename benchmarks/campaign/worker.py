@@ -13,6 +13,8 @@ from __future__ import annotations
 import compileall
 import json
 import os
+import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -56,8 +58,19 @@ def task_payload(config: CampaignConfig, index: int, method: str) -> str:
 
 
 def worker_command() -> list[str]:
-    """The command of a worker process."""
-    return [sys.executable, "-m", "benchmarks.campaign.worker"]
+    """The command of a worker process: without address-space randomisation if possible.
+
+    With ASLR the addresses of the C++ libraries' stack and heap buffers move from one
+    process to the next, and the SIMD reductions that read them round differently in the
+    last digit now and then (measured: one fresh process in four differed). Linux's
+    ``setarch -R`` turns the randomisation off for the worker alone; without ``setarch``
+    the rows agree to the last digit or two only.
+    """
+    command = [sys.executable, "-m", "benchmarks.campaign.worker"]
+    setarch = shutil.which("setarch")
+    if sys.platform.startswith("linux") and setarch is not None:
+        return [setarch, platform.machine(), "--addr-no-randomize", *command]
+    return command
 
 
 def parse_row(stdout: str, returncode: int, stderr: str) -> dict:

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+import hqp
 from coop.control.force_motion import ForceMotionController
 from coop.dynamics.disturbances import (
     PlantDisturbances,
@@ -83,9 +84,17 @@ def _disturbed_simulator(
             "viscous_friction": disturbances.viscous_friction,
             "coulomb_friction": disturbances.coulomb_friction,
         }
+    contacts = system.contact_tasks
+    if model is not system.model:
+        # The plant's own contact tasks: a task alternating between two model objects
+        # would re-check the frames at every call.
+        contacts = tuple(
+            hqp.ContactTask(model, c.frame_a, c.frame_b, c.kind, c.normal, c.gain, c.name)
+            for c in contacts
+        )
     return Simulator(
         model,
-        system.contact_tasks,
+        contacts,
         system.actuated_v,
         integrator=settings.integrator,
         effort_limit=effort,
