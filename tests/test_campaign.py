@@ -357,3 +357,17 @@ def test_animate_writes_the_linked_animation(local_campaign):
         with pytest.raises(SystemExit):
             main(["--out", str(out), "--animate", str(invalid[0])])
     assert page.stat().st_size > 10_000 and "<html" in page.read_text()[:2000].lower()
+
+
+def test_a_frictional_mujoco_run_uses_the_variant_friction_coefficient():
+    from benchmarks.campaign.runs import planner_settings, run_task
+
+    config = short_config(variants=1, plant="mujoco", contacts="friction", max_iterations=60)
+    index = next(i for i in range(5) if _valid(config, i))
+    params = draw_variant(config.ranges, config.seed, index).params
+    settings = planner_settings(config, params)
+    assert settings.plant == "mujoco" and settings.contacts == "friction"
+    assert settings.friction_coefficient == params["friction_coefficient"]
+    row = run_task(config, index, "iterative")
+    assert row["metrics"] is not None and row["metrics"]["iterations"] == 60
+    assert "slip_distance_m" in row["metrics"]  # the frictional metrics of mujoco2

@@ -150,3 +150,45 @@ def test_the_loop_builds_the_disturbed_plant(three_pa10):
     assert np.array_equal(
         plant.effort_limit[system.actuated_v], 0.5 * system.model.effortLimit[system.actuated_v]
     )
+
+
+def test_the_mujoco_plant_takes_the_same_disturbances(three_pa10):
+    import mujoco
+
+    disturbances = PlantDisturbances(
+        object_mass_factor=1.25, object_inertia_factor=0.8, viscous_friction=0.7,
+        coulomb_friction=0.2, torque_limit_factor=0.6,
+    )
+    nominal = PlannerSettings(plant="mujoco", contacts="friction", max_iterations=SHORT)
+    disturbed = PlannerSettings(
+        plant="mujoco", contacts="friction", max_iterations=SHORT, disturbances=disturbances
+    )
+    system = three_pa10.system
+    plain = IterativePlanner(three_pa10, nominal).loop.plant.mujoco_model
+    plant = IterativePlanner(three_pa10, disturbed).loop.plant
+    mj = plant.mujoco_model
+    body = mujoco.mj_name2id(mj.model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    # MuJoCo's compiled model against the nominal one it was built like.
+    assert mj.model.body_mass[body] == pytest.approx(1.25 * plain.model.body_mass[body])
+    assert np.allclose(mj.model.body_inertia[body], 0.8 * plain.model.body_inertia[body])
+    arm_dofs = mj.dof_index[system.actuated_v]
+    assert np.all(mj.model.dof_damping[arm_dofs] == 0.7)
+    assert np.all(mj.model.dof_frictionloss[arm_dofs] == 0.2)
+    object_dofs = np.setdiff1d(np.arange(mj.model.nv), arm_dofs)
+    assert np.all(mj.model.dof_damping[object_dofs] == 0.0)
+    assert np.array_equal(
+        plant.effort_limit[system.actuated_v], 0.6 * system.model.effortLimit[system.actuated_v]
+    )
+
+
+def test_mujoco_runs_default_disturbances_change_nothing_a_pulse_does(three_pa10):
+    def run(disturbances):
+        settings = PlannerSettings(
+            plant="mujoco", contacts="friction", max_iterations=SHORT, disturbances=disturbances
+        )
+        return IterativePlanner(three_pa10, settings).run()
+
+    plain = run(None)
+    assert np.array_equal(run(PlantDisturbances()).q, plain.q)
+    pushed = run(PlantDisturbances(wrench_pulses=(WrenchPulse(0.0, 1.0, (0.0, 0.0, 5.0)),)))
+    assert not np.array_equal(pushed.q, plain.q)

@@ -50,12 +50,7 @@ def check_config(config: CampaignConfig) -> None:
         raise CampaignConfigError(
             f"--contacts must be one of {CONTACTS}, got {config.contacts!r}"
         )
-    if config.plant == "mujoco":
-        raise CampaignConfigError(
-            "--plant mujoco: the MuJoCo plant is not yet an option of the planners on this "
-            "branch; only --plant own runs"
-        )
-    if config.contacts == "friction":
+    if config.contacts == "friction" and config.plant != "mujoco":
         raise CampaignConfigError("--contacts friction needs --plant mujoco")
     if not (config.run_time_budget > 0):
         raise CampaignConfigError(

@@ -52,8 +52,8 @@ class CampaignConfig:
         scenario: ``"three_pa10"`` or ``"two_panda"``.
         variants: Number of variants.
         seed: Campaign seed (>= 0).
-        plant: ``"own"`` (:class:`coop.Simulator`); ``"mujoco"`` is not wired yet.
-        contacts: ``"bilateral"``; ``"friction"`` needs the MuJoCo plant.
+        plant: ``"own"`` (:class:`coop.Simulator`) or ``"mujoco"`` (:class:`coop.MujocoPlant`).
+        contacts: ``"bilateral"`` or ``"friction"`` (the MuJoCo plant only).
         ranges: What the variants are drawn from.
         solver: hqp backend of the stacks.
         max_iterations: Iteration budget of both planners (the scenario's if ``None``).
@@ -85,10 +85,11 @@ class RunTimeExceeded(Exception):
 def run_status(metrics: Metrics, trajectory: Trajectory) -> tuple[bool, str | None]:
     """``(success, failure_cause)`` of a finished run, from its record.
 
-    A run succeeds when it converged with no collision, no contact loss and no joint-limit
-    excess; otherwise the first of these that failed is the cause (in that order, a stack
-    that could not be solved first). The planners' own status will replace this function
-    when it lands.
+    A run succeeds when it converged with no collision, no contact loss (a contact in
+    tension or open, or on a frictional plant separated) and no joint-limit excess;
+    otherwise the first of these that failed is the cause (in that order, a stack that
+    could not be solved first). The planners' own status will replace this function when
+    it lands.
 
     Args:
         metrics: The run's metrics.
@@ -101,7 +102,7 @@ def run_status(metrics: Metrics, trajectory: Trajectory) -> tuple[bool, str | No
         return False, "solver_error"
     if metrics.collision_steps > 0:
         return False, "collision"
-    if metrics.contact_loss_steps > 0:
+    if metrics.contact_loss_steps > 0 or getattr(metrics, "separation_steps", 0) > 0:
         return False, "contact_loss"
     if metrics.max_joint_limit_excess_rad > 0.0:
         return False, "joint_limit"
@@ -148,11 +149,7 @@ def run_task(config: CampaignConfig, index: int, method: str) -> dict:
         scenario = build_variant(config.scenario, variant.params)
     except InvalidVariant as error:
         return failed_row(config, index, method, "invalid", str(error), variant.params)
-    settings = PlannerSettings(
-        solver=config.solver,
-        max_iterations=config.max_iterations,
-        disturbances=disturbances_of(variant.params),
-    )
+    settings = planner_settings(config, variant.params)
     try:
         trajectory = _run(scenario, settings, method, start + config.run_time_budget)
     except RunTimeExceeded as error:
@@ -183,12 +180,26 @@ def run_trajectory(config: CampaignConfig, index: int, method: str):
     """The scenario and trajectory of one run (for ``--animate``), or raise InvalidVariant."""
     variant = draw_variant(config.ranges, config.seed, index)
     scenario = build_variant(config.scenario, variant.params)
-    settings = PlannerSettings(
+    settings = planner_settings(config, variant.params)
+    return scenario, _run(scenario, settings, method, time.perf_counter() + 1e9)
+
+
+def planner_settings(config: CampaignConfig, params: dict) -> PlannerSettings:
+    """The planners' settings of a variant: the plant, its contacts and disturbances.
+
+    On a frictional plant the variant's ``friction_coefficient`` is the contacts' ``mu``.
+    """
+    friction = {}
+    if config.contacts == "friction":
+        friction = {"friction_coefficient": params["friction_coefficient"]}
+    return PlannerSettings(
         solver=config.solver,
         max_iterations=config.max_iterations,
-        disturbances=disturbances_of(variant.params),
+        plant=config.plant,
+        contacts=config.contacts,
+        disturbances=disturbances_of(params),
+        **friction,
     )
-    return scenario, _run(scenario, settings, method, time.perf_counter() + 1e9)
 
 
 def _run(scenario, settings: PlannerSettings, method: str, deadline: float) -> Trajectory:

@@ -26,6 +26,11 @@ SPREAD_METRICS = (
     "max_joint_limit_excess_rad",
     "torque_saturation_steps",
     "iterations",
+    "separation_steps",
+    "cone_violation_steps",
+    "min_cone_margin_N",
+    "max_slip_m",
+    "slip_distance_m",
 )
 """The metrics whose median and p95 the summary gives (over the runs that have metrics)."""
 
@@ -94,7 +99,8 @@ def summarise(rows: Iterable[dict], variants: int) -> dict:
             "wilson_95": [low, high],
             "failures_by_cause": {cause: causes.get(cause, 0) for cause in FAILURE_CAUSES},
             "metrics": {
-                name: _spread([r["metrics"][name] for r in measured]) for name in SPREAD_METRICS
+                name: _spread([r["metrics"].get(name) for r in measured])
+                for name in SPREAD_METRICS
             },
             "run_wall_time_s": _spread(
                 [r["timing"]["run_wall_time_s"] for r in measured if r["timing"]]

@@ -12,6 +12,7 @@ those as the measured ``lambda`` of the next period, a force sensor's reading.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
@@ -56,18 +57,24 @@ def make_plant(scenario: Scenario, settings: PlannerSettings) -> Plant:
         MujocoModelError: MuJoCo cannot build the model (its message and the body).
     """
     system = scenario.system
+    disturbances = settings.disturbances
     if settings.plant == "mujoco":
-        return MujocoPlant(system, settings.mujoco_options, contact_configuration=scenario.q0)
-    if settings.disturbances is not None:
-        return _disturbed_simulator(scenario, settings, settings.disturbances)
+        if disturbances is None:
+            return MujocoPlant(system, settings.mujoco_options, contact_configuration=scenario.q0)
+        model, effort, friction = _plant_parts(system, disturbances)
+        return MujocoPlant(
+            replace(system, model=model), settings.mujoco_options,
+            contact_configuration=scenario.q0, effort_limit=effort,
+            viscous_friction=disturbances.viscous_friction,
+            coulomb_friction=disturbances.coulomb_friction,
+        )
+    if disturbances is not None:
+        return _disturbed_simulator(scenario, settings, disturbances)
     return Simulator.for_system(system, integrator=settings.integrator)
 
 
-def _disturbed_simulator(
-    scenario: Scenario, settings: PlannerSettings, disturbances: PlantDisturbances
-) -> Simulator:
-    """The plant of ``disturbances``: object mass and inertia, friction, torque limits."""
-    system = scenario.system
+def _plant_parts(system, disturbances: PlantDisturbances):
+    """The plant's model (the object's mass and inertia), torque limits and friction."""
     model = system.model
     if disturbances.changes_model and system.object is not None:
         model = plant_model(
@@ -84,6 +91,15 @@ def _disturbed_simulator(
             "viscous_friction": disturbances.viscous_friction,
             "coulomb_friction": disturbances.coulomb_friction,
         }
+    return model, effort, friction
+
+
+def _disturbed_simulator(
+    scenario: Scenario, settings: PlannerSettings, disturbances: PlantDisturbances
+) -> Simulator:
+    """The plant of ``disturbances``: object mass and inertia, friction, torque limits."""
+    system = scenario.system
+    model, effort, friction = _plant_parts(system, disturbances)
     contacts = system.contact_tasks
     if model is not system.model:
         # The plant's own contact tasks: a task alternating between two model objects
@@ -177,7 +193,7 @@ class HoldResult(NamedTuple):
 class ClosedLoop:
     """Controllers (Eq. 13, one per arm) and the plant.
 
-    ``settings.disturbances`` (if any, own plant) make the plant differ from the
+    ``settings.disturbances`` (if any, either plant) make the plant differ from the
     planner's model (:func:`make_plant`: the object's mass and inertia, joint friction,
     torque limits); the controllers then read the contact forces with the sensor noise, and
     the wrench pulses act on the object at their times, counted from :meth:`reset`.

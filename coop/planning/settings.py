@@ -182,8 +182,6 @@ class PlannerSettings:
             self.disturbances, PlantDisturbances
         ):
             yield f"disturbances must be a PlantDisturbances or None, got {self.disturbances!r}"
-        elif self.disturbances is not None and self.plant != "own":
-            yield "disturbances are options of plant='own' only (the MuJoCo plant has no hooks yet)"
         tolerance = self.via_tolerance
         pair = isinstance(tolerance, tuple | list | np.ndarray) and len(tolerance) == 2
         if not (pair and all(is_positive(value) for value in tolerance)):

@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 import hqp
-from coop._checks import is_count, is_positive
+from coop._checks import checked_vector, is_count, is_positive
 from coop.dynamics.mujoco.forces import ForceSum, point_velocity
 from coop.dynamics.mujoco.model import MujocoModel, build_mujoco_model
 from coop.dynamics.mujoco.options import MujocoOptions
@@ -108,6 +108,8 @@ class MujocoPlant:
         substeps: int = 1,
         effort_limit: npt.ArrayLike | None = None,
         contact_configuration: npt.ArrayLike | None = None,
+        viscous_friction: float = 0.0,
+        coulomb_friction: float = 0.0,
     ) -> None:
         """Build the MuJoCo model of ``system``.
 
@@ -118,6 +120,10 @@ class MujocoPlant:
             effort_limit: Torque bounds [N m], shape (nv,); ``model.effortLimit`` if ``None``.
             contact_configuration: Where the frictional tip spheres touch their surfaces at
                 the tip points (the scenario's ``q0``); see :func:`coop.build_mujoco_model`.
+            viscous_friction: Unmodelled viscous friction of every actuated joint
+                [N m s/rad], >= 0: MuJoCo's ``dof_damping`` (integrated implicitly).
+            coulomb_friction: Unmodelled Coulomb friction of every actuated joint [N m],
+                >= 0: MuJoCo's ``dof_frictionloss`` (a friction constraint, not smoothed).
 
         Raises:
             DynamicsError: Bad substeps or effort limits; :class:`coop.MujocoModelError` when
@@ -134,6 +140,7 @@ class MujocoPlant:
         self._configuration = hqp.Configuration(system.model)
         self._set_limits(effort_limit)
         self._set_contact_rows()
+        self._set_friction(viscous_friction, coulomb_friction)
 
     @classmethod
     def for_system(
@@ -192,6 +199,18 @@ class MujocoPlant:
         limits.setflags(write=False)
         self._effort_limit = limits
 
+    def _set_friction(self, viscous: float, coulomb: float) -> None:
+        """Joint friction on the actuated dofs, as MuJoCo's own damping and friction loss."""
+        for name, value in (("viscous_friction", viscous), ("coulomb_friction", coulomb)):
+            if not (is_positive(value) or value == 0.0):
+                raise DynamicsError(f"MujocoPlant: {name} must be >= 0, got {value!r}")
+        if viscous == 0.0 and coulomb == 0.0:
+            return
+        model = self.mujoco_model.model
+        dofs = self.mujoco_model.dof_index[self.system.actuated_v]
+        model.dof_damping[dofs] = viscous
+        model.dof_frictionloss[dofs] = coulomb
+
     def _set_contact_rows(self) -> None:
         system = self.system
         self.contact_rows = [contact.rows for contact in system.contacts]
@@ -240,6 +259,7 @@ class MujocoPlant:
         dt: float,
         *,
         contact_jacobian: npt.ArrayLike | None = None,
+        external_force: npt.ArrayLike | None = None,
     ) -> MujocoStep:
         """Advance the state by ``dt`` under the (saturated) torques.
 
@@ -250,6 +270,8 @@ class MujocoPlant:
             dt: Step [s], > 0; ``substeps`` MuJoCo steps of ``dt / substeps``.
             contact_jacobian: ``J_Phi`` at ``q`` if the caller has it, shape (r, nv): used
                 to express weld forces in the project's rows (computed here if ``None``).
+            external_force: A generalized force in pinocchio's coordinates added to the
+                applied torques (not saturated), shape (nv,); e.g. a wrench on the object.
 
         Returns:
             The :class:`MujocoStep`.
@@ -267,7 +289,12 @@ class MujocoPlant:
         model = mj.model
         model.opt.timestep = dt / self.substeps
         data.qpos[:], data.qvel[:] = to_mujoco(mj, q0, v0)
-        data.qfrc_applied[:] = force_to_mujoco(mj, q0, applied)  # no torque on the object
+        drive = applied
+        if external_force is not None:
+            drive = applied + checked_vector(
+                external_force, applied.size, "MujocoPlant.step: external_force", DynamicsError
+            )
+        data.qfrc_applied[:] = force_to_mujoco(mj, q0, drive)
         forces = ForceSum(self, q0)
         qddot = np.zeros(0)
         readings = None
