@@ -192,3 +192,27 @@ def test_mujoco_runs_default_disturbances_change_nothing_a_pulse_does(three_pa10
     assert np.array_equal(run(PlantDisturbances()).q, plain.q)
     pushed = run(PlantDisturbances(wrench_pulses=(WrenchPulse(0.0, 1.0, (0.0, 0.0, 5.0)),)))
     assert not np.array_equal(pushed.q, plain.q)
+
+
+def test_an_external_force_on_mujoco_is_mujocos_own_cartesian_wrench(three_pa10):
+    """``external_force`` (pinocchio's generalized force) against MuJoCo's ``xfrc_applied``."""
+    import mujoco
+
+    system = three_pa10.system
+    plant = coop.MujocoPlant(system, contact_configuration=three_pa10.q0)
+    body = mujoco.mj_name2id(plant.mujoco_model.model, mujoco.mjtObj.mjOBJ_BODY, "object")
+    force, torque = np.array([1.5, -2.0, 4.0]), np.array([0.3, -0.2, 0.1])
+    q, v, tau = three_pa10.q0, np.zeros(system.nv), np.zeros(system.nv)
+    plant.reset()
+    plant._data.xfrc_applied[body] = np.concatenate([force, torque])  # world, at the COM
+    by_mujoco = plant.step(q, v, tau, 1e-3)
+    plant.reset()  # clears xfrc_applied
+    external = np.zeros(system.nv)
+    external[system.object.v_indices] = object_wrench_force(
+        q[system.object.q_indices[3:]], force, torque
+    )
+    ours = plant.step(q, v, tau, 1e-3, external_force=external)
+    plant.reset()
+    untouched = plant.step(q, v, tau, 1e-3)
+    assert np.allclose(ours.v, by_mujoco.v, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(untouched.v, by_mujoco.v, rtol=1e-6, atol=1e-9)
