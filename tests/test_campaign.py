@@ -371,3 +371,24 @@ def test_a_frictional_mujoco_run_uses_the_variant_friction_coefficient():
     row = run_task(config, index, "iterative")
     assert row["metrics"] is not None and row["metrics"]["iterations"] == 60
     assert "slip_distance_m" in row["metrics"]  # the frictional metrics of mujoco2
+
+
+def test_the_progress_bar_draws_on_a_terminal_only():
+    import io
+
+    from benchmarks.campaign.campaign import ProgressBar
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal, pipe = Terminal(), io.StringIO()
+    for stream in (terminal, pipe):
+        bar = ProgressBar(10, 4, stream)
+        bar.update(4)
+        bar.update(5, "3 iterative: ok")
+        bar.close()
+    assert pipe.getvalue() == ""
+    text = terminal.getvalue()
+    assert "4/10 runs" in text and "5/10 runs" in text and "ETA" in text
+    assert "3 iterative: ok" in text and text.endswith("\n")
