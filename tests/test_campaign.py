@@ -392,3 +392,21 @@ def test_the_progress_bar_draws_on_a_terminal_only():
     text = terminal.getvalue()
     assert "4/10 runs" in text and "5/10 runs" in text and "ETA" in text
     assert "3 iterative: ok" in text and text.endswith("\n")
+
+
+def test_an_interrupted_campaign_still_summarises_its_rows(tmp_path):
+    config = short_config(variants=2)
+
+    class Interrupted:
+        name, workers = "stub", 1
+
+        def run(self, config, tasks):
+            yield tasks[0], fake_row(0, "iterative", True) | {"seed": config.seed, "params": {}}
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(config, tmp_path, Interrupted())
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["runs"] == 1 and summary["runs_this_session"] == 1
+    assert summary["complete"] is False
+    assert len(read_rows(tmp_path)) == 1

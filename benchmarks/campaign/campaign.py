@@ -159,22 +159,32 @@ def run_campaign(
         bar = ProgressBar(total, total - len(tasks), stream)
         bar.update(total - len(tasks))
         start = time.monotonic()
-        for task, row in engine.run(config, tasks):
-            if row_key(row) in rows:  # cannot happen with one writer; never write twice
-                continue
-            results.append(row)
-            rows[row_key(row)] = row
-            bar.update(bar.done + 1, f"{task[0]} {task[1]}: {row['failure_cause'] or 'ok'}")
-        bar.close()
-        ordered = [rows[task] for task in wanted if task in rows]
-        summary = summarise(ordered, config.variants)
-        summary["engine"] = engine.name
-        summary["workers"] = engine.workers
-        summary["wall_time_s_this_session"] = time.monotonic() - start
-        summary["runs_this_session"] = len(tasks)
-        _write_json(directory / "summary.json", summary)
-        if report:
-            from benchmarks.campaign.report import write_report
+        ran = 0
+        complete = False
+        try:
+            for task, row in engine.run(config, tasks):
+                if row_key(row) in rows:  # cannot happen with one writer; never write twice
+                    continue
+                results.append(row)
+                rows[row_key(row)] = row
+                ran += 1
+                bar.update(bar.done + 1, f"{task[0]} {task[1]}: {row['failure_cause'] or 'ok'}")
+            complete = True
+        finally:
+            # Also when interrupted (Ctrl-C, SIGTERM): the summary of the rows so far.
+            bar.close()
+            ordered = [rows[task] for task in wanted if task in rows]
+            summary = summarise(ordered, config.variants)
+            summary.update(
+                complete=complete and len(ordered) == total,
+                engine=engine.name,
+                workers=engine.workers,
+                wall_time_s_this_session=time.monotonic() - start,
+                runs_this_session=ran,
+            )
+            _write_json(directory / "summary.json", summary)
+            if report and complete:
+                from benchmarks.campaign.report import write_report
 
-            write_report(directory, config, ordered, summary)
+                write_report(directory, config, ordered, summary)
     return summary
