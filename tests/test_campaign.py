@@ -207,6 +207,32 @@ def without_timing(rows):
     return [{k: v for k, v in row.items() if k != "timing"} for row in rows]
 
 
+def assert_same_rows(rows, expected):
+    """Equal rows, timings aside: every key, string, bool and integer exactly, floats to
+    1e-12 relative (a fresh worker can differ from another in the last digit: see
+    benchmarks.campaign.worker)."""
+    assert len(rows) == len(expected)
+    for row, reference in zip(without_timing(rows), without_timing(expected), strict=True):
+        _assert_same(row, reference, f"row {reference['index']} {reference['method']}")
+
+
+def _assert_same(value, reference, where):
+    if isinstance(reference, dict):
+        assert isinstance(value, dict) and set(value) == set(reference), where
+        for key in reference:
+            _assert_same(value[key], reference[key], f"{where}.{key}")
+    elif isinstance(reference, list):
+        assert isinstance(value, list) and len(value) == len(reference), where
+        for k, (a, b) in enumerate(zip(value, reference, strict=True)):
+            _assert_same(a, b, f"{where}[{k}]")
+    elif isinstance(reference, float) and not isinstance(reference, bool):
+        assert isinstance(value, float) and value == pytest.approx(
+            reference, rel=1e-12, abs=1e-15
+        ), where
+    else:
+        assert type(value) is type(reference) and value == reference, where
+
+
 def read_rows(directory: Path) -> list[dict]:
     return [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
 
@@ -245,7 +271,7 @@ def test_a_run_alone_gives_the_campaign_row(local_campaign):
     rows = read_rows(out)
     ran = next(r for r in rows if r["metrics"] is not None and r["method"] == "iterative")
     alone = run_isolated(short_config(), ran["index"], "iterative", timeout=600)
-    assert without_timing([alone]) == without_timing([ran])
+    assert_same_rows([alone], [ran])
 
 
 def test_a_directory_of_another_campaign_is_refused(local_campaign):
@@ -262,9 +288,7 @@ def test_dask_local_cluster_gives_the_local_rows(local_campaign, tmp_path):
     out, _ = local_campaign
     run_campaign(short_config(), tmp_path, DaskEngine(2), report=False)
     key = lambda row: (row["index"], row["method"])  # noqa: E731
-    assert without_timing(sorted(read_rows(tmp_path), key=key)) == without_timing(
-        sorted(read_rows(out), key=key)
-    )
+    assert_same_rows(sorted(read_rows(tmp_path), key=key), sorted(read_rows(out), key=key))
 
 
 def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path):
@@ -290,9 +314,7 @@ def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path)
     keys = [(r["index"], r["method"]) for r in rows]
     assert sorted(keys) == sorted(set(keys)) and len(keys) == 6
     key = lambda row: (row["index"], row["method"])  # noqa: E731
-    assert without_timing(sorted(rows, key=key)) == without_timing(
-        sorted(read_rows(out), key=key)
-    )
+    assert_same_rows(sorted(rows, key=key), sorted(read_rows(out), key=key))
 
 
 def test_a_killed_worker_is_retried_once_then_recorded():
@@ -410,3 +432,19 @@ def test_an_interrupted_campaign_still_summarises_its_rows(tmp_path):
     assert summary["runs"] == 1 and summary["runs_this_session"] == 1
     assert summary["complete"] is False
     assert len(read_rows(tmp_path)) == 1
+
+
+def test_the_row_comparison_can_fail():
+    row = {"index": 0, "method": "iterative", "success": False, "failure_cause": "collision",
+           "metrics": {"iterations": 10, "error": 0.25}, "params": {"pulses": [{"f": 1.0}]},
+           "timing": {"run_wall_time_s": 3.0}}
+    assert_same_rows([row | {"timing": {"run_wall_time_s": 9.0}}], [row])
+    assert_same_rows([row | {"metrics": {"iterations": 10, "error": 0.25 * (1 + 1e-15)}}], [row])
+    for changed in (
+        {"metrics": {"iterations": 11, "error": 0.25}},
+        {"metrics": {"iterations": 10, "error": 0.25 * (1 + 1e-9)}},
+        {"failure_cause": "contact_loss"},
+        {"params": {"pulses": [{"f": 1.0}, {"f": 2.0}]}},
+    ):
+        with pytest.raises(AssertionError):
+            assert_same_rows([row | changed], [row])

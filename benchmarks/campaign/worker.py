@@ -2,10 +2,14 @@
 
 Reads ``{"config": ..., "index": I, "method": M}`` (JSON) on stdin and prints the row as one
 JSON line. Every engine runs each task this way (:func:`run_isolated`), and so does a run
-alone: the same fresh process, started with the same fixed environment, whatever ran
-before it. That is what makes rows bit-identical across engines: numpy's and OpenBLAS's
-SIMD reductions depend on the alignment of their arrays, so a long-lived worker whose heap
-has seen other runs can differ from a fresh one in the last digit.
+alone: the same fresh process, started with the same fixed environment and without
+address-space randomisation, whatever ran before it. numpy's and OpenBLAS's SIMD reductions
+depend on the alignment of their arrays, so a long-lived worker whose heap has seen other
+runs differs from a fresh one in the last digits (measured: one row in six on a 3-variant
+campaign, before this). A residual run-to-run difference remains, cause not found: the same
+task run again in a fresh worker gave a different last digit once in four tries (final
+position error 0.299705931592775 against 0.2997059315927749 m); causes, successes and
+integer counts agreed in every repetition.
 """
 
 from __future__ import annotations
@@ -60,11 +64,9 @@ def task_payload(config: CampaignConfig, index: int, method: str) -> str:
 def worker_command() -> list[str]:
     """The command of a worker process: without address-space randomisation if possible.
 
-    With ASLR the addresses of the C++ libraries' stack and heap buffers move from one
-    process to the next, and the SIMD reductions that read them round differently in the
-    last digit now and then (measured: one fresh process in four differed). Linux's
-    ``setarch -R`` turns the randomisation off for the worker alone; without ``setarch``
-    the rows agree to the last digit or two only.
+    With ASLR the addresses of the libraries' buffers move from one process to the next,
+    and with them the alignment the SIMD reductions see. Linux's ``setarch -R`` turns the
+    randomisation off for the worker alone (see the module's note on what remains).
     """
     command = [sys.executable, "-m", "benchmarks.campaign.worker"]
     setarch = shutil.which("setarch")
