@@ -87,18 +87,18 @@ def run_status(metrics: Metrics, trajectory: Trajectory) -> tuple[bool, str | No
 
     A run succeeds when it converged with no collision, no contact loss (a contact in
     tension or open, or on a frictional plant separated) and no joint-limit excess;
-    otherwise the first of these that failed is the cause (in that order, a stack that
-    could not be solved first). The planners' own status will replace this function when
-    it lands.
+    otherwise the first of these that failed is the cause (in that order). A run whose
+    status (:attr:`coop.Trajectory.status`) says the stack could not be solved or a step
+    was refused is ``solver_error`` first.
 
     Args:
         metrics: The run's metrics.
-        trajectory: Its record (``extras["solver_error"]``: the stack failed).
+        trajectory: Its record (its ``status``).
 
     Returns:
         The verdict and the cause (``None`` on success).
     """
-    if "solver_error" in trajectory.extras:
+    if trajectory.status in ("solver_error", "step_error", "error"):
         return False, "solver_error"
     if metrics.collision_steps > 0:
         return False, "collision"
@@ -162,7 +162,7 @@ def run_task(config: CampaignConfig, index: int, method: str) -> dict:
     values = metrics.as_dict()
     timing = {name: values.pop(name) for name in TIMING_METRICS}
     timing["run_wall_time_s"] = time.perf_counter() - start
-    reason = trajectory.extras.get("solver_error")
+    reason = trajectory.failure_cause or None
     return {
         "index": int(index),
         "seed": config.seed,

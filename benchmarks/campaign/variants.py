@@ -157,7 +157,7 @@ def build_variant(scenario_name: str, params: dict) -> Scenario:
     try:
         scenario = make(layout=layout_of(params))
     except CoopError as error:
-        raise InvalidVariant(f"no contact-closing start: {error}") from None
+        raise InvalidVariant(f"the scenario cannot be built: {error}") from None
     system = scenario.system
     configuration = system.configuration(scenario.q0)
     obstacle_ids = {o.geometry_id for o in system.obstacles}
