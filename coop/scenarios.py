@@ -102,6 +102,32 @@ def _pa10_gains() -> ForceMotionGains:
     return ForceMotionGains.for_rotor_inertia(PA10_ARMATURE)
 
 
+def _shelf_scenario(
+    name: str,
+    system: CooperativeSystem,
+    goal: pin.SE3,
+    via: pin.SE3,
+    contact_force: float,
+    solver: str,
+    description: str,
+) -> Scenario:
+    """A PA10 shelf problem (three_pa10, six_pa10): one via point, the shared settings."""
+    return make_scenario(
+        system,
+        goal,
+        (via,),
+        contact_force=contact_force,
+        name=name,
+        solver=solver,
+        dt=1e-3,
+        max_iterations=10000,
+        safety_distance=0.01,
+        influence_distance=0.05,
+        controller_gains=_pa10_gains(),
+        description=description,
+    )
+
+
 def pa10_planar_posture(horizontal: float, height: float) -> Array:
     """PA10 joints that put the probe horizontal with its tip at a reach and a height.
 
@@ -209,19 +235,8 @@ def three_pa10(
     via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
     if layout is not None:
         goal, via = layout.moved_goal(goal), layout.moved_via(via)
-    return make_scenario(
-        system,
-        goal,
-        (via,),
-        contact_force=contact_force,
-        name="three_pa10",
-        solver=solver,
-        dt=1e-3,
-        max_iterations=10000,
-        safety_distance=0.01,
-        influence_distance=0.05,
-        controller_gains=_pa10_gains(),
-        description=_paragraph(three_pa10),
+    return _shelf_scenario(
+        "three_pa10", system, goal, via, contact_force, solver, _paragraph(three_pa10)
     )
 
 
@@ -278,19 +293,8 @@ def six_pa10(contact_force: float = 10.0, solver: str = "proxsuite") -> Scenario
     system = build_system(arms, box, contacts, [shelf])
     goal = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2] + lift]))
     via = pin.SE3(np.eye(3), np.array([goal_x, 0.0, start[2]]))
-    return make_scenario(
-        system,
-        goal,
-        (via,),
-        contact_force=contact_force,
-        name="six_pa10",
-        solver=solver,
-        dt=1e-3,
-        max_iterations=10000,
-        safety_distance=0.01,
-        influence_distance=0.05,
-        controller_gains=_pa10_gains(),
-        description=_paragraph(six_pa10),
+    return _shelf_scenario(
+        "six_pa10", system, goal, via, contact_force, solver, _paragraph(six_pa10)
     )
 
 
