@@ -18,6 +18,7 @@ import numpy.typing as npt
 import scipy.optimize
 from scipy.linalg import lapack
 
+from hqp.solvers._kernels import kkt_solve
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPResult
 
 Array = npt.NDArray[np.float64]
@@ -68,7 +69,7 @@ def rows_of_duals(problem: LevelQP, duals: Array) -> ActiveSet:
 
 
 def solve_on_active_set(
-    problem: LevelQP, active: ActiveSet, center: Array, tol: float
+    problem: LevelQP, active: ActiveSet, center: Array, tol: float, compiled: bool = True
 ) -> Array | None:
     """The QP's optimum if ``active`` is its active set, else ``None``.
 
@@ -95,6 +96,9 @@ def solve_on_active_set(
         center: Where the proximal term pulls, shape (ny,).
         tol: Feasibility tolerance of the KKT test (relative, as
             :func:`widened`).
+        compiled: Solve through the compiled kernel (:func:`equality_qp`)
+            rather than the reference (:func:`equality_qp_reference`); the
+            answers are the same bit for bit.
 
     Returns:
         The optimum, shape (ny,), or ``None`` when the guess fails the test.
@@ -104,7 +108,8 @@ def solve_on_active_set(
     up = active.upper[~fixed[active.upper]]
     low = active.lower[~fixed[active.lower]]
     equal = np.flatnonzero(fixed)
-    y, ok, multipliers = equality_qp(problem, up, low, equal, center, tol)
+    solve = equality_qp if compiled else equality_qp_reference
+    y, ok, _ = solve(problem, up, low, equal, center, tol)
     if ok or y is None or up.size + low.size + equal.size <= g.size:
         return y if ok else None
     gradient = H @ y + g
@@ -113,7 +118,7 @@ def solve_on_active_set(
     nu, _ = scipy.optimize.nnls(signed.T, -gradient)
     used = nu > 1e-9 * (1.0 + nu.max(initial=0.0))
     n_up, n_low = up.size, low.size
-    y, ok, _ = equality_qp(
+    y, ok, _ = solve(
         problem, up[used[:n_up]], low[used[n_up : n_up + n_low]], equal, center, tol
     )
     return y if ok else None
@@ -122,7 +127,28 @@ def solve_on_active_set(
 def equality_qp(
     problem: LevelQP, up: Array, low: Array, equal: Array, center: Array, tol: float
 ) -> tuple[Array | None, bool, Array | None]:
-    """Solve with rows ``up``/``low``/``equal`` at their bounds; KKT-test it.
+    """:func:`equality_qp_reference` through the compiled kernel (the same answer, bit for bit).
+
+    See :func:`hqp.solvers._kernels.kkt_solve`; the arguments and returns
+    are the reference's.
+    """
+    H, g, C, lower, upper, _ = problem
+    # The proximal weight is the reference's numpy expression (its trace's
+    # summation order included).
+    delta = 1e-10 * (1.0 + H.trace() / g.size)
+    status, y, mu = kkt_solve(
+        np.ascontiguousarray(H), g, np.ascontiguousarray(C), lower, upper, up, low, equal,
+        center, tol, delta,
+    )
+    if status < 0:
+        return None, False, None
+    return y, status == 1, mu
+
+
+def equality_qp_reference(
+    problem: LevelQP, up: Array, low: Array, equal: Array, center: Array, tol: float
+) -> tuple[Array | None, bool, Array | None]:
+    """Solve with rows ``up``/``low``/``equal`` at their bounds; KKT-test it (pure Python).
 
     Args:
         problem: The level QP.
@@ -193,10 +219,12 @@ class ActiveSetMemory:
 
     Attributes:
         tolerance: Feasibility tolerance of the KKT test (relative, as :func:`widened`).
+        compiled: Whether the KKT solves go through the compiled kernel.
     """
 
-    def __init__(self, tolerance: float) -> None:
+    def __init__(self, tolerance: float, compiled: bool = True) -> None:
         self.tolerance = tolerance
+        self.compiled = compiled
         self._sets: dict[int, ActiveSet] = {}
 
     def clear(self) -> None:
@@ -242,7 +270,7 @@ class ActiveSetMemory:
     ) -> Array | None:
         """The optimum on the first candidate that passes the KKT test (kept for the slot)."""
         for active in candidates:
-            y = solve_on_active_set(problem, active, center, self.tolerance)
+            y = solve_on_active_set(problem, active, center, self.tolerance, self.compiled)
             if y is not None:
                 self._sets[slot] = active
                 return y

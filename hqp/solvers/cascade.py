@@ -127,7 +127,7 @@ class CascadeSolver:
         # Per slot: last point in full coordinates and slack (warm starts), and
         # last active set (reuse).
         self._previous: dict[int, tuple[Array, Array]] = {}
-        self._active = ActiveSetMemory(options.feasibility_tolerance)
+        self._active = ActiveSetMemory(options.feasibility_tolerance, options.compiled)
         fallbacks = (DaqpLevelBackend(), ProxsuiteBackend()) if options.fallback else ()
         self._fallbacks = tuple(b for b in fallbacks if b.name != backend.name)
 

@@ -95,6 +95,9 @@ class CascadeOptions:
         fallback: Send a QP the backend failed on (or whose answer could not
             be polished) to DAQP, then to a fresh proxsuite workspace, before
             giving up.
+        compiled: Run the active-set KKT solves through the compiled kernel
+            (:mod:`hqp.solvers._kernels`); ``False`` runs the pure-Python
+            reference, which gives the same answers bit for bit.
     """
 
     rank_tolerance: float = 1e-9
@@ -106,6 +109,7 @@ class CascadeOptions:
     reuse_active_set: bool = True
     polish: bool = True
     fallback: bool = True
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         for name in ("rank_tolerance", "feasibility_tolerance", "freeze_margin",
@@ -116,6 +120,6 @@ class CascadeOptions:
                     f"cascade option {name} must be a finite number >= 0, got {value!r}"
                 )
         object.__setattr__(self, "damping", checked_damping(self.damping, "cascade"))
-        for name in ("reuse_active_set", "polish", "fallback"):
+        for name in ("reuse_active_set", "polish", "fallback", "compiled"):
             if not isinstance(getattr(self, name), bool):
                 raise SolverOptionError(f"cascade option {name} must be True or False")

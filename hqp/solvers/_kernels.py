@@ -1,0 +1,233 @@
+"""Compiled kernels of the cascade (numba), each the twin of a pure-Python reference.
+
+:func:`kkt_solve` is :func:`hqp.solvers.active_set.equality_qp_reference`
+(the exact optimum on a guessed active set and its KKT test) without the
+thirty-odd numpy calls around its LAPACK calls. It calls the same LAPACK
+(``dgesv``, ``dgetrs``) and BLAS (``dgemv``) routines as the reference, on the
+same data in the same memory layout, through scipy's Cython bindings, and
+repeats the reference's elementwise arithmetic in the same order, so that its
+answer is the reference's bit for bit (``tests/test_cascade_kernels.py``
+checks it on random problems). The reference stays the definition; this
+module only makes it cheap.
+
+The kernels compile on first use and are cached on disk (``cache=True``):
+the first call in a fresh environment costs a few seconds, later processes
+load the cache in well under a second.
+"""
+
+from __future__ import annotations
+
+import llvmlite.binding
+import numba
+import numpy as np
+from numba import types
+from numba.extending import get_cython_function_address
+
+
+def _routine(module: str, name: str, arguments: int) -> types.ExternalFunction:
+    """A scipy Cython BLAS/LAPACK routine (Fortran style: every argument a pointer).
+
+    Bound by symbol name (the address registered with LLVM at import), not as a
+    ctypes pointer, so that the kernels that call it can be cached on disk.
+    """
+    symbol = f"hqp_kernels_{name}"
+    address = get_cython_function_address(f"scipy.linalg.cython_{module}", name)
+    llvmlite.binding.add_symbol(symbol, address)
+    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * arguments)))
+
+
+_dgesv = _routine("lapack", "dgesv", 8)
+_dgetrs = _routine("lapack", "dgetrs", 9)
+_dgemv = _routine("blas", "dgemv", 11)
+
+_NO_TRANSPOSE = ord("N")
+_TRANSPOSE = ord("T")
+
+
+@numba.njit(cache=True)
+def _int(value: int) -> np.ndarray:
+    out = np.empty(1, np.int32)
+    out[0] = value
+    return out
+
+
+@numba.njit(cache=True)
+def _gemv(trans: int, rows: int, columns: int, A: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+    """Fortran ``dgemv(trans, rows, columns, 1, A, rows, x, 1, 0, y, 1)`` (``A``'s memory)."""
+    # Every pointer argument lives in a local, alive across the call.
+    code = np.full(1, trans, np.uint8)
+    m = _int(rows)
+    n = _int(columns)
+    alpha = np.ones(1)
+    beta = np.zeros(1)
+    one = _int(1)
+    _dgemv(code.ctypes, m.ctypes, n.ctypes, alpha.ctypes, A.ctypes, m.ctypes, x.ctypes,
+           one.ctypes, beta.ctypes, y.ctypes, one.ctypes)
+
+
+@numba.njit(cache=True)
+def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` for C-contiguous ``A`` (m, n), as numpy does it (row-major ``dgemv``)."""
+    m, n = A.shape
+    y = np.zeros(m)
+    if m == 0:
+        return y
+    if n == 0:
+        return y
+    _gemv(_TRANSPOSE, n, m, A, x, y)
+    return y
+
+
+@numba.njit(cache=True)
+def _matvec_transposed(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A.T @ x`` for C-contiguous ``A`` (m, n), as numpy does it (``dgemv`` on ``A``'s memory)."""
+    m, n = A.shape
+    y = np.zeros(n)
+    if m == 0:
+        return y
+    if n == 0:
+        return y
+    _gemv(_NO_TRANSPOSE, n, m, A, x, y)
+    return y
+
+
+@numba.njit(cache=True)
+def _lu_solve(lu: np.ndarray, pivots: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, int]:
+    """``dgetrs``: solve with the factors of :func:`kkt_solve`'s ``dgesv`` (a copy of ``rhs``)."""
+    size = rhs.size
+    out = rhs.copy()
+    info = _int(0)
+    trans = np.full(1, _NO_TRANSPOSE, np.uint8)
+    n = _int(size)
+    one = _int(1)
+    _dgetrs(trans.ctypes, n.ctypes, one.ctypes, lu.ctypes, n.ctypes, pivots.ctypes, out.ctypes,
+            n.ctypes, info.ctypes)
+    return out, info[0]
+
+
+@numba.njit(cache=True)
+def _all_finite(v: np.ndarray) -> bool:
+    for value in v:
+        if not np.isfinite(value):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _refined(
+    kkt: np.ndarray, lu: np.ndarray, pivots: np.ndarray, rhs: np.ndarray, solution: np.ndarray
+) -> np.ndarray:
+    """The reference's ``_refined``: one refinement step against ``kkt``."""
+    correction, info = _lu_solve(lu, pivots, rhs - _matvec(kkt, solution))
+    if info == 0 and _all_finite(correction):
+        return solution + correction
+    return solution
+
+
+@numba.njit(cache=True)
+def _abs_max(v: np.ndarray) -> float:
+    """``np.abs(v).max(initial=0.0)``, NaN propagating as numpy's does."""
+    out = 0.0
+    for value in v:
+        magnitude = abs(value)
+        if np.isnan(magnitude):
+            return magnitude
+        if magnitude > out:
+            out = magnitude
+    return out
+
+
+@numba.njit(cache=True)
+def kkt_solve(
+    H: np.ndarray,
+    g: np.ndarray,
+    C: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    up: np.ndarray,
+    low: np.ndarray,
+    equal: np.ndarray,
+    center: np.ndarray,
+    tol: float,
+    delta: float,
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """The exact optimum with rows ``up``/``low``/``equal`` at their bounds, KKT-tested.
+
+    Args:
+        H: Hessian, shape (ny, ny), C-contiguous.
+        g: Linear cost, shape (ny,).
+        C: Rows, shape (nc, ny), C-contiguous.
+        lower: Lower bounds, shape (nc,).
+        upper: Upper bounds, shape (nc,).
+        up: Rows held at their upper bound, int64.
+        low: Rows held at their lower bound, int64.
+        equal: Rows whose bounds coincide, int64.
+        center: Where the proximal term pulls, shape (ny,).
+        tol: Feasibility tolerance of the test.
+        delta: The proximal weight (the reference's ``1e-10 (1 + trace(H) / ny)``).
+
+    Returns:
+        ``(status, y, mu)``: status -1 when the solve failed (``y``, ``mu``
+        empty), 1 when the answer passed the test, 0 when it did not.
+    """
+    ny = g.size
+    n_up, n_low, n_eq = up.size, low.size, equal.size
+    na = n_up + n_low + n_eq
+    size = ny + na
+    rows = np.empty(na, np.int64)
+    rows[:n_up] = up
+    rows[n_up : n_up + n_low] = low
+    rows[n_up + n_low :] = equal
+    C_w = np.empty((na, ny))
+    targets = np.empty(na)
+    for i in range(na):
+        C_w[i] = C[rows[i]]
+        targets[i] = lower[rows[i]] if n_up <= i < n_up + n_low else upper[rows[i]]
+    kkt = np.zeros((size, size))
+    kkt[:ny, :ny] = H
+    kkt[:ny, ny:] = C_w.T
+    kkt[ny:, :ny] = C_w
+    for i in range(ny):
+        kkt[i, i] += delta
+    rhs = np.empty(size)
+    rhs[:ny] = delta * center - g
+    rhs[ny:] = targets
+    # dgesv on the regularised matrix in column-major order (what scipy's
+    # wrapper copies a C-ordered matrix to): the transpose's memory.
+    lu = np.empty((size, size))
+    for i in range(size):
+        for j in range(size):
+            lu[j, i] = kkt[i, j]
+    for i in range(ny, size):
+        lu[i, i] -= 1e-12
+    pivots = np.empty(size, np.int32)
+    solution = rhs.copy()
+    info = _int(0)
+    n = _int(size)
+    one = _int(1)
+    _dgesv(n.ctypes, one.ctypes, lu.ctypes, n.ctypes, pivots.ctypes, solution.ctypes, n.ctypes,
+           info.ctypes)
+    if info[0] != 0 or not _all_finite(solution):
+        return -1, np.empty(0), np.empty(0)
+    solution = _refined(kkt, lu, pivots, rhs, solution)
+    rhs[:ny] = delta * solution[:ny] - g
+    again, status = _lu_solve(lu, pivots, rhs)
+    if status == 0 and _all_finite(again):
+        solution = _refined(kkt, lu, pivots, rhs, again)
+    y = solution[:ny].copy()
+    mu = solution[ny:].copy()
+    scale = tol * (1.0 + _abs_max(g) + _abs_max(mu))
+    Cy = _matvec(C, y)
+    for i in range(Cy.size):
+        high_ok = upper[i] + tol * (1.0 + abs(upper[i]))
+        low_ok = lower[i] - tol * (1.0 + abs(lower[i]))
+        if not (Cy[i] <= high_ok and Cy[i] >= low_ok):
+            return 0, y, mu
+    for i in range(n_up):
+        if mu[i] < -scale:
+            return 0, y, mu
+    for i in range(n_up, n_up + n_low):
+        if mu[i] > scale:
+            return 0, y, mu
+    stationarity = _matvec(H, y) + g + _matvec_transposed(C_w, mu)
+    return (1 if _abs_max(stationarity) <= scale else 0), y, mu

@@ -1,0 +1,114 @@
+"""The cascade's compiled kernels against their pure-Python references, bit for bit.
+
+The references (``compiled=False``) are the definitions; the kernels must give
+the same floating-point answers, not merely close ones, so that switching them
+on changes no trajectory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hqp_reference import reference_cascade
+from hypothesis import given
+from test_hqp_solvers import HYPOTHESIS, data_scale, integer_stacks, mixed_stack, residuals_at
+
+import hqp
+from benchmarks.paper_shaped_stacks import paper_shaped_stacks
+from hqp.solvers.active_set import equality_qp, equality_qp_reference
+from hqp.solvers.level_qp import LevelQP
+
+
+def random_active_set_problem(rng: np.random.Generator, optimal: bool):
+    """A random level QP (PSD Hessian, maybe singular; fixed rows, infinite bounds), a guess.
+
+    With ``optimal``, the QP is built around a point and multipliers that make
+    the guess its active set (rows at their bounds, multipliers of the right
+    signs, the other rows inactive): the guess should pass the KKT test.
+    """
+    ny, nc = int(rng.integers(1, 15)), int(rng.integers(0, 20))
+    B = rng.standard_normal((ny, int(rng.integers(0, ny + 1))))
+    H = B @ B.T
+    C = rng.standard_normal((nc, ny))
+    lower, upper = -rng.uniform(0, 1, nc), rng.uniform(0, 1, nc)
+    lower[rng.random(nc) < 0.2] = -np.inf
+    fixed = rng.random(nc) < 0.1
+    guess = rng.permutation(nc)[: int(rng.integers(0, min(nc, ny) + 1))]
+    half = guess.size // 2
+    up, low = np.sort(guess[:half]), np.sort(guess[half:])
+    g = rng.standard_normal(ny)
+    if optimal:
+        fixed[:] = False
+        y = rng.standard_normal(ny)
+        Cy = C @ y
+        lower, upper = Cy - rng.uniform(0.1, 1, nc), Cy + rng.uniform(0.1, 1, nc)
+        upper[up], lower[low] = Cy[up], Cy[low]
+        mu = np.concatenate([rng.uniform(0.1, 1, up.size), -rng.uniform(0.1, 1, low.size)])
+        g = -(H @ y + C[np.concatenate([up, low])].T @ mu)
+    lower[fixed] = upper[fixed] = 0.3
+    problem = LevelQP(H, g, C, lower, upper, None)
+    center = rng.standard_normal(ny)
+    return problem, up[~fixed[up]], low[~fixed[low]], np.flatnonzero(fixed), center
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_kkt_kernel_is_the_reference_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    passed = failed = 0
+    for trial in range(200):
+        problem, up, low, equal, center = random_active_set_problem(rng, trial % 2 == 0)
+        y, ok, mu = equality_qp(problem, up, low, equal, center, 1e-8)
+        y_ref, ok_ref, mu_ref = equality_qp_reference(problem, up, low, equal, center, 1e-8)
+        assert ok == ok_ref
+        assert (y is None) == (y_ref is None)
+        if y is not None:
+            assert np.array_equal(y, y_ref) and np.array_equal(mu, mu_ref)
+        passed += ok
+        failed += not ok
+    assert passed > 10 and failed > 10  # both outcomes of the test were exercised
+
+
+def test_kkt_kernel_reports_a_singular_system_as_the_reference():
+    # Two copies of one row held at different bounds, no curvature: no solution.
+    C = np.array([[1.0, 0.0], [1.0, 0.0]])
+    problem = LevelQP(np.zeros((2, 2)), np.ones(2), C, np.array([0.0, 1.0]),
+                      np.array([0.0, 1.0]), None)
+    args = (problem, np.zeros(0, np.int64), np.zeros(0, np.int64), np.array([0, 1]),
+            np.zeros(2), 1e-8)
+    kernel, reference = equality_qp(*args), equality_qp_reference(*args)
+    assert kernel[1] == reference[1] is False
+
+
+def solve_both(stack: hqp.Stack) -> tuple[hqp.Solution, hqp.Solution]:
+    return (hqp.make_solver("proxsuite").solve(stack),
+            hqp.make_solver("proxsuite", compiled=False).solve(stack))
+
+
+@HYPOTHESIS
+@given(stack=integer_stacks())
+def test_compiled_cascade_is_the_python_cascade_on_random_stacks(stack):
+    compiled, python = solve_both(stack)
+    assert np.array_equal(compiled.x, python.x)
+    assert compiled.extras == python.extras
+    # and both are the independent reference's optimum
+    tol = 1e-6 * (1 + data_scale(stack))
+    np.testing.assert_allclose(compiled.residuals, residuals_at(stack, reference_cascade(stack)),
+                               rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_compiled_cascade_is_the_python_cascade_on_mixed_stacks(seed):
+    compiled, python = solve_both(mixed_stack(seed))
+    assert np.array_equal(compiled.x, python.x)
+
+
+def test_compiled_cascade_is_the_python_cascade_along_a_warm_started_sequence():
+    compiled = hqp.make_solver("proxsuite")
+    python = hqp.make_solver("proxsuite", compiled=False)
+    reused = 0
+    for stack in paper_shaped_stacks(27, 150, seed=1):
+        a, b = compiled.solve(stack), python.solve(stack)
+        assert np.array_equal(a.x, b.x)
+        assert a.extras == b.extras
+        reused += len(a.extras["reused_active_sets"])
+    assert reused > 150  # the kernel's path (active-set reuse) is the common one
