@@ -15,7 +15,12 @@ from test_hqp_solvers import HYPOTHESIS, data_scale, integer_stacks, mixed_stack
 
 import hqp
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
-from hqp.solvers.active_set import equality_qp, equality_qp_reference
+from hqp.solvers.active_set import (
+    ActiveSet,
+    equality_qp,
+    equality_qp_reference,
+    solve_on_active_set,
+)
 from hqp.solvers.level_qp import LevelQP
 
 
@@ -65,6 +70,13 @@ def test_kkt_kernel_is_the_reference_bit_for_bit(seed):
             assert np.array_equal(y, y_ref) and np.array_equal(mu, mu_ref)
         passed += ok
         failed += not ok
+        # the whole active-set solve (fixed rows, degenerate vertices) both ways
+        guess = ActiveSet(np.concatenate([up, equal[:1]]), low, problem.C.shape[0])
+        compiled = solve_on_active_set(problem, guess, center, 1e-8, compiled=True)
+        reference = solve_on_active_set(problem, guess, center, 1e-8, compiled=False)
+        assert (compiled is None) == (reference is None)
+        if compiled is not None:
+            assert np.array_equal(compiled, reference)
     assert passed > 10 and failed > 10  # both outcomes of the test were exercised
 
 

@@ -68,6 +68,8 @@ def _gemv(trans: int, rows: int, columns: int, A: np.ndarray, x: np.ndarray, y: 
 @numba.njit(cache=True)
 def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``A @ x`` for C-contiguous ``A`` (m, n), as numpy does it (row-major ``dgemv``)."""
+    A = np.ascontiguousarray(A)
+    x = np.ascontiguousarray(x)
     m, n = A.shape
     y = np.zeros(m)
     if m == 0:
@@ -81,6 +83,8 @@ def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True)
 def _matvec_transposed(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``A.T @ x`` for C-contiguous ``A`` (m, n), as numpy does it (``dgemv`` on ``A``'s memory)."""
+    A = np.ascontiguousarray(A)
+    x = np.ascontiguousarray(x)
     m, n = A.shape
     y = np.zeros(n)
     if m == 0:
@@ -231,3 +235,146 @@ def kkt_solve(
             return 0, y, mu
     stationarity = _matvec(H, y) + g + _matvec_transposed(C_w, mu)
     return (1 if _abs_max(stationarity) <= scale else 0), y, mu
+
+
+@numba.njit(cache=True)
+def rows_admit(D: np.ndarray, x: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float) -> bool:
+    """``within(D @ x, *widened(low, high, tol))`` of :mod:`hqp.solvers.active_set`.
+
+    Args:
+        D: Rows, shape (m, n), C-contiguous (as numpy's product, bit for bit).
+        x: The point, shape (n,).
+        low: Lower bounds, shape (m,), ``-inf`` allowed.
+        high: Upper bounds, shape (m,), ``+inf`` allowed.
+        tol: Relative tolerance: a row may exceed a bound by ``tol (1 + |bound|)``.
+    """
+    y = _matvec(D, x)
+    for i in range(y.size):
+        high_ok = high[i] + tol * (1.0 + abs(high[i]))
+        low_ok = low[i] - tol * (1.0 + abs(low[i]))
+        if not (y[i] <= high_ok and y[i] >= low_ok):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _minimum(a: float, b: float) -> float:
+    """``np.minimum`` of two floats (NaN propagating)."""
+    if np.isnan(a) or np.isnan(b):
+        return np.nan
+    return a if a <= b else b
+
+
+@numba.njit(cache=True)
+def _maximum(a: float, b: float) -> float:
+    """``np.maximum`` of two floats (NaN propagating)."""
+    if np.isnan(a) or np.isnan(b):
+        return np.nan
+    return a if a >= b else b
+
+
+@numba.njit(cache=True)
+def include_point(
+    D: np.ndarray, x: np.ndarray, low: np.ndarray, high: np.ndarray, margin: float
+) -> None:
+    """:meth:`FrozenRows.include`'s update: ``low``, ``high`` relaxed in place to hold ``x``."""
+    y = _matvec(D, x)
+    for i in range(y.size):
+        pad = margin * (1.0 + abs(y[i]))
+        low[i] = _minimum(low[i], y[i] - pad)
+        high[i] = _maximum(high[i], y[i] + pad)
+
+
+@numba.njit(cache=True)
+def frozen_intervals(
+    C: np.ndarray,
+    x: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    tol: float,
+    margin: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A level's inequality rows at its optimum ``x``: which are violated, and their frozen bounds.
+
+    The reference is :meth:`CascadeSolver._freeze_inequalities`: ``slack`` is
+    the violation of ``l <= C x <= u``, ``scale = 1 + |C x|``, a row is
+    violated when ``|slack| > 10 tol scale``, and its frozen interval is
+    ``[l + slack - margin scale, u + slack + margin scale]``.
+
+    Returns:
+        ``(violated, low, high)``, each shape (m,).
+    """
+    y = _matvec(C, x)
+    m = y.size
+    violated = np.empty(m, np.bool_)
+    low = np.empty(m)
+    high = np.empty(m)
+    threshold = 10.0 * tol
+    for i in range(m):
+        slack = y[i] - _minimum(_maximum(y[i], lower[i]), upper[i])
+        scale = 1.0 + abs(y[i])
+        violated[i] = abs(slack) > threshold * scale
+        pad = margin * scale
+        low[i] = lower[i] + slack - pad
+        high[i] = upper[i] + slack + pad
+    return violated, low, high
+
+
+@numba.njit(cache=True)
+def active_set_kkt(
+    H: np.ndarray,
+    g: np.ndarray,
+    C: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    upper_rows: np.ndarray,
+    lower_rows: np.ndarray,
+    center: np.ndarray,
+    tol: float,
+    delta: float,
+) -> tuple[int, np.ndarray, int]:
+    """The first solve of :func:`~hqp.solvers.active_set.solve_on_active_set`.
+
+    Rows whose bounds coincide are equalities (always active); the other
+    guessed rows are held at the bound they are listed for; then
+    :func:`kkt_solve` with the proximal weight ``delta``.
+
+    Returns:
+        ``(status, y, count)``: :func:`kkt_solve`'s status and point, and the
+        number of rows held (the reference tries its degenerate-vertex step
+        when the test failed and they outnumber the variables).
+    """
+    fixed = lower == upper
+    up = np.array([i for i in upper_rows if not fixed[i]], np.int64)
+    low = np.array([i for i in lower_rows if not fixed[i]], np.int64)
+    equal = np.flatnonzero(fixed).astype(np.int64)
+    status, y, _ = kkt_solve(H, g, C, lower, upper, up, low, equal, center, tol, delta)
+    return status, y, up.size + low.size + equal.size
+
+
+@numba.njit(cache=True)
+def level_scale(A: np.ndarray, C: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+    """A level's largest entry ``max(|A|, |C|)`` and whether any row has ``l = u``.
+
+    Returns:
+        ``(size, has_fixed_rows)``, ``size`` 0 for a level without rows.
+    """
+    largest_a = 0.0
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            magnitude = abs(A[i, j])
+            if np.isnan(magnitude) or magnitude > largest_a:
+                largest_a = magnitude
+    largest_c = 0.0
+    for i in range(C.shape[0]):
+        for j in range(C.shape[1]):
+            magnitude = abs(C[i, j])
+            if np.isnan(magnitude) or magnitude > largest_c:
+                largest_c = magnitude
+    # Python's max(a, c): c only when c > a
+    size = largest_c if largest_c > largest_a else largest_a
+    has_fixed = False
+    for i in range(lower.size):
+        if lower[i] == upper[i]:
+            has_fixed = True
+    return size, has_fixed

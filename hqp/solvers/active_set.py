@@ -18,7 +18,7 @@ import numpy.typing as npt
 import scipy.optimize
 from scipy.linalg import lapack
 
-from hqp.solvers._kernels import kkt_solve
+from hqp.solvers._kernels import active_set_kkt, kkt_solve
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPResult
 
 Array = npt.NDArray[np.float64]
@@ -104,14 +104,24 @@ def solve_on_active_set(
         The optimum, shape (ny,), or ``None`` when the guess fails the test.
     """
     H, g, C, lower, upper, _ = problem
+    if compiled:  # the first solve below, in one kernel call
+        status, y, held = active_set_kkt(
+            np.ascontiguousarray(H), g, np.ascontiguousarray(C), lower, upper, active.upper,
+            active.lower, center, tol, _proximal_weight(H),
+        )
+        if status == 1:
+            return y
+        if status < 0 or held <= g.size:
+            return None
     fixed = lower == upper
     up = active.upper[~fixed[active.upper]]
     low = active.lower[~fixed[active.lower]]
     equal = np.flatnonzero(fixed)
     solve = equality_qp if compiled else equality_qp_reference
-    y, ok, _ = solve(problem, up, low, equal, center, tol)
-    if ok or y is None or up.size + low.size + equal.size <= g.size:
-        return y if ok else None
+    if not compiled:
+        y, ok, _ = solve(problem, up, low, equal, center, tol)
+        if ok or y is None or up.size + low.size + equal.size <= g.size:
+            return y if ok else None
     gradient = H @ y + g
     C_equal = C[equal]
     signed = np.concatenate([C[up], -C[low], C_equal, -C_equal])
@@ -133,9 +143,7 @@ def equality_qp(
     are the reference's.
     """
     H, g, C, lower, upper, _ = problem
-    # The proximal weight is the reference's numpy expression (its trace's
-    # summation order included).
-    delta = 1e-10 * (1.0 + H.trace() / g.size)
+    delta = _proximal_weight(H)
     status, y, mu = kkt_solve(
         np.ascontiguousarray(H), g, np.ascontiguousarray(C), lower, upper, up, low, equal,
         center, tol, delta,
@@ -143,6 +151,11 @@ def equality_qp(
     if status < 0:
         return None, False, None
     return y, status == 1, mu
+
+
+def _proximal_weight(H: Array) -> float:
+    """The reference's proximal weight, as numpy computes it (its trace's summation order)."""
+    return 1e-10 * (1.0 + H.trace() / H.shape[0])
 
 
 def equality_qp_reference(

@@ -86,7 +86,8 @@ import numpy.typing as npt
 
 from hqp.exceptions import SolverError
 from hqp.solution import Solution, make_solution
-from hqp.solvers.active_set import ActiveSetMemory, widened, within
+from hqp.solvers._kernels import frozen_intervals
+from hqp.solvers.active_set import ActiveSetMemory
 from hqp.solvers.cascade_options import (
     CascadeOptions,
     damping_per_level,
@@ -99,6 +100,7 @@ from hqp.solvers.cascade_state import (
     equality_step,
     level_rows,
     null_basis,
+    rows_hold,
 )
 from hqp.solvers.daqp_level import DaqpLevelBackend
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPBackend, LevelQPResult
@@ -153,7 +155,7 @@ class CascadeSolver:
         """
         start = time.perf_counter()
         damping = damping_per_level(self.options.damping, len(stack.levels), self.name)
-        run = CascadeRun(stack.n, self.options.feasibility_tolerance)
+        run = CascadeRun(stack.n, self.options.feasibility_tolerance, self.options.compiled)
         self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):
             if not level.tasks:
@@ -161,7 +163,7 @@ class CascadeSolver:
             if run.dim == 0:
                 run.skipped_levels.append(k)
                 continue
-            self._solve_level(k, level_rows(level, damping[k]), run)
+            self._solve_level(k, level_rows(level, damping[k], self.options.compiled), run)
         x = self._tie_break(run)
         elapsed = time.perf_counter() - start
         return make_solution(
@@ -205,9 +207,10 @@ class CascadeSolver:
             x_try = x + run.lift(equalities.step)
         else:
             equalities, x_try = None, x
-        level_ok = widened(lower, upper, opt.feasibility_tolerance) if C.shape[0] else None
         exact = True
-        if (level_ok is None or within(C @ x_try, *level_ok)) and run.frozen.admits(x_try):
+        tol = opt.feasibility_tolerance
+        level_holds = not C.shape[0] or rows_hold(C, x_try, lower, upper, tol, opt.compiled)
+        if level_holds and run.frozen.admits(x_try):
             self._previous[k] = (x_try, np.zeros(C.shape[0]))  # the next warm start
         else:
             x_try, exact = self._solve_level_qp(k, run, equalities, rows)
@@ -227,6 +230,16 @@ class CascadeSolver:
         """
         opt = self.options
         C, lower, upper = rows.C, rows.lower, rows.upper
+        if opt.compiled and C.flags.c_contiguous:
+            violated, low, high = frozen_intervals(
+                C, run.x, lower, upper, opt.feasibility_tolerance, opt.freeze_margin
+            )
+            if exact and violated.any() and run.dim:
+                run.restrict(null_basis(run.reduce(C[violated]), opt.rank_tolerance))
+                kept = ~violated
+                C, low, high = C[kept], low[kept], high[kept]
+            run.frozen.add(C, low, high)
+            return
         y = C @ run.x
         slack = y - np.minimum(np.maximum(y, lower), upper)
         scale = 1.0 + np.abs(y)

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 
+from hqp.solvers._kernels import include_point, level_scale, rows_admit
 from hqp.solvers.active_set import widened, within
 from hqp.solvers.cascade_options import SCALE_WINDOW
 from hqp.stack import Level
@@ -25,15 +26,18 @@ Array = npt.NDArray[np.float64]
 class FrozenRows:
     """Frozen inequality rows ``low <= D x <= high`` (full coordinates).
 
-    ``low_ok``/``high_ok`` are the bounds widened by the feasibility tolerance,
-    kept so that the many feasibility tests are two comparisons each.
+    On the pure-Python path (``compiled`` false), ``low_ok``/``high_ok`` are
+    the bounds widened by the feasibility tolerance, kept so that the many
+    feasibility tests are two comparisons each; the compiled kernels widen
+    each bound as they test it, with the same arithmetic.
     """
 
-    def __init__(self, n: int, tol: float) -> None:
+    def __init__(self, n: int, tol: float, compiled: bool = True) -> None:
         self.D = np.zeros((0, n))
         self.low = np.zeros(0)
         self.high = np.zeros(0)
         self.tol = tol
+        self.compiled = compiled
         self.low_ok = self.low
         self.high_ok = self.high
 
@@ -43,7 +47,8 @@ class FrozenRows:
             self.D = np.concatenate([self.D, D])
             self.low = np.concatenate([self.low, low])
             self.high = np.concatenate([self.high, high])
-            self._widen()
+            if not self.compiled:
+                self._widen()
 
     def include(self, x: Array, margin: float) -> None:
         """Relax the rows just enough that ``x`` satisfies them with ``margin``.
@@ -52,7 +57,9 @@ class FrozenRows:
         that round-off (about ``eps_abs``) could leave a lower level with an
         empty feasible set once the frozen equalities pin the null space.
         """
-        if self.D.shape[0]:
+        if self.D.shape[0] and self.compiled:
+            include_point(self.D, x, self.low, self.high, margin)
+        elif self.D.shape[0]:
             y = self.D @ x
             pad = margin * (1.0 + np.abs(y))
             np.minimum(self.low, y - pad, out=self.low)
@@ -64,7 +71,22 @@ class FrozenRows:
 
     def admits(self, x: Array) -> bool:
         """Whether ``x`` satisfies every frozen row up to the tolerance."""
-        return within(self.D @ x, self.low_ok, self.high_ok) if self.D.shape[0] else True
+        if not self.D.shape[0]:
+            return True
+        if self.compiled:
+            return rows_admit(self.D, x, self.low, self.high, self.tol)
+        return within(self.D @ x, self.low_ok, self.high_ok)
+
+
+def rows_hold(C: Array, x: Array, lower: Array, upper: Array, tol: float, compiled: bool) -> bool:
+    """Whether ``lower <= C x <= upper`` holds up to ``tol`` (relative, as ``widened``).
+
+    The compiled kernel takes C-contiguous rows (numpy's product on them is
+    what it repeats bit for bit); other layouts take the numpy path.
+    """
+    if compiled and C.flags.c_contiguous:
+        return rows_admit(C, x, lower, upper, tol)
+    return within(C @ x, *widened(lower, upper, tol))
 
 
 class LevelRows(NamedTuple):
@@ -87,9 +109,21 @@ class LevelRows(NamedTuple):
     damping: float
 
 
-def level_rows(level: Level, damping: float) -> LevelRows:
-    """The level's rows normalised by a power of two (exact), ``l = u`` rows as equalities."""
+def level_rows(level: Level, damping: float, compiled: bool = True) -> LevelRows:
+    """The level's rows normalised by a power of two (exact), ``l = u`` rows as equalities.
+
+    ``compiled``: the scale and the ``l = u`` test in one kernel call (the same values).
+    """
     A, b, C, lower, upper = level.A, level.b, level.C, level.lower, level.upper
+    if compiled:
+        size, has_fixed = level_scale(A, C, lower, upper)
+        if has_fixed:
+            fixed = lower == upper
+            free = ~fixed
+            A = np.concatenate([A, C[fixed]])
+            b = np.concatenate([b, lower[fixed]])
+            C, lower, upper = C[free], lower[free], upper[free]
+        return _normalised(A, b, C, lower, upper, damping, size)
     if C.shape[0]:
         fixed = lower == upper
         if fixed.any():
@@ -100,6 +134,13 @@ def level_rows(level: Level, damping: float) -> LevelRows:
     size = max(
         float(np.abs(A).max()) if A.size else 0.0, float(np.abs(C).max()) if C.size else 0.0
     )
+    return _normalised(A, b, C, lower, upper, damping, size)
+
+
+def _normalised(
+    A: Array, b: Array, C: Array, lower: Array, upper: Array, damping: float, size: float
+) -> LevelRows:
+    """The rows times the power of two that brings ``size`` into [1/2, 1), if outside the window."""
     if size > 0.0 and not (SCALE_WINDOW[0] <= size <= SCALE_WINDOW[1]):
         factor = math.ldexp(1.0, -math.frexp(size)[1])  # size * factor in [1/2, 1)
         A, b, C = A * factor, b * factor, C * factor
@@ -186,10 +227,10 @@ class CascadeRun:
     __slots__ = ("x", "Z", "frozen", "backend_qps", "reused_active_sets", "polished_answers",
                  "fallback_qps", "skipped_levels", "iterations")
 
-    def __init__(self, n: int, feasibility_tolerance: float) -> None:
+    def __init__(self, n: int, feasibility_tolerance: float, compiled: bool = True) -> None:
         self.x = np.zeros(n)
         self.Z: Array | None = None
-        self.frozen = FrozenRows(n, feasibility_tolerance)
+        self.frozen = FrozenRows(n, feasibility_tolerance, compiled)
         self.backend_qps: list[int] = []
         self.reused_active_sets: list[int] = []
         self.polished_answers: list[int] = []
