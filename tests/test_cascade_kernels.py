@@ -21,6 +21,7 @@ from hqp.solvers.active_set import (
     equality_qp_reference,
     solve_on_active_set,
 )
+from hqp.solvers.cascade_state import equality_step
 from hqp.solvers.level_qp import LevelQP
 
 
@@ -89,6 +90,25 @@ def test_kkt_kernel_reports_a_singular_system_as_the_reference():
             np.zeros(2), 1e-8)
     kernel, reference = equality_qp(*args), equality_qp_reference(*args)
     assert kernel[1] == reference[1] is False
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_svd_step_kernel_is_the_reference_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    ranks = set()
+    for _ in range(300):
+        m, nz = int(rng.integers(1, 10)), int(rng.integers(1, 28))
+        rank = int(rng.integers(1, min(m, nz) + 1))
+        M = rng.standard_normal((m, rank)) @ rng.standard_normal((rank, nz))
+        if rng.random() < 0.3:  # a column-ordered or strided input
+            M = np.asfortranarray(M) if rng.random() < 0.5 else np.repeat(M, 2, axis=1)[:, ::2]
+        residual = rng.standard_normal(m)
+        compiled = equality_step(M, residual, 1e-9, 0.0, None, compiled=True)
+        reference = equality_step(M, residual, 1e-9, 0.0, None, compiled=False)
+        for a, b in zip(compiled, reference, strict=True):
+            assert a.shape == b.shape and a.strides == b.strides and np.array_equal(a, b)
+        ranks.add(compiled.V.shape[0])
+    assert {1, 2, 5} <= ranks  # single-row and rank-deficient cases included
 
 
 def solve_both(stack: hqp.Stack) -> tuple[hqp.Solution, hqp.Solution]:

@@ -24,7 +24,9 @@ from numba import types
 from numba.extending import get_cython_function_address
 
 
-def _routine(module: str, name: str, arguments: int) -> types.ExternalFunction:
+def _routine(
+    module: str, name: str, arguments: int, returns: types.Type = types.void
+) -> types.ExternalFunction:
     """A scipy Cython BLAS/LAPACK routine (Fortran style: every argument a pointer).
 
     Bound by symbol name (the address registered with LLVM at import), not as a
@@ -33,12 +35,13 @@ def _routine(module: str, name: str, arguments: int) -> types.ExternalFunction:
     symbol = f"hqp_kernels_{name}"
     address = get_cython_function_address(f"scipy.linalg.cython_{module}", name)
     llvmlite.binding.add_symbol(symbol, address)
-    return types.ExternalFunction(symbol, types.void(*([types.voidptr] * arguments)))
+    return types.ExternalFunction(symbol, returns(*([types.voidptr] * arguments)))
 
 
 _dgesv = _routine("lapack", "dgesv", 8)
 _dgetrs = _routine("lapack", "dgetrs", 9)
 _dgemv = _routine("blas", "dgemv", 11)
+_ddot = _routine("blas", "ddot", 5, types.float64)
 
 _NO_TRANSPOSE = ord("N")
 _TRANSPOSE = ord("T")
@@ -52,47 +55,75 @@ def _int(value: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _gemv(trans: int, rows: int, columns: int, A: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
-    """Fortran ``dgemv(trans, rows, columns, 1, A, rows, x, 1, 0, y, 1)`` (``A``'s memory)."""
+def _gemv(
+    trans: int, rows: int, columns: int, A: np.ndarray, lda: int, x: np.ndarray, y: np.ndarray
+) -> None:
+    """Fortran ``dgemv(trans, rows, columns, 1, A, lda, x, 1, 0, y, 1)`` on ``A``'s memory."""
     # Every pointer argument lives in a local, alive across the call.
     code = np.full(1, trans, np.uint8)
     m = _int(rows)
     n = _int(columns)
+    ld = _int(lda)
     alpha = np.ones(1)
     beta = np.zeros(1)
     one = _int(1)
-    _dgemv(code.ctypes, m.ctypes, n.ctypes, alpha.ctypes, A.ctypes, m.ctypes, x.ctypes,
+    _dgemv(code.ctypes, m.ctypes, n.ctypes, alpha.ctypes, A.ctypes, ld.ctypes, x.ctypes,
            one.ctypes, beta.ctypes, y.ctypes, one.ctypes)
 
 
 @numba.njit(cache=True)
-def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``A @ x`` for C-contiguous ``A`` (m, n), as numpy does it (row-major ``dgemv``)."""
-    A = np.ascontiguousarray(A)
-    x = np.ascontiguousarray(x)
-    m, n = A.shape
-    y = np.zeros(m)
-    if m == 0:
+def _dot(size: int, a: np.ndarray, stride: int, x: np.ndarray) -> float:
+    """The numpy.dot of ``a[0], a[stride], ...`` (``size`` entries) and ``x``: ``0 + ddot``."""
+    n = _int(size)
+    step = _int(stride)
+    one = _int(1)
+    return 0.0 + _ddot(n.ctypes, a.ctypes, step.ctypes, x.ctypes, one.ctypes)
+
+
+@numba.njit(cache=True)
+def _product(
+    A: np.ndarray, lda: int, rows: int, inner: int, transposed: bool, x: np.ndarray
+) -> np.ndarray:
+    """``B @ x`` as numpy computes it, on column-major memory ``A`` (leading dimension ``lda``).
+
+    ``B`` (shape (rows, inner)) is ``A``'s first ``inner`` columns transposed
+    when ``transposed`` (``B[i, j] = A[j, i]``), else its first ``rows`` rows
+    (``B[i, j] = A[i, j]``). numpy's cases, each repeated: one output entry
+    is a ``ddot``, an inner dimension of one an elementwise product, the rest
+    one ``dgemv``.
+    """
+    y = np.zeros(rows)
+    if rows == 0 or inner == 0:
         return y
-    if n == 0:
-        return y
-    _gemv(_TRANSPOSE, n, m, A, x, y)
+    if rows == 1:  # numpy: a dot product
+        y[0] = _dot(inner, A, 1 if transposed else lda, x)
+    elif inner == 1:  # numpy: elementwise products
+        for i in range(rows):
+            y[i] = A[i * lda] * x[0] if transposed else A[i] * x[0]
+    elif transposed:
+        _gemv(_TRANSPOSE, inner, rows, A, lda, x, y)
+    else:
+        _gemv(_NO_TRANSPOSE, rows, inner, A, lda, x, y)
     return y
 
 
 @numba.njit(cache=True)
-def _matvec_transposed(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``A.T @ x`` for C-contiguous ``A`` (m, n), as numpy does it (``dgemv`` on ``A``'s memory)."""
+def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` for a C-ordered ``A`` (m, n), as numpy computes it."""
     A = np.ascontiguousarray(A)
     x = np.ascontiguousarray(x)
     m, n = A.shape
-    y = np.zeros(n)
-    if m == 0:
-        return y
-    if n == 0:
-        return y
-    _gemv(_NO_TRANSPOSE, n, m, A, x, y)
-    return y
+    # C-ordered A is the column-major (n, m) matrix A^T, leading dimension n.
+    return _product(A.reshape(-1), n, m, n, True, x)
+
+
+@numba.njit(cache=True)
+def _matvec_transposed(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A.T @ x`` for a C-ordered ``A`` (m, n), as numpy computes it."""
+    A = np.ascontiguousarray(A)
+    x = np.ascontiguousarray(x)
+    m, n = A.shape
+    return _product(A.reshape(-1), n, n, m, False, x)
 
 
 @numba.njit(cache=True)
@@ -378,3 +409,34 @@ def level_scale(A: np.ndarray, C: np.ndarray, lower: np.ndarray, upper: np.ndarr
         if lower[i] == upper[i]:
             has_fixed = True
     return size, has_fixed
+
+
+@numba.njit(cache=True)
+def svd_step(M: np.ndarray, residual: np.ndarray, rtol: float):
+    """:func:`hqp.solvers.cascade_state.equality_step` without damping, bit for bit.
+
+    numba's ``np.linalg.svd`` is LAPACK ``dgesdd`` as scipy's wrapper calls it
+    (Fortran-ordered factors, the same values); the products repeat numpy's
+    on the same memory.
+
+    Returns:
+        ``(V, gain, target, null_basis, step)`` as the reference's fields.
+    """
+    u, s, vt = np.linalg.svd(M, full_matrices=True)
+    m, nz = M.shape
+    rank = 0
+    if s.size:
+        threshold = rtol * (s[0] if s[0] > 1.0 else 1.0)  # Python's max(1.0, s[0])
+        for value in s:
+            if value > threshold:
+                rank += 1
+    flat_u = u.T.reshape(-1)  # u's column-major memory
+    flat_vt = vt.T.reshape(-1)
+    # u[:, :rank].T @ residual
+    projected = _product(flat_u, m, rank, m, True, np.ascontiguousarray(residual))
+    kept = s[:rank]
+    target = kept * projected
+    gain = kept * kept
+    # V.T @ (target / gain), V = vt[:rank]
+    step = _product(flat_vt, nz, nz, rank, True, target / gain)
+    return vt[:rank], gain, target, vt[rank:].T, step

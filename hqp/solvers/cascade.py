@@ -202,7 +202,8 @@ class CascadeSolver:
         if A.shape[0]:
             coordinates = run.coordinates(x) if rows.damping else None
             equalities = equality_step(
-                run.reduce(A), rows.b - A @ x, opt.rank_tolerance, rows.damping, coordinates
+                run.reduce(A), rows.b - A @ x, opt.rank_tolerance, rows.damping, coordinates,
+                opt.compiled,
             )
             x_try = x + run.lift(equalities.step)
         else:

@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 
-from hqp.solvers._kernels import include_point, level_scale, rows_admit
+from hqp.solvers._kernels import include_point, level_scale, rows_admit, svd_step
 from hqp.solvers.active_set import widened, within
 from hqp.solvers.cascade_options import SCALE_WINDOW
 from hqp.stack import Level
@@ -172,7 +172,12 @@ class EqualityStep(NamedTuple):
 
 
 def equality_step(
-    M: Array, residual: Array, rtol: float, damping: float, coordinates: Array | None
+    M: Array,
+    residual: Array,
+    rtol: float,
+    damping: float,
+    coordinates: Array | None,
+    compiled: bool = True,
 ) -> EqualityStep:
     """Damped least-squares step of ``M dz ~ residual`` and the null space it leaves.
 
@@ -182,7 +187,14 @@ def equality_step(
         rtol: Relative rank tolerance.
         damping: ``epsilon_k s_k^2`` (0: the min-norm least-squares step).
         coordinates: ``Z^T x``, shape (nz,), when ``damping`` is nonzero.
+        compiled: Without damping, the whole step in one kernel call
+            (:func:`~hqp.solvers._kernels.svd_step`, the same values).
     """
+    if compiled and not damping:
+        try:
+            return EqualityStep(*svd_step(M, residual, rtol))
+        except np.linalg.LinAlgError:  # the SVD did not converge: the path below
+            pass
     u, s, vt, info = lapack.dgesdd(M, full_matrices=1)
     if info != 0:  # LAPACK did not converge: numpy's driver as a fallback
         u, s, vt = np.linalg.svd(M, full_matrices=True)
