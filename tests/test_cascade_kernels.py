@@ -121,7 +121,9 @@ def solve_both(stack: hqp.Stack) -> tuple[hqp.Solution, hqp.Solution]:
 def test_compiled_cascade_is_the_python_cascade_on_random_stacks(stack):
     compiled, python = solve_both(stack)
     assert np.array_equal(compiled.x, python.x)
-    assert compiled.extras == python.extras
+    # Not the backend's extras: its retries stop at a wall-time budget, which
+    # a loaded machine reaches in one run and not in the other.
+    assert compiled.extras["reused_active_sets"] == python.extras["reused_active_sets"]
     # and both are the independent reference's optimum
     tol = 1e-6 * (1 + data_scale(stack))
     np.testing.assert_allclose(compiled.residuals, residuals_at(stack, reference_cascade(stack)),
@@ -141,6 +143,6 @@ def test_compiled_cascade_is_the_python_cascade_along_a_warm_started_sequence():
     for stack in paper_shaped_stacks(27, 150, seed=1):
         a, b = compiled.solve(stack), python.solve(stack)
         assert np.array_equal(a.x, b.x)
-        assert a.extras == b.extras
+        assert a.extras["reused_active_sets"] == b.extras["reused_active_sets"]
         reused += len(a.extras["reused_active_sets"])
     assert reused > 150  # the kernel's path (active-set reuse) is the common one

@@ -440,3 +440,34 @@ def svd_step(M: np.ndarray, residual: np.ndarray, rtol: float):
     # V.T @ (target / gain), V = vt[:rank]
     step = _product(flat_vt, nz, nz, rank, True, target / gain)
     return vt[:rank], gain, target, vt[rank:].T, step
+
+
+@numba.njit(cache=True)
+def inequality_level(
+    C: np.ndarray,
+    x: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    D: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    tol: float,
+    margin: float,
+):
+    """An inequality-only level whose current point may already be optimal, in one call.
+
+    The reference's steps, in its order: ``x`` is the level's optimum when it
+    meets the level's rows and the frozen ones (:func:`rows_admit`); then the
+    frozen rows are relaxed to hold it (:func:`include_point`, in place on
+    ``low``, ``high``) and the level's rows are frozen
+    (:func:`frozen_intervals`).
+
+    Returns:
+        ``(holds, violated, low_new, high_new)``; when ``holds`` is false
+        nothing was changed and the arrays are empty.
+    """
+    if not rows_admit(C, x, lower, upper, tol) or not rows_admit(D, x, low, high, tol):
+        return False, np.zeros(0, np.bool_), np.zeros(0), np.zeros(0)
+    include_point(D, x, low, high, margin)
+    violated, low_new, high_new = frozen_intervals(C, x, lower, upper, tol, margin)
+    return True, violated, low_new, high_new

@@ -86,7 +86,7 @@ import numpy.typing as npt
 
 from hqp.exceptions import SolverError
 from hqp.solution import Solution, make_solution
-from hqp.solvers._kernels import frozen_intervals
+from hqp.solvers._kernels import frozen_intervals, inequality_level
 from hqp.solvers.active_set import ActiveSetMemory
 from hqp.solvers.cascade_options import (
     CascadeOptions,
@@ -199,6 +199,16 @@ class CascadeSolver:
         # Rows with both bounds infinite stay: a fixed row count keeps the
         # warm-started workspaces' dimensions from one call to the next.
         A, C, lower, upper = rows.A, rows.C, rows.lower, rows.upper
+        if not A.shape[0] and C.shape[0] and opt.compiled and C.flags.c_contiguous:
+            frozen = run.frozen
+            holds, violated, low, high = inequality_level(
+                C, x, lower, upper, frozen.D, frozen.low, frozen.high,
+                opt.feasibility_tolerance, opt.freeze_margin,
+            )
+            if holds:  # the steps below, fused
+                self._previous[k] = (x, np.zeros(C.shape[0]))
+                self._freeze_rows(C, violated, low, high, run, True)
+                return
         if A.shape[0]:
             coordinates = run.coordinates(x) if rows.damping else None
             equalities = equality_step(
@@ -235,11 +245,7 @@ class CascadeSolver:
             violated, low, high = frozen_intervals(
                 C, run.x, lower, upper, opt.feasibility_tolerance, opt.freeze_margin
             )
-            if exact and violated.any() and run.dim:
-                run.restrict(null_basis(run.reduce(C[violated]), opt.rank_tolerance))
-                kept = ~violated
-                C, low, high = C[kept], low[kept], high[kept]
-            run.frozen.add(C, low, high)
+            self._freeze_rows(C, violated, low, high, run, exact)
             return
         y = C @ run.x
         slack = y - np.minimum(np.maximum(y, lower), upper)
@@ -252,6 +258,16 @@ class CascadeSolver:
             slack, scale = slack[kept], scale[kept]
         margin = opt.freeze_margin * scale
         run.frozen.add(C, lower + slack - margin, upper + slack + margin)
+
+    def _freeze_rows(
+        self, C: Array, violated: Array, low: Array, high: Array, run: CascadeRun, exact: bool
+    ) -> None:
+        """Freeze rows ``C`` (:func:`~hqp.solvers._kernels.frozen_intervals`' answer)."""
+        if exact and violated.any() and run.dim:
+            run.restrict(null_basis(run.reduce(C[violated]), self.options.rank_tolerance))
+            kept = ~violated
+            C, low, high = C[kept], low[kept], high[kept]
+        run.frozen.add(C, low, high)
 
     def _solve_level_qp(
         self, k: int, run: CascadeRun, equalities: EqualityStep | None, rows: LevelRows
