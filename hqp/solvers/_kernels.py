@@ -471,3 +471,25 @@ def inequality_level(
     include_point(D, x, low, high, margin)
     violated, low_new, high_new = frozen_intervals(C, x, lower, upper, tol, margin)
     return True, violated, low_new, high_new
+
+
+@numba.njit(cache=True)
+def min_norm_point(
+    Z: np.ndarray, x: np.ndarray, D: np.ndarray, low: np.ndarray, high: np.ndarray, tol: float
+):
+    """The tie-break's first try: ``x - Z Z^T x``, and whether it meets the frozen rows.
+
+    Args:
+        Z: The null-space basis, shape (n, nz), C-ordered.
+        x: The current point, shape (n,).
+        D: Frozen rows, shape (m, n), C-ordered.
+        low: Their lower bounds, shape (m,).
+        high: Their upper bounds, shape (m,).
+        tol: Feasibility tolerance (relative, as :func:`rows_admit`).
+
+    Returns:
+        ``(Z^T x, x - Z Z^T x, admitted)``, the products as numpy computes them.
+    """
+    coordinates = _matvec_transposed(Z, x)
+    point = x - _matvec(Z, coordinates)
+    return coordinates, point, rows_admit(D, point, low, high, tol)

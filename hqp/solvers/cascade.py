@@ -86,7 +86,7 @@ import numpy.typing as npt
 
 from hqp.exceptions import SolverError
 from hqp.solution import Solution, make_solution
-from hqp.solvers._kernels import frozen_intervals, inequality_level
+from hqp.solvers._kernels import frozen_intervals, inequality_level, min_norm_point
 from hqp.solvers.active_set import ActiveSetMemory
 from hqp.solvers.cascade_options import (
     CascadeOptions,
@@ -441,12 +441,21 @@ class CascadeSolver:
         x, frozen = run.x, run.frozen
         if run.Z is not None and run.dim == 0:
             return x
-        x_try = run.min_norm_point()
-        if frozen.admits(x_try):
+        Z = run.Z
+        if Z is not None and self.options.compiled and Z.flags.c_contiguous:
+            g, x_try, admitted = min_norm_point(
+                Z, x, frozen.D, frozen.low, frozen.high, frozen.tol
+            )
+        else:
+            x_try = run.min_norm_point()
+            admitted = frozen.admits(x_try)
+            g = None
+        if admitted:
             self._previous[TIE_BREAK_SLOT] = (x_try, np.zeros(0))
             return x_try
         Dx = frozen.D @ x
-        g = x.copy() if run.Z is None else run.coordinates(x)
+        if g is None:
+            g = x.copy() if Z is None else run.coordinates(x)
         problem = LevelQP(
             np.eye(run.dim), g, run.reduce(frozen.D), frozen.low - Dx, frozen.high - Dx, None
         )
