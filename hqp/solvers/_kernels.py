@@ -252,12 +252,8 @@ def kkt_solve(
     y = solution[:ny].copy()
     mu = solution[ny:].copy()
     scale = tol * (1.0 + _abs_max(g) + _abs_max(mu))
-    Cy = _matvec(C, y)
-    for i in range(Cy.size):
-        high_ok = upper[i] + tol * (1.0 + abs(upper[i]))
-        low_ok = lower[i] - tol * (1.0 + abs(lower[i]))
-        if not (Cy[i] <= high_ok and Cy[i] >= low_ok):
-            return 0, y, mu
+    if not rows_admit(C, y, lower, upper, tol):  # primal feasibility of every row
+        return 0, y, mu
     for i in range(n_up):
         if mu[i] < -scale:
             return 0, y, mu
