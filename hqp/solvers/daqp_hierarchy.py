@@ -70,6 +70,7 @@ from hqp.solvers.cascade_options import (
     checked_damping,
     damping_per_level,
 )
+from hqp.solvers.daqp_certified import StructureCache, certified_solve
 from hqp.solvers.daqp_level import DaqpLevelBackend
 from hqp.solvers.daqp_rows import RANK_TOLERANCE, mixed_rows, orthogonal_rows, rows_outside
 from hqp.solvers.level_qp import qp_budget
@@ -140,6 +141,9 @@ class DaqpHierarchicalSolver:
             its scale) counts as met.
         damping: ``epsilon_k`` per level (or one for all; 0: exact).
         rank_tolerance: Relative rank tolerance, as the cascade's.
+        certify: Try the certified call on the stack's own rows first
+            (:mod:`hqp.solvers.daqp_certified`); ``False``: always rewrite the
+            levels (the reference that path is tested against).
         supports_inequalities: ``True``: inequality rows are soft levels of DAQP's hierarchy.
     """
 
@@ -151,6 +155,7 @@ class DaqpHierarchicalSolver:
         residual_tolerance: float = 1e-6,
         damping: float | tuple[float, ...] = 0.0,
         rank_tolerance: float = RANK_TOLERANCE,
+        certify: bool = True,
         **settings: Any,
     ) -> None:
         if not (isinstance(rank_tolerance, int | float) and 0 <= rank_tolerance < 1):
@@ -160,6 +165,8 @@ class DaqpHierarchicalSolver:
         self.residual_tolerance = residual_tolerance
         self.damping = checked_damping(damping, self.name)
         self.rank_tolerance = float(rank_tolerance)
+        self.certify = bool(certify)
+        self._structures = StructureCache()
         self.settings = {"rho_soft": 1e-8, "primal_tol": 1e-9, **settings}
 
     def reset(self) -> None:
@@ -179,6 +186,16 @@ class DaqpHierarchicalSolver:
         """
         start = time.perf_counter()
         damping = damping_per_level(self.damping, len(stack.levels), self.name)
+        if self.certify and not any(damping):
+            certified = certified_solve(
+                stack, self._structures, self.settings, CONDITION_LIMIT, self.residual_tolerance
+            )
+            if certified is not None:
+                return Solution(
+                    certified.x, certified.levels, certified.status,
+                    time.perf_counter() - start, self.name, certified.bound_violation,
+                    certified.extras,
+                )
         blocks = _level_blocks(stack, damping, self.rank_tolerance)
         ill = [k for k, block in enumerate(blocks) if block is not None and block.ill_conditioned]
         if ill:

@@ -1,0 +1,259 @@
+r"""daqp-hierarchical's common path: the rows as they are, one DAQP call, certified after.
+
+:mod:`hqp.solvers.daqp_hierarchy` rewrites every level before its DAQP call
+(an SVD per level, rows of one norm, a rank decision) because DAQP weighs
+each row by its norm: level ``k`` minimises
+:math:`\sum_i (r_i / \|a_i\|)^2` where the cascades minimise
+:math:`\sum_i r_i^2` (``r_i`` the residual of row ``i``: ``a_i x - b_i``, or
+the violation of an inequality row). That weighting changes the optimum only
+where residuals are left, so this path calls DAQP on the unit-scaled rows as
+the stack holds them and returns the point only when it is certified to be
+the rewritten call's point, up to DAQP's tolerances:
+
+* every level is either met (residual at most :data:`MET_TOLERANCE` of its
+  scale), where weights do not matter, or every row on which it leaves a
+  residual has one norm: the gradients of the two objectives are then
+  proportional at the point, so it is optimal for both (both are convex and
+  ``C^1`` on the set the levels above leave), and the optimal sets, on which
+  the levels below are solved, are the same (the residuals at the optimum are
+  unique);
+* each level's equality rows (and ``l = u`` rows), projected out of the span
+  of those above, are certified full rank and conditioned within the
+  hierarchy's :data:`~hqp.solvers.daqp_hierarchy.CONDITION_LIMIT`: the
+  rewriting would have dropped nothing and would not have handed the stack
+  to the cascade. The certificate is one Cholesky factor ``L`` of the
+  stacked rows' Gram matrix: level ``k``'s projected rows have the singular
+  values of its diagonal block ``L_kk``, and
+  :math:`\sigma_{max}/\sigma_{min} \le \|L_{kk}\|_F \|L_{kk}^{-1}\|_F`;
+* no damping (the caller's test), no zero row, row norms within
+  :data:`NORM_RANGE` (so that the sums of squares below neither overflow nor
+  underflow), and DAQP reports success.
+
+Otherwise :func:`certified_solve` returns ``None`` and the caller rewrites
+the levels; that path stays the reference this one is tested against. What
+depends only on the stack's structure (row counts per level, hard bounds or
+not) is kept per structure in a :class:`StructureCache`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import daqp
+import numpy as np
+import numpy.typing as npt
+
+from hqp.solution import LevelResult, Status, bound_violation, norm
+from hqp.solvers import daqp_kernels
+from hqp.solvers.level_qp import qp_budget
+from hqp.stack import Stack
+
+Array = npt.NDArray[np.float64]
+
+_INF = 1e30  # DAQP's infinity
+
+MET_TOLERANCE = 1e-9
+"""A level left with at most this residual, relative to its scale, is met: its weights are moot."""
+
+ZERO_RESIDUAL = 1e-9
+"""A unit-scaled row whose residual is at most this (times ``1 + |y|``) leaves none."""
+
+EQUAL_NORMS = 1e-12
+"""Row norms within this relative spread are one norm."""
+
+NORM_RANGE = (1e-100, 1e100)
+"""Row norms the certified path takes; rows outside go to the rewriting path."""
+
+
+class Certified(NamedTuple):
+    """A certified point and what :class:`hqp.Solution` reports of it.
+
+    Attributes:
+        x: The point, shape (n,), read-only.
+        levels: Each level's residuals at ``x``.
+        status: Whether every level is met (the solver's tolerance).
+        bound_violation: ``||viol(x)||`` of the hard bounds.
+        extras: DAQP's exit flag and iterations, ``certified: True``.
+    """
+
+    x: Array
+    levels: tuple[LevelResult, ...]
+    status: Status
+    bound_violation: float
+    extras: dict[str, Any]
+
+
+class _Structure(NamedTuple):
+    """What a stack's row counts fix: DAQP's arguments and the bookkeeping of the checks."""
+
+    rows: int
+    simple: int  # DAQP simple bounds (the hard bounds): n or 0
+    ends: tuple[tuple[int, int], ...]  # per level: end of its equality rows, of all its rows
+    break_points: npt.NDArray[np.intc]
+    sense: npt.NDArray[np.int32]
+    settings: dict[str, Any]
+    row_level: npt.NDArray[np.int64]
+    segment_starts: npt.NDArray[np.int64]  # first rows of the non-empty row segments
+    segments: tuple[tuple[int, bool], ...]  # per segment: its level, whether inequalities
+
+
+class StructureCache:
+    """DAQP's arguments and the checks' bookkeeping, per stack structure (a few at most)."""
+
+    LIMIT = 32
+
+    def __init__(self) -> None:
+        self._entries: dict[tuple[Any, ...], _Structure] = {}
+
+    def get(self, key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
+        """The structure for ``key`` (``(n, bounds, (m_eq, m_in) per level)``)."""
+        structure = self._entries.get(key)
+        if structure is None:
+            if len(self._entries) >= self.LIMIT:
+                self._entries.clear()
+            structure = self._entries[key] = _make_structure(key, settings)
+        return structure
+
+
+def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
+    n, bounds, counts = key
+    ends, points, row_level, starts, segments = [], [0], [], [], []
+    count = 0
+    for k, (equalities, inequalities) in enumerate(counts):
+        row_level += [k] * (equalities + inequalities)
+        for size, is_inequality in ((equalities, False), (inequalities, True)):
+            if size:
+                starts.append(count)
+                segments.append((k, is_inequality))
+                count += size
+        ends.append((count - inequalities, count))
+        if equalities + inequalities:
+            points.append(count)
+    simple = n if bounds else 0
+    budget = qp_budget(n, count)
+    return _Structure(
+        rows=count,
+        simple=simple,
+        ends=tuple(ends),
+        break_points=np.asarray([simple + point for point in points], dtype=np.intc),
+        sense=np.zeros(simple + count, dtype=np.int32),
+        settings={"iter_limit": budget.iterations, "time_limit": budget.seconds, **settings},
+        row_level=np.asarray(row_level, dtype=np.int64),
+        segment_starts=np.asarray(starts, dtype=np.int64),
+        segments=tuple(segments),
+    )
+
+
+def certified_solve(
+    stack: Stack,
+    cache: StructureCache,
+    settings: dict[str, Any],
+    condition_limit: float,
+    tolerance: float,
+) -> Certified | None:
+    """DAQP on the stack's own rows, if its point can be certified (module docstring).
+
+    Args:
+        stack: The stack.
+        cache: The structures seen so far.
+        settings: DAQP settings; the iteration and time budget
+            (:func:`~hqp.solvers.level_qp.qp_budget`) unless they give one.
+        condition_limit: Largest certified spread of a level's projected singular values.
+        tolerance: The solver's residual tolerance (relative), for the status.
+
+    Returns:
+        The certified point, or ``None``.
+    """
+    levels = stack.levels
+    has_bounds = stack.has_bounds
+    key = (stack.n, has_bounds, tuple((lv.A.shape[0], lv.C.shape[0]) for lv in levels))
+    structure = cache.get(key, settings)
+    if structure.rows == 0:
+        return None
+    M = np.concatenate([a for lv in levels for a in (lv.A, lv.C)])
+    lower = np.concatenate([a for lv in levels for a in (lv.b, lv.lower)])
+    upper = np.concatenate([a for lv in levels for a in (lv.b, lv.upper)])
+    simple = structure.simple
+    unit = np.empty_like(M)
+    norms = np.empty(structure.rows)
+    daqp_lower = np.empty(simple + structure.rows)
+    daqp_upper = np.empty(simple + structure.rows)
+    if simple:
+        lb, ub = stack.full_bounds()
+        daqp_lower[:simple] = np.maximum(lb, -_INF)
+        daqp_upper[:simple] = np.minimum(ub, _INF)
+    code = daqp_kernels.prepare(
+        M, lower, upper, structure.row_level, NORM_RANGE, condition_limit,
+        unit, daqp_lower[simple:], daqp_upper[simple:], norms,
+    )
+    if code != daqp_kernels.READY:
+        return None
+    x, _, exitflag, info = daqp.solve(
+        None, None, unit, daqp_upper, daqp_lower, structure.sense,
+        break_points=structure.break_points, **structure.settings,
+    )
+    if exitflag < 0 or exitflag == 3 or x is None:
+        return None
+    x = np.array(x[: stack.n], dtype=float)
+    judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance)
+    if judged is None:
+        return None
+    x.setflags(write=False)
+    results, met = judged
+    extras = {"exitflag": int(exitflag), "iterations": int(info["iterations"]),
+              "augmented_levels": (), "certified": True}
+    return Certified(x, results, Status.OPTIMAL if met else Status.RESIDUAL,
+                     bound_violation(stack, x), extras)
+
+
+def _judged(
+    stack: Stack,
+    structure: _Structure,
+    M: Array,
+    lower: Array,
+    upper: Array,
+    norms: Array,
+    x: Array,
+    tolerance: float,
+) -> tuple[tuple[LevelResult, ...], bool] | None:
+    """Each level's results at ``x`` and whether all are met; ``None`` if not certified.
+
+    The residuals and scales are :func:`hqp.solution.make_solution`'s, per
+    level: ``||A x - b||``, ``||viol(C x)||``, and the scale
+    ``||A||_F ||x|| + ||b|| + ||C||_F ||x|| + ||clip(C x)||``.
+    """
+    y = np.empty(structure.rows)
+    r = np.empty(structure.rows)
+    sums = np.empty((3, structure.segment_starts.size))
+    daqp_kernels.residuals(M, x, lower, upper, structure.segment_starts, y, r, sums)
+    residual_sq, row_sq, kept_sq = sums.tolist()
+    if not math.isfinite(sum(residual_sq) + sum(kept_sq)):
+        return None
+    x_norm = norm(x)
+    per_level = [[0.0, 0.0, 0.0] for _ in stack.levels]  # eq, ineq, scale
+    for (k, is_inequality), res, rows, kept in zip(
+        structure.segments, residual_sq, row_sq, kept_sq, strict=True
+    ):
+        entry = per_level[k]
+        entry[is_inequality] = math.sqrt(res)
+        entry[2] += math.sqrt(rows) * x_norm + math.sqrt(kept)
+    results = []
+    met = True
+    for k, (level, (eq, ineq, scale)) in enumerate(zip(stack.levels, per_level, strict=True)):
+        residual = math.hypot(eq, ineq)
+        if residual > MET_TOLERANCE * scale and not _one_weight(structure, k, y, r, norms):
+            return None
+        met = met and residual <= tolerance * scale
+        results.append(LevelResult(level.name, residual, eq, ineq))
+    return tuple(results), met
+
+
+def _one_weight(structure: _Structure, k: int, y: Array, r: Array, norms: Array) -> bool:
+    """Whether the rows of level ``k`` that leave a residual share one norm."""
+    start = structure.ends[k - 1][1] if k else 0
+    part = slice(start, structure.ends[k][1])
+    scaled = norms[part]
+    left = np.abs(r[part]) > ZERO_RESIDUAL * (scaled + np.abs(y[part]))
+    weighed = scaled[left]
+    return not weighed.size or float(np.ptp(weighed)) <= EQUAL_NORMS * float(weighed.max())

@@ -1,0 +1,169 @@
+"""Compiled loops of the certified daqp-hierarchical path (:mod:`hqp.solvers.daqp_certified`).
+
+Two numba kernels, one before and one after the DAQP call, each one pass
+over the stacked rows: a handful of small loops that would otherwise be some
+forty numpy calls, whose overhead (about a microsecond each) was most of the
+path's time. They are tested against numpy and LAPACK (``tests/test_daqp_certified.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+
+READY = 0
+""":func:`prepare`'s code: DAQP's arguments are written and the rows are certified."""
+OUT_OF_RANGE = 1
+"""A row's norm is outside the range (zero, NaN, too small or too large)."""
+NOT_CERTIFIED = 2
+"""Some level's equality rows are dependent, or conditioned beyond the limit."""
+
+_INF = 1e30  # DAQP's infinity
+
+
+@numba.njit(cache=True, nogil=True)
+def prepare(
+    M: Array,
+    lower: Array,
+    upper: Array,
+    row_level: npt.NDArray[np.int64],
+    norm_range: tuple[float, float],
+    condition_limit: float,
+    unit: Array,
+    unit_lower: Array,
+    unit_upper: Array,
+    norms: Array,
+) -> int:  # pragma: no cover - compiled; tested through its results
+    """Unit-scale the rows for DAQP and certify each level's equality rows.
+
+    Args:
+        M: The stacked rows, shape (m, n).
+        lower: Lower bounds (targets on equality rows), shape (m,).
+        upper: Upper bounds (targets on equality rows), shape (m,).
+        row_level: Each row's level, shape (m,), non-decreasing.
+        norm_range: The row norms taken, ``(smallest, largest)``, exclusive.
+        condition_limit: The largest certified spread of a level's singular
+            values, projected out of the span of the levels above.
+        unit: Out: the rows over their norms, shape (m, n).
+        unit_lower: Out: the lower bounds over the norms, clipped to DAQP's infinity.
+        unit_upper: Out: the upper bounds over the norms, clipped likewise.
+        norms: Out: the row norms, shape (m,).
+
+    Returns:
+        :data:`READY`, :data:`OUT_OF_RANGE` or :data:`NOT_CERTIFIED`.
+    """
+    m, n = M.shape
+    fixed = np.empty(m, dtype=np.int64)
+    count = 0
+    for i in range(m):
+        total = 0.0
+        for j in range(n):
+            total += M[i, j] * M[i, j]
+        size = math.sqrt(total)
+        if not (norm_range[0] < size < norm_range[1]):
+            return OUT_OF_RANGE
+        norms[i] = size
+        for j in range(n):
+            unit[i, j] = M[i, j] / size
+        unit_lower[i] = max(lower[i] / size, -_INF)
+        unit_upper[i] = min(upper[i] / size, _INF)
+        if lower[i] == upper[i]:
+            fixed[count] = i
+            count += 1
+    if count == 0:
+        return READY
+    if count > n:
+        return NOT_CERTIFIED
+    # Cholesky factor of the Gram matrix of the equality rows, as the stack holds
+    # them: the spread is that of each level's own rows, as the rewriting judges it.
+    L = np.zeros((count, count))
+    for a in range(count):
+        for b in range(a + 1):
+            total = 0.0
+            for j in range(n):
+                total += M[fixed[a], j] * M[fixed[b], j]
+            for c in range(b):
+                total -= L[a, c] * L[b, c]
+            if a == b:
+                if not total > 0.0:
+                    return NOT_CERTIFIED
+                L[a, a] = math.sqrt(total)
+            else:
+                L[a, b] = total / L[b, b]
+    # Each level's diagonal block: spread <= ||L_kk||_F ||L_kk^-1||_F.
+    start = 0
+    while start < count:
+        level = row_level[fixed[start]]
+        stop = start
+        while stop < count and row_level[fixed[stop]] == level:
+            stop += 1
+        size = stop - start
+        if size > 1:
+            inverse = np.zeros((size, size))
+            block_norm = 0.0
+            inverse_norm = 0.0
+            for a in range(size):
+                inverse[a, a] = 1.0 / L[start + a, start + a]
+                for b in range(a):
+                    total = 0.0
+                    for c in range(b, a):
+                        total += L[start + a, start + c] * inverse[c, b]
+                    inverse[a, b] = -total * inverse[a, a]
+                for b in range(a + 1):
+                    block_norm += L[start + a, start + b] ** 2
+                    inverse_norm += inverse[a, b] ** 2
+            if not block_norm * inverse_norm < condition_limit * condition_limit:
+                return NOT_CERTIFIED
+        start = stop
+    return READY
+
+
+@numba.njit(cache=True, nogil=True)
+def residuals(
+    M: Array,
+    x: Array,
+    lower: Array,
+    upper: Array,
+    segment_starts: npt.NDArray[np.int64],
+    y: Array,
+    r: Array,
+    sums: Array,
+) -> None:  # pragma: no cover - compiled; tested through its results
+    """Row values, residuals and, per segment of rows, three sums of squares.
+
+    Args:
+        M: The stacked rows, shape (m, n).
+        x: The point, shape (n,).
+        lower: Lower bounds (targets on equality rows), shape (m,).
+        upper: Upper bounds, shape (m,).
+        segment_starts: The first row of each segment, increasing, shape (s,).
+        y: Out: ``M x``, shape (m,).
+        r: Out: ``y - clip(y, lower, upper)`` (``A x - b`` on equality rows).
+        sums: Out, shape (3, s): per segment ``sum r^2``, ``sum ||row||^2``
+            and ``sum clip(y, lower, upper)^2``.
+    """
+    m, n = M.shape
+    segments = segment_starts.size
+    for s in range(segments):
+        stop = segment_starts[s + 1] if s + 1 < segments else m
+        residual = rows = kept = 0.0
+        for i in range(segment_starts[s], stop):
+            value = 0.0
+            row = 0.0
+            for j in range(n):
+                value += M[i, j] * x[j]
+                row += M[i, j] * M[i, j]
+            clipped = min(max(value, lower[i]), upper[i])
+            y[i] = value
+            r[i] = value - clipped
+            residual += r[i] * r[i]
+            rows += row
+            kept += clipped * clipped
+        sums[0, s] = residual
+        sums[1, s] = rows
+        sums[2, s] = kept
