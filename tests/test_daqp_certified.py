@@ -7,6 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from test_hqp_solvers import data_scale, integer_stacks, residuals_at
 
 import hqp
+from benchmarks.hqp_speed import daqp_direct
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
 from hqp.solution import make_solution
 from hqp.solvers import daqp_kernels
@@ -85,22 +86,31 @@ def test_an_unmet_level_of_equal_rows_is_certified_at_the_cascades_point():
     assert fast.levels[1].residual > 0.1
     np.testing.assert_allclose(fast.x, reference_cascade(stack), atol=1e-7)
     np.testing.assert_allclose(fast.x, reference.x, atol=1e-8)
-    # The same goal with one row of norm 1: DAQP would weigh it 9 times more.
+    assert fast.extras["reweighed_levels"] == ()
+    # The same goal with one row of norm 1: DAQP would weigh it 9 times more,
+    # so the level goes to DAQP once more, rewritten to rows of one norm.
     unequal = hqp.Equality(np.diag([3.0, 1.0, 0.0, 0.0])[:2], [1.0, 2.0 / 3.0], "goal")
     stack = hqp.Stack([hqp.Level([limit]), hqp.Level([unequal])])
-    fast, _ = both(stack)
-    assert "certified" not in fast.extras
-    np.testing.assert_allclose(fast.x, reference_cascade(stack), atol=1e-7)
+    fast, reference = both(stack)
+    assert fast.extras["reweighed_levels"] == (1,)
+    expected = reference_cascade(stack)
+    np.testing.assert_allclose(fast.x, expected, atol=1e-7)
+    np.testing.assert_allclose(reference.x, expected, atol=1e-7)
+    assert np.abs(daqp_direct(stack) - expected).max() > 1e-2  # DAQP's own weights
 
 
-def test_more_equality_rows_than_variables_are_not_certified():
+def test_a_last_level_c_identity_is_certified_and_other_dependent_rows_are_not():
+    """Posture rows ``3 I`` below a goal: 6 equality rows in 4 variables, two kept."""
     rng = np.random.default_rng(5)
     top = hqp.Equality(rng.standard_normal((2, 4)), rng.standard_normal(2), "top")
-    posture = hqp.Equality(3.0 * np.eye(4), rng.standard_normal(4), "posture")
-    stack = hqp.Stack([hqp.Level([top]), hqp.Level([posture])])
-    fast, _ = both(stack)
-    assert "certified" not in fast.extras
-    np.testing.assert_allclose(fast.x, reference_cascade(stack), atol=1e-7)
+    target = rng.standard_normal(4)
+    for rows, certified in ((3.0 * np.eye(4), True), (np.diag([3.0, 3.0, 3.0, 2.0]), False)):
+        stack = hqp.Stack([hqp.Level([top]), hqp.Level([hqp.Equality(rows, target, "posture")])])
+        fast, reference = both(stack)
+        assert bool(fast.extras.get("certified")) is certified
+        assert fast.levels[1].residual > 0.1
+        np.testing.assert_allclose(fast.x, reference_cascade(stack), atol=1e-7)
+        np.testing.assert_allclose(fast.x, reference.x, atol=1e-8)
 
 
 def test_rows_parallel_across_levels_are_not_certified():
@@ -117,10 +127,10 @@ def test_rows_parallel_across_levels_are_not_certified():
 
 def test_hard_bounds_and_damping():
     stack = next(iter(paper_shaped_stacks(27, 1, seed=5)))
-    for bound, certified in ((10.0, True), (0.05, False)):  # 0.05: the goal is left unmet
+    for bound, reweighed in ((10.0, ()), (0.05, (3,))):  # 0.05: the goal is left unmet
         bounded = hqp.Stack(stack.levels, lb=-bound * np.ones(27), ub=bound * np.ones(27))
         fast, reference = both(bounded)
-        assert bool(fast.extras.get("certified")) is certified
+        assert fast.extras["reweighed_levels"] == reweighed
         assert np.abs(fast.x).max() <= bound + 1e-9
         np.testing.assert_allclose(fast.residuals, reference.residuals, atol=1e-8)
         np.testing.assert_allclose(fast.x, reference.x, atol=1e-8)
@@ -147,8 +157,8 @@ def test_prepare_certifies_only_levels_the_svd_finds_well_conditioned():
         row_level = np.repeat(np.arange(len(sizes)), sizes).astype(np.int64)
         unit, norms = np.empty_like(M), np.empty(M.shape[0])
         lower, upper = np.empty(M.shape[0]), np.empty(M.shape[0])
-        code = daqp_kernels.prepare(M, target, target, row_level, NORM_RANGE,
-                                    CONDITION_LIMIT, unit, lower, upper, norms)
+        code = daqp_kernels.prepare(M, target, target, row_level, -1, NORM_RANGE,
+                                    CONDITION_LIMIT, True, unit, lower, upper, norms)
         np.testing.assert_allclose(norms, np.linalg.norm(M, axis=1), rtol=1e-14)
         np.testing.assert_allclose(unit, M / norms[:, None], rtol=1e-14)
         np.testing.assert_allclose(upper, target / norms, rtol=1e-14)
@@ -168,7 +178,8 @@ def test_prepare_refuses_rows_out_of_range():
     M = np.array([[1.0, 0.0], [0.0, 0.0]])
     b = np.zeros(2)
     scratch = [np.empty_like(M), np.empty(2), np.empty(2), np.empty(2)]
-    code = daqp_kernels.prepare(M, b, b, np.zeros(2, np.int64), NORM_RANGE, 1e4, *scratch)
+    code = daqp_kernels.prepare(M, b, b, np.zeros(2, np.int64), -1, NORM_RANGE, 1e4, True,
+                                *scratch)
     assert code == daqp_kernels.OUT_OF_RANGE
 
 

@@ -24,10 +24,21 @@ the rewritten call's point, up to DAQP's tolerances:
   to the cascade. The certificate is one Cholesky factor ``L`` of the
   stacked rows' Gram matrix: level ``k``'s projected rows have the singular
   values of its diagonal block ``L_kk``, and
-  :math:`\sigma_{max}/\sigma_{min} \le \|L_{kk}\|_F \|L_{kk}^{-1}\|_F`;
+  :math:`\sigma_{max}/\sigma_{min} \le \|L_{kk}\|_F \|L_{kk}^{-1}\|_F`.
+  A last level whose equality rows are ``c I`` over all ``n`` variables (a
+  posture or damping level, as in IK) needs no factor: projected out of any
+  span of rank ``r``, its singular values are exactly ``c`` (``n - r`` times)
+  and 0, so the rewriting keeps ``n - r`` directions of one spread, and its
+  rows share one norm;
 * no damping (the caller's test), no zero row, row norms within
   :data:`NORM_RANGE` (so that the sums of squares below neither overflow nor
   underflow), and DAQP reports success.
+
+A level left unmet on equality rows of unequal norms (and no violated
+inequality row) is re-weighted as the rewriting does, without its rank
+decisions, which the certificate made moot: its rows become ``U^T A`` (``U``
+the eigenvectors of ``A A^T``: orthogonal rows, the same residual) mixed by a
+Hadamard matrix into rows of one norm, and DAQP is called once more.
 
 Otherwise :func:`certified_solve` returns ``None`` and the caller rewrites
 the levels; that path stays the reference this one is tested against. What
@@ -46,6 +57,7 @@ import numpy.typing as npt
 
 from hqp.solution import LevelResult, Status, bound_violation, norm
 from hqp.solvers import daqp_kernels
+from hqp.solvers.daqp_rows import mixed_rows
 from hqp.solvers.level_qp import qp_budget
 from hqp.stack import Stack
 
@@ -94,6 +106,7 @@ class _Structure(NamedTuple):
     sense: npt.NDArray[np.int32]
     settings: dict[str, Any]
     row_level: npt.NDArray[np.int64]
+    identity_level: int  # the last level if it has n equality rows, else -1
     segment_starts: npt.NDArray[np.int64]  # first rows of the non-empty row segments
     segments: tuple[tuple[int, bool], ...]  # per segment: its level, whether inequalities
 
@@ -140,6 +153,7 @@ def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structur
         sense=np.zeros(simple + count, dtype=np.int32),
         settings={"iter_limit": budget.iterations, "time_limit": budget.seconds, **settings},
         row_level=np.asarray(row_level, dtype=np.int64),
+        identity_level=len(counts) - 1 if counts and counts[-1][0] == n else -1,
         segment_starts=np.asarray(starts, dtype=np.int64),
         segments=tuple(segments),
     )
@@ -174,6 +188,46 @@ def certified_solve(
     M = np.concatenate([a for lv in levels for a in (lv.A, lv.C)])
     lower = np.concatenate([a for lv in levels for a in (lv.b, lv.lower)])
     upper = np.concatenate([a for lv in levels for a in (lv.b, lv.upper)])
+    call = _daqp_call(stack, structure, M, lower, upper, structure.identity_level,
+                      condition_limit)
+    if call is None:
+        return None
+    x, norms, exitflag, iterations = call
+    judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance, frozenset())
+    reweighed: tuple[int, ...] = ()
+    if isinstance(judged, frozenset):  # levels to re-weight, then one more call
+        reweighed = tuple(sorted(judged))
+        mixed = _mixed(stack, structure, M, lower, upper, judged)
+        call = _daqp_call(stack, cache.get(mixed[0], settings), *mixed[1:], -1, None)
+        if call is None:
+            return None
+        x, _, exitflag, more = call
+        iterations += more
+        judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance, judged)
+    if not isinstance(judged, tuple):
+        return None
+    x.setflags(write=False)
+    results, met = judged
+    extras = {"exitflag": exitflag, "iterations": iterations, "augmented_levels": (),
+              "certified": True, "reweighed_levels": reweighed}
+    return Certified(x, results, Status.OPTIMAL if met else Status.RESIDUAL,
+                     bound_violation(stack, x), extras)
+
+
+def _daqp_call(
+    stack: Stack,
+    structure: _Structure,
+    M: Array,
+    lower: Array,
+    upper: Array,
+    identity_level: int,
+    condition_limit: float | None,
+) -> tuple[Array, Array, int, int] | None:
+    """Scale, certify (unless ``condition_limit`` is ``None``) and solve.
+
+    Returns:
+        ``(x, row norms, exit flag, iterations)``, or ``None``.
+    """
     simple = structure.simple
     unit = np.empty_like(M)
     norms = np.empty(structure.rows)
@@ -184,8 +238,9 @@ def certified_solve(
         daqp_lower[:simple] = np.maximum(lb, -_INF)
         daqp_upper[:simple] = np.minimum(ub, _INF)
     code = daqp_kernels.prepare(
-        M, lower, upper, structure.row_level, NORM_RANGE, condition_limit,
-        unit, daqp_lower[simple:], daqp_upper[simple:], norms,
+        M, lower, upper, structure.row_level, identity_level, NORM_RANGE,
+        np.inf if condition_limit is None else condition_limit,
+        condition_limit is not None, unit, daqp_lower[simple:], daqp_upper[simple:], norms,
     )
     if code != daqp_kernels.READY:
         return None
@@ -195,16 +250,32 @@ def certified_solve(
     )
     if exitflag < 0 or exitflag == 3 or x is None:
         return None
-    x = np.array(x[: stack.n], dtype=float)
-    judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance)
-    if judged is None:
-        return None
-    x.setflags(write=False)
-    results, met = judged
-    extras = {"exitflag": int(exitflag), "iterations": int(info["iterations"]),
-              "augmented_levels": (), "certified": True}
-    return Certified(x, results, Status.OPTIMAL if met else Status.RESIDUAL,
-                     bound_violation(stack, x), extras)
+    return np.array(x[: stack.n], dtype=float), norms, int(exitflag), int(info["iterations"])
+
+
+def _mixed(
+    stack: Stack, structure: _Structure, M: Array, lower: Array, upper: Array,
+    levels: frozenset[int],
+) -> tuple[tuple[Any, ...], Array, Array, Array]:
+    """The rows with the equality rows of ``levels`` rewritten to one norm (module docstring).
+
+    Returns:
+        ``(structure key, rows, lower, upper)``.
+    """
+    rows, lows, ups, counts = [], [], [], []
+    start = 0
+    for k, (equalities, end) in enumerate(structure.ends):
+        A, b = M[start:equalities], lower[start:equalities]
+        if k in levels:
+            _, U = np.linalg.eigh(A @ A.T)
+            A, b = mixed_rows(U.T @ A, U.T @ b)
+        rows += [A, M[equalities:end]]
+        lows += [b, lower[equalities:end]]
+        ups += [b, upper[equalities:end]]
+        counts.append((A.shape[0], end - equalities))
+        start = end
+    key = (stack.n, structure.simple > 0, tuple(counts))
+    return key, np.concatenate(rows), np.concatenate(lows), np.concatenate(ups)
 
 
 def _judged(
@@ -216,12 +287,19 @@ def _judged(
     norms: Array,
     x: Array,
     tolerance: float,
-) -> tuple[tuple[LevelResult, ...], bool] | None:
-    """Each level's results at ``x`` and whether all are met; ``None`` if not certified.
+    reweighed: frozenset[int],
+) -> tuple[tuple[LevelResult, ...], bool] | frozenset[int] | None:
+    """Each level's results at ``x`` and whether all are met, if certified.
 
     The residuals and scales are :func:`hqp.solution.make_solution`'s, per
     level: ``||A x - b||``, ``||viol(C x)||``, and the scale
     ``||A||_F ||x|| + ||b|| + ||C||_F ||x|| + ||clip(C x)||``.
+
+    Returns:
+        The results; or, when DAQP weighed some unmet levels' equality rows
+        unlike the cascades (and no violated inequality row of theirs), those
+        levels (none of ``reweighed``, whose rows were called with one norm);
+        or ``None``.
     """
     y = np.empty(structure.rows)
     r = np.empty(structure.rows)
@@ -240,20 +318,46 @@ def _judged(
         entry[2] += math.sqrt(rows) * x_norm + math.sqrt(kept)
     results = []
     met = True
+    unequal: set[int] = set()
     for k, (level, (eq, ineq, scale)) in enumerate(zip(stack.levels, per_level, strict=True)):
         residual = math.hypot(eq, ineq)
-        if residual > MET_TOLERANCE * scale and not _one_weight(structure, k, y, r, norms):
-            return None
+        if residual > MET_TOLERANCE * scale:
+            weights = _weights(structure, k, y, r, norms, k in reweighed)
+            if weights == _VIOLATED:
+                return None
+            if weights == _UNEQUAL:
+                unequal.add(k)
         met = met and residual <= tolerance * scale
         results.append(LevelResult(level.name, residual, eq, ineq))
+    if unequal:
+        return None if reweighed else frozenset(unequal)
     return tuple(results), met
 
 
-def _one_weight(structure: _Structure, k: int, y: Array, r: Array, norms: Array) -> bool:
-    """Whether the rows of level ``k`` that leave a residual share one norm."""
+_ONE, _UNEQUAL, _VIOLATED = 0, 1, 2
+
+
+def _weights(
+    structure: _Structure, k: int, y: Array, r: Array, norms: Array, mixed: bool
+) -> int:
+    """How DAQP weighed the rows of level ``k`` that leave a residual.
+
+    ``mixed``: its equality rows went to DAQP rewritten to one norm; then any
+    violated inequality row is ``_VIOLATED``.
+
+    Returns:
+        ``_ONE``: one norm (as the cascades); ``_UNEQUAL``: equality rows
+        only, of unequal norms; ``_VIOLATED``: violated inequality rows of
+        another norm than the others.
+    """
     start = structure.ends[k - 1][1] if k else 0
-    part = slice(start, structure.ends[k][1])
+    equalities, end = structure.ends[k]
+    part = slice(start, end)
     scaled = norms[part]
     left = np.abs(r[part]) > ZERO_RESIDUAL * (scaled + np.abs(y[part]))
+    if mixed:
+        return _VIOLATED if left[equalities - start:].any() else _ONE
     weighed = scaled[left]
-    return not weighed.size or float(np.ptp(weighed)) <= EQUAL_NORMS * float(weighed.max())
+    if not weighed.size or float(np.ptp(weighed)) <= EQUAL_NORMS * float(weighed.max()):
+        return _ONE
+    return _VIOLATED if left[equalities - start:].any() else _UNEQUAL

@@ -32,8 +32,10 @@ def prepare(
     lower: Array,
     upper: Array,
     row_level: npt.NDArray[np.int64],
+    identity_level: int,
     norm_range: tuple[float, float],
     condition_limit: float,
+    certify: bool,
     unit: Array,
     unit_lower: Array,
     unit_upper: Array,
@@ -46,9 +48,14 @@ def prepare(
         lower: Lower bounds (targets on equality rows), shape (m,).
         upper: Upper bounds (targets on equality rows), shape (m,).
         row_level: Each row's level, shape (m,), non-decreasing.
+        identity_level: The last level, if it has ``n`` equality rows, else -1:
+            if they are ``c I`` (a posture or damping level), they are left
+            out of the certificate, which they pass by construction (module
+            :mod:`hqp.solvers.daqp_certified`).
         norm_range: The row norms taken, ``(smallest, largest)``, exclusive.
         condition_limit: The largest certified spread of a level's singular
             values, projected out of the span of the levels above.
+        certify: Whether to certify (``False``: only scale the rows).
         unit: Out: the rows over their norms, shape (m, n).
         unit_lower: Out: the lower bounds over the norms, clipped to DAQP's infinity.
         unit_upper: Out: the upper bounds over the norms, clipped likewise.
@@ -75,6 +82,13 @@ def prepare(
         if lower[i] == upper[i]:
             fixed[count] = i
             count += 1
+    if not certify:
+        return READY
+    if identity_level >= 0 and count >= n and _scaled_identity(M, fixed[count - n:count]):
+        if row_level[fixed[count - n]] == identity_level and (
+            count == n or row_level[fixed[count - n - 1]] != identity_level
+        ):
+            count -= n
     if count == 0:
         return READY
     if count > n:
@@ -121,6 +135,19 @@ def prepare(
                 return NOT_CERTIFIED
         start = stop
     return READY
+
+
+@numba.njit(cache=True, nogil=True)
+def _scaled_identity(M: Array, rows: npt.NDArray[np.int64]) -> bool:  # pragma: no cover
+    """Whether ``M[rows]`` is ``c I`` with ``c > 0`` (square: ``rows.size == n``)."""
+    c = M[rows[0], 0]
+    if not c > 0.0:
+        return False
+    for a in range(rows.size):
+        for j in range(M.shape[1]):
+            if M[rows[a], j] != (c if a == j else 0.0):
+                return False
+    return True
 
 
 @numba.njit(cache=True, nogil=True)
