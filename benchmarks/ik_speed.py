@@ -6,7 +6,10 @@ The problem of issue 11: a 7-dof Panda (example_robot_data, fingers locked),
 joint limits > frame goal > posture, ``dt = 10 ms``.
 
 * hqp: ``hqp.solve_ik(configuration, [[ConfigurationLimits, VelocityLimits],
-  [FrameTask], [PostureTask]], dt)``, strict priorities (default backend).
+  [FrameTask], [PostureTask]], dt, solver=...)``, strict priorities, with
+  the backend an IK user should pick, ``daqp-hierarchical`` (by default; its
+  certified path, :mod:`hqp.solvers.daqp_certified`, takes these stacks),
+  and with the default backend (``proxsuite``) beside it.
 * pink: ``pink.solve_ik(configuration, [FrameTask, PostureTask], dt,
   solver=..., limits=[ConfigurationLimit, VelocityLimit])``, the same limits
   as constraints and the two tasks weighted 1 and 1e-3, its fastest backend
@@ -18,7 +21,8 @@ both alike). One step is what a user's loop pays: ``configuration.update(q)``
 then the solve call (which builds the problem). hqp's step is also split into
 its update, the stack build (the ``StackBuilder`` refill) and the solve, and
 the checked build (``hqp.build_stack``, the path of before) is timed beside
-it. The ratio printed is hqp's median step over pink's, measured in this run.
+it. The ratios printed are hqp's median step over pink's, measured in this
+run, for the chosen backend and for the default one.
 
 A second table gives the strictness the speed buys: the same goal under a
 conflicting posture, run to steady state by both; hqp keeps the goal to
@@ -45,6 +49,7 @@ GOAL_GAIN = 10.0  # [1/s]; pink's gain is GOAL_GAIN * DT (its tasks act on displ
 POSTURE_GAIN = 1.0  # [1/s]
 POSTURE_COST = 1e-3  # pink's posture weight against the frame task's 1
 FRAME = "panda_hand_tcp"
+DEFAULT_SOLVER = "proxsuite"  # hqp.solve_ik's default backend
 CONFLICT = np.array([0.8, -0.4, 0.6, 0.5, -0.7, 0.4, 0.9])  # [rad] posture offset of table 2
 
 
@@ -126,15 +131,16 @@ def time_steps(
     """Per-step wall times [s] of every path at every state, interleaved."""
     ours, theirs = HqpIK(model, READY, solver), PinkIK(model, READY, pink_solver)
     checked = HqpIK(model, READY, solver)
+    default = HqpIK(model, READY, DEFAULT_SOLVER)
     ours.goal.set_target(goals[0])
     workspace = hqp.IKSolver(ours.configuration, ours.levels, DT, solver)  # for the split
     times: dict[str, list[float]] = {key: [] for key in (
         "hqp_step", "pink_step", "hqp_checked_step", "hqp_update", "hqp_build", "hqp_solve",
-        "hqp_checked_build")}
+        "hqp_checked_build", "hqp_default_step")}
     clock = time.perf_counter
     for _ in range(repeats):
         for q, target in zip(states, goals, strict=True):
-            for task in (ours.goal, checked.goal):
+            for task in (ours.goal, checked.goal, default.goal):
                 task.set_target(target)
             theirs.goal.set_target(target)
             t0 = clock()
@@ -153,10 +159,12 @@ def time_steps(
             t6 = clock()
             hqp.build_stack(configuration, ours.levels)
             t7 = clock()
+            default.step(q)
+            t8 = clock()
             for key, value in (("hqp_step", t1 - t0), ("pink_step", t2 - t1),
                                ("hqp_checked_step", t3 - t2), ("hqp_update", t4 - t3),
                                ("hqp_build", t5 - t4), ("hqp_solve", t6 - t5),
-                               ("hqp_checked_build", t7 - t6)):
+                               ("hqp_checked_build", t7 - t6), ("hqp_default_step", t8 - t7)):
                 times[key].append(value)
     return times
 
@@ -190,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--json", type=output_file, help="write the results to this file")
     parser.add_argument("--steps", type=int, default=300, help="states of the recorded run")
     parser.add_argument("--repeats", type=int, default=3, help="passes over the states")
-    parser.add_argument("--solver", default="proxsuite", help="hqp's backend")
+    parser.add_argument("--solver", default="daqp-hierarchical", help="hqp's backend")
     parser.add_argument("--pink-solver", default="daqp", help="pink's QP backend")
     args = parser.parse_args(argv)
     model = panda()
@@ -198,6 +206,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     times = time_steps(model, states, goals, args.repeats, args.solver, args.pink_solver)
     medians = {key: float(np.median(value)) for key, value in times.items()}
     ratio = medians["hqp_step"] / medians["pink_step"]
+    default_ratio = medians["hqp_default_step"] / medians["pink_step"]
     rows = [
         ("hqp step (update + solve_ik)", "hqp_step"),
         ("  update", "hqp_update"),
@@ -205,12 +214,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
         (f"  solve ({args.solver})", "hqp_solve"),
         ("hqp step, checked build (before)", "hqp_checked_step"),
         ("  build_stack alone", "hqp_checked_build"),
+        (f"hqp step, default backend ({DEFAULT_SOLVER})", "hqp_default_step"),
         (f"pink step (update + solve_ik, {args.pink_solver})", "pink_step"),
     ]
     print(f"Panda differential IK, {len(states)} states x {args.repeats} passes, medians [ms]")
     for label, key in rows:
         print(f"  {label:44s} {1e3 * medians[key]:8.4f}")
-    print(f"  ratio hqp / pink step: {ratio:.2f} (target <= 1)")
+    print(f"  ratio hqp / pink step: {ratio:.2f} with {args.solver} (target <= 1: "
+          f"{'met' if ratio <= 1 else 'NOT met'}); {default_ratio:.2f} with {DEFAULT_SOLVER}")
     build_ratio = medians["hqp_build"] / medians["hqp_checked_build"]
     print(f"  ratio StackBuilder refill / build_stack: {build_ratio:.2f}")
     strict = strictness(model, 600, args.pink_solver)
@@ -223,6 +234,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "states": len(states), "repeats": args.repeats, "solver": args.solver,
         "pink_solver": args.pink_solver,
         "median_s": medians, "ratio_hqp_over_pink": ratio,
+        "default_solver": DEFAULT_SOLVER, "ratio_default_over_pink": default_ratio,
         "ratio_builder_over_build_stack": build_ratio, "strictness": strict,
         "python": sys.version.split()[0],
     }

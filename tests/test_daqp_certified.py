@@ -97,6 +97,13 @@ def test_an_unmet_level_of_equal_rows_is_certified_at_the_cascades_point():
     np.testing.assert_allclose(fast.x, expected, atol=1e-7)
     np.testing.assert_allclose(reference.x, expected, atol=1e-7)
     assert np.abs(daqp_direct(stack) - expected).max() > 1e-2  # DAQP's own weights
+    solver = DaqpHierarchicalSolver()  # the next solve re-weighs before its first call
+    first, second = solver.solve(stack), solver.solve(stack)
+    assert first.extras["iterations"] > second.extras["iterations"]
+    np.testing.assert_allclose(second.x, first.x, atol=1e-12)
+    met = hqp.Stack([hqp.Level([limit]), hqp.Level([hqp.Equality(unequal.A, [-6.0, 0.0])])])
+    np.testing.assert_allclose(solver.solve(met).x, reference_cascade(met), atol=1e-7)
+    assert solver.solve(met).extras["reweighed_levels"] == ()  # met: the hint is dropped
 
 
 def test_a_last_level_c_identity_is_certified_and_other_dependent_rows_are_not():

@@ -118,6 +118,9 @@ class StructureCache:
 
     def __init__(self) -> None:
         self._entries: dict[tuple[Any, ...], _Structure] = {}
+        self.reweigh: dict[tuple[Any, ...], frozenset[int]] = {}
+        """Per structure, the levels the last solve re-weighted and left unmet: the
+        next solve (a slowly varying stack) re-weights them before its first call."""
 
     def get(self, key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
         """The structure for ``key`` (``(n, bounds, (m_eq, m_in) per level)``)."""
@@ -125,6 +128,7 @@ class StructureCache:
         if structure is None:
             if len(self._entries) >= self.LIMIT:
                 self._entries.clear()
+                self.reweigh.clear()
             structure = self._entries[key] = _make_structure(key, settings)
         return structure
 
@@ -188,33 +192,44 @@ def certified_solve(
     M = np.concatenate([a for lv in levels for a in (lv.A, lv.C)])
     lower = np.concatenate([a for lv in levels for a in (lv.b, lv.lower)])
     upper = np.concatenate([a for lv in levels for a in (lv.b, lv.upper)])
-    call = _daqp_call(stack, structure, M, lower, upper, structure.identity_level,
-                      condition_limit)
-    if call is None:
+    prepared = _prepare(stack, structure, M, lower, upper, structure.identity_level,
+                        condition_limit)
+    if prepared is None:
         return None
-    x, norms, exitflag, iterations = call
-    judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance, frozenset())
-    reweighed: tuple[int, ...] = ()
-    if isinstance(judged, frozenset):  # levels to re-weight, then one more call
-        reweighed = tuple(sorted(judged))
-        mixed = _mixed(stack, structure, M, lower, upper, judged)
-        call = _daqp_call(stack, cache.get(mixed[0], settings), *mixed[1:], -1, None)
+    norms = prepared[3]
+    reweighed = cache.reweigh.get(key, frozenset())
+    iterations = 0
+    for _ in range(2):  # the levels known to need it, then those found to
+        if reweighed:
+            mixed = _mixed(stack, structure, M, lower, upper, reweighed)
+            called = cache.get(mixed[0], settings)
+            mixed_prepared = _prepare(stack, called, *mixed[1:], -1, None)
+            call = None if mixed_prepared is None else _solve(called, mixed_prepared, stack.n)
+        else:
+            call = _solve(structure, prepared, stack.n)
         if call is None:
             return None
-        x, _, exitflag, more = call
+        x, exitflag, more = call
         iterations += more
-        judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance, judged)
+        judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance, reweighed)
+        if not isinstance(judged, frozenset) or not judged - reweighed:
+            break
+        reweighed = reweighed | judged
     if not isinstance(judged, tuple):
         return None
+    results, met, unmet = judged
+    cache.reweigh[key] = reweighed & unmet
     x.setflags(write=False)
-    results, met = judged
     extras = {"exitflag": exitflag, "iterations": iterations, "augmented_levels": (),
-              "certified": True, "reweighed_levels": reweighed}
+              "certified": True, "reweighed_levels": tuple(sorted(reweighed))}
     return Certified(x, results, Status.OPTIMAL if met else Status.RESIDUAL,
                      bound_violation(stack, x), extras)
 
 
-def _daqp_call(
+_Prepared = tuple[Array, Array, Array, Array]  # unit rows, DAQP's lower and upper, norms
+
+
+def _prepare(
     stack: Stack,
     structure: _Structure,
     M: Array,
@@ -222,12 +237,8 @@ def _daqp_call(
     upper: Array,
     identity_level: int,
     condition_limit: float | None,
-) -> tuple[Array, Array, int, int] | None:
-    """Scale, certify (unless ``condition_limit`` is ``None``) and solve.
-
-    Returns:
-        ``(x, row norms, exit flag, iterations)``, or ``None``.
-    """
+) -> _Prepared | None:
+    """DAQP's arguments, the rows certified (unless ``condition_limit`` is ``None``)."""
     simple = structure.simple
     unit = np.empty_like(M)
     norms = np.empty(structure.rows)
@@ -242,15 +253,19 @@ def _daqp_call(
         np.inf if condition_limit is None else condition_limit,
         condition_limit is not None, unit, daqp_lower[simple:], daqp_upper[simple:], norms,
     )
-    if code != daqp_kernels.READY:
-        return None
+    return (unit, daqp_lower, daqp_upper, norms) if code == daqp_kernels.READY else None
+
+
+def _solve(structure: _Structure, prepared: _Prepared, n: int) -> tuple[Array, int, int] | None:
+    """One DAQP call: ``(x, exit flag, iterations)``, or ``None`` when it failed."""
+    unit, daqp_lower, daqp_upper, _ = prepared
     x, _, exitflag, info = daqp.solve(
         None, None, unit, daqp_upper, daqp_lower, structure.sense,
         break_points=structure.break_points, **structure.settings,
     )
     if exitflag < 0 or exitflag == 3 or x is None:
         return None
-    return np.array(x[: stack.n], dtype=float), norms, int(exitflag), int(info["iterations"])
+    return np.array(x[:n], dtype=float), int(exitflag), int(info["iterations"])
 
 
 def _mixed(
@@ -288,8 +303,8 @@ def _judged(
     x: Array,
     tolerance: float,
     reweighed: frozenset[int],
-) -> tuple[tuple[LevelResult, ...], bool] | frozenset[int] | None:
-    """Each level's results at ``x`` and whether all are met, if certified.
+) -> tuple[tuple[LevelResult, ...], bool, frozenset[int]] | frozenset[int] | None:
+    """Each level's results at ``x``, whether all are met and which are not, if certified.
 
     The residuals and scales are :func:`hqp.solution.make_solution`'s, per
     level: ``||A x - b||``, ``||viol(C x)||``, and the scale
@@ -298,8 +313,8 @@ def _judged(
     Returns:
         The results; or, when DAQP weighed some unmet levels' equality rows
         unlike the cascades (and no violated inequality row of theirs), those
-        levels (none of ``reweighed``, whose rows were called with one norm);
-        or ``None``.
+        levels (not those in ``reweighed``, whose rows were called with one
+        norm); or ``None``.
     """
     y = np.empty(structure.rows)
     r = np.empty(structure.rows)
@@ -319,9 +334,11 @@ def _judged(
     results = []
     met = True
     unequal: set[int] = set()
+    unmet: set[int] = set()
     for k, (level, (eq, ineq, scale)) in enumerate(zip(stack.levels, per_level, strict=True)):
         residual = math.hypot(eq, ineq)
         if residual > MET_TOLERANCE * scale:
+            unmet.add(k)
             weights = _weights(structure, k, y, r, norms, k in reweighed)
             if weights == _VIOLATED:
                 return None
@@ -330,8 +347,8 @@ def _judged(
         met = met and residual <= tolerance * scale
         results.append(LevelResult(level.name, residual, eq, ineq))
     if unequal:
-        return None if reweighed else frozenset(unequal)
-    return tuple(results), met
+        return frozenset(unequal)
+    return tuple(results), met, frozenset(unmet)
 
 
 _ONE, _UNEQUAL, _VIOLATED = 0, 1, 2
