@@ -56,7 +56,6 @@ import numpy as np
 import numpy.typing as npt
 
 from hqp.solution import LevelResult, Status, bound_violation, norm
-from hqp.solvers import daqp_kernels
 from hqp.solvers.daqp_rows import mixed_rows
 from hqp.solvers.level_qp import qp_budget
 from hqp.stack import Stack
@@ -64,6 +63,8 @@ from hqp.stack import Stack
 Array = npt.NDArray[np.float64]
 
 _INF = 1e30  # DAQP's infinity
+
+daqp_kernels: Any = None  # hqp.solvers.daqp_kernels, imported on first use (numba takes 0.5 s)
 
 MET_TOLERANCE = 1e-9
 """A level left with at most this residual, relative to its scale, is met: its weights are moot."""
@@ -183,6 +184,9 @@ def certified_solve(
     Returns:
         The certified point, or ``None``.
     """
+    global daqp_kernels  # noqa: PLW0603 - numba is imported on the first certified solve
+    if daqp_kernels is None:
+        from hqp.solvers import daqp_kernels
     levels = stack.levels
     has_bounds = stack.has_bounds
     key = (stack.n, has_bounds, tuple((lv.A.shape[0], lv.C.shape[0]) for lv in levels))
