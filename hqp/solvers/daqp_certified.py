@@ -54,6 +54,7 @@ from typing import Any, NamedTuple
 import daqp
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 from hqp.solution import LevelResult, Status, bound_violation, norm
 from hqp.solvers.daqp_rows import mixed_rows
@@ -206,6 +207,8 @@ def certified_solve(
     for _ in range(2):  # the levels known to need it, then those found to
         if reweighed:
             mixed = _mixed(stack, structure, M, lower, upper, reweighed)
+            if mixed is None:
+                return None
             called = cache.get(mixed[0], settings)
             mixed_prepared = _prepare(stack, called, *mixed[1:], -1, None)
             call = None if mixed_prepared is None else _solve(called, mixed_prepared, stack.n)
@@ -275,18 +278,20 @@ def _solve(structure: _Structure, prepared: _Prepared, n: int) -> tuple[Array, i
 def _mixed(
     stack: Stack, structure: _Structure, M: Array, lower: Array, upper: Array,
     levels: frozenset[int],
-) -> tuple[tuple[Any, ...], Array, Array, Array]:
+) -> tuple[tuple[Any, ...], Array, Array, Array] | None:
     """The rows with the equality rows of ``levels`` rewritten to one norm (module docstring).
 
     Returns:
-        ``(structure key, rows, lower, upper)``.
+        ``(structure key, rows, lower, upper)``, or ``None`` if LAPACK fails.
     """
     rows, lows, ups, counts = [], [], [], []
     start = 0
     for k, (equalities, end) in enumerate(structure.ends):
         A, b = M[start:equalities], lower[start:equalities]
         if k in levels:
-            _, U = np.linalg.eigh(A @ A.T)
+            _, U, info = lapack.dsyevd(A @ A.T, compute_v=1, lower=1)
+            if info != 0:
+                return None
             A, b = mixed_rows(U.T @ A, U.T @ b)
         rows += [A, M[equalities:end]]
         lows += [b, lower[equalities:end]]
@@ -343,42 +348,16 @@ def _judged(
         residual = math.hypot(eq, ineq)
         if residual > MET_TOLERANCE * scale:
             unmet.add(k)
-            weights = _weights(structure, k, y, r, norms, k in reweighed)
-            if weights == _VIOLATED:
+            start = structure.ends[k - 1][1] if k else 0
+            equalities, end = structure.ends[k]
+            weights = daqp_kernels.weights(y, r, norms, start, equalities, end, ZERO_RESIDUAL,
+                                           EQUAL_NORMS, k in reweighed)
+            if weights == daqp_kernels.VIOLATED:
                 return None
-            if weights == _UNEQUAL:
+            if weights == daqp_kernels.UNEQUAL:
                 unequal.add(k)
         met = met and residual <= tolerance * scale
         results.append(LevelResult(level.name, residual, eq, ineq))
     if unequal:
         return frozenset(unequal)
     return tuple(results), met, frozenset(unmet)
-
-
-_ONE, _UNEQUAL, _VIOLATED = 0, 1, 2
-
-
-def _weights(
-    structure: _Structure, k: int, y: Array, r: Array, norms: Array, mixed: bool
-) -> int:
-    """How DAQP weighed the rows of level ``k`` that leave a residual.
-
-    ``mixed``: its equality rows went to DAQP rewritten to one norm; then any
-    violated inequality row is ``_VIOLATED``.
-
-    Returns:
-        ``_ONE``: one norm (as the cascades); ``_UNEQUAL``: equality rows
-        only, of unequal norms; ``_VIOLATED``: violated inequality rows of
-        another norm than the others.
-    """
-    start = structure.ends[k - 1][1] if k else 0
-    equalities, end = structure.ends[k]
-    part = slice(start, end)
-    scaled = norms[part]
-    left = np.abs(r[part]) > ZERO_RESIDUAL * (scaled + np.abs(y[part]))
-    if mixed:
-        return _VIOLATED if left[equalities - start:].any() else _ONE
-    weighed = scaled[left]
-    if not weighed.size or float(np.ptp(weighed)) <= EQUAL_NORMS * float(weighed.max()):
-        return _ONE
-    return _VIOLATED if left[equalities - start:].any() else _UNEQUAL

@@ -194,3 +194,51 @@ def residuals(
         sums[0, s] = residual
         sums[1, s] = rows
         sums[2, s] = kept
+
+
+ONE_WEIGHT = 0
+""":func:`weights`: the rows that leave a residual share one norm (as the cascades weigh them)."""
+UNEQUAL = 1
+"""Only equality rows leave a residual, of unequal norms: re-weighing mends it."""
+VIOLATED = 2
+"""A violated inequality row with a norm of its own (or any, in a re-weighed level)."""
+
+
+@numba.njit(cache=True, nogil=True)
+def weights(
+    y: Array,
+    r: Array,
+    norms: Array,
+    start: int,
+    equalities: int,
+    end: int,
+    zero_residual: float,
+    equal_norms: float,
+    mixed: bool,
+) -> int:  # pragma: no cover - compiled; tested through its results
+    """How DAQP weighed the rows ``start:end`` (equalities up to ``equalities``) left unmet.
+
+    A row leaves a residual when ``|r_i| > zero_residual (||a_i|| + |y_i|)``;
+    those rows share one norm when their norms spread by at most
+    ``equal_norms`` of the largest. ``mixed``: the equality rows went to
+    DAQP rewritten to one norm, so only the inequality rows count.
+
+    Returns:
+        :data:`ONE_WEIGHT`, :data:`UNEQUAL` or :data:`VIOLATED`.
+    """
+    smallest = np.inf
+    largest = 0.0
+    violated = False
+    for i in range(start, end):
+        if abs(r[i]) > zero_residual * (norms[i] + abs(y[i])):
+            if i >= equalities:
+                violated = True
+                if mixed:
+                    return VIOLATED
+            elif mixed:
+                continue
+            smallest = min(smallest, norms[i])
+            largest = max(largest, norms[i])
+    if largest == 0.0 or largest - smallest <= equal_norms * largest:
+        return ONE_WEIGHT
+    return VIOLATED if violated else UNEQUAL
