@@ -9,7 +9,7 @@ from test_hqp_solvers import data_scale, integer_stacks, residuals_at
 import hqp
 from benchmarks.hqp_speed import daqp_direct
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
-from hqp.solution import make_solution
+from hqp.solution import _level_result_and_scale, make_solution
 from hqp.solvers import daqp_kernels
 from hqp.solvers.daqp_certified import NORM_RANGE
 from hqp.solvers.daqp_hierarchy import CONDITION_LIMIT, DaqpHierarchicalSolver
@@ -190,24 +190,38 @@ def test_prepare_refuses_rows_out_of_range():
     assert code == daqp_kernels.OUT_OF_RANGE
 
 
-def test_residuals_kernel_matches_numpy():
+def test_judge_kernel_matches_make_solution():
     rng = np.random.default_rng(1)
-    M = rng.standard_normal((9, 5))
+    A, C = rng.standard_normal((3, 5)), rng.standard_normal((4, 5))
+    lower = rng.standard_normal(4)
+    upper = lower + rng.uniform(0, 1, 4)
+    upper[2] = np.inf
+    stack = hqp.Stack([
+        hqp.Level([hqp.Equality(A, rng.standard_normal(3)), hqp.Inequality(C, lower, upper)]),
+        hqp.Level([hqp.Equality(np.eye(5)[:2], [0.0, 0.0])]),
+    ])
+    levels = stack.levels
+    M = np.concatenate([a for lv in levels for a in (lv.A, lv.C)])
+    low = np.concatenate([a for lv in levels for a in (lv.b, lv.lower)])
+    up = np.concatenate([a for lv in levels for a in (lv.b, lv.upper)])
     x = rng.standard_normal(5)
-    lower = rng.standard_normal(9)
-    upper = lower + rng.uniform(0, 1, 9)
-    upper[:3] = lower[:3]
-    upper[5] = np.inf
-    starts = np.array([0, 3, 7], dtype=np.int64)
-    y, r, sums = np.empty(9), np.empty(9), np.empty((3, 3))
-    daqp_kernels.residuals(M, x, lower, upper, starts, y, r, sums)
-    kept = np.clip(M @ x, lower, upper)
+    x[:2] = 0.0  # level 1 met, level 0 not
+    y, r, results = np.empty(9), np.empty(9), np.empty((2, 3))
+    codes = np.empty(2, dtype=np.int64)
+    rows = np.array([[0, 3, 7], [7, 9, 9]], dtype=np.int64)
+    finite = daqp_kernels.judge(M, x, low, up, np.linalg.norm(M, axis=1), rows,
+                                np.zeros(2, dtype=bool), (1e-9, 1e-9, 1e-12), y, r, results, codes)
+    assert finite
     np.testing.assert_allclose(y, M @ x, rtol=1e-13)
-    np.testing.assert_allclose(r, M @ x - kept, atol=1e-13)
-    for s, (a, b) in enumerate(((0, 3), (3, 7), (7, 9))):
-        np.testing.assert_allclose(sums[:, s], [np.sum((M @ x - kept)[a:b] ** 2),
-                                                np.sum(M[a:b] ** 2), np.sum(kept[a:b] ** 2)],
-                                   rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(r, M @ x - np.clip(M @ x, low, up), atol=1e-13)
+    expected = make_solution(stack, x, solve_time=0.0, solver="check", tolerance=0.0)
+    for k, level in enumerate(expected.levels):
+        np.testing.assert_allclose(results[k, :2], [level.equality_residual,
+                                                    level.inequality_violation], rtol=1e-12)
+        scale = _level_result_and_scale(stack.levels[k], x)[1]
+        np.testing.assert_allclose(results[k, 2], scale, rtol=1e-12)
+    assert codes[1] == -1
+    assert codes[0] == daqp_kernels.VIOLATED  # unequal random rows, violated inequalities
 
 
 @pytest.mark.parametrize("name", ["two_panda_dt0.1_stack_2", "panda_conflicting_goals_stack"])

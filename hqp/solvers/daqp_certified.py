@@ -56,7 +56,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 
-from hqp.solution import LevelResult, Status, bound_violation, norm
+from hqp.solution import LevelResult, Status, bound_violation
 from hqp.solvers.daqp_rows import mixed_rows
 from hqp.solvers.level_qp import qp_budget
 from hqp.stack import Stack
@@ -75,6 +75,8 @@ ZERO_RESIDUAL = 1e-9
 
 EQUAL_NORMS = 1e-12
 """Row norms within this relative spread are one norm."""
+
+_TOLERANCES = (MET_TOLERANCE, ZERO_RESIDUAL, EQUAL_NORMS)
 
 NORM_RANGE = (1e-100, 1e100)
 """Row norms the certified path takes; rows outside go to the rewriting path."""
@@ -109,8 +111,22 @@ class _Structure(NamedTuple):
     settings: dict[str, Any]
     row_level: npt.NDArray[np.int64]
     identity_level: int  # the last level if it has n equality rows, else -1
-    segment_starts: npt.NDArray[np.int64]  # first rows of the non-empty row segments
-    segments: tuple[tuple[int, bool], ...]  # per segment: its level, whether inequalities
+    level_rows: npt.NDArray[np.int64]  # per level: start, end of equalities, end
+    buffers: _Buffers
+
+
+class _Buffers(NamedTuple):
+    """Scratch arrays of one structure, overwritten by every solve (none outlives it)."""
+
+    unit: Array
+    norms: Array
+    daqp_lower: Array
+    daqp_upper: Array
+    y: Array
+    r: Array
+    results: Array
+    codes: npt.NDArray[np.int64]
+    mixed: npt.NDArray[np.bool_]
 
 
 class StructureCache:
@@ -137,20 +153,18 @@ class StructureCache:
 
 def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
     n, bounds, counts = key
-    ends, points, row_level, starts, segments = [], [0], [], [], []
+    ends, points, row_level, level_rows = [], [0], [], []
     count = 0
     for k, (equalities, inequalities) in enumerate(counts):
         row_level += [k] * (equalities + inequalities)
-        for size, is_inequality in ((equalities, False), (inequalities, True)):
-            if size:
-                starts.append(count)
-                segments.append((k, is_inequality))
-                count += size
+        level_rows.append((count, count + equalities, count + equalities + inequalities))
+        count += equalities + inequalities
         ends.append((count - inequalities, count))
         if equalities + inequalities:
             points.append(count)
     simple = n if bounds else 0
     budget = qp_budget(n, count)
+    levels = len(counts)
     return _Structure(
         rows=count,
         simple=simple,
@@ -159,9 +173,14 @@ def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structur
         sense=np.zeros(simple + count, dtype=np.int32),
         settings={"iter_limit": budget.iterations, "time_limit": budget.seconds, **settings},
         row_level=np.asarray(row_level, dtype=np.int64),
-        identity_level=len(counts) - 1 if counts and counts[-1][0] == n else -1,
-        segment_starts=np.asarray(starts, dtype=np.int64),
-        segments=tuple(segments),
+        identity_level=levels - 1 if counts and counts[-1][0] == n else -1,
+        level_rows=np.asarray(level_rows, dtype=np.int64).reshape(levels, 3),
+        buffers=_Buffers(
+            unit=np.empty((count, n)), norms=np.empty(count),
+            daqp_lower=np.empty(simple + count), daqp_upper=np.empty(simple + count),
+            y=np.empty(count), r=np.empty(count), results=np.empty((levels, 3)),
+            codes=np.empty(levels, dtype=np.int64), mixed=np.zeros(levels, dtype=np.bool_),
+        ),
     )
 
 
@@ -190,7 +209,7 @@ def certified_solve(
         from hqp.solvers import daqp_kernels
     levels = stack.levels
     has_bounds = stack.has_bounds
-    key = (stack.n, has_bounds, tuple((lv.A.shape[0], lv.C.shape[0]) for lv in levels))
+    key = (stack.n, has_bounds, tuple([(lv.A.shape[0], lv.C.shape[0]) for lv in levels]))
     structure = cache.get(key, settings)
     if structure.rows == 0:
         return None
@@ -247,14 +266,11 @@ def _prepare(
 ) -> _Prepared | None:
     """DAQP's arguments, the rows certified (unless ``condition_limit`` is ``None``)."""
     simple = structure.simple
-    unit = np.empty_like(M)
-    norms = np.empty(structure.rows)
-    daqp_lower = np.empty(simple + structure.rows)
-    daqp_upper = np.empty(simple + structure.rows)
+    unit, norms, daqp_lower, daqp_upper = structure.buffers[:4]
     if simple:
         lb, ub = stack.full_bounds()
-        daqp_lower[:simple] = np.maximum(lb, -_INF)
-        daqp_upper[:simple] = np.minimum(ub, _INF)
+        np.maximum(lb, -_INF, out=daqp_lower[:simple])
+        np.minimum(ub, _INF, out=daqp_upper[:simple])
     code = daqp_kernels.prepare(
         M, lower, upper, structure.row_level, identity_level, NORM_RANGE,
         np.inf if condition_limit is None else condition_limit,
@@ -315,9 +331,8 @@ def _judged(
 ) -> tuple[tuple[LevelResult, ...], bool, frozenset[int]] | frozenset[int] | None:
     """Each level's results at ``x``, whether all are met and which are not, if certified.
 
-    The residuals and scales are :func:`hqp.solution.make_solution`'s, per
-    level: ``||A x - b||``, ``||viol(C x)||``, and the scale
-    ``||A||_F ||x|| + ||b|| + ||C||_F ||x|| + ||clip(C x)||``.
+    The residuals and scales are :func:`hqp.solution.make_solution`'s
+    (:func:`~hqp.solvers.daqp_kernels.judge`).
 
     Returns:
         The results; or, when DAQP weighed some unmet levels' equality rows
@@ -325,37 +340,29 @@ def _judged(
         levels (not those in ``reweighed``, whose rows were called with one
         norm); or ``None``.
     """
-    y = np.empty(structure.rows)
-    r = np.empty(structure.rows)
-    sums = np.empty((3, structure.segment_starts.size))
-    daqp_kernels.residuals(M, x, lower, upper, structure.segment_starts, y, r, sums)
-    residual_sq, row_sq, kept_sq = sums.tolist()
-    if not math.isfinite(sum(residual_sq) + sum(kept_sq)):
+    buffers = structure.buffers
+    mixed = buffers.mixed
+    mixed[:] = False
+    for k in reweighed:
+        mixed[k] = True
+    if not daqp_kernels.judge(M, x, lower, upper, norms, structure.level_rows, mixed,
+                              _TOLERANCES, buffers.y, buffers.r, buffers.results,
+                              buffers.codes):
         return None
-    x_norm = norm(x)
-    per_level = [[0.0, 0.0, 0.0] for _ in stack.levels]  # eq, ineq, scale
-    for (k, is_inequality), res, rows, kept in zip(
-        structure.segments, residual_sq, row_sq, kept_sq, strict=True
-    ):
-        entry = per_level[k]
-        entry[is_inequality] = math.sqrt(res)
-        entry[2] += math.sqrt(rows) * x_norm + math.sqrt(kept)
     results = []
     met = True
     unequal: set[int] = set()
     unmet: set[int] = set()
-    for k, (level, (eq, ineq, scale)) in enumerate(zip(stack.levels, per_level, strict=True)):
-        residual = math.hypot(eq, ineq)
-        if residual > MET_TOLERANCE * scale:
-            unmet.add(k)
-            start = structure.ends[k - 1][1] if k else 0
-            equalities, end = structure.ends[k]
-            weights = daqp_kernels.weights(y, r, norms, start, equalities, end, ZERO_RESIDUAL,
-                                           EQUAL_NORMS, k in reweighed)
-            if weights == daqp_kernels.VIOLATED:
+    for k, (level, (eq, ineq, scale), code) in enumerate(
+        zip(stack.levels, buffers.results.tolist(), buffers.codes.tolist(), strict=True)
+    ):
+        if code >= 0:
+            if code == daqp_kernels.VIOLATED:
                 return None
-            if weights == daqp_kernels.UNEQUAL:
+            unmet.add(k)
+            if code == daqp_kernels.UNEQUAL:
                 unequal.add(k)
+        residual = math.hypot(eq, ineq)
         met = met and residual <= tolerance * scale
         results.append(LevelResult(level.name, residual, eq, ineq))
     if unequal:

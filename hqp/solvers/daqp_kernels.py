@@ -150,52 +150,6 @@ def _scaled_identity(M: Array, rows: npt.NDArray[np.int64]) -> bool:  # pragma: 
     return True
 
 
-@numba.njit(cache=True, nogil=True)
-def residuals(
-    M: Array,
-    x: Array,
-    lower: Array,
-    upper: Array,
-    segment_starts: npt.NDArray[np.int64],
-    y: Array,
-    r: Array,
-    sums: Array,
-) -> None:  # pragma: no cover - compiled; tested through its results
-    """Row values, residuals and, per segment of rows, three sums of squares.
-
-    Args:
-        M: The stacked rows, shape (m, n).
-        x: The point, shape (n,).
-        lower: Lower bounds (targets on equality rows), shape (m,).
-        upper: Upper bounds, shape (m,).
-        segment_starts: The first row of each segment, increasing, shape (s,).
-        y: Out: ``M x``, shape (m,).
-        r: Out: ``y - clip(y, lower, upper)`` (``A x - b`` on equality rows).
-        sums: Out, shape (3, s): per segment ``sum r^2``, ``sum ||row||^2``
-            and ``sum clip(y, lower, upper)^2``.
-    """
-    m, n = M.shape
-    segments = segment_starts.size
-    for s in range(segments):
-        stop = segment_starts[s + 1] if s + 1 < segments else m
-        residual = rows = kept = 0.0
-        for i in range(segment_starts[s], stop):
-            value = 0.0
-            row = 0.0
-            for j in range(n):
-                value += M[i, j] * x[j]
-                row += M[i, j] * M[i, j]
-            clipped = min(max(value, lower[i]), upper[i])
-            y[i] = value
-            r[i] = value - clipped
-            residual += r[i] * r[i]
-            rows += row
-            kept += clipped * clipped
-        sums[0, s] = residual
-        sums[1, s] = rows
-        sums[2, s] = kept
-
-
 ONE_WEIGHT = 0
 """:func:`weights`: the rows that leave a residual share one norm (as the cascades weigh them)."""
 UNEQUAL = 1
@@ -242,3 +196,73 @@ def weights(
     if largest == 0.0 or largest - smallest <= equal_norms * largest:
         return ONE_WEIGHT
     return VIOLATED if violated else UNEQUAL
+
+
+@numba.njit(cache=True, nogil=True)
+def judge(
+    M: Array,
+    x: Array,
+    lower: Array,
+    upper: Array,
+    norms: Array,
+    level_rows: npt.NDArray[np.int64],
+    mixed: npt.NDArray[np.bool_],
+    tolerances: tuple[float, float, float],
+    y: Array,
+    r: Array,
+    results: Array,
+    codes: npt.NDArray[np.int64],
+) -> bool:  # pragma: no cover - compiled; tested through its results
+    """Each level's residuals and scale at ``x``, and how DAQP weighed the unmet ones.
+
+    Args:
+        M: The stacked rows, shape (m, n).
+        x: The point, shape (n,).
+        lower: Lower bounds (targets on equality rows), shape (m,).
+        upper: Upper bounds, shape (m,).
+        norms: The row norms, shape (m,).
+        level_rows: Per level ``(start, end of equalities, end)``, shape (L, 3).
+        mixed: Per level, whether its equality rows went to DAQP with one norm.
+        tolerances: ``(met, zero residual, equal norms)``: a level whose
+            residual is at most ``met`` times its scale is met; the others
+            are judged by :func:`weights`.
+        y: Out: ``M x``, shape (m,).
+        r: Out: ``y - clip(y, lower, upper)``, shape (m,).
+        results: Out, shape (L, 3): ``||A x - b||``, ``||viol(C x)||`` and the
+            scale ``||A||_F ||x|| + ||b|| + ||C||_F ||x|| + ||clip(C x)||``
+            (:func:`hqp.solution.make_solution`'s).
+        codes: Out, shape (L,): -1 for a met level, else :func:`weights`' code.
+
+    Returns:
+        Whether every sum was finite.
+    """
+    m, n = M.shape
+    x_norm = math.sqrt(np.sum(x * x))
+    for i in range(m):
+        value = 0.0
+        for j in range(n):
+            value += M[i, j] * x[j]
+        y[i] = value
+        r[i] = value - min(max(value, lower[i]), upper[i])
+    for k in range(level_rows.shape[0]):
+        scale = 0.0
+        for part in range(2):
+            first = level_rows[k, part]
+            last = level_rows[k, part + 1]
+            residual = rows = kept = 0.0
+            for i in range(first, last):
+                residual += r[i] * r[i]
+                rows += norms[i] * norms[i]
+                kept += (y[i] - r[i]) * (y[i] - r[i])
+            results[k, part] = math.sqrt(residual)
+            if last > first:
+                scale += math.sqrt(rows) * x_norm + math.sqrt(kept)
+        results[k, 2] = scale
+        if not (math.isfinite(results[k, 0] + results[k, 1]) and math.isfinite(scale)):
+            return False
+        if math.hypot(results[k, 0], results[k, 1]) <= tolerances[0] * scale:
+            codes[k] = -1
+        else:
+            codes[k] = weights(y, r, norms, level_rows[k, 0], level_rows[k, 1],
+                               level_rows[k, 2], tolerances[1], tolerances[2], mixed[k])
+    return True
