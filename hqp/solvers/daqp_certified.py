@@ -118,6 +118,9 @@ class _Structure(NamedTuple):
 class _Buffers(NamedTuple):
     """Scratch arrays of one structure, overwritten by every solve (none outlives it)."""
 
+    M: Array
+    lower: Array
+    upper: Array
     unit: Array
     norms: Array
     daqp_lower: Array
@@ -176,6 +179,7 @@ def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structur
         identity_level=levels - 1 if counts and counts[-1][0] == n else -1,
         level_rows=np.asarray(level_rows, dtype=np.int64).reshape(levels, 3),
         buffers=_Buffers(
+            M=np.empty((count, n)), lower=np.empty(count), upper=np.empty(count),
             unit=np.empty((count, n)), norms=np.empty(count),
             daqp_lower=np.empty(simple + count), daqp_upper=np.empty(simple + count),
             y=np.empty(count), r=np.empty(count), results=np.empty((levels, 3)),
@@ -213,9 +217,10 @@ def certified_solve(
     structure = cache.get(key, settings)
     if structure.rows == 0:
         return None
-    M = np.concatenate([a for lv in levels for a in (lv.A, lv.C)])
-    lower = np.concatenate([a for lv in levels for a in (lv.b, lv.lower)])
-    upper = np.concatenate([a for lv in levels for a in (lv.b, lv.upper)])
+    M, lower, upper = structure.buffers[:3]
+    np.concatenate([a for lv in levels for a in (lv.A, lv.C)], out=M)
+    np.concatenate([a for lv in levels for a in (lv.b, lv.lower)], out=lower)
+    np.concatenate([a for lv in levels for a in (lv.b, lv.upper)], out=upper)
     prepared = _prepare(stack, structure, M, lower, upper, structure.identity_level,
                         condition_limit)
     if prepared is None:
@@ -266,7 +271,7 @@ def _prepare(
 ) -> _Prepared | None:
     """DAQP's arguments, the rows certified (unless ``condition_limit`` is ``None``)."""
     simple = structure.simple
-    unit, norms, daqp_lower, daqp_upper = structure.buffers[:4]
+    unit, norms, daqp_lower, daqp_upper = structure.buffers[3:7]
     if simple:
         lb, ub = stack.full_bounds()
         np.maximum(lb, -_INF, out=daqp_lower[:simple])

@@ -167,6 +167,7 @@ class DaqpHierarchicalSolver:
         self.rank_tolerance = float(rank_tolerance)
         self.certify = bool(certify)
         self._structures = StructureCache()
+        self._per_level: dict[tuple[Any, int], tuple[float, ...]] = {}  # (damping, levels)
         self.settings = {"rho_soft": 1e-8, "primal_tol": 1e-9, **settings}
 
     def reset(self) -> None:
@@ -185,7 +186,10 @@ class DaqpHierarchicalSolver:
             SolverOptionError: ``damping`` has neither one entry nor one per level.
         """
         start = time.perf_counter()
-        damping = damping_per_level(self.damping, len(stack.levels), self.name)
+        key = (self.damping, len(stack.levels))
+        damping = self._per_level.get(key)
+        if damping is None:
+            damping = self._per_level[key] = damping_per_level(*key, self.name)
         if self.certify and not any(damping):
             certified = certified_solve(
                 stack, self._structures, self.settings, CONDITION_LIMIT, self.residual_tolerance
