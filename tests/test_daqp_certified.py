@@ -230,3 +230,22 @@ def test_the_shared_hard_stacks_are_left_to_the_rewriting(name):
 
     solution = hqp.solve(load_stack(name), solver="daqp-hierarchical")
     assert "certified" not in solution.extras
+
+
+def test_mix_kernel_keeps_the_residual_with_rows_of_one_norm():
+    rng = np.random.default_rng(2)
+    A, b = rng.standard_normal((6, 7)) * [[1], [2], [3], [1], [5], [0.1]], rng.standard_normal(6)
+    C, lower, upper = rng.standard_normal((2, 7)), -np.ones(2), np.ones(2)
+    M = np.concatenate([A, C])
+    low, up = np.concatenate([b, lower]), np.concatenate([b, upper])
+    rows = np.array([[0, 6, 8]], dtype=np.int64)
+    out_M, out_low, out_up = np.empty((10, 7)), np.empty(10), np.empty(10)
+    daqp_kernels.mix(M, low, up, rows, np.array([True]), out_M, out_low, out_up)
+    norms = np.linalg.norm(out_M[:8], axis=1)
+    np.testing.assert_allclose(norms, norms[0], rtol=1e-12)  # 8 rows (next power of two)
+    np.testing.assert_array_equal(out_low[:8], out_up[:8])
+    np.testing.assert_array_equal(out_M[8:], C)
+    np.testing.assert_array_equal(out_low[8:], lower)
+    for x in rng.standard_normal((5, 7)):
+        np.testing.assert_allclose(np.linalg.norm(out_M[:8] @ x - out_low[:8]),
+                                   np.linalg.norm(A @ x - b), rtol=1e-12)

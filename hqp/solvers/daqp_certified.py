@@ -54,10 +54,8 @@ from typing import Any, NamedTuple
 import daqp
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
 
 from hqp.solution import LevelResult, Status, bound_violation
-from hqp.solvers.daqp_rows import mixed_rows
 from hqp.solvers.level_qp import qp_budget
 from hqp.stack import Stack
 
@@ -144,7 +142,7 @@ class StructureCache:
         next solve (a slowly varying stack) re-weights them before its first call."""
 
     def get(self, key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
-        """The structure for ``key`` (``(n, bounds, (m_eq, m_in) per level)``)."""
+        """The structure for ``key`` (``(n, bounds, (m_eq, m_in) per level[, "mixed"])``)."""
         structure = self._entries.get(key)
         if structure is None:
             if len(self._entries) >= self.LIMIT:
@@ -155,7 +153,7 @@ class StructureCache:
 
 
 def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
-    n, bounds, counts = key
+    n, bounds, counts = key[:3]
     ends, points, row_level, level_rows = [], [0], [], []
     count = 0
     for k, (equalities, inequalities) in enumerate(counts):
@@ -230,11 +228,9 @@ def certified_solve(
     iterations = 0
     for _ in range(2):  # the levels known to need it, then those found to
         if reweighed:
-            mixed = _mixed(stack, structure, M, lower, upper, reweighed)
-            if mixed is None:
-                return None
-            called = cache.get(mixed[0], settings)
-            mixed_prepared = _prepare(stack, called, *mixed[1:], -1, None)
+            called, *mixed = _mixed(stack, structure, M, lower, upper, reweighed, cache,
+                                    settings)
+            mixed_prepared = _prepare(stack, called, *mixed, -1, None)
             call = None if mixed_prepared is None else _solve(called, mixed_prepared, stack.n)
         else:
             call = _solve(structure, prepared, stack.n)
@@ -298,29 +294,26 @@ def _solve(structure: _Structure, prepared: _Prepared, n: int) -> tuple[Array, i
 
 def _mixed(
     stack: Stack, structure: _Structure, M: Array, lower: Array, upper: Array,
-    levels: frozenset[int],
-) -> tuple[tuple[Any, ...], Array, Array, Array] | None:
+    levels: frozenset[int], cache: StructureCache, settings: dict[str, Any],
+) -> tuple[_Structure, Array, Array, Array]:
     """The rows with the equality rows of ``levels`` rewritten to one norm (module docstring).
 
     Returns:
-        ``(structure key, rows, lower, upper)``, or ``None`` if LAPACK fails.
+        ``(the structure of the rewritten rows, rows, lower, upper)``.
     """
-    rows, lows, ups, counts = [], [], [], []
-    start = 0
-    for k, (equalities, end) in enumerate(structure.ends):
-        A, b = M[start:equalities], lower[start:equalities]
-        if k in levels:
-            _, U, info = lapack.dsyevd(A @ A.T, compute_v=1, lower=1)
-            if info != 0:
-                return None
-            A, b = mixed_rows(U.T @ A, U.T @ b)
-        rows += [A, M[equalities:end]]
-        lows += [b, lower[equalities:end]]
-        ups += [b, upper[equalities:end]]
-        counts.append((A.shape[0], end - equalities))
-        start = end
-    key = (stack.n, structure.simple > 0, tuple(counts))
-    return key, np.concatenate(rows), np.concatenate(lows), np.concatenate(ups)
+    counts = []
+    for k, (start, equalities, end) in enumerate(structure.level_rows.tolist()):
+        m = equalities - start
+        counts.append((1 << (m - 1).bit_length() if k in levels and m > 1 else m,
+                       end - equalities))
+    # Its own entry (a fourth field), so that its buffers never alias the stack's own.
+    mixed = cache.get((stack.n, structure.simple > 0, tuple(counts), "mixed"), settings)
+    mask = structure.buffers.mixed
+    mask[:] = False
+    mask[list(levels)] = True
+    rows, low, up = mixed.buffers[:3]
+    daqp_kernels.mix(M, lower, upper, structure.level_rows, mask, rows, low, up)
+    return mixed, rows, low, up
 
 
 def _judged(

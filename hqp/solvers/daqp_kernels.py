@@ -266,3 +266,80 @@ def judge(
             codes[k] = weights(y, r, norms, level_rows[k, 0], level_rows[k, 1],
                                level_rows[k, 2], tolerances[1], tolerances[2], mixed[k])
     return True
+
+
+@numba.njit(cache=True, nogil=True)
+def mix(
+    M: Array,
+    lower: Array,
+    upper: Array,
+    level_rows: npt.NDArray[np.int64],
+    mixed: npt.NDArray[np.bool_],
+    mixed_M: Array,
+    mixed_lower: Array,
+    mixed_upper: Array,
+) -> None:  # pragma: no cover - compiled; tested through its results
+    """The rows with the equality rows of the ``mixed`` levels rewritten to one norm.
+
+    Such a level's ``m`` rows ``A x = b`` become ``H U^T A x = H U^T b``, ``U``
+    the eigenvectors of ``A A^T`` (so the rows of ``U^T A`` are orthogonal,
+    with the same residual) and ``H`` the first ``m`` columns of Sylvester's
+    orthonormal Hadamard matrix of order ``p``, the next power of two
+    (:func:`hqp.solvers.daqp_rows.mixed_rows`): ``p`` rows of one norm.
+
+    Args:
+        M: The stacked rows, shape (m, n).
+        lower: Lower bounds (targets on equality rows), shape (m,).
+        upper: Upper bounds, shape (m,).
+        level_rows: Per level ``(start, end of equalities, end)``, shape (L, 3).
+        mixed: Per level, whether to rewrite its equality rows.
+        mixed_M: Out: the rows, shape (m', n).
+        mixed_lower: Out: the lower bounds, shape (m',).
+        mixed_upper: Out: the upper bounds, shape (m',).
+    """
+    n = M.shape[1]
+    row = 0
+    for k in range(level_rows.shape[0]):
+        start, equalities, end = level_rows[k, 0], level_rows[k, 1], level_rows[k, 2]
+        m = equalities - start
+        if mixed[k] and m > 1:
+            A = M[start:equalities]
+            _, U = np.linalg.eigh(A @ A.T)
+            W = U.T @ A
+            c = U.T @ lower[start:equalities]
+            order = 1
+            while order < m:
+                order *= 2
+            scale = 1.0 / math.sqrt(order)
+            for i in range(order):
+                target = 0.0
+                for j in range(n):
+                    mixed_M[row, j] = 0.0
+                for a in range(m):
+                    sign = scale if _even_bits(i & a) else -scale
+                    target += sign * c[a]
+                    for j in range(n):
+                        mixed_M[row, j] += sign * W[a, j]
+                mixed_lower[row] = target
+                mixed_upper[row] = target
+                row += 1
+        else:
+            for i in range(start, equalities):
+                mixed_M[row] = M[i]
+                mixed_lower[row] = lower[i]
+                mixed_upper[row] = upper[i]
+                row += 1
+        for i in range(equalities, end):
+            mixed_M[row] = M[i]
+            mixed_lower[row] = lower[i]
+            mixed_upper[row] = upper[i]
+            row += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _even_bits(value: int) -> bool:  # pragma: no cover - compiled
+    count = 0
+    while value:
+        count += value & 1
+        value >>= 1
+    return count % 2 == 0
