@@ -117,6 +117,7 @@ class _Buffers(NamedTuple):
     """Scratch arrays of one structure, overwritten by every solve (none outlives it)."""
 
     M: Array
+    bounds: Array  # lower then upper
     lower: Array
     upper: Array
     unit: Array
@@ -166,6 +167,7 @@ def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structur
     simple = n if bounds else 0
     budget = qp_budget(n, count)
     levels = len(counts)
+    bounds = np.empty(2 * count)
     return _Structure(
         rows=count,
         simple=simple,
@@ -177,7 +179,7 @@ def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structur
         identity_level=levels - 1 if counts and counts[-1][0] == n else -1,
         level_rows=np.asarray(level_rows, dtype=np.int64).reshape(levels, 3),
         buffers=_Buffers(
-            M=np.empty((count, n)), lower=np.empty(count), upper=np.empty(count),
+            M=np.empty((count, n)), bounds=bounds, lower=bounds[:count], upper=bounds[count:],
             unit=np.empty((count, n)), norms=np.empty(count),
             daqp_lower=np.empty(simple + count), daqp_upper=np.empty(simple + count),
             y=np.empty(count), r=np.empty(count), results=np.empty((levels, 3)),
@@ -215,10 +217,11 @@ def certified_solve(
     structure = cache.get(key, settings)
     if structure.rows == 0:
         return None
-    M, lower, upper = structure.buffers[:3]
+    buffers = structure.buffers
+    M, lower, upper = buffers.M, buffers.lower, buffers.upper
     np.concatenate([a for lv in levels for a in (lv.A, lv.C)], out=M)
-    np.concatenate([a for lv in levels for a in (lv.b, lv.lower)], out=lower)
-    np.concatenate([a for lv in levels for a in (lv.b, lv.upper)], out=upper)
+    np.concatenate([a for lv in levels for a in (lv.b, lv.lower)]
+                   + [a for lv in levels for a in (lv.b, lv.upper)], out=buffers.bounds)
     prepared = _prepare(stack, structure, M, lower, upper, structure.identity_level,
                         condition_limit)
     if prepared is None:
@@ -267,7 +270,9 @@ def _prepare(
 ) -> _Prepared | None:
     """DAQP's arguments, the rows certified (unless ``condition_limit`` is ``None``)."""
     simple = structure.simple
-    unit, norms, daqp_lower, daqp_upper = structure.buffers[3:7]
+    buffers = structure.buffers
+    unit, norms, daqp_lower, daqp_upper = (
+        buffers.unit, buffers.norms, buffers.daqp_lower, buffers.daqp_upper)
     if simple:
         lb, ub = stack.full_bounds()
         np.maximum(lb, -_INF, out=daqp_lower[:simple])
@@ -289,7 +294,7 @@ def _solve(structure: _Structure, prepared: _Prepared, n: int) -> tuple[Array, i
     )
     if exitflag < 0 or exitflag == 3 or x is None:
         return None
-    return np.array(x[:n], dtype=float), int(exitflag), int(info["iterations"])
+    return x[:n], int(exitflag), int(info["iterations"])  # DAQP's own new array
 
 
 def _mixed(
@@ -311,7 +316,7 @@ def _mixed(
     mask = structure.buffers.mixed
     mask[:] = False
     mask[list(levels)] = True
-    rows, low, up = mixed.buffers[:3]
+    rows, low, up = mixed.buffers.M, mixed.buffers.lower, mixed.buffers.upper
     daqp_kernels.mix(M, lower, upper, structure.level_rows, mask, rows, low, up)
     return mixed, rows, low, up
 
