@@ -167,7 +167,7 @@ def test_prepare_certifies_only_levels_the_svd_finds_well_conditioned():
         code = daqp_kernels.prepare(M, target, target, row_level, -1, NORM_RANGE,
                                     CONDITION_LIMIT, True, unit, lower, upper, norms)
         np.testing.assert_allclose(norms, np.linalg.norm(M, axis=1), rtol=1e-14)
-        np.testing.assert_allclose(unit, M / norms[:, None], rtol=1e-14)
+        np.testing.assert_allclose(unit, M / norms[:, None], rtol=1e-15, atol=1e-15)
         np.testing.assert_allclose(upper, target / norms, rtol=1e-14)
         spreads = projected_spreads(stack)
         if code == daqp_kernels.READY:

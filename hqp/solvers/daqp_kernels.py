@@ -75,10 +75,11 @@ def prepare(
         if not (norm_range[0] < size < norm_range[1]):
             return OUT_OF_RANGE
         norms[i] = size
+        inverse = 1.0 / size
         for j in range(n):
-            unit[i, j] = M[i, j] / size
-        unit_lower[i] = max(lower[i] / size, -_INF)
-        unit_upper[i] = min(upper[i] / size, _INF)
+            unit[i, j] = M[i, j] * inverse
+        unit_lower[i] = max(lower[i] * inverse, -_INF)
+        unit_upper[i] = min(upper[i] * inverse, _INF)
         if lower[i] == upper[i]:
             fixed[count] = i
             count += 1
