@@ -64,25 +64,11 @@ def prepare(
     Returns:
         :data:`READY`, :data:`OUT_OF_RANGE` or :data:`NOT_CERTIFIED`.
     """
-    m, n = M.shape
-    fixed = np.empty(m, dtype=np.int64)
-    count = 0
-    for i in range(m):
-        total = 0.0
-        for j in range(n):
-            total += M[i, j] * M[i, j]
-        size = math.sqrt(total)
-        if not (norm_range[0] < size < norm_range[1]):
-            return OUT_OF_RANGE
-        norms[i] = size
-        inverse = 1.0 / size
-        for j in range(n):
-            unit[i, j] = M[i, j] * inverse
-        unit_lower[i] = max(lower[i] * inverse, -_INF)
-        unit_upper[i] = min(upper[i] * inverse, _INF)
-        if lower[i] == upper[i]:
-            fixed[count] = i
-            count += 1
+    n = M.shape[1]
+    fixed = np.empty(M.shape[0], dtype=np.int64)
+    count = _scale_rows(M, lower, upper, norm_range, unit, unit_lower, unit_upper, norms, fixed)
+    if count < 0:
+        return OUT_OF_RANGE
     if not certify:
         return READY
     if identity_level >= 0 and count >= n and _scaled_identity(M, fixed[count - n:count]):
@@ -97,45 +83,88 @@ def prepare(
     # Cholesky factor of the Gram matrix of the equality rows, as the stack holds
     # them: the spread is that of each level's own rows, as the rewriting judges it.
     L = np.zeros((count, count))
-    for a in range(count):
+    if not _cholesky(M, fixed[:count], L):
+        return NOT_CERTIFIED
+    start = 0
+    while start < count:
+        stop = start
+        while stop < count and row_level[fixed[stop]] == row_level[fixed[start]]:
+            stop += 1
+        if stop - start > 1 and not _spread_below(L[start:stop, start:stop], condition_limit):
+            return NOT_CERTIFIED
+        start = stop
+    return READY
+
+
+@numba.njit(cache=True, nogil=True)
+def _scale_rows(
+    M: Array, lower: Array, upper: Array, norm_range: tuple[float, float], unit: Array,
+    unit_lower: Array, unit_upper: Array, norms: Array, fixed: npt.NDArray[np.int64],
+) -> int:  # pragma: no cover - compiled
+    """:func:`prepare`'s scaling; the ``l = u`` rows' indices into ``fixed``.
+
+    Returns:
+        Their count, or -1 for a row norm out of range.
+    """
+    count = 0
+    for i in range(M.shape[0]):
+        total = 0.0
+        for j in range(M.shape[1]):
+            total += M[i, j] * M[i, j]
+        size = math.sqrt(total)
+        if not (norm_range[0] < size < norm_range[1]):
+            return -1
+        norms[i] = size
+        inverse = 1.0 / size
+        for j in range(M.shape[1]):
+            unit[i, j] = M[i, j] * inverse
+        unit_lower[i] = max(lower[i] * inverse, -_INF)
+        unit_upper[i] = min(upper[i] * inverse, _INF)
+        if lower[i] == upper[i]:
+            fixed[count] = i
+            count += 1
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
+def _cholesky(M: Array, rows: npt.NDArray[np.int64], L: Array) -> bool:  # pragma: no cover
+    """The lower Cholesky factor of ``M[rows] M[rows]^T`` into ``L``; ``False`` if not PD."""
+    for a in range(rows.size):
         for b in range(a + 1):
             total = 0.0
-            for j in range(n):
-                total += M[fixed[a], j] * M[fixed[b], j]
+            for j in range(M.shape[1]):
+                total += M[rows[a], j] * M[rows[b], j]
             for c in range(b):
                 total -= L[a, c] * L[b, c]
             if a == b:
                 if not total > 0.0:
-                    return NOT_CERTIFIED
+                    return False
                 L[a, a] = math.sqrt(total)
             else:
                 L[a, b] = total / L[b, b]
-    # Each level's diagonal block: spread <= ||L_kk||_F ||L_kk^-1||_F.
-    start = 0
-    while start < count:
-        level = row_level[fixed[start]]
-        stop = start
-        while stop < count and row_level[fixed[stop]] == level:
-            stop += 1
-        size = stop - start
-        if size > 1:
-            inverse = np.zeros((size, size))
-            block_norm = 0.0
-            inverse_norm = 0.0
-            for a in range(size):
-                inverse[a, a] = 1.0 / L[start + a, start + a]
-                for b in range(a):
-                    total = 0.0
-                    for c in range(b, a):
-                        total += L[start + a, start + c] * inverse[c, b]
-                    inverse[a, b] = -total * inverse[a, a]
-                for b in range(a + 1):
-                    block_norm += L[start + a, start + b] ** 2
-                    inverse_norm += inverse[a, b] ** 2
-            if not block_norm * inverse_norm < condition_limit * condition_limit:
-                return NOT_CERTIFIED
-        start = stop
-    return READY
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _spread_below(T: Array, limit: float) -> bool:  # pragma: no cover - compiled
+    """Whether ``||T||_F ||T^-1||_F < limit`` for a lower-triangular ``T``.
+
+    The product bounds the spread of ``T``'s singular values, ``sigma_max / sigma_min``.
+    """
+    size = T.shape[0]
+    inverse = np.zeros((size, size))
+    block_norm = inverse_norm = 0.0
+    for a in range(size):
+        inverse[a, a] = 1.0 / T[a, a]
+        for b in range(a):
+            total = 0.0
+            for c in range(b, a):
+                total += T[a, c] * inverse[c, b]
+            inverse[a, b] = -total * inverse[a, a]
+        for b in range(a + 1):
+            block_norm += T[a, b] ** 2
+            inverse_norm += inverse[a, b] ** 2
+    return block_norm * inverse_norm < limit * limit
 
 
 @numba.njit(cache=True, nogil=True)
