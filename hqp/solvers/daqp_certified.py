@@ -63,7 +63,7 @@ Array = npt.NDArray[np.float64]
 
 _INF = 1e30  # DAQP's infinity
 
-daqp_kernels: Any = None  # hqp.solvers.daqp_kernels, imported on first use (numba takes 0.5 s)
+daqp_kernels: Any = None  # hqp.solvers.daqp_kernels, imported on first use (numba: about 1 s)
 
 MET_TOLERANCE = 1e-9
 """A level left with at most this residual, relative to its scale, is met: its weights are moot."""
