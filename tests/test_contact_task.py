@@ -203,3 +203,47 @@ def test_bad_arguments(box_system, kwargs, match):
     arguments = {"frame_a": box_system.tips[0], "frame_b": box_system.contacts[0]} | kwargs
     with pytest.raises(hqp.TaskDefinitionError, match=match):
         hqp.ContactTask(box_system.model, **arguments)
+
+
+# --- the per-step methods: model check and placements read in place ---------------------
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_per_step_methods_refuse_another_model_and_accept_a_copy(box_system, kind):
+    """The model check inlined in compute_error, compute_error_and_jacobian and compute_drift."""
+    model = box_system.model
+    task = _contact(box_system, kind)
+    q, v = _random_state(box_system, 11)
+    methods = ("compute_error", "compute_error_and_jacobian", "compute_drift", "compute_rows")
+    renamed = hqp.Configuration(rm.prefixed(model, "other/"), q, v)  # same nq, nv
+    other = hqp.Configuration(pin.buildSampleModelManipulator())
+    for name in methods:
+        for configuration, message in ((renamed, "the frame names differ"),
+                                       (other, "the task was built on model")):
+            with pytest.raises(hqp.ConfigurationError, match=message):
+                getattr(task, name)(configuration)
+    copy = hqp.Configuration(pin.Model(model), q, v)
+    own = hqp.Configuration(model, q, v)
+    for name in methods[:3]:
+        got, expected = getattr(task, name)(copy), getattr(task, name)(own)
+        if isinstance(expected, tuple):
+            assert all(np.array_equal(a, b) for a, b in zip(got, expected, strict=True))
+        else:
+            assert np.array_equal(got, expected)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_results_do_not_alias_the_configuration(box_system, kind):
+    """Phi, J_Phi and the drift keep their values when the configuration moves on."""
+    task = _contact(box_system, kind)
+    q, v = _random_state(box_system, 12)
+    q2, v2 = _random_state(box_system, 13)
+    configuration = hqp.Configuration(box_system.model, q, v)
+    results = [task.compute_error(configuration), *task.compute_error_and_jacobian(configuration),
+               task.compute_drift(configuration)]
+    saved = [r.copy() for r in results]
+    configuration.update(q2, v2)
+    moved = [task.compute_error(configuration), task.compute_drift(configuration)]
+    assert not np.allclose(moved[0], saved[0]) and not np.allclose(moved[1], saved[3])
+    for result, copy in zip(results, saved, strict=True):
+        assert np.array_equal(result, copy)

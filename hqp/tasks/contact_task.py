@@ -45,6 +45,11 @@ CONTACT_ROWS: dict[str, int] = {"frictionless": 1, "point": 3, "rigid": 6}
 _LOCAL = pin.ReferenceFrame.LOCAL
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
+# compute_error, compute_error_and_jacobian and compute_drift run for every contact at
+# every dynamics step (Eq. 12): they read data.oMf and pinocchio's frame Jacobians in place
+# and inline the model check, as the drift reads the frame velocities. Through
+# Configuration's getters and _check_model the step took 29k more instructions (5%, callgrind).
+
 # Step [rad or m] of the central difference of Jlog6 along the relative motion
 # in the rigid drift: the cube root of machine epsilon balances truncation
 # (h^2) and round-off (eps / h) errors.
@@ -151,9 +156,10 @@ class ContactTask(EqualityTask):
         Returns:
             ``Phi``, shape (dim,).
         """
-        self._check_model(configuration)
-        oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
-        oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
+        if configuration.model is not self._accepted_model:  # _check_model, inlined
+            self._accept_model(configuration.model)
+        placements = configuration.data.oMf
+        oMa, oMb = placements[self.frame_a_id], placements[self.frame_b_id]
         if self.kind == "rigid":
             return pin.log6(oMb.actInv(oMa)).vector
         offset = oMa.translation - oMb.translation
@@ -188,17 +194,19 @@ class ContactTask(EqualityTask):
         Returns:
             ``(Phi, J_Phi)``: shapes (dim,) [m, rad] and (dim, nv).
         """
-        self._check_model(configuration)
-        oMa = configuration.get_transform_frame_to_world(self.frame_a_id)
-        oMb = configuration.get_transform_frame_to_world(self.frame_b_id)
+        if configuration.model is not self._accepted_model:  # _check_model, inlined
+            self._accept_model(configuration.model)
+        model, data = configuration.model, configuration.data
+        fa, fb = self.frame_a_id, self.frame_b_id
+        oMa, oMb = data.oMf[fa], data.oMf[fb]
         if self.kind == "rigid":
             bMa = oMb.actInv(oMa)
-            jacobian_a = configuration.get_frame_jacobian(self.frame_a_id, _LOCAL)
-            jacobian_b = configuration.get_frame_jacobian(self.frame_b_id, _LOCAL)
+            jacobian_a = pin.getFrameJacobian(model, data, fa, _LOCAL)
+            jacobian_b = pin.getFrameJacobian(model, data, fb, _LOCAL)
             relative = jacobian_a - bMa.inverse().action @ jacobian_b
             return pin.log6(bMa).vector, pin.Jlog6(bMa) @ relative
-        jacobian_a = configuration.get_frame_jacobian(self.frame_a_id, _LWA)
-        jacobian_b = configuration.get_frame_jacobian(self.frame_b_id, _LWA)
+        jacobian_a = pin.getFrameJacobian(model, data, fa, _LWA)
+        jacobian_b = pin.getFrameJacobian(model, data, fb, _LWA)
         linear = jacobian_a[:3] - jacobian_b[:3]
         offset = oMa.translation - oMb.translation
         if self.kind == "point":
@@ -225,13 +233,14 @@ class ContactTask(EqualityTask):
         Raises:
             ConfigurationError: The configuration has no velocity.
         """
-        self._check_model(configuration)
-        configuration.require_velocity(f"{self._label}.compute_drift")
+        if configuration.model is not self._accepted_model:  # _check_model, inlined
+            self._accept_model(configuration.model)
+        if configuration.v is None:  # the message is built only when it is raised
+            configuration.require_velocity(f"{self._label}.compute_drift")
         model, data = configuration.model, configuration.data
         fa, fb = self.frame_a_id, self.frame_b_id
         if self.kind == "rigid":
-            oMa = configuration.get_transform_frame_to_world(fa)
-            oMb = configuration.get_transform_frame_to_world(fb)
+            oMa, oMb = data.oMf[fa], data.oMf[fb]
             bMa = oMb.actInv(oMa)
             aMb = bMa.inverse()
             velocity_a = pin.getFrameVelocity(model, data, fa, _LOCAL)
@@ -255,8 +264,7 @@ class ContactTask(EqualityTask):
         acceleration_b = pin.getFrameClassicalAcceleration(model, data, fb, _LWA).linear
         if self.kind == "point":
             return acceleration_a - acceleration_b
-        oMa = configuration.get_transform_frame_to_world(fa)
-        oMb = configuration.get_transform_frame_to_world(fb)
+        oMa, oMb = data.oMf[fa], data.oMf[fb]
         velocity_a = pin.getFrameVelocity(model, data, fa, _LWA)
         velocity_b = pin.getFrameVelocity(model, data, fb, _LWA)
         # Spatial and classical angular accelerations coincide.
