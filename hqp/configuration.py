@@ -142,19 +142,26 @@ class Configuration:
             ConfigurationError: ``q`` or ``v`` has the wrong shape, a non-finite
                 entry, or ``q`` a non-unit quaternion.
         """
-        # Our own copies: the caller may reuse its buffers.
-        q_new = _checks.configuration_vector(
-            self.model, q, "Configuration.update: q", ConfigurationError
-        )
+        # Our own copies: the caller may reuse its buffers. The common case (a
+        # float64 vector that passes) is checked inline, as it runs every step;
+        # anything else goes through the full checks, which raise or convert.
+        model = self.model
+        q_new = _fast_copy(q, model.nq)
+        if q_new is None or not pin.isNormalized(model, q_new, 1e-9):
+            q_new = _checks.configuration_vector(
+                model, q, "Configuration.update: q", ConfigurationError
+            )
         v_new = None
         if v is not None:
-            v_new = _checks.finite_vector(
-                v, self.model.nv, "Configuration.update: v", ConfigurationError
-            )
+            v_new = _fast_copy(v, model.nv)
+            if v_new is None:
+                v_new = _checks.finite_vector(
+                    v, model.nv, "Configuration.update: v", ConfigurationError
+                )
             v_new.setflags(write=False)
         q_new.setflags(write=False)
 
-        model, data = self.model, self.data
+        data = self.data
         if v_new is None:
             pin.forwardKinematics(model, data, q_new)
         else:
@@ -493,3 +500,11 @@ def add_obstacle(
         )
         pairs.append((other, name))
     return pairs
+
+
+def _fast_copy(value: object, size: int) -> Array | None:
+    """A copy of ``value`` if it is a finite float64 vector of ``size`` entries, else ``None``."""
+    if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (size,):
+        return None
+    copy = value.copy()
+    return copy if np.isfinite(copy).all() else None

@@ -125,6 +125,26 @@ def test_bad_state_raises(box_system, q, v, match):
         configuration.update(q, v)
 
 
+@pytest.mark.parametrize("kind", ["float64", "float32", "list"])
+def test_update_keeps_its_own_read_only_copies(box_system, kind):
+    """Whatever the input's type, update stores copies the caller cannot change."""
+    model = box_system.model
+    q = np.array(box_system.q0)
+    v = np.linspace(-0.1, 0.1, model.nv)
+    given_q = {"float64": q, "float32": q.astype(np.float32), "list": list(q)}[kind]
+    given_v = {"float64": v, "float32": v.astype(np.float32), "list": list(v)}[kind]
+    configuration = hqp.Configuration(model)
+    configuration.update(given_q, given_v)
+    expected_q, expected_v = np.array(given_q, dtype=float), np.array(given_v, dtype=float)
+    if kind == "float64":
+        given_q[0] += 1.0
+        given_v[0] += 1.0
+    assert np.array_equal(configuration.q, expected_q)
+    assert np.array_equal(configuration.v, expected_v)
+    assert configuration.q.dtype == np.float64 and not configuration.q.flags.writeable
+    assert not configuration.v.flags.writeable
+
+
 def test_geometry_data_checks(system):
     with pytest.raises(hqp.ConfigurationError, match="geometry_data was given without"):
         hqp.Configuration(system.model, geometry_data=pin.GeometryData(system.geometry_model))
