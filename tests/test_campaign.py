@@ -8,9 +8,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -208,9 +210,8 @@ def without_timing(rows):
 
 
 def assert_same_rows(rows, expected):
-    """Equal rows, timings aside: every key, string, bool and integer exactly, floats to
-    1e-12 relative (a fresh worker can differ from another in the last digit: see
-    benchmarks.campaign.worker)."""
+    """Bit-identical rows, timings aside: the same keys, and every string, bool, integer
+    and float the same (floats compared by their bits, so that 0.0 and -0.0 differ)."""
     assert len(rows) == len(expected)
     for row, reference in zip(without_timing(rows), without_timing(expected), strict=True):
         _assert_same(row, reference, f"row {reference['index']} {reference['method']}")
@@ -225,10 +226,10 @@ def _assert_same(value, reference, where):
         assert isinstance(value, list) and len(value) == len(reference), where
         for k, (a, b) in enumerate(zip(value, reference, strict=True)):
             _assert_same(a, b, f"{where}[{k}]")
-    elif isinstance(reference, float) and not isinstance(reference, bool):
-        assert isinstance(value, float) and value == pytest.approx(
-            reference, rel=1e-12, abs=1e-15
-        ), where
+    elif isinstance(reference, float):
+        assert isinstance(value, float) and value.hex() == reference.hex(), (
+            f"{where}: {value!r} != {reference!r}"
+        )
     else:
         assert type(value) is type(reference) and value == reference, where
 
@@ -265,13 +266,19 @@ def test_local_campaign_writes_every_row_once_and_its_summary(local_campaign):
 
 
 def test_a_run_alone_gives_the_campaign_row(local_campaign):
+    from concurrent.futures import ThreadPoolExecutor
+
     from benchmarks.campaign.worker import run_isolated
 
     out, _ = local_campaign
-    rows = read_rows(out)
-    ran = next(r for r in rows if r["metrics"] is not None and r["method"] == "iterative")
-    alone = run_isolated(short_config(), ran["index"], "iterative", timeout=600)
-    assert_same_rows([alone], [ran])
+    ran = [r for r in read_rows(out) if r["metrics"] is not None]
+    assert ran, "no valid variant to compare"
+    with ThreadPoolExecutor(2) as pool:  # each run alone is its own worker process
+        alone = list(pool.map(
+            lambda row: run_isolated(short_config(), row["index"], row["method"], timeout=600),
+            ran,
+        ))
+    assert_same_rows(alone, ran)
 
 
 def test_a_directory_of_another_campaign_is_refused(local_campaign):
@@ -317,31 +324,108 @@ def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path)
     assert_same_rows(sorted(rows, key=key), sorted(read_rows(out), key=key))
 
 
-def test_a_killed_worker_is_retried_once_then_recorded():
-    import threading
+def kill_hook(monkeypatch, index: int, method: str, how: str) -> Path:
+    """Make the worker of ``(index, method)`` die (the worker's test hook); the directory
+    where each of its attempts leaves one file.
 
+    The workers of a campaign under the hook all have it in their environment, so that
+    campaign's other rows are compared with another campaign under a hook value of the
+    same length (the environment's size moves the heap: see benchmarks.campaign.worker):
+    ``mkdtemp`` names of one length.
+    """
+    from benchmarks.campaign.worker import TEST_KILL_VARIABLE
+
+    record = Path(tempfile.mkdtemp(prefix="kill-"))
+    hook = {"index": index, "method": method, "how": how, "record": str(record)}
+    monkeypatch.setenv(TEST_KILL_VARIABLE, json.dumps(hook))
+    return record
+
+
+def test_the_kill_hook_is_read_in_the_worker_only(monkeypatch):
+    from benchmarks.campaign.worker import TEST_KILL_VARIABLE, worker_environment
+
+    monkeypatch.setenv("PATH", "/somewhere/else:" + os.environ.get("PATH", ""))
+    monkeypatch.setenv("SOME_VARIABLE", "x")
+    plain = worker_environment()
+    assert TEST_KILL_VARIABLE not in plain and "SOME_VARIABLE" not in plain
+    assert plain["PATH"] == os.defpath and plain["MUJOCO_GL"] == "disable"
+    kill_hook(monkeypatch, 0, "iterative", "sigkill")
+    hooked = worker_environment()
+    assert json.loads(hooked.pop(TEST_KILL_VARIABLE))["method"] == "iterative"
+    assert hooked == plain
+    source = (ROOT / "benchmarks" / "campaign").glob("*.py")
+    readers = [path.name for path in source if "TEST_KILL_VARIABLE)" in path.read_text()]
+    assert readers == ["worker.py"]
+
+
+@pytest.fixture(scope="module")
+def killed_campaigns(tmp_path_factory):
+    """A 2-variant campaign on each engine whose worker of (0, two_stage) is SIGKILLed."""
+    from benchmarks.campaign import DaskEngine
+
+    runs = {}
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        for name, engine in (("local", LocalEngine(2)), ("dask", DaskEngine(2))):
+            record = kill_hook(monkeypatch, 0, "two_stage", "sigkill")
+            out = tmp_path_factory.mktemp(f"killed_{name}")
+            summary = run_campaign(short_config(variants=2), out, engine, report=False)
+            runs[name] = (read_rows(out), sorted(record.iterdir()), summary)
+            shutil.rmtree(record)
+    return runs
+
+
+@pytest.mark.parametrize("engine", ["local", "dask"])
+def test_a_dying_worker_costs_its_run_after_one_retry(killed_campaigns, engine):
+    rows, attempts, summary = killed_campaigns[engine]
+    keys = sorted((r["index"], r["method"]) for r in rows)
+    assert keys == [(i, m) for i in range(2) for m in ("iterative", "two_stage")]
+    assert summary["complete"] is True
+    dead = next(r for r in rows if (r["index"], r["method"]) == (0, "two_stage"))
+    assert dead["failure_cause"] == "solver_error" and dead["metrics"] is None
+    assert "died twice" in dead["reason"] and "exit code -9" in dead["reason"]
+    assert "COOP_CAMPAIGN_TEST_KILL" in dead["reason"]  # the worker's last words
+    assert len(attempts) == 2  # the first attempt and exactly one retry
+    for row in rows:
+        if row is not dead:
+            assert row["reason"] is None or "died" not in row["reason"]
+
+
+def test_the_rows_a_dying_worker_spares_agree_across_engines(killed_campaigns):
+    key = lambda row: (row["index"], row["method"])  # noqa: E731
+    local, dask = (sorted(killed_campaigns[e][0], key=key) for e in ("local", "dask"))
+    assert any(r["metrics"] is not None for r in local)
+    assert_same_rows(dask, local)
+
+
+def test_a_worker_that_exits_without_a_row_is_retried_once(monkeypatch):
+    record = kill_hook(monkeypatch, 0, "iterative", "exit")
     engine = LocalEngine(1)
-    killed: list[int] = []
-
-    def kill_each_worker():
-        deadline = time.monotonic() + 300
-        while len(killed) < 2 and time.monotonic() < deadline:
-            for pid in list(engine.running):
-                if pid not in killed:
-                    time.sleep(0.5)
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-            time.sleep(0.05)
-
-    killer = threading.Thread(target=kill_each_worker, daemon=True)
-    killer.start()
-    config = short_config(variants=1, max_iterations=5000)
-    rows = [row for _, row in engine.run(config, [(0, "iterative")])]
-    killer.join()
-    assert len(killed) == 2 and len(rows) == 1
-    assert rows[0]["failure_cause"] == "solver_error"
-    assert "died twice" in rows[0]["reason"] and "exit code -9" in rows[0]["reason"]
+    rows = [row for _, row in engine.run(short_config(variants=1), [(0, "iterative")])]
+    assert len(rows) == 1 and rows[0]["failure_cause"] == "solver_error"
+    assert "died twice" in rows[0]["reason"] and "exit code 3" in rows[0]["reason"]
+    assert len(list(record.iterdir())) == 2
+    shutil.rmtree(record)
     assert not math.isnan(rows[0]["params"]["object_mass_factor"])
+
+
+def test_the_worker_bounds_the_qps_by_iterations_only():
+    code = (
+        "import math\n"
+        "from hqp.solvers import daqp_level, level_qp, proxsuite_backend\n"
+        "from benchmarks.campaign.worker import without_wall_clock_qp_limits\n"
+        "library = level_qp.qp_budget(12, 30)\n"
+        "assert proxsuite_backend.qp_budget(12, 30) == library and library.seconds < 1\n"
+        "without_wall_clock_qp_limits()\n"
+        "for module in (proxsuite_backend, daqp_level):\n"
+        "    budget = module.qp_budget(12, 30)\n"
+        "    assert budget.iterations == library.iterations, budget\n"
+        "    assert math.isinf(budget.seconds), budget\n"
+        "assert level_qp.qp_budget(12, 30) == library\n"
+        "print('ok')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
 
 
 def test_a_run_past_its_time_budget_is_stopped_and_recorded():
@@ -436,13 +520,14 @@ def test_an_interrupted_campaign_still_summarises_its_rows(tmp_path):
 
 def test_the_row_comparison_can_fail():
     row = {"index": 0, "method": "iterative", "success": False, "failure_cause": "collision",
-           "metrics": {"iterations": 10, "error": 0.25}, "params": {"pulses": [{"f": 1.0}]},
-           "timing": {"run_wall_time_s": 3.0}}
+           "metrics": {"iterations": 10, "error": 0.25, "gap": 0.0},
+           "params": {"pulses": [{"f": 1.0}]}, "timing": {"run_wall_time_s": 3.0}}
     assert_same_rows([row | {"timing": {"run_wall_time_s": 9.0}}], [row])
-    assert_same_rows([row | {"metrics": {"iterations": 10, "error": 0.25 * (1 + 1e-15)}}], [row])
     for changed in (
-        {"metrics": {"iterations": 11, "error": 0.25}},
-        {"metrics": {"iterations": 10, "error": 0.25 * (1 + 1e-9)}},
+        {"metrics": {"iterations": 11, "error": 0.25, "gap": 0.0}},
+        {"metrics": {"iterations": 10, "error": float(np.nextafter(0.25, 1.0)), "gap": 0.0}},
+        {"metrics": {"iterations": 10, "error": 0.25, "gap": -0.0}},
+        {"metrics": {"iterations": 10.0, "error": 0.25, "gap": 0.0}},
         {"failure_cause": "contact_loss"},
         {"params": {"pulses": [{"f": 1.0}, {"f": 2.0}]}},
     ):

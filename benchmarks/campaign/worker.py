@@ -2,23 +2,36 @@
 
 Reads ``{"config": ..., "index": I, "method": M}`` (JSON) on stdin and prints the row as one
 JSON line. Every engine runs each task this way (:func:`run_isolated`), and so does a run
-alone: the same fresh process, started with the same fixed environment and without
-address-space randomisation, whatever ran before it. numpy's and OpenBLAS's SIMD reductions
-depend on the alignment of their arrays, so a long-lived worker whose heap has seen other
-runs differs from a fresh one in the last digits (measured: one row in six on a 3-variant
-campaign, before this). A residual run-to-run difference remains, cause not found: the same
-task run again in a fresh worker gave a different last digit once in four tries (final
-position error 0.299705931592775 against 0.2997059315927749 m); causes, successes and
-integer counts agreed in every repetition.
+alone, so that a row is bit-identical whichever engine ran it. Two things made rows differ
+(measured, see docs/campaigns.md):
+
+* The heap layout. OpenBLAS's AVX kernels (its Haswell and Sandybridge cores) round
+  differently with the alignment of their arrays, which depends on everything the process
+  allocated before: one run gave two different last digits in processes that differed
+  only by a 56-byte allocation or one more environment variable (with its SSE3 Prescott
+  core, the same processes agreed). Every worker therefore starts alike: the same command,
+  the same environment (:func:`worker_environment`, nothing inherited), no address-space
+  randomisation, the same bytecode (:func:`prepare_workers`), and no subprocess of its
+  own (``MUJOCO_GL=disable``: see :func:`worker_environment`).
+* The wall clock. The library bounds each level QP by time as well as by iterations
+  (``hqp.solvers.level_qp.qp_budget``): proxsuite starts no further fresh attempt once a
+  QP's time is spent (``hqp/solvers/proxsuite_backend.py``, ``ProxsuiteBackend.solve``) and
+  DAQP stops at its ``time_limit`` (``hqp/solvers/daqp_level.py``), so a worker descheduled
+  on a loaded machine could take another path. The worker keeps the iteration limits and
+  drops the time limits (:func:`without_wall_clock_qp_limits`); a run's own wall-time
+  budget (``--run-time-budget``) and the engines' kill past it still bound it.
 """
 
 from __future__ import annotations
 
 import compileall
+import importlib
 import json
+import math
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -30,7 +43,23 @@ from benchmarks.campaign.runs import CampaignConfig
 REPOSITORY = Path(__file__).resolve().parents[2]
 """The checkout the workers import ``benchmarks`` and ``coop`` from."""
 
-_KEPT = ("PATH", "HOME", "LANG", "LC_ALL", "TMPDIR", "VIRTUAL_ENV")
+TEST_KILL_VARIABLE = "COOP_CAMPAIGN_TEST_KILL"
+"""Test-only hook, read by the worker alone: ``{"index": I, "method": M, "how": H,
+"record": DIR}`` (JSON) makes the worker of task ``(I, M)`` write one file to ``DIR`` and
+die at its start, by ``SIGKILL`` (``H = "sigkill"``) or ``os._exit(3)`` (``"exit"``).
+Nothing in the campaign sets it; the engines only pass it on to their workers."""
+
+_PASSED_ON = ("OPENBLAS_CORETYPE", TEST_KILL_VARIABLE)
+"""The only variables a worker inherits, when set: a pinned OpenBLAS core (for identical
+rows on a cluster of different CPUs) and the test hook."""
+
+_QP_BUDGET_USERS = (
+    "hqp.solvers.proxsuite_backend",
+    "hqp.solvers.daqp_level",
+    "hqp.solvers.daqp_hierarchy",
+    "hqp.solvers.qpsolvers_backend",
+)
+"""The library's modules that bound their QPs with ``qp_budget`` (iterations and time)."""
 
 
 class WorkerDied(RuntimeError):
@@ -38,22 +67,60 @@ class WorkerDied(RuntimeError):
 
 
 def worker_environment() -> dict[str, str]:
-    """The fixed environment of a worker: a few variables kept, the rest set here.
+    """The environment of every worker: fixed values, inherited only for :data:`_PASSED_ON`.
 
-    One BLAS thread (the runs are small and the engines run one process per core), a
-    fixed hash seed and no bytecode writing (the code is compiled once by
-    :func:`prepare_workers`), so that every worker process starts alike.
+    The environment is the first thing a Python process copies to its heap
+    (``os.environ``), so a variable more or a longer ``PATH`` moves every later
+    allocation, and with it the alignment the BLAS kernels see. One BLAS thread (the runs
+    are small and the engines run one process per core), a fixed hash seed and no
+    bytecode writing (the code is compiled once by :func:`prepare_workers`). No MuJoCo
+    rendering: with it, ``import mujoco`` imports ``glfw``, which starts a subprocess to
+    read the GLFW library's version and reads its answer through pipes, and that left the
+    heap different in every worker (measured: the address of the same numpy array after
+    the imports differed in 3 workers out of 3, against 10 out of 10 the same without it).
     """
-    env = {name: os.environ[name] for name in _KEPT if name in os.environ}
-    env.update(
-        PYTHONPATH=str(REPOSITORY),
-        PYTHONHASHSEED="0",
-        PYTHONDONTWRITEBYTECODE="1",
-        OPENBLAS_NUM_THREADS="1",
-        OMP_NUM_THREADS="1",
-        MKL_NUM_THREADS="1",
-    )
+    env = {
+        "PATH": os.defpath,
+        "LC_ALL": "C.UTF-8",
+        "PYTHONPATH": str(REPOSITORY),
+        "PYTHONHASHSEED": "0",
+        "PYTHONDONTWRITEBYTECODE": "1",
+        "OPENBLAS_NUM_THREADS": "1",
+        "OMP_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+        "MUJOCO_GL": "disable",
+    }
+    env.update({name: os.environ[name] for name in _PASSED_ON if name in os.environ})
     return env
+
+
+def without_wall_clock_qp_limits() -> None:
+    """Bound the library's level QPs by iterations only, in this process.
+
+    Replaces ``qp_budget`` in the modules of :data:`_QP_BUDGET_USERS` by the same budget
+    with an infinite time limit. While no QP outlives its time limit (an unloaded
+    machine) the runs are unchanged, bit for bit; on a loaded one they no longer depend on
+    how the process was scheduled.
+
+    Raises:
+        RuntimeError: A module no longer takes ``qp_budget`` from
+            ``hqp.solvers.level_qp`` (the library moved: the limit would stay).
+    """
+    from hqp.solvers import level_qp
+
+    library_budget = level_qp.qp_budget
+
+    def iteration_budget(variables: int, rows: int) -> level_qp.LevelQPBudget:
+        return level_qp.LevelQPBudget(library_budget(variables, rows).iterations, math.inf)
+
+    for name in _QP_BUDGET_USERS:
+        module = importlib.import_module(name)
+        if getattr(module, "qp_budget", None) is not library_budget:
+            raise RuntimeError(
+                f"{name} no longer bounds its QPs with hqp.solvers.level_qp.qp_budget: the "
+                "campaign worker cannot drop their wall-clock limits (benchmarks.campaign.worker)"
+            )
+        module.qp_budget = iteration_budget
 
 
 def task_payload(config: CampaignConfig, index: int, method: str) -> str:
@@ -66,7 +133,7 @@ def worker_command() -> list[str]:
 
     With ASLR the addresses of the libraries' buffers move from one process to the next,
     and with them the alignment the SIMD reductions see. Linux's ``setarch -R`` turns the
-    randomisation off for the worker alone (see the module's note on what remains).
+    randomisation off for the worker alone.
     """
     command = [sys.executable, "-m", "benchmarks.campaign.worker"]
     setarch = shutil.which("setarch")
@@ -153,11 +220,31 @@ def config_from_identity(values: dict) -> CampaignConfig:
     return CampaignConfig(**values)
 
 
+def _test_kill_hook(index: int, method: str) -> None:
+    """Die here if :data:`TEST_KILL_VARIABLE` names this task (tests only)."""
+    text = os.environ.get(TEST_KILL_VARIABLE)
+    if not text:
+        return
+    hook = json.loads(text)
+    if (hook["index"], hook["method"]) != (index, method):
+        return
+    record = Path(hook["record"])
+    record.mkdir(parents=True, exist_ok=True)
+    (record / f"attempt-{os.getpid()}").write_text(f"{index} {method}\n")
+    sys.stderr.write(f"{TEST_KILL_VARIABLE}: the worker of {index} {method} dies here\n")
+    sys.stderr.flush()
+    if hook["how"] == "exit":
+        os._exit(3)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
 def main() -> None:
     from benchmarks.campaign.runs import run_task
     from benchmarks.campaign.store import dumps
 
     task = json.loads(sys.stdin.read())
+    _test_kill_hook(task["index"], task["method"])
+    without_wall_clock_qp_limits()
     row = run_task(config_from_identity(task["config"]), task["index"], task["method"])
     sys.stdout.write(dumps(row) + "\n")
     sys.stdout.flush()
