@@ -25,7 +25,6 @@ from benchmarks.campaign.variants import draw_variant
 from benchmarks.campaign.worker import (
     WorkerDied,
     finish_worker,
-    prepare_workers,
     run_isolated,
     start_worker,
 )
@@ -62,7 +61,6 @@ class LocalEngine:
         pending = deque((task, 0) for task in tasks)
         active: list[tuple[Task, int, subprocess.Popen, float]] = []
         limit = config.run_time_budget + GRACE_S
-        prepare_workers()
         try:
             while pending or active:
                 while pending and len(active) < self.workers:
@@ -144,7 +142,6 @@ class DaskEngine:
         from dask.distributed import Client, LocalCluster, as_completed
         from distributed.scheduler import KilledWorker
 
-        prepare_workers()
         with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
             cluster = None
             if self.address is None:

@@ -8,8 +8,9 @@ alone, so that a row is bit-identical whichever engine ran it. Two things made r
 * The heap layout. OpenBLAS's AVX kernels (its Haswell and Sandybridge cores) round
   differently with the alignment of their arrays, which depends on everything the process
   allocated before: one run gave two different last digits in processes that differed
-  only by a 56-byte allocation or one more environment variable (with its SSE3 Prescott
-  core, the same processes agreed). Every worker therefore starts alike: the same command,
+  only by a 56-byte allocation or one more environment variable. With OpenBLAS's SSE3
+  Prescott core that metric agreed but others of the row did not: OpenBLAS is one source,
+  not the only one. Every worker therefore starts alike: the same command,
   the same environment (:func:`worker_environment`, nothing inherited), no address-space
   randomisation, the same bytecode (:func:`prepare_workers`), and no subprocess of its
   own (``MUJOCO_GL=disable``: see :func:`worker_environment`).
@@ -73,7 +74,7 @@ def worker_environment() -> dict[str, str]:
     (``os.environ``), so a variable more or a longer ``PATH`` moves every later
     allocation, and with it the alignment the BLAS kernels see. One BLAS thread (the runs
     are small and the engines run one process per core), a fixed hash seed and no
-    bytecode writing (the code is compiled once by :func:`prepare_workers`). No MuJoCo
+    bytecode writing (:func:`prepare_workers` compiles the code before each start). No MuJoCo
     rendering: with it, ``import mujoco`` imports ``glfw``, which starts a subprocess to
     read the GLFW library's version and reads its answer through pipes, and that left the
     heap different in every worker (measured: the address of the same numpy array after
@@ -98,9 +99,9 @@ def without_wall_clock_qp_limits() -> None:
     """Bound the library's level QPs by iterations only, in this process.
 
     Replaces ``qp_budget`` in the modules of :data:`_QP_BUDGET_USERS` by the same budget
-    with an infinite time limit. While no QP outlives its time limit (an unloaded
-    machine) the runs are unchanged, bit for bit; on a loaded one they no longer depend on
-    how the process was scheduled.
+    with an infinite time limit. Where no QP outlives its time limit (an unloaded
+    machine) the runs take the same path as with the library's budgets, so they are
+    unchanged; on a loaded one they no longer depend on how the process was scheduled.
 
     Raises:
         RuntimeError: A module no longer takes ``qp_budget`` from
@@ -167,7 +168,13 @@ def prepare_workers() -> None:
 
 
 def start_worker(config: CampaignConfig, index: int, method: str) -> subprocess.Popen:
-    """Start the worker process of one task (stdin, stdout, stderr on temporary files)."""
+    """Start the worker process of one task (stdin, stdout, stderr on temporary files).
+
+    The checkout is compiled first (:func:`prepare_workers`, a few ms when nothing
+    changed), here and not once per campaign: on a Dask worker, or for a run alone after
+    an edit, a stale bytecode file would make that worker's heap differ.
+    """
+    prepare_workers()
     payload = tempfile.TemporaryFile("w+")  # noqa: SIM115 - closed once the child has it
     payload.write(task_payload(config, index, method))
     payload.seek(0)
