@@ -533,3 +533,19 @@ def test_the_row_comparison_can_fail():
     ):
         with pytest.raises(AssertionError):
             assert_same_rows([row | changed], [row])
+
+
+def test_the_identity_check_names_what_differs():
+    from benchmarks.campaign.identity import differences
+
+    row = {"index": 0, "method": "iterative", "metrics": {"error": 0.25, "gap": 0.0, "n": 3},
+           "params": {"pulses": [{"f": 1.0}]}, "timing": {"run_wall_time_s": 3.0}}
+    assert differences(row | {"timing": {"run_wall_time_s": 9.0}}, row) == []
+    moved = row | {"metrics": {"error": float(np.nextafter(0.25, 1.0)), "gap": -0.0, "n": 3.0}}
+    assert differences(moved, row) == [
+        ".metrics.error: 0.25000000000000006 != 0.25",
+        ".metrics.gap: -0.0 != 0.0",
+        ".metrics.n: 3.0 != 3",
+    ]
+    shorter = row | {"params": {"pulses": []}}
+    assert differences(shorter, row) == [".params.pulses[0].f: None != 1.0"]
