@@ -12,8 +12,9 @@ alone, so that a row is bit-identical whichever engine ran it. Two things made r
   Prescott core that metric agreed but others of the row did not: OpenBLAS is one source,
   not the only one. Every worker therefore starts alike: the same command,
   the same environment (:func:`worker_environment`, nothing inherited), no address-space
-  randomisation, the same bytecode (:func:`prepare_workers`), and no subprocess of its
-  own (``MUJOCO_GL=disable``: see :func:`worker_environment`).
+  randomisation, the same bytecode (:func:`prepare_workers`), the same numba cache
+  (:func:`warm_up_compiled_kernels`), and no subprocess of its own
+  (``MUJOCO_GL=disable``: see :func:`worker_environment`).
 * The wall clock. The library bounds each level QP by time as well as by iterations
   (``hqp.solvers.level_qp.qp_budget``): proxsuite starts no further fresh attempt once a
   QP's time is spent (``hqp/solvers/proxsuite_backend.py``, ``ProxsuiteBackend.solve``) and
@@ -167,14 +168,46 @@ def prepare_workers() -> None:
         compileall.compile_dir(str(REPOSITORY / package), quiet=1)
 
 
+_warmed_up = False
+
+
+def warm_up_compiled_kernels() -> None:
+    """Fill the on-disk cache of the library's numba kernels before any worker starts.
+
+    ``hqp.solvers._kernels`` compiles on first use and caches the machine code on disk.
+    A worker that compiles a kernel allocates far more than one that loads it from the
+    cache, which moves its heap, so the first workers after an install or an edit would
+    give other rows than the later ones. One warm-up process (the worker's command and
+    environment) runs a few iterations of both planners on the nominal three_pa10 and
+    two_panda scenarios first; then every worker loads the same cache. Once per process.
+    """
+    global _warmed_up
+    if _warmed_up:
+        return
+    code = (
+        "from coop import IterativePlanner, PlannerSettings, TwoStagePlanner\n"
+        "from coop.scenarios import three_pa10, two_panda\n"
+        "for make in (three_pa10, two_panda):\n"
+        "    settings = PlannerSettings(max_iterations=3)\n"
+        "    IterativePlanner(make(), settings).run()\n"
+        "    TwoStagePlanner(make(), settings).run()\n"
+    )
+    command = worker_command()[:-2] + ["-c", code]
+    subprocess.run(command, cwd=REPOSITORY, env=worker_environment(), check=True,
+                   capture_output=True, timeout=900)
+    _warmed_up = True
+
+
 def start_worker(config: CampaignConfig, index: int, method: str) -> subprocess.Popen:
     """Start the worker process of one task (stdin, stdout, stderr on temporary files).
 
     The checkout is compiled first (:func:`prepare_workers`, a few ms when nothing
     changed), here and not once per campaign: on a Dask worker, or for a run alone after
-    an edit, a stale bytecode file would make that worker's heap differ.
+    an edit, a stale bytecode file would make that worker's heap differ. So are the
+    library's compiled kernels, once (:func:`warm_up_compiled_kernels`).
     """
     prepare_workers()
+    warm_up_compiled_kernels()
     payload = tempfile.TemporaryFile("w+")  # noqa: SIM115 - closed once the child has it
     payload.write(task_payload(config, index, method))
     payload.seek(0)
