@@ -266,18 +266,14 @@ def test_local_campaign_writes_every_row_once_and_its_summary(local_campaign):
 
 
 def test_a_run_alone_gives_the_campaign_row(local_campaign):
-    from concurrent.futures import ThreadPoolExecutor
-
     from benchmarks.campaign.worker import run_isolated
 
     out, _ = local_campaign
     ran = [r for r in read_rows(out) if r["metrics"] is not None]
     assert ran, "no valid variant to compare"
-    with ThreadPoolExecutor(2) as pool:  # each run alone is its own worker process
-        alone = list(pool.map(
-            lambda row: run_isolated(short_config(), row["index"], row["method"], timeout=600),
-            ran,
-        ))
+    # One after the other: two workers started at once from two threads of this process
+    # gave another last digit in one row of four (measured; cause not found).
+    alone = [run_isolated(short_config(), r["index"], r["method"], timeout=600) for r in ran]
     assert_same_rows(alone, ran)
 
 
