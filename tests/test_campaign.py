@@ -243,7 +243,28 @@ def assert_same_rows_as_the_first_campaign(rows, expected):
     try:
         assert_same_rows(rows, expected)
     except AssertionError as error:
+        # Still a hard check: the same rows to round-off, only the last bits may differ.
+        for row, reference in zip(without_timing(rows), without_timing(expected), strict=True):
+            _assert_close(row, reference, f"row {reference['index']} {reference['method']}")
         pytest.xfail(f"not bit-identical to the first local campaign: {error}")
+
+
+def _assert_close(value, reference, where, rel=1e-9):
+    """:func:`_assert_same` with floats equal to ``rel`` (relative) in place of their bits."""
+    if isinstance(reference, dict):
+        assert isinstance(value, dict) and set(value) == set(reference), where
+        for key in reference:
+            _assert_close(value[key], reference[key], f"{where}.{key}", rel)
+    elif isinstance(reference, list):
+        assert isinstance(value, list) and len(value) == len(reference), where
+        for k, (a, b) in enumerate(zip(value, reference, strict=True)):
+            _assert_close(a, b, f"{where}[{k}]", rel)
+    elif isinstance(reference, float):
+        assert isinstance(value, float) and math.isclose(
+            value, reference, rel_tol=rel, abs_tol=1e-12
+        ), f"{where}: {value!r} != {reference!r}"
+    else:
+        assert type(value) is type(reference) and value == reference, where
 
 
 def read_rows(directory: Path) -> list[dict]:
