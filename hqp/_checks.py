@@ -261,6 +261,18 @@ def finite_vector(
     return array
 
 
+def finite_float64_copy(value: object, size: int) -> Array | None:
+    """A copy of ``value`` if it is a finite float64 vector of ``size`` entries, else ``None``.
+
+    The per-step fast path of :func:`finite_vector`: ``None`` sends the caller to
+    the full checks, which convert or raise with the message.
+    """
+    if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (size,):
+        return None
+    copy = value.copy()
+    return copy if np.isfinite(copy).all() else None
+
+
 def configuration_vector(
     model: pin.Model, q: npt.ArrayLike, label: str, error: type[HQPError]
 ) -> Array:

@@ -142,22 +142,19 @@ class Configuration:
             ConfigurationError: ``q`` or ``v`` has the wrong shape, a non-finite
                 entry, or ``q`` a non-unit quaternion.
         """
-        # Our own copies: the caller may reuse its buffers. The common case (a
-        # float64 vector that passes) is checked inline, as it runs every step;
-        # anything else goes through the full checks, which raise or convert.
+        # Our own copies: the caller may reuse its buffers. The full checks run only
+        # when the cheap per-step test fails: they raise or convert.
         model = self.model
-        q_new = _fast_copy(q, model.nq)
+        q_new = _checks.finite_float64_copy(q, model.nq)
         if q_new is None or not pin.isNormalized(model, q_new, 1e-9):
             q_new = _checks.configuration_vector(
                 model, q, "Configuration.update: q", ConfigurationError
             )
-        v_new = None
-        if v is not None:
-            v_new = _fast_copy(v, model.nv)
-            if v_new is None:
-                v_new = _checks.finite_vector(
-                    v, model.nv, "Configuration.update: v", ConfigurationError
-                )
+        v_new = None if v is None else _checks.finite_float64_copy(v, model.nv)
+        if v is not None and v_new is None:
+            label = "Configuration.update: v"
+            v_new = _checks.finite_vector(v, model.nv, label, ConfigurationError)
+        if v_new is not None:
             v_new.setflags(write=False)
         q_new.setflags(write=False)
 
@@ -500,11 +497,3 @@ def add_obstacle(
         )
         pairs.append((other, name))
     return pairs
-
-
-def _fast_copy(value: object, size: int) -> Array | None:
-    """A copy of ``value`` if it is a finite float64 vector of ``size`` entries, else ``None``."""
-    if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (size,):
-        return None
-    copy = value.copy()
-    return copy if np.isfinite(copy).all() else None
