@@ -171,7 +171,8 @@ class DaqpHierarchicalSolver:
         self.settings = {"rho_soft": 1e-8, "primal_tol": 1e-9, **settings}
 
     def reset(self) -> None:
-        """DAQP keeps no state between calls here."""
+        """Forget the certified path's per-structure memory (DAQP itself keeps no state)."""
+        self._structures = StructureCache()
 
     def solve(self, stack: Stack) -> Solution:
         """Solve ``stack``; see the module docstring for DAQP's row normalisation.
