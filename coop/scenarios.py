@@ -102,6 +102,21 @@ def _pa10_gains() -> ForceMotionGains:
     return ForceMotionGains.for_rotor_inertia(PA10_ARMATURE)
 
 
+def _paper_loop(max_iterations: int = 10000) -> dict:
+    """The loop settings every scenario here shares.
+
+    The paper's step and clearances, and fresh PA10 gains (so that no two scenarios share
+    their arrays).
+    """
+    return {
+        "dt": 1e-3,
+        "max_iterations": max_iterations,
+        "safety_distance": 0.01,
+        "influence_distance": 0.05,
+        "controller_gains": _pa10_gains(),
+    }
+
+
 def _shelf_scenario(
     name: str,
     system: CooperativeSystem,
@@ -119,11 +134,7 @@ def _shelf_scenario(
         contact_force=contact_force,
         name=name,
         solver=solver,
-        dt=1e-3,
-        max_iterations=10000,
-        safety_distance=0.01,
-        influence_distance=0.05,
-        controller_gains=_pa10_gains(),
+        **_paper_loop(),
         description=description,
     )
 
@@ -367,11 +378,7 @@ def two_panda(
         contact_force=contact_force,
         name="two_panda",
         solver=solver,
-        dt=1e-3,
-        max_iterations=10000,
-        safety_distance=0.01,
-        influence_distance=0.05,
-        controller_gains=_pa10_gains(),
+        **_paper_loop(),
         description=_paragraph(two_panda),
     )
 
@@ -406,11 +413,7 @@ def pa10_wall(contact_force: float = 20.0, solver: str = "proxsuite") -> Scenari
         contact_force=contact_force,
         name="pa10_wall",
         solver=solver,
-        dt=1e-3,
-        max_iterations=5000,
-        safety_distance=0.01,
-        influence_distance=0.05,
-        controller_gains=_pa10_gains(),
+        **_paper_loop(max_iterations=5000),
         tangent=np.array([0.0, 1.0, 0.0]),
         description=_paragraph(pa10_wall),
     )
