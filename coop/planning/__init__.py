@@ -15,6 +15,7 @@ from coop.planning.closed_loop import (
 from coop.planning.force_reference import (
     ForceReference,
     GraspForceReference,
+    LoadEstimator,
     SqueezeReference,
 )
 from coop.planning.iterative import (
@@ -64,6 +65,7 @@ __all__ = [
     "GraspForceReference",
     "HoldResult",
     "IterativePlanner",
+    "LoadEstimator",
     "LoopReference",
     "LoopStep",
     "Metrics",

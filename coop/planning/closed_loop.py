@@ -196,7 +196,9 @@ class ClosedLoop:
     ``settings.disturbances`` (if any, either plant) make the plant differ from the
     planner's model (:func:`make_plant`: the object's mass and inertia, joint friction,
     torque limits); the controllers then read the contact forces with the sensor noise, and
-    the wrench pulses act on the object at their times, counted from :meth:`reset`.
+    the wrench pulses act on the object at their times, counted from :meth:`reset`. With
+    ``settings.load_filter_time``, each step also hands that reading to the force reference,
+    which learns the object's real load from it (:class:`coop.LoadEstimator`).
 
     Attributes:
         controllers: One :class:`coop.ForceMotionController` per arm.
@@ -213,6 +215,7 @@ class ClosedLoop:
         ]
         self.plant = make_plant(scenario, settings)
         self.disturbances = settings.disturbances
+        self._learns_load = settings.load_filter_time is not None
         self._tau = np.zeros(system.nv)
         self._steps = 0
         self._noise: np.random.Generator | None = None
@@ -258,6 +261,8 @@ class ClosedLoop:
         disturbed = {}
         if self.disturbances is not None:
             lam, disturbed = self._disturb(q, lam)
+        if self._learns_load:  # the force reference learns the load from the reading
+            self.planning.forces.observe(lam, contact_jacobian)
         for controller in self.controllers:
             command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
             tau[controller.channel.v_indices] = command.tau

@@ -127,6 +127,14 @@ class PlannerSettings:
         disturbances: How the plant departs from the planner's model (object mass and
             inertia, joint friction, torque limits, force-sensor noise, wrench pulses);
             ``None``: the plant is the model.
+        load_filter_time: Time constant [s], finite and > 0, of the first-order filter
+            through which the force reference learns the object's load from the measured
+            contact forces (:class:`coop.LoadEstimator`): ``lambda_d`` then balances the
+            nominal model's wrench plus the filtered difference between the wrench the
+            measured forces exert on the object and that nominal wrench, so that it stays
+            reachable when the object's mass or inertia is not the model's
+            (docs/real_contacts.md, "A load the model does not know"). ``None`` (the
+            default): the nominal model's wrench alone, as the paper.
     """
 
     solver: str = "proxsuite"
@@ -155,6 +163,7 @@ class PlannerSettings:
     lock_tilt: bool | None = None
     mujoco: MujocoOptions | None = None
     disturbances: PlantDisturbances | None = None
+    load_filter_time: float | None = None
 
     def __post_init__(self) -> None:
         problem = next(self._problems(), None)
@@ -188,6 +197,11 @@ class PlannerSettings:
             yield (
                 "via_tolerance must be (position > 0 [m], orientation > 0 [rad]), "
                 f"got {tolerance!r}"
+            )
+        if self.load_filter_time is not None and not is_positive(self.load_filter_time):
+            yield (
+                "load_filter_time must be finite and > 0 [s] or None, got "
+                f"{self.load_filter_time!r}"
             )
         yield from self._plant_problems()
 
@@ -254,7 +268,8 @@ class PlannerSettings:
 
         Raises:
             PlannerError: The resolved safety distance is not below the influence distance,
-                or ``force_reference="grasp_optimization"`` on a system without an object.
+                or ``force_reference="grasp_optimization"`` or ``load_filter_time`` on a
+                system without an object.
         """
         def pick(value, suggestion):
             return suggestion if value is None else value
@@ -272,6 +287,11 @@ class PlannerSettings:
             raise PlannerError(
                 f"PlannerSettings: force_reference='grasp_optimization' balances an object; "
                 f"scenario {scenario.name!r} has none (use 'squeeze')"
+            )
+        if self.load_filter_time is not None and scenario.system.object is None:
+            raise PlannerError(
+                f"PlannerSettings: load_filter_time estimates an object's load; scenario "
+                f"{scenario.name!r} has none (leave it None)"
             )
         if values["safety_distance"] >= values["influence_distance"]:
             raise PlannerError(
