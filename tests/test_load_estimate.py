@@ -187,3 +187,22 @@ def test_a_mass_off_the_model_keeps_the_frictional_grasp_with_the_learnt_load(
     assert metrics.separation_steps == 0
     assert metrics.torque_saturation_steps == 0
     assert metrics.cone_violation_steps == 0
+
+
+def test_the_campaign_passes_the_filter_time_to_both_methods():
+    from benchmarks.campaign.__main__ import main
+    from benchmarks.campaign.runs import CampaignConfig, planner_settings
+    from benchmarks.campaign.variants import draw_variant
+    from benchmarks.campaign.worker import config_from_identity
+
+    plain = CampaignConfig("three_pa10", 1, 0, plant="mujoco", contacts="friction")
+    assert "load_filter_time" not in plain.identity()  # earlier campaigns still resume
+    learnt = CampaignConfig("three_pa10", 1, 0, plant="mujoco", contacts="friction",
+                            load_filter_time=0.01)
+    assert config_from_identity(learnt.identity()) == learnt
+    params = draw_variant(learnt.ranges, 0, 0).params
+    assert planner_settings(learnt, params).load_filter_time == 0.01
+    assert planner_settings(plain, params).load_filter_time is None
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit):
+            main(["--out", "/nonexistent", "--load-filter-time", bad])

@@ -3,7 +3,7 @@
 ``python -m benchmarks.campaign --scenario three_pa10|two_panda --variants N --seed S
 --plant own|mujoco --contacts bilateral|friction --engine local|dask [--workers K]
 [--address ADDR] --out DIR [--ranges FILE.toml] [--max-iterations N]
-[--run-time-budget S] [--animate INDEX]``
+[--run-time-budget S] [--load-filter-time SECONDS] [--animate INDEX]``
 
 Writes ``DIR/results.jsonl`` (one line per run, as it ends; a rerun resumes),
 ``DIR/summary.json``, ``DIR/report.html`` and its PNG plots; ``--animate INDEX`` writes
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import time
@@ -62,6 +63,9 @@ def main(argv: Sequence[str] | None = None) -> dict | None:
     parser.add_argument("--animate", type=int, metavar="INDEX",
                         help="write the HTML animation of variant INDEX of the campaign in --out")
     parser.add_argument("--no-report", action="store_true", help="skip report.html and plots")
+    parser.add_argument("--load-filter-time", type=_positive_seconds, metavar="SECONDS",
+                        help="the force reference learns the object's load from the measured "
+                        "forces, filtered over SECONDS (PlannerSettings.load_filter_time)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     try:
@@ -79,6 +83,7 @@ def main(argv: Sequence[str] | None = None) -> dict | None:
             scenario=args.scenario, variants=args.variants, seed=args.seed, plant=args.plant,
             contacts=args.contacts, ranges=ranges, solver=args.solver,
             max_iterations=args.max_iterations, run_time_budget=args.run_time_budget,
+            load_filter_time=args.load_filter_time,
         )
         check_config(config)
         engine = make_engine(args.engine, args.workers, args.address)
@@ -105,6 +110,14 @@ def main(argv: Sequence[str] | None = None) -> dict | None:
     print(f"{summary['runs_this_session']} runs in {wall:.1f} s on {engine.name} with "
           f"{engine.workers} workers; wrote {out / 'summary.json'}")
     return summary
+
+
+def _positive_seconds(text: str) -> float:
+    """``--load-filter-time``'s value: a finite time > 0 [s]."""
+    value = float(text)
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite time > 0 [s], got {text!r}")
+    return value
 
 
 if __name__ == "__main__":

@@ -59,6 +59,10 @@ class CampaignConfig:
         max_iterations: Iteration budget of both planners (the scenario's if ``None``).
         run_time_budget: Wall-time budget of one run [s]; a run past it is stopped and
             recorded as ``solver_error`` (the only figure here that depends on the machine).
+        load_filter_time: ``PlannerSettings.load_filter_time`` of both methods [s] (the
+            force reference learns the object's load from the measured forces); ``None``,
+            the default, the nominal load (and no key in :meth:`identity`, so that earlier
+            campaigns resume).
     """
 
     scenario: str
@@ -70,11 +74,14 @@ class CampaignConfig:
     solver: str = "proxsuite"
     max_iterations: int | None = None
     run_time_budget: float = 900.0
+    load_filter_time: float | None = None
 
     def identity(self) -> dict:
         """The JSON-ready fields that fix the rows (``campaign.json``)."""
         values = asdict(self)
         values["ranges"] = self.ranges.as_dict()
+        if self.load_filter_time is None:
+            del values["load_filter_time"]
         return values
 
 
@@ -198,6 +205,7 @@ def planner_settings(config: CampaignConfig, params: dict) -> PlannerSettings:
         plant=config.plant,
         contacts=config.contacts,
         disturbances=disturbances_of(params),
+        load_filter_time=config.load_filter_time,
         **friction,
     )
 
