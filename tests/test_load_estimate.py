@@ -62,14 +62,16 @@ def _object_rows(scenario, settings):
     return configuration, jacobian, v, acceleration, rnea
 
 
-def test_the_grasp_reference_balances_the_nominal_wrench_plus_the_estimate(three_pa10):
-    settings = coop.PlannerSettings(**FRICTION, load_filter_time=0.01).resolved(three_pa10)
-    reference = GraspForceReference(three_pa10, settings)
-    configuration, jacobian, v, acceleration, rnea = _object_rows(three_pa10, settings)
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_the_grasp_reference_balances_the_nominal_wrench_plus_the_estimate(name, request):
+    scenario = request.getfixturevalue(name)  # point contacts, and welds
+    settings = coop.PlannerSettings(**FRICTION, load_filter_time=0.01).resolved(scenario)
+    reference = GraspForceReference(scenario, settings)
+    configuration, jacobian, v, acceleration, rnea = _object_rows(scenario, settings)
     offset = np.array([0.4, -0.3, 5.9, 0.05, -0.08, 0.03])
     reference.load.offset = offset.copy()
     lam_d = reference(configuration, jacobian, velocity=v, object_acceleration=acceleration).lam_d
-    grasp = jacobian[:, three_pa10.system.object_v].T
+    grasp = jacobian[:, scenario.system.object_v].T
     np.testing.assert_allclose(grasp @ lam_d, rnea + offset, atol=1e-6)
     # observe() compares the measured wrench with the nominal part alone: forces that
     # balance nominal + estimate leave nothing new to learn.
