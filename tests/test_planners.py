@@ -285,3 +285,44 @@ def test_both_planners_give_dls_the_stacks_per_level_error_gains(near_goal, monk
     assert used and all(solver.name == "dls" for solver in used)
     for solver in used:
         np.testing.assert_array_equal(solver.error_gain, expected)
+
+
+def test_two_stage_execution_feeds_forward_the_plans_own_object_acceleration(
+    near_goal, monkeypatch
+):
+    """The first round's force reference takes the plan's acceleration from rest.
+
+    The object is 30% heavier in the plant than in the model, so the hold ends with the
+    object moving; that measured velocity, divided by dt, must not become a commanded
+    acceleration (the plan starts from rest). Checked against the finite difference of
+    the plan's object velocities, zero before its first step.
+    """
+    settings = PlannerSettings(
+        max_iterations=3000, disturbances=coop.PlantDisturbances(object_mass_factor=1.3)
+    )
+    planner = TwoStagePlanner(near_goal, settings, max_rounds=1)
+    executing, accelerations = [False], []
+    original_execute, original_reference = TwoStagePlanner._execute, PlanningStack.force_reference
+
+    def execute(self, *args, **kwargs):
+        executing[0] = True
+        return original_execute(self, *args, **kwargs)
+
+    def force_reference(self, configuration, contact_jacobian=None, **kwargs):
+        if executing[0]:
+            accelerations.append(np.array(kwargs["object_acceleration"]))
+        return original_reference(self, configuration, contact_jacobian, **kwargs)
+
+    def violation(recorder, row):
+        return "collision" if row == 4 else None
+
+    monkeypatch.setattr(TwoStagePlanner, "_execute", execute)
+    monkeypatch.setattr(PlanningStack, "force_reference", force_reference)
+    monkeypatch.setattr(TwoStagePlanner, "_violation", staticmethod(violation))
+    result = planner.run()
+    system = near_goal.system
+    held_velocity = result.trajectory.v[0][system.object_v]
+    assert np.linalg.norm(held_velocity) > 1e-4  # the hold did leave the object moving
+    plan_v = result.plans[0].v[:5][:, system.object_v]
+    expected = np.diff(np.vstack([np.zeros(6), plan_v]), axis=0) / planner.settings.dt
+    np.testing.assert_allclose(np.array(accelerations), expected, rtol=1e-12, atol=1e-12)

@@ -258,8 +258,11 @@ class TwoStagePlanner:
                 stop = RunStop("solver_error", f"round {index}, {plan.failure_cause}", None)
                 execution = _Execution(state, row, None, stop)
             else:
+                # The plan's velocity before its first step: at rest in the first round
+                # (it plans from rest), the executed one in a replan (it carries on).
+                plan_start = state.v if index else np.zeros_like(state.v)
                 execution = self._execute(
-                    plan, state, configuration, recorder, row, budget, progress
+                    plan, plan_start, state, configuration, recorder, row, budget, progress
                 )
             configuration.update(execution.state.q)
             rounds.append(self._round(index, plan, planning_time, row, execution, watch))
@@ -285,6 +288,7 @@ class TwoStagePlanner:
     def _execute(
         self,
         plan: Trajectory,
+        plan_start: Array,
         state: PlantState,
         configuration: hqp.Configuration,
         recorder: TrajectoryRecorder,
@@ -295,13 +299,17 @@ class TwoStagePlanner:
         """Stage 2: the plan's states as the controllers' references, open loop.
 
         From ``state`` (recorded from row ``row``) until the plan's end or the
-        first executed row that breaks a constraint (:meth:`_violation`).
+        first executed row that breaks a constraint (:meth:`_violation`). The force
+        reference's object acceleration is the plan's own, the change of its commanded
+        velocity from ``plan_start`` (the velocity it was planned from, shape (nv,)) on, not
+        a difference with the measured velocity (which would turn the hold's residual
+        motion, divided by ``dt``, into a commanded acceleration).
         """
         system = self.scenario.system
         planning = self.planning
         watch = Stopwatch()
         violation = None
-        planning.start_motion_from(state.v)
+        planning.start_motion_from(plan_start)
         try:
             for j in range(plan.iterations):
                 watch.restart()
