@@ -161,11 +161,17 @@ def test_prepare_certifies_only_levels_the_svd_finds_well_conditioned():
         stack = hqp.Stack(levels)
         M = np.concatenate([lv.A for lv in levels])
         target = np.concatenate([lv.b for lv in levels])
-        row_level = np.repeat(np.arange(len(sizes)), sizes).astype(np.int64)
+        ends = np.cumsum(sizes)
+        level_rows = np.stack([ends - sizes, ends, ends], axis=1).astype(np.int64)
         unit, norms = np.empty_like(M), np.empty(M.shape[0])
         lower, upper = np.empty(M.shape[0]), np.empty(M.shape[0])
-        code = daqp_kernels.prepare(M, target, target, row_level, -1, NORM_RANGE,
-                                    CONDITION_LIMIT, True, unit, lower, upper, norms)
+        size = min(M.shape)
+        targets = np.full_like(target, np.nan)  # an equality row's upper bound: written
+        code = daqp_kernels.prepare(M, target, targets, level_rows, -1,
+                                    NORM_RANGE, CONDITION_LIMIT, True, unit, lower, upper,
+                                    norms, np.empty((2, M.shape[0]), np.int64),
+                                    np.full((2, size, size), np.nan))  # never read unwritten
+        np.testing.assert_array_equal(targets, target)
         np.testing.assert_allclose(norms, np.linalg.norm(M, axis=1), rtol=1e-14)
         np.testing.assert_allclose(unit, M / norms[:, None], rtol=1e-15, atol=1e-15)
         np.testing.assert_allclose(upper, target / norms, rtol=1e-14)
@@ -184,8 +190,9 @@ def test_prepare_certifies_only_levels_the_svd_finds_well_conditioned():
 def test_prepare_refuses_rows_out_of_range():
     M = np.array([[1.0, 0.0], [0.0, 0.0]])
     b = np.zeros(2)
-    scratch = [np.empty_like(M), np.empty(2), np.empty(2), np.empty(2)]
-    code = daqp_kernels.prepare(M, b, b, np.zeros(2, np.int64), -1, NORM_RANGE, 1e4, True,
+    scratch = [np.empty_like(M), np.empty(2), np.empty(2), np.empty(2),
+               np.empty((2, 2), np.int64), np.empty((2, 2, 2))]
+    code = daqp_kernels.prepare(M, b, b, np.array([[0, 2, 2]]), -1, NORM_RANGE, 1e4, True,
                                 *scratch)
     assert code == daqp_kernels.OUT_OF_RANGE
 
@@ -209,9 +216,9 @@ def test_judge_kernel_matches_make_solution():
     y, r, results = np.empty(9), np.empty(9), np.empty((2, 3))
     codes = np.empty(2, dtype=np.int64)
     rows = np.array([[0, 3, 7], [7, 9, 9]], dtype=np.int64)
-    finite = daqp_kernels.judge(M, x, low, up, np.linalg.norm(M, axis=1), rows,
-                                np.zeros(2, dtype=bool), (1e-9, 1e-9, 1e-12), y, r, results, codes)
-    assert finite
+    worst = daqp_kernels.judge(M, x, low, up, np.linalg.norm(M, axis=1), rows,
+                               np.zeros(2, dtype=bool), (1e-9, 1e-9, 1e-12), y, r, results, codes)
+    assert worst == daqp_kernels.VIOLATED
     np.testing.assert_allclose(y, M @ x, rtol=1e-13)
     np.testing.assert_allclose(r, M @ x - np.clip(M @ x, low, up), atol=1e-13)
     expected = make_solution(stack, x, solve_time=0.0, solver="check", tolerance=0.0)
@@ -220,7 +227,7 @@ def test_judge_kernel_matches_make_solution():
                                                     level.inequality_violation], rtol=1e-12)
         scale = _level_result_and_scale(stack.levels[k], x)[1]
         np.testing.assert_allclose(results[k, 2], scale, rtol=1e-12)
-    assert codes[1] == -1
+    assert codes[1] == daqp_kernels.MET
     assert codes[0] == daqp_kernels.VIOLATED  # unequal random rows, violated inequalities
 
 

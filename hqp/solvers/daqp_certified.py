@@ -103,32 +103,37 @@ class _Structure(NamedTuple):
 
     rows: int
     simple: int  # DAQP simple bounds (the hard bounds): n or 0
-    ends: tuple[tuple[int, int], ...]  # per level: end of its equality rows, of all its rows
     break_points: npt.NDArray[np.intc]
     sense: npt.NDArray[np.int32]
     settings: dict[str, Any]
-    row_level: npt.NDArray[np.int64]
     identity_level: int  # the last level if it has n equality rows, else -1
     level_rows: npt.NDArray[np.int64]  # per level: start, end of equalities, end
     buffers: _Buffers
+    destinations: tuple[tuple[tuple[Array, Array] | None, tuple[Array, Array, Array] | None], ...]
+    """Per level, views of ``buffers`` that take its ``(A, b)`` and its ``(C, lower,
+    upper)`` (``None`` where it has no such rows): the stack's rows are copied
+    straight into place (an equality row's upper bound is written by
+    :func:`~hqp.solvers.daqp_kernels.prepare`)."""
 
 
 class _Buffers(NamedTuple):
     """Scratch arrays of one structure, overwritten by every solve (none outlives it)."""
 
     M: Array
-    bounds: Array  # lower then upper
     lower: Array
     upper: Array
     unit: Array
     norms: Array
     daqp_lower: Array
     daqp_upper: Array
+    fixed: npt.NDArray[np.int64]
+    factor: Array
     y: Array
     r: Array
     results: Array
     codes: npt.NDArray[np.int64]
     mixed: npt.NDArray[np.bool_]
+    unmixed: npt.NDArray[np.bool_]  # all False, never written
 
 
 class StructureCache:
@@ -155,36 +160,47 @@ class StructureCache:
 
 def _make_structure(key: tuple[Any, ...], settings: dict[str, Any]) -> _Structure:
     n, bounds, counts = key[:3]
-    ends, points, row_level, level_rows = [], [0], [], []
+    points, level_rows = [0], []
     count = 0
-    for k, (equalities, inequalities) in enumerate(counts):
-        row_level += [k] * (equalities + inequalities)
+    for equalities, inequalities in counts:
         level_rows.append((count, count + equalities, count + equalities + inequalities))
         count += equalities + inequalities
-        ends.append((count - inequalities, count))
         if equalities + inequalities:
             points.append(count)
     simple = n if bounds else 0
     budget = qp_budget(n, count)
     levels = len(counts)
-    bounds = np.empty(2 * count)
+    buffers = _make_buffers(n, simple, count, levels)
+    M, lower, upper = buffers.M, buffers.lower, buffers.upper
     return _Structure(
         rows=count,
         simple=simple,
-        ends=tuple(ends),
         break_points=np.asarray([simple + point for point in points], dtype=np.intc),
         sense=np.zeros(simple + count, dtype=np.int32),
         settings={"iter_limit": budget.iterations, "time_limit": budget.seconds, **settings},
-        row_level=np.asarray(row_level, dtype=np.int64),
         identity_level=levels - 1 if counts and counts[-1][0] == n else -1,
         level_rows=np.asarray(level_rows, dtype=np.int64).reshape(levels, 3),
-        buffers=_Buffers(
-            M=np.empty((count, n)), bounds=bounds, lower=bounds[:count], upper=bounds[count:],
-            unit=np.empty((count, n)), norms=np.empty(count),
-            daqp_lower=np.empty(simple + count), daqp_upper=np.empty(simple + count),
-            y=np.empty(count), r=np.empty(count), results=np.empty((levels, 3)),
-            codes=np.empty(levels, dtype=np.int64), mixed=np.zeros(levels, dtype=np.bool_),
+        buffers=buffers,
+        destinations=tuple(
+            (
+                (M[start:middle], lower[start:middle]) if middle > start else None,
+                (M[middle:end], lower[middle:end], upper[middle:end]) if end > middle else None,
+            )
+            for start, middle, end in level_rows
         ),
+    )
+
+
+def _make_buffers(n: int, simple: int, count: int, levels: int) -> _Buffers:
+    size = min(count, n)
+    return _Buffers(
+        M=np.empty((count, n)), lower=np.empty(count), upper=np.empty(count),
+        unit=np.empty((count, n)), norms=np.empty(count),
+        daqp_lower=np.empty(simple + count), daqp_upper=np.empty(simple + count),
+        fixed=np.empty((2, count), dtype=np.int64), factor=np.empty((2, size, size)),
+        y=np.empty(count), r=np.empty(count), results=np.empty((levels, 3)),
+        codes=np.empty(levels, dtype=np.int64), mixed=np.zeros(levels, dtype=np.bool_),
+        unmixed=np.zeros(levels, dtype=np.bool_),
     )
 
 
@@ -212,43 +228,49 @@ def certified_solve(
     if daqp_kernels is None:
         from hqp.solvers import daqp_kernels
     levels = stack.levels
-    has_bounds = stack.has_bounds
-    key = (stack.n, has_bounds, tuple([(lv.A.shape[0], lv.C.shape[0]) for lv in levels]))
+    key = (stack.n, stack.has_bounds, tuple([(lv.A.shape[0], lv.C.shape[0]) for lv in levels]))
     structure = cache.get(key, settings)
     if structure.rows == 0:
         return None
+    # The key fixes every shape, so each copy is exact (no broadcasting).
+    for level, (equalities, inequalities) in zip(levels, structure.destinations, strict=True):
+        if equalities is not None:
+            equalities[0][...] = level.A
+            equalities[1][...] = level.b
+        if inequalities is not None:
+            inequalities[0][...] = level.C
+            inequalities[1][...] = level.lower
+            inequalities[2][...] = level.upper
     buffers = structure.buffers
     M, lower, upper = buffers.M, buffers.lower, buffers.upper
-    np.concatenate([a for lv in levels for a in (lv.A, lv.C)], out=M)
-    np.concatenate([a for lv in levels for a in (lv.b, lv.lower)]
-                   + [a for lv in levels for a in (lv.b, lv.upper)], out=buffers.bounds)
-    prepared = _prepare(stack, structure, M, lower, upper, structure.identity_level,
-                        condition_limit)
-    if prepared is None:
+    if not _prepare(stack, structure, M, lower, upper, structure.identity_level,
+                    condition_limit):
         return None
-    norms = prepared[3]
-    reweighed = cache.reweigh.get(key, frozenset())
+    reweighed = cache.reweigh.get(key, _NONE)
     iterations = 0
     for _ in range(2):  # the levels known to need it, then those found to
         if reweighed:
             called, *mixed = _mixed(stack, structure, M, lower, upper, reweighed, cache,
                                     settings)
-            mixed_prepared = _prepare(stack, called, *mixed, -1, None)
-            call = None if mixed_prepared is None else _solve(called, mixed_prepared, stack.n)
+            call = (_solve(called, stack.n)
+                    if _prepare(stack, called, *mixed, -1, None) else None)
         else:
-            call = _solve(structure, prepared, stack.n)
+            call = _solve(structure, stack.n)
         if call is None:
             return None
         x, exitflag, more = call
         iterations += more
-        judged = _judged(stack, structure, M, lower, upper, norms, x, tolerance, reweighed)
+        judged = _judged(stack, structure, x, tolerance, reweighed)
         if not isinstance(judged, frozenset) or not judged - reweighed:
             break
         reweighed = reweighed | judged
-    if not isinstance(judged, tuple):
+    if judged is None or isinstance(judged, frozenset):
         return None
-    results, met, unmet = judged
-    cache.reweigh[key] = reweighed & unmet
+    results, met = judged
+    if reweighed:
+        cache.reweigh[key] = reweighed & _unmet(buffers.codes)
+    elif key in cache.reweigh:
+        del cache.reweigh[key]
     x.setflags(write=False)
     extras = {"exitflag": exitflag, "iterations": iterations, "augmented_levels": (),
               "certified": True, "reweighed_levels": tuple(sorted(reweighed))}
@@ -256,7 +278,7 @@ def certified_solve(
                      bound_violation(stack, x), extras)
 
 
-_Prepared = tuple[Array, Array, Array, Array]  # unit rows, DAQP's lower and upper, norms
+_NONE: frozenset[int] = frozenset()
 
 
 def _prepare(
@@ -267,29 +289,35 @@ def _prepare(
     upper: Array,
     identity_level: int,
     condition_limit: float | None,
-) -> _Prepared | None:
-    """DAQP's arguments, the rows certified (unless ``condition_limit`` is ``None``)."""
+) -> bool:
+    """DAQP's arguments into ``structure``'s buffers; whether the rows are certified.
+
+    Without ``condition_limit`` (``None``), the rows are only scaled.
+    """
     simple = structure.simple
     buffers = structure.buffers
-    unit, norms, daqp_lower, daqp_upper = (
-        buffers.unit, buffers.norms, buffers.daqp_lower, buffers.daqp_upper)
+    daqp_lower, daqp_upper = buffers.daqp_lower, buffers.daqp_upper
     if simple:
         lb, ub = stack.full_bounds()
         np.maximum(lb, -_INF, out=daqp_lower[:simple])
         np.minimum(ub, _INF, out=daqp_upper[:simple])
-    code = daqp_kernels.prepare(
-        M, lower, upper, structure.row_level, identity_level, NORM_RANGE,
-        np.inf if condition_limit is None else condition_limit,
-        condition_limit is not None, unit, daqp_lower[simple:], daqp_upper[simple:], norms,
-    )
-    return (unit, daqp_lower, daqp_upper, norms) if code == daqp_kernels.READY else None
+        daqp_lower, daqp_upper = daqp_lower[simple:], daqp_upper[simple:]
+    return daqp_kernels.prepare(
+        M, lower, upper, structure.level_rows, identity_level, NORM_RANGE,
+        np.inf if condition_limit is None else condition_limit, condition_limit is not None,
+        buffers.unit, daqp_lower, daqp_upper, buffers.norms, buffers.fixed, buffers.factor,
+    ) == daqp_kernels.READY
 
 
-def _solve(structure: _Structure, prepared: _Prepared, n: int) -> tuple[Array, int, int] | None:
-    """One DAQP call: ``(x, exit flag, iterations)``, or ``None`` when it failed."""
-    unit, daqp_lower, daqp_upper, _ = prepared
+def _solve(structure: _Structure, n: int) -> tuple[Array, int, int] | None:
+    """One DAQP call on ``structure``'s prepared buffers: ``(x, exit flag, iterations)``.
+
+    Returns:
+        ``None`` when DAQP failed.
+    """
+    buffers = structure.buffers
     x, _, exitflag, info = daqp.solve(
-        None, None, unit, daqp_upper, daqp_lower, structure.sense,
+        None, None, buffers.unit, buffers.daqp_upper, buffers.daqp_lower, structure.sense,
         break_points=structure.break_points, **structure.settings,
     )
     if exitflag < 0 or exitflag == 3 or x is None:
@@ -324,18 +352,15 @@ def _mixed(
 def _judged(
     stack: Stack,
     structure: _Structure,
-    M: Array,
-    lower: Array,
-    upper: Array,
-    norms: Array,
     x: Array,
     tolerance: float,
     reweighed: frozenset[int],
-) -> tuple[tuple[LevelResult, ...], bool, frozenset[int]] | frozenset[int] | None:
-    """Each level's results at ``x``, whether all are met and which are not, if certified.
+) -> tuple[tuple[LevelResult, ...], bool] | frozenset[int] | None:
+    """Each level's results at ``x`` and whether all are met, if certified.
 
     The residuals and scales are :func:`hqp.solution.make_solution`'s
-    (:func:`~hqp.solvers.daqp_kernels.judge`).
+    (:func:`~hqp.solvers.daqp_kernels.judge`, on the stack's own rows in
+    ``structure``'s buffers; its codes stay there for :func:`_unmet`).
 
     Returns:
         The results; or, when DAQP weighed some unmet levels' equality rows
@@ -344,30 +369,30 @@ def _judged(
         norm); or ``None``.
     """
     buffers = structure.buffers
-    mixed = buffers.mixed
-    mixed[:] = False
-    for k in reweighed:
-        mixed[k] = True
-    if not daqp_kernels.judge(M, x, lower, upper, norms, structure.level_rows, mixed,
-                              _TOLERANCES, buffers.y, buffers.r, buffers.results,
-                              buffers.codes):
+    if reweighed:
+        mixed = buffers.mixed
+        mixed[:] = False
+        mixed[list(reweighed)] = True
+    else:
+        mixed = buffers.unmixed
+    codes = buffers.codes
+    worst = daqp_kernels.judge(
+        buffers.M, x, buffers.lower, buffers.upper, buffers.norms, structure.level_rows, mixed,
+        _TOLERANCES, buffers.y, buffers.r, buffers.results, codes,
+    )
+    if worst >= daqp_kernels.VIOLATED:  # or NOT_FINITE
         return None
+    if worst == daqp_kernels.UNEQUAL:
+        return frozenset(np.flatnonzero(codes == daqp_kernels.UNEQUAL).tolist())
     results = []
     met = True
-    unequal: set[int] = set()
-    unmet: set[int] = set()
-    for k, (level, (eq, ineq, scale), code) in enumerate(
-        zip(stack.levels, buffers.results.tolist(), buffers.codes.tolist(), strict=True)
-    ):
-        if code >= 0:
-            if code == daqp_kernels.VIOLATED:
-                return None
-            unmet.add(k)
-            if code == daqp_kernels.UNEQUAL:
-                unequal.add(k)
+    for level, (eq, ineq, scale) in zip(stack.levels, buffers.results.tolist(), strict=True):
         residual = math.hypot(eq, ineq)
         met = met and residual <= tolerance * scale
         results.append(LevelResult(level.name, residual, eq, ineq))
-    if unequal:
-        return frozenset(unequal)
-    return tuple(results), met, frozenset(unmet)
+    return tuple(results), met
+
+
+def _unmet(codes: npt.NDArray[np.int64]) -> frozenset[int]:
+    """The levels :func:`_judged`'s last call left unmet."""
+    return frozenset(np.flatnonzero(codes != daqp_kernels.MET).tolist())

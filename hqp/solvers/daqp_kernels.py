@@ -31,7 +31,7 @@ def prepare(
     M: Array,
     lower: Array,
     upper: Array,
-    row_level: npt.NDArray[np.int64],
+    level_rows: npt.NDArray[np.int64],
     identity_level: int,
     norm_range: tuple[float, float],
     condition_limit: float,
@@ -40,14 +40,17 @@ def prepare(
     unit_lower: Array,
     unit_upper: Array,
     norms: Array,
+    fixed: npt.NDArray[np.int64],
+    scratch: Array,
 ) -> int:  # pragma: no cover - compiled; tested through its results
     """Unit-scale the rows for DAQP and certify each level's equality rows.
 
     Args:
         M: The stacked rows, shape (m, n).
         lower: Lower bounds (targets on equality rows), shape (m,).
-        upper: Upper bounds (targets on equality rows), shape (m,).
-        row_level: Each row's level, shape (m,), non-decreasing.
+        upper: Upper bounds, shape (m,); its entries on equality rows are
+            written here, from ``lower`` (the caller gathers targets once).
+        level_rows: Per level ``(start, end of equalities, end)``, shape (L, 3).
         identity_level: The last level, if it has ``n`` equality rows, else -1:
             if they are ``c I`` (a posture or damping level), they are left
             out of the certificate, which they pass by construction (module
@@ -60,20 +63,23 @@ def prepare(
         unit_lower: Out: the lower bounds over the norms, clipped to DAQP's infinity.
         unit_upper: Out: the upper bounds over the norms, clipped likewise.
         norms: Out: the row norms, shape (m,).
+        fixed: Scratch, shape (2, m): the ``l = u`` rows and their levels.
+        scratch: Scratch, shape (2, k, k), ``k = min(m, n)``: the Cholesky
+            factor and a block's inverse.
 
     Returns:
         :data:`READY`, :data:`OUT_OF_RANGE` or :data:`NOT_CERTIFIED`.
     """
     n = M.shape[1]
-    fixed = np.empty(M.shape[0], dtype=np.int64)
-    count = _scale_rows(M, lower, upper, norm_range, unit, unit_lower, unit_upper, norms, fixed)
+    count = _scale_rows(M, lower, upper, level_rows, norm_range, unit, unit_lower, unit_upper,
+                        norms, fixed)
     if count < 0:
         return OUT_OF_RANGE
     if not certify:
         return READY
-    if identity_level >= 0 and count >= n and _scaled_identity(M, fixed[count - n:count]):
-        if row_level[fixed[count - n]] == identity_level and (
-            count == n or row_level[fixed[count - n - 1]] != identity_level
+    if identity_level >= 0 and count >= n and _scaled_identity(M, fixed[0, count - n:count]):
+        if fixed[1, count - n] == identity_level and (
+            count == n or fixed[1, count - n - 1] != identity_level
         ):
             count -= n
     if count == 0:
@@ -82,15 +88,18 @@ def prepare(
         return NOT_CERTIFIED
     # Cholesky factor of the Gram matrix of the equality rows, as the stack holds
     # them: the spread is that of each level's own rows, as the rewriting judges it.
-    L = np.zeros((count, count))
-    if not _cholesky(M, fixed[:count], L):
+    L = scratch[0]
+    _gram(M, fixed[0], count, L)
+    if not _cholesky(L, count):
         return NOT_CERTIFIED
     start = 0
     while start < count:
         stop = start
-        while stop < count and row_level[fixed[stop]] == row_level[fixed[start]]:
+        while stop < count and fixed[1, stop] == fixed[1, start]:
             stop += 1
-        if stop - start > 1 and not _spread_below(L[start:stop, start:stop], condition_limit):
+        if stop - start > 1 and not _spread_below(
+            L[start:stop, start:stop], condition_limit, scratch[1]
+        ):
             return NOT_CERTIFIED
         start = stop
     return READY
@@ -98,42 +107,81 @@ def prepare(
 
 @numba.njit(cache=True, nogil=True)
 def _scale_rows(
-    M: Array, lower: Array, upper: Array, norm_range: tuple[float, float], unit: Array,
-    unit_lower: Array, unit_upper: Array, norms: Array, fixed: npt.NDArray[np.int64],
+    M: Array, lower: Array, upper: Array, level_rows: npt.NDArray[np.int64],
+    norm_range: tuple[float, float], unit: Array, unit_lower: Array, unit_upper: Array,
+    norms: Array, fixed: npt.NDArray[np.int64],
 ) -> int:  # pragma: no cover - compiled
-    """:func:`prepare`'s scaling; the ``l = u`` rows' indices into ``fixed``.
+    """:func:`prepare`'s scaling; the ``l = u`` rows and their levels into ``fixed``.
 
     Returns:
         Their count, or -1 for a row norm out of range.
     """
     count = 0
-    for i in range(M.shape[0]):
-        total = 0.0
-        for j in range(M.shape[1]):
-            total += M[i, j] * M[i, j]
-        size = math.sqrt(total)
-        if not (norm_range[0] < size < norm_range[1]):
-            return -1
-        norms[i] = size
-        inverse = 1.0 / size
-        for j in range(M.shape[1]):
-            unit[i, j] = M[i, j] * inverse
-        unit_lower[i] = max(lower[i] * inverse, -_INF)
-        unit_upper[i] = min(upper[i] * inverse, _INF)
-        if lower[i] == upper[i]:
-            fixed[count] = i
-            count += 1
+    for k in range(level_rows.shape[0]):
+        for i in range(level_rows[k, 0], level_rows[k, 2]):
+            if i < level_rows[k, 1]:
+                upper[i] = lower[i]
+            total = 0.0
+            for j in range(M.shape[1]):
+                total += M[i, j] * M[i, j]
+            size = math.sqrt(total)
+            if not (norm_range[0] < size < norm_range[1]):
+                return -1
+            norms[i] = size
+            inverse = 1.0 / size
+            for j in range(M.shape[1]):
+                unit[i, j] = M[i, j] * inverse
+            unit_lower[i] = max(lower[i] * inverse, -_INF)
+            unit_upper[i] = min(upper[i] * inverse, _INF)
+            if lower[i] == upper[i]:
+                fixed[0, count] = i
+                fixed[1, count] = k
+                count += 1
     return count
 
 
 @numba.njit(cache=True, nogil=True)
-def _cholesky(M: Array, rows: npt.NDArray[np.int64], L: Array) -> bool:  # pragma: no cover
-    """The lower Cholesky factor of ``M[rows] M[rows]^T`` into ``L``; ``False`` if not PD."""
-    for a in range(rows.size):
-        for b in range(a + 1):
+def _gram(M: Array, rows: npt.NDArray[np.int64], count: int, G: Array) -> None:  # pragma: no cover
+    """The lower triangle of ``M[rows[:count]] M[rows[:count]]^T`` into ``G``.
+
+    Four entries of a row at a time (one pass over the columns); each is
+    still summed over the columns in order, so the bits are those of one
+    dot product after another.
+    """
+    n = M.shape[1]
+    for a in range(count):
+        ra = rows[a]
+        b = 0
+        while b + 3 <= a:
+            r0, r1, r2, r3 = rows[b], rows[b + 1], rows[b + 2], rows[b + 3]
+            t0 = t1 = t2 = t3 = 0.0
+            for j in range(n):
+                v = M[ra, j]
+                t0 += v * M[r0, j]
+                t1 += v * M[r1, j]
+                t2 += v * M[r2, j]
+                t3 += v * M[r3, j]
+            G[a, b], G[a, b + 1], G[a, b + 2], G[a, b + 3] = t0, t1, t2, t3
+            b += 4
+        while b <= a:
+            rb = rows[b]
             total = 0.0
-            for j in range(M.shape[1]):
-                total += M[rows[a], j] * M[rows[b], j]
+            for j in range(n):
+                total += M[ra, j] * M[rb, j]
+            G[a, b] = total
+            b += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _cholesky(L: Array, count: int) -> bool:  # pragma: no cover - compiled
+    """The lower Cholesky factor of the Gram matrix in ``L[:count, :count]``, in place.
+
+    Returns:
+        ``False`` if it is not positive definite.
+    """
+    for a in range(count):
+        for b in range(a + 1):
+            total = L[a, b]
             for c in range(b):
                 total -= L[a, c] * L[b, c]
             if a == b:
@@ -146,13 +194,14 @@ def _cholesky(M: Array, rows: npt.NDArray[np.int64], L: Array) -> bool:  # pragm
 
 
 @numba.njit(cache=True, nogil=True)
-def _spread_below(T: Array, limit: float) -> bool:  # pragma: no cover - compiled
+def _spread_below(T: Array, limit: float, scratch: Array) -> bool:  # pragma: no cover
     """Whether ``||T||_F ||T^-1||_F < limit`` for a lower-triangular ``T``.
 
     The product bounds the spread of ``T``'s singular values, ``sigma_max / sigma_min``.
+    ``scratch`` (at least ``T``'s shape) takes the inverse's lower triangle.
     """
     size = T.shape[0]
-    inverse = np.zeros((size, size))
+    inverse = scratch
     block_norm = inverse_norm = 0.0
     for a in range(size):
         inverse[a, a] = 1.0 / T[a, a]
@@ -186,6 +235,10 @@ UNEQUAL = 1
 """Only equality rows leave a residual, of unequal norms: re-weighing mends it."""
 VIOLATED = 2
 """A violated inequality row with a norm of its own (or any, in a re-weighed level)."""
+MET = -1
+""":func:`judge`'s code of a met level (its weights are moot)."""
+NOT_FINITE = 3
+""":func:`judge`: some residual or scale is not finite."""
 
 
 @numba.njit(cache=True, nogil=True)
@@ -242,7 +295,7 @@ def judge(
     r: Array,
     results: Array,
     codes: npt.NDArray[np.int64],
-) -> bool:  # pragma: no cover - compiled; tested through its results
+) -> int:  # pragma: no cover - compiled; tested through its results
     """Each level's residuals and scale at ``x``, and how DAQP weighed the unmet ones.
 
     Args:
@@ -261,13 +314,18 @@ def judge(
         results: Out, shape (L, 3): ``||A x - b||``, ``||viol(C x)||`` and the
             scale ``||A||_F ||x|| + ||b|| + ||C||_F ||x|| + ||clip(C x)||``
             (:func:`hqp.solution.make_solution`'s).
-        codes: Out, shape (L,): -1 for a met level, else :func:`weights`' code.
+        codes: Out, shape (L,): :data:`MET` for a met level, else :func:`weights`' code.
 
     Returns:
-        Whether every sum was finite.
+        The largest code (:data:`MET` if every level is met), or
+        :data:`NOT_FINITE` when some sum is not finite.
     """
     m, n = M.shape
-    x_norm = math.sqrt(np.sum(x * x))
+    largest = MET
+    x_norm = 0.0
+    for j in range(n):  # in order, as np.sum(x * x) sums, without its temporary
+        x_norm += x[j] * x[j]
+    x_norm = math.sqrt(x_norm)
     for i in range(m):
         value = 0.0
         for j in range(n):
@@ -289,13 +347,14 @@ def judge(
                 scale += math.sqrt(rows) * x_norm + math.sqrt(kept)
         results[k, 2] = scale
         if not (math.isfinite(results[k, 0] + results[k, 1]) and math.isfinite(scale)):
-            return False
+            return NOT_FINITE
         if math.hypot(results[k, 0], results[k, 1]) <= tolerances[0] * scale:
-            codes[k] = -1
+            codes[k] = MET
         else:
             codes[k] = weights(y, r, norms, level_rows[k, 0], level_rows[k, 1],
                                level_rows[k, 2], tolerances[1], tolerances[2], mixed[k])
-    return True
+        largest = max(largest, codes[k])
+    return largest
 
 
 @numba.njit(cache=True, nogil=True)
