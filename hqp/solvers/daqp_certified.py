@@ -49,13 +49,14 @@ not) is kept per structure in a :class:`StructureCache`.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any, NamedTuple
 
 import daqp
 import numpy as np
 import numpy.typing as npt
 
-from hqp.solution import LevelResult, Status, bound_violation
+from hqp.solution import LevelResult, Solution, Status, bound_violation
 from hqp.solvers.level_qp import qp_budget
 from hqp.stack import Stack
 
@@ -76,26 +77,11 @@ EQUAL_NORMS = 1e-12
 
 _TOLERANCES = (MET_TOLERANCE, ZERO_RESIDUAL, EQUAL_NORMS)
 
+SOLVER_NAME = "daqp-hierarchical"
+"""The solver that reports the certified solutions."""
+
 NORM_RANGE = (1e-100, 1e100)
 """Row norms the certified path takes; rows outside go to the rewriting path."""
-
-
-class Certified(NamedTuple):
-    """A certified point and what :class:`hqp.Solution` reports of it.
-
-    Attributes:
-        x: The point, shape (n,), read-only.
-        levels: Each level's residuals at ``x``.
-        status: Whether every level is met (the solver's tolerance).
-        bound_violation: ``||viol(x)||`` of the hard bounds.
-        extras: DAQP's exit flag and iterations, ``certified: True``.
-    """
-
-    x: Array
-    levels: tuple[LevelResult, ...]
-    status: Status
-    bound_violation: float
-    extras: dict[str, Any]
 
 
 class _Structure(NamedTuple):
@@ -210,7 +196,8 @@ def certified_solve(
     settings: dict[str, Any],
     condition_limit: float,
     tolerance: float,
-) -> Certified | None:
+    start: float,
+) -> Solution | None:
     """DAQP on the stack's own rows, if its point can be certified (module docstring).
 
     Args:
@@ -220,15 +207,18 @@ def certified_solve(
             (:func:`~hqp.solvers.level_qp.qp_budget`) unless they give one.
         condition_limit: Largest certified spread of a level's projected singular values.
         tolerance: The solver's residual tolerance (relative), for the status.
+        start: ``time.perf_counter()`` at the start of the solve [s].
 
     Returns:
-        The certified point, or ``None``.
+        daqp-hierarchical's solution at the certified point (``x`` read-only;
+        extras: DAQP's exit flag and iterations, ``certified: True``), or ``None``.
     """
     global daqp_kernels  # noqa: PLW0603 - numba is imported on the first certified solve
     if daqp_kernels is None:
         from hqp.solvers import daqp_kernels
     levels = stack.levels
-    key = (stack.n, stack.has_bounds, tuple([(lv.A.shape[0], lv.C.shape[0]) for lv in levels]))
+    bounds = (stack.lb is not None or stack.ub is not None) and stack.has_bounds
+    key = (stack.n, bounds, tuple([(lv.A.shape[0], lv.C.shape[0]) for lv in levels]))
     structure = cache.get(key, settings)
     if structure.rows == 0:
         return None
@@ -273,9 +263,10 @@ def certified_solve(
         del cache.reweigh[key]
     x.setflags(write=False)
     extras = {"exitflag": exitflag, "iterations": iterations, "augmented_levels": (),
-              "certified": True, "reweighed_levels": tuple(sorted(reweighed))}
-    return Certified(x, results, Status.OPTIMAL if met else Status.RESIDUAL,
-                     bound_violation(stack, x), extras)
+              "certified": True, "reweighed_levels": tuple(sorted(reweighed)) if reweighed else ()}
+    return Solution(x, results, Status.OPTIMAL if met else Status.RESIDUAL,
+                    time.perf_counter() - start, SOLVER_NAME,
+                    bound_violation(stack, x) if bounds else 0.0, extras)
 
 
 _NONE: frozenset[int] = frozenset()
@@ -389,8 +380,12 @@ def _judged(
     for level, (eq, ineq, scale) in zip(stack.levels, buffers.results.tolist(), strict=True):
         residual = math.hypot(eq, ineq)
         met = met and residual <= tolerance * scale
-        results.append(LevelResult(level.name, residual, eq, ineq))
+        # tuple.__new__: the NamedTuple without its Python-level __new__ (same fields).
+        results.append(_new_tuple(LevelResult, (level.name, residual, eq, ineq)))
     return tuple(results), met
+
+
+_new_tuple = tuple.__new__
 
 
 def _unmet(codes: npt.NDArray[np.int64]) -> frozenset[int]:

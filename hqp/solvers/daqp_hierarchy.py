@@ -70,7 +70,7 @@ from hqp.solvers.cascade_options import (
     checked_damping,
     damping_per_level,
 )
-from hqp.solvers.daqp_certified import StructureCache, certified_solve
+from hqp.solvers.daqp_certified import SOLVER_NAME, StructureCache, certified_solve
 from hqp.solvers.daqp_level import DaqpLevelBackend
 from hqp.solvers.daqp_rows import RANK_TOLERANCE, mixed_rows, orthogonal_rows, rows_outside
 from hqp.solvers.level_qp import qp_budget
@@ -147,7 +147,7 @@ class DaqpHierarchicalSolver:
         supports_inequalities: ``True``: inequality rows are soft levels of DAQP's hierarchy.
     """
 
-    name = "daqp-hierarchical"
+    name = SOLVER_NAME
     supports_inequalities = True
 
     def __init__(
@@ -187,20 +187,13 @@ class DaqpHierarchicalSolver:
             SolverOptionError: ``damping`` has neither one entry nor one per level.
         """
         start = time.perf_counter()
-        key = (self.damping, len(stack.levels))
-        damping = self._per_level.get(key)
-        if damping is None:
-            damping = self._per_level[key] = damping_per_level(*key, self.name)
-        if self.certify and not any(damping):
-            certified = certified_solve(
-                stack, self._structures, self.settings, CONDITION_LIMIT, self.residual_tolerance
-            )
+        # A float damping of 0 (the default) leaves every level undamped, at no cost.
+        if self.certify and (self.damping == 0.0 or not any(self._damping(stack))):
+            certified = certified_solve(stack, self._structures, self.settings,
+                                        CONDITION_LIMIT, self.residual_tolerance, start)
             if certified is not None:
-                return Solution(
-                    certified.x, certified.levels, certified.status,
-                    time.perf_counter() - start, self.name, certified.bound_violation,
-                    certified.extras,
-                )
+                return certified
+        damping = self._damping(stack)
         blocks = _level_blocks(stack, damping, self.rank_tolerance)
         ill = [k for k, block in enumerate(blocks) if block is not None and block.ill_conditioned]
         if ill:
@@ -222,6 +215,14 @@ class DaqpHierarchicalSolver:
             tolerance=self.residual_tolerance,
             extras={**info, "augmented_levels": tuple(sorted(augmented))},
         )
+
+    def _damping(self, stack: Stack) -> tuple[float, ...]:
+        """``epsilon_k`` per level of ``stack`` (kept per level count)."""
+        key = (self.damping, len(stack.levels))
+        damping = self._per_level.get(key)
+        if damping is None:
+            damping = self._per_level[key] = damping_per_level(*key, self.name)
+        return damping
 
     def _cascade_fallback(self, stack: Stack, start: float, **why: Any) -> Solution:
         """The stack through the cascade with DAQP level QPs.
