@@ -256,3 +256,28 @@ def test_mix_kernel_keeps_the_residual_with_rows_of_one_norm():
     for x in rng.standard_normal((5, 7)):
         np.testing.assert_allclose(np.linalg.norm(out_M[:8] @ x - out_low[:8]),
                                    np.linalg.norm(A @ x - b), rtol=1e-12)
+
+
+def test_a_reused_solver_answers_as_a_fresh_one_on_each_stack_of_one_structure():
+    # The rows go into per-structure buffers that every solve overwrites: nothing
+    # of the previous stack may remain (an equality row's upper bound, l = u rows).
+    rng = np.random.default_rng(3)
+    reused, compared = DaqpHierarchicalSolver(), 0
+    for _ in range(40):
+        n = 6
+        lower = rng.uniform(-1.0, 0.0, 3)
+        upper = lower + rng.uniform(0.0, 1.0, 3)
+        upper[1] = lower[1]  # an l = u row: an equality of its level
+        stack = hqp.Stack([
+            hqp.Level([hqp.Inequality(rng.standard_normal((3, n)), lower, upper)]),
+            hqp.Level([hqp.Equality(rng.standard_normal((2, n)), rng.standard_normal(2)),
+                       hqp.Inequality(rng.standard_normal((2, n)), -np.ones(2), np.ones(2))]),
+            hqp.Level([hqp.Equality(rng.standard_normal((3, n)), rng.standard_normal(3))]),
+        ])
+        again, fresh = reused.solve(stack), DaqpHierarchicalSolver().solve(stack)
+        assert again.extras.get("certified") == fresh.extras.get("certified")
+        if again.extras.get("reweighed_levels") == fresh.extras.get("reweighed_levels"):
+            compared += again.extras.get("certified", False)
+            np.testing.assert_array_equal(again.x, fresh.x)
+            assert again.levels == fresh.levels
+    assert compared > 20
