@@ -7,7 +7,8 @@ import pytest
 import robot_models as rm
 
 import hqp
-from hqp.tasks import POSITION_ONLY
+from hqp.tasks import POSITION_ONLY, _pair_geometry
+from hqp.tasks._pair_geometry import translations_view
 
 INEQUALITY_SOLVERS = [s for s in ("proxsuite", "daqp-hierarchical") if s in hqp.available_solvers()]
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -257,7 +258,7 @@ def _every_pair_read(task):
     """The same task with its broad phase off: every pair's distance is read."""
     reference = copy.copy(task)
     reference._broad_phase = copy.copy(task._broad_phase)
-    reference._broad_phase.lower_bounds = lambda data: np.full(task.pair_indices.size, -np.inf)
+    reference._broad_phase.near_pairs = lambda data, reach: np.arange(task.pair_indices.size)
     reference._near = None
     return reference
 
@@ -276,6 +277,9 @@ def test_broad_phase_bounds_hold_and_rows_are_unchanged(box_system, max_rows):
         distances = task.compute_value(configuration)
         bounds = task._broad_phase.lower_bounds(configuration.geometry_data)
         assert (bounds <= distances + 1e-9).all()  # a lower bound of coal's distance
+        near = task._broad_phase.near_pairs(configuration.geometry_data, task._reach)
+        # the square-root-free test reads the pairs the bounds select (none is near the edge)
+        np.testing.assert_array_equal(near, np.flatnonzero(bounds < task.influence_distance + 1e-4))
         rows, expected = task.compute_rows(configuration), reference.compute_rows(configuration)
         np.testing.assert_array_equal(rows.C, expected.C)
         np.testing.assert_array_equal(rows.lower, expected.lower)
@@ -307,3 +311,38 @@ def test_broad_phase_on_the_planner_rows_of_six_pa10():
         np.testing.assert_array_equal(rows.lower, expected.lower)
         assert task.smallest_distance(configuration) == configuration.distances.min()
     assert task._near.near.size < 0.5 * task.pair_indices.size
+
+
+def test_translations_view_follows_the_geometry_placements(box_system):
+    model, geometry = box_system.model, box_system.geometry_model
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    placements = configuration.geometry_data.oMg
+    view = translations_view(placements)
+    assert view is not None and not view.flags.writeable
+    rng = np.random.default_rng(8)
+    for _ in range(3):  # pinocchio refreshes the placements in place: the view follows
+        configuration.update(rm.random_configuration(model, rng))
+        expected = np.array([placement.translation for placement in placements])
+        np.testing.assert_array_equal(view, expected)
+    assert translations_view([pin.SE3.Random(), pin.SE3.Random()]) is None  # not a vector
+
+
+def test_broad_phase_without_the_view_selects_the_same_pairs(box_system, monkeypatch):
+    model, geometry = box_system.model, box_system.geometry_model
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=0.15)
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    rng = np.random.default_rng(9)
+    states = [rm.random_configuration(model, rng) for _ in range(5)]
+    viewed = []
+    for q in states:
+        configuration.update(q)
+        data = configuration.geometry_data
+        viewed.append((task._broad_phase.lower_bounds(data),
+                       task._broad_phase.near_pairs(data, task._reach)))
+    monkeypatch.setattr(_pair_geometry, "translations_view", lambda placements: None)
+    read = hqp.CollisionAvoidance(model, geometry, influence_distance=0.15)
+    for q, (bounds, near) in zip(states, viewed, strict=True):
+        configuration.update(q)
+        data = configuration.geometry_data
+        np.testing.assert_array_equal(read._broad_phase.lower_bounds(data), bounds)
+        np.testing.assert_array_equal(read._broad_phase.near_pairs(data, read._reach), near)

@@ -5,8 +5,9 @@ signed distance of two shapes is at least ``|c_1 - c_2| - R_1 - R_2`` (if the sp
 apart the shapes are at least that far apart; if they overlap, moving one sphere along the
 line of centres by ``R_1 + R_2 - |c_1 - c_2|`` separates them, so no penetration is deeper).
 :meth:`SphereBroadPhase.lower_bounds` gives that bound for every pair from the geometry
-placements pinocchio computed, in a few array operations: a pair whose bound is at least a
-threshold has a distance of at least the threshold, and its coal result need not be read.
+placements pinocchio computed, in a few array operations on a view of them: a pair whose
+bound is at least a threshold has a distance of at least the threshold, and its coal result
+need not be read.
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ def bounding_sphere(shape: coal.CollisionGeometry) -> tuple[Array, float]:
 class SphereBroadPhase:
     """Lower bounds on the distances of chosen collision pairs of one geometry model.
 
+    The sphere centres are read from the geometry placements in one array operation:
+    :func:`translations_view` views ``geometry_data.oMg`` as one array, made once per
+    geometry data (pinocchio refreshes the data's placements in place).
+
     Attributes:
         geometry_model: The geometry model the spheres are of.
     """
@@ -57,17 +62,16 @@ class SphereBroadPhase:
         self._first = np.array([p.first for p in pairs], dtype=np.intp)
         self._second = np.array([p.second for p in pairs], dtype=np.intp)
         used = np.unique(np.concatenate([self._first, self._second])).tolist()
-        self._centres = np.zeros((geometry_model.ngeoms, 3))
         radii = np.zeros(geometry_model.ngeoms)
-        self._moving: list[tuple[int, Array | None]] = []
+        # Geometries whose sphere is not centred on their frame (coal's AABB of a mesh).
+        self._offsets: list[tuple[int, Array]] = []
         for g in used:
             centre, radii[g] = bounding_sphere(objects[g].geometry)
-            offset = centre if centre.any() else None
-            if objects[g].parentJoint == 0:  # fixed in the world: its centre never moves
-                self._centres[g] = objects[g].placement.act(centre)
-            else:
-                self._moving.append((g, offset))
+            if centre.any():
+                self._offsets.append((g, centre))
         self._radius_sum = radii[self._first] + radii[self._second]
+        self._data: pin.GeometryData | None = None
+        self._translations: Array | None = None
 
     def lower_bounds(self, geometry_data: pin.GeometryData) -> Array:
         """``|c_1 - c_2| - R_1 - R_2`` of each pair at the placements of ``geometry_data``.
@@ -78,12 +82,90 @@ class SphereBroadPhase:
         Returns:
             The bounds, shape (P,) [m].
         """
-        centres, placements = self._centres, geometry_data.oMg
-        for g, offset in self._moving:
-            placement = placements[g]
-            centres[g] = placement.translation if offset is None else placement.act(offset)
+        centres = self._centres(geometry_data)
         difference = centres[self._first] - centres[self._second]
         return np.sqrt(np.einsum("ij,ij->i", difference, difference)) - self._radius_sum
+
+    def reach(self, threshold: Array) -> Array:
+        """What :meth:`near_pairs` compares with: ``(threshold + MARGIN + R_1 + R_2)^2``.
+
+        Args:
+            threshold: Per pair, shape (P,) [m].
+
+        Returns:
+            The squared centre distance below which each pair's bound is below its
+            threshold plus :data:`MARGIN`, shape (P,) [m^2] (-1 where no bound is).
+        """
+        limit = threshold + MARGIN + self._radius_sum
+        reach = np.where(limit > 0.0, limit * limit, -1.0)
+        reach.setflags(write=False)
+        return reach
+
+    def near_pairs(self, geometry_data: pin.GeometryData, reach: Array) -> npt.NDArray[np.intp]:
+        """The pairs whose bound is below their threshold plus :data:`MARGIN`.
+
+        ``lower_bounds(geometry_data) < threshold + MARGIN`` without the square roots:
+        the squared centre distances against :meth:`reach` (up to rounding, far below
+        the margin).
+
+        Args:
+            geometry_data: Data of :attr:`geometry_model` with updated placements.
+            reach: :meth:`reach` of the thresholds, shape (P,) [m^2].
+
+        Returns:
+            Their indices, in pair order.
+        """
+        centres = self._centres(geometry_data).T  # (3, geometries): coordinate rows
+        difference = centres.take(self._first, axis=1)
+        difference -= centres.take(self._second, axis=1)
+        difference *= difference
+        squared = difference[0] + difference[1]
+        squared += difference[2]
+        return np.flatnonzero(squared < reach)
+
+    def _centres(self, geometry_data: pin.GeometryData) -> Array:
+        """The spheres' centres in the world, shape (geometries, 3) [m]."""
+        if geometry_data is not self._data:  # kept: it owns the placements viewed
+            self._translations = translations_view(geometry_data.oMg)
+            self._data = geometry_data
+        centres = self._translations
+        if centres is None:
+            centres = np.array([placement.translation for placement in geometry_data.oMg])
+        if self._offsets:
+            centres = centres.copy()
+            placements = geometry_data.oMg
+            for g, offset in self._offsets:
+                centres[g] = placements[g].act(offset)
+        return centres
+
+
+def translations_view(placements: pin.StdVec_SE3) -> Array | None:
+    """The translations of a vector of placements as one read-only view, shape (N, 3) [m].
+
+    A view of the vector's own storage, which follows the placements as pinocchio refreshes
+    them in place: a ``std::vector``'s elements are contiguous, and eigenpy's
+    ``translation`` is a view into its element. Checked here: the translations must be views
+    at one stride, and the view must read what they read. The caller keeps the owner of
+    ``placements`` alive while it uses the view, and does not resize the vector.
+
+    Returns:
+        The view, or ``None`` when ``placements`` is not such a vector or its storage is
+        not laid out so (fewer than two placements, or copies): then read the
+        translations one by one.
+    """
+    if not isinstance(placements, pin.StdVec_SE3):
+        return None
+    views = [placement.translation for placement in placements]
+    if len(views) < 2 or views[0].flags.owndata:
+        return None
+    first = views[0]
+    steps = np.diff([view.__array_interface__["data"][0] for view in views])
+    if first.strides != (first.itemsize,) or steps[0] <= 0 or (steps != steps[0]).any():
+        return None
+    view = np.lib.stride_tricks.as_strided(
+        first, shape=(len(views), 3), strides=(int(steps[0]), first.itemsize), writeable=False
+    )
+    return view if np.array_equal(view, np.array(views)) else None
 
 
 MARGIN = 1e-4
@@ -106,19 +188,15 @@ class NearDistances:
         self.q, self.near, self.distances = q, near, distances
 
     @classmethod
-    def read(
-        cls, q: Array, bounds: Array, threshold: Array, results: list
-    ) -> NearDistances:
-        """Read coal's distance of each pair whose bound is below its threshold.
+    def read(cls, q: Array, near: npt.NDArray[np.intp], results: list) -> NearDistances:
+        """Read coal's distance of the pairs ``near`` (:meth:`SphereBroadPhase.near_pairs`).
 
         Args:
             q: The configuration array the results are of.
-            bounds: :meth:`SphereBroadPhase.lower_bounds`, shape (P,) [m].
-            threshold: Per pair, shape (P,) [m].
+            near: Indices of the pairs to read, in pair order.
             results: The pairs' ``coal.DistanceResult``, in row order.
         """
-        near = np.flatnonzero(bounds < threshold + MARGIN)
-        distances = np.full(bounds.size, np.inf)
+        distances = np.full(len(results), np.inf)
         distances[near] = [results[k].min_distance for k in near.tolist()]
         return cls(q, near, distances)
 

@@ -332,6 +332,7 @@ class CollisionAvoidance(PairDistanceTask):
         self._upper = np.full(len(self._pair_list), np.inf)
         self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
         self._broad_phase = SphereBroadPhase(geometry_model, self._pair_list)
+        self._reach = self._broad_phase.reach(self.influence_distance)
         self._near: NearDistances | None = None
         for array in (self.safety_distance, self.influence_distance, self._upper):
             array.setflags(write=False)
@@ -451,8 +452,8 @@ class CollisionAvoidance(PairDistanceTask):
         if near is not None and near.q is configuration.q:
             return near
         if configuration.geometry_model is self._broad_phase.geometry_model:
-            bounds = self._broad_phase.lower_bounds(configuration.geometry_data)
-            near = NearDistances.read(configuration.q, bounds, self.influence_distance, results)
+            near_pairs = self._broad_phase.near_pairs(configuration.geometry_data, self._reach)
+            near = NearDistances.read(configuration.q, near_pairs, results)
         else:
             distances = self._pair_distances(configuration)
             near = NearDistances(configuration.q, np.arange(distances.size), distances)
