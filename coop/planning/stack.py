@@ -22,6 +22,7 @@ rows; the force reference is the one the settings name
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -118,6 +119,12 @@ class PlanningStack:
         self.waypoints = scenario.waypoints
         self.waypoint = 0
         self._commanded = np.zeros(6)  # last commanded goal-error rate, J_goal qdot [m/s, rad/s]
+        # (part of the goal rows, speed cap, largest change of the rate in one step)
+        dt = settings.dt
+        self._rate_limits = (
+            (slice(0, 3), settings.max_linear_speed, settings.max_linear_acceleration * dt),
+            (slice(3, 6), settings.max_angular_speed, settings.max_angular_acceleration * dt),
+        )
         self.goal = None
         self._builder: hqp.StackBuilder | None = None
         if system.object is not None and self.waypoints:
@@ -226,21 +233,15 @@ class PlanningStack:
 
     def _goal_target(self, configuration: hqp.Configuration) -> tuple[Array, Array]:
         """The goal rows' ``(J, target)`` of :meth:`goal_rows`; the rate limiter moves on."""
-        settings = self.settings
         error, jacobian = self.goal.compute_error_and_jacobian(configuration)  # one placement
-        target = -settings.goal_gain * error
+        target = -self.settings.goal_gain * error
         commanded = self._commanded
-        limits = (
-            (slice(0, 3), settings.max_linear_speed, settings.max_linear_acceleration),
-            (slice(3, 6), settings.max_angular_speed, settings.max_angular_acceleration),
-        )
-        for part, speed, acceleration in limits:
-            norm = float(np.linalg.norm(target[part]))
+        for part, speed, largest in self._rate_limits:
+            norm = _norm(target[part])
             if norm > speed:
                 target[part] *= speed / norm
             change = target[part] - commanded[part]
-            step = float(np.linalg.norm(change))
-            largest = acceleration * settings.dt
+            step = _norm(change)
             if step > largest:
                 target[part] = commanded[part] + change * (largest / step)
         self._commanded = target
@@ -412,3 +413,8 @@ class _GoalRows(hqp.EqualityTask):
         jacobian, target = self._planning._goal_target(configuration)
         A[...] = jacobian
         b[...] = target
+
+
+def _norm(vector: Array) -> float:
+    """``np.linalg.norm`` of a contiguous vector, the same number without its wrapper's cost."""
+    return math.sqrt(vector.dot(vector))

@@ -206,9 +206,9 @@ class PairDistanceTask(InequalityTask):
         count = rows.size
         every = count == len(results)  # then rows is arange(count): skip the gathers
         selected = results if every else [results[k] for k in rows.tolist()]
-        points = np.concatenate(
+        points = np.array(  # p1 of every pair, then p2: shape (2 count, 3)
             [r.getNearestPoint1() for r in selected] + [r.getNearestPoint2() for r in selected]
-        ).reshape(2 * count, 3)  # p1 of every pair, then p2
+        )
         distance = distances if every else distances[rows]
         if np.abs(distance).min() >= _CONTACT_DISTANCE:
             normal = (points[count:] - points[:count]) / distance[:, None]
@@ -221,8 +221,8 @@ class PairDistanceTask(InequalityTask):
         world_jacobian = configuration.data.J  # (6, nv), spatial velocities at the world origin
         weights = np.concatenate([world_jacobian[:3], _CROSS @ world_jacobian[3:]])
         point_rows = np.concatenate([normals, outer], axis=1) @ weights
-        support_1 = self._support_1 if every else self._support_1[rows]
-        support_2 = self._support_2 if every else self._support_2[rows]
+        support_1 = self._support_1 if every else self._support_1.take(rows, axis=0)
+        support_2 = self._support_2 if every else self._support_2.take(rows, axis=0)
         return point_rows[count:] * support_2 - point_rows[:count] * support_1
 
     def compute_value(self, configuration: Configuration) -> Array:

@@ -27,6 +27,8 @@ from hqp.tasks.task import EqualityTask
 
 Array = npt.NDArray[np.float64]
 
+_LOCAL = pin.ReferenceFrame.LOCAL
+
 POSITION_ONLY = (True, True, True, False, False, False)
 """Mask of a position-only :class:`FrameTask`."""
 
@@ -263,7 +265,8 @@ class FrameTask(PoseTask):
         self.set_target(configuration.get_transform_frame_to_world(self.frame_id))
 
     def _transform_frame_to_reference(self, configuration: Configuration) -> pin.SE3:
-        return configuration.get_transform_frame_to_world(self.frame_id)
+        # The data's own placement, not a copy: it is only multiplied into a new one.
+        return configuration.data.oMf[self.frame_id]
 
     def _frame_jacobian(self, configuration: Configuration) -> Array:
-        return configuration.get_frame_jacobian(self.frame_id)
+        return pin.getFrameJacobian(configuration.model, configuration.data, self.frame_id, _LOCAL)
