@@ -326,3 +326,44 @@ def test_two_stage_execution_feeds_forward_the_plans_own_object_acceleration(
     plan_v = result.plans[0].v[:5][:, system.object_v]
     expected = np.diff(np.vstack([np.zeros(6), plan_v]), axis=0) / planner.settings.dt
     np.testing.assert_allclose(np.array(accelerations), expected, rtol=1e-12, atol=1e-12)
+
+
+def _rate_limited_reference(target, commanded, settings):
+    """The goal-rate limiter written out with np.linalg.norm (the definition)."""
+    target = target.copy()
+    limits = (
+        (slice(0, 3), settings.max_linear_speed, settings.max_linear_acceleration),
+        (slice(3, 6), settings.max_angular_speed, settings.max_angular_acceleration),
+    )
+    for part, speed, acceleration in limits:
+        norm = float(np.linalg.norm(target[part]))
+        if norm > speed:
+            target[part] *= speed / norm
+        change = target[part] - commanded[part]
+        step = float(np.linalg.norm(change))
+        largest = acceleration * settings.dt
+        if step > largest:
+            target[part] = commanded[part] + change * (largest / step)
+    return target
+
+
+@pytest.mark.parametrize("acceleration", [1e-9, 0.05, 1e9])  # always, sometimes, never capped
+def test_goal_rows_rate_limiter_equals_its_definition_to_the_last_bit(near_goal, acceleration):
+    settings = PlannerSettings(
+        max_linear_acceleration=acceleration, max_angular_acceleration=acceleration,
+        max_linear_speed=0.02, max_angular_speed=0.05,
+    ).resolved(near_goal)
+    planning = PlanningStack(near_goal, settings)
+    system = near_goal.system
+    rng = np.random.default_rng(13)
+    commanded = np.zeros(6)
+    configuration = system.configuration(near_goal.q0)
+    for _ in range(6):
+        q = pin.integrate(system.model, near_goal.q0, rng.normal(size=system.nv) * 0.05)
+        configuration.update(q)
+        rows = planning.goal_rows(configuration)
+        error = planning.goal.compute_error(configuration)
+        expected = _rate_limited_reference(-settings.goal_gain * error, commanded, settings)
+        np.testing.assert_array_equal(rows.b, expected)
+        np.testing.assert_array_equal(rows.A, planning.goal.compute_jacobian(configuration))
+        commanded = expected
