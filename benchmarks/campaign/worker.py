@@ -1,4 +1,4 @@
-"""``python -m benchmarks.campaign.worker``: one run in a fresh interpreter.
+"""The campaign's worker process (``python -c WORKER_START``): one run in a fresh interpreter.
 
 Reads ``{"config": ..., "index": I, "method": M}`` (JSON) on stdin and prints the row as one
 JSON line. Every engine runs each task this way (:func:`run_isolated`), and so does a run
@@ -13,8 +13,10 @@ alone, so that a row is bit-identical whichever engine ran it. Two things made r
   not the only one. Every worker therefore starts alike: the same command,
   the same environment (:func:`worker_environment`, nothing inherited), no address-space
   randomisation, the same bytecode (:func:`prepare_workers`), the same numba cache
-  (:func:`warm_up_compiled_kernels`), and no subprocess of its own
-  (``MUJOCO_GL=disable``: see :func:`worker_environment`).
+  (:func:`warm_up_compiled_kernels`), no subprocess of its own
+  (``MUJOCO_GL=disable``: see :func:`worker_environment`), and no entropy from the
+  operating system in numpy's unseeded generators (:data:`WORKER_START`): scipy.stats
+  writes random samples into its docstrings at import, and their lengths moved the heap.
 * The wall clock. The library bounds each level QP by time as well as by iterations
   (``hqp.solvers.level_qp.qp_budget``): proxsuite starts no further fresh attempt once a
   QP's time is spent (``hqp/solvers/proxsuite_backend.py``, ``ProxsuiteBackend.solve``) and
@@ -62,6 +64,31 @@ _QP_BUDGET_USERS = (
     "hqp.solvers.qpsolvers_backend",
 )
 """The library's modules that bound their QPs with ``qp_budget`` (iterations and time)."""
+
+
+FIXED_ENTROPY = 0x5EED_5EED_5EED_5EED_5EED_5EED_5EED_5EED
+"""The entropy numpy's unseeded generators draw in a worker, in place of the OS's."""
+
+WORKER_START = (
+    "import secrets\n"
+    f"secrets.randbits = lambda bits: {FIXED_ENTROPY} % (1 << bits)\n"
+    "from benchmarks.campaign.worker import main\n"
+    "main()\n"
+)
+"""The code a worker process runs (``python -c``): numpy's entropy fixed, then :func:`main`.
+
+``numpy.random.default_rng()`` without a seed draws its entropy from the operating system
+(``secrets.randbits``). ``import scipy.stats`` calls it: it writes a random sample's
+``repr`` into the docstrings of its new distributions (``_generate_example``), so the
+lengths of those strings, and with them every later allocation, differed from one worker to
+the next. Measured on variant 0, iterative: one worker in four to ten gave another last digit
+(final orientation error 0.021615298325951667 against 0.021615298325951472 rad); with the
+OS's random bytes replaced by fixed ones, 10 of 10 agreed. The entropy is fixed before
+numpy binds ``secrets.randbits`` (``numpy.random`` imports it once), and before anything
+imports scipy (the package's ``__init__`` does, through the summary), hence ``-c`` and not
+``-m``. Nothing in a worker needs secret random numbers. Every random draw of a run is
+seeded from ``(seed, index)`` (:func:`benchmarks.campaign.variants.draw_variant`); only what
+nothing seeds changes."""
 
 
 class WorkerDied(RuntimeError):
@@ -137,7 +164,7 @@ def worker_command() -> list[str]:
     and with them the alignment the SIMD reductions see. Linux's ``setarch -R`` turns the
     randomisation off for the worker alone.
     """
-    command = [sys.executable, "-m", "benchmarks.campaign.worker"]
+    command = [sys.executable, "-c", WORKER_START]
     setarch = shutil.which("setarch")
     if sys.platform.startswith("linux") and setarch is not None:
         return [setarch, platform.machine(), "--addr-no-randomize", *command]
@@ -278,10 +305,23 @@ def _test_kill_hook(index: int, method: str) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+def _check_fixed_entropy() -> None:
+    """Refuse to run in a process that did not start with :data:`WORKER_START`."""
+    import numpy.random.bit_generator
+
+    if numpy.random.bit_generator.randbits(128) != FIXED_ENTROPY:
+        raise RuntimeError(
+            "benchmarks.campaign.worker: numpy draws its entropy from the OS in this process, "
+            "so its heap, and a row's last digits, would differ from other workers'; start "
+            "workers with worker_command() (python -c WORKER_START), not python -m"
+        )
+
+
 def main() -> None:
     from benchmarks.campaign.runs import run_task
     from benchmarks.campaign.store import dumps
 
+    _check_fixed_entropy()
     task = json.loads(sys.stdin.read())
     _test_kill_hook(task["index"], task["method"])
     without_wall_clock_qp_limits()
