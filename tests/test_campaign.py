@@ -237,11 +237,12 @@ def _assert_same(value, reference, where):
 def assert_same_rows_or_known_last_digits(rows, expected):
     """:func:`assert_same_rows`, an expected failure where only the last digits differ.
 
-    After hqp's numba kernels landed, rows of one campaign inside the test process
-    sometimes differ in their last digits from another engine's, a resumed campaign's
-    and runs alone (outside it, 12 rows of 12 agreed: docs/campaigns.md, "Not
-    understood"). The rows must still agree to 1e-9 relative, with the same keys,
-    integers, strings and causes.
+    Workers still differ from one another in one known way (docs/campaigns.md,
+    "Bit-identical rows", "What is still not the same"): clarabel (Rust, imported by
+    qpsolvers) takes random hash-map keys from the OS at import, which Python cannot seed
+    (measured: 2 workers of 10 moved a row's last digit; none with those bytes fixed).
+    The rows must still agree to 1e-9 relative, with the same keys, integers, strings and
+    causes.
     """
     try:
         assert_same_rows(rows, expected)
@@ -307,8 +308,7 @@ def test_a_run_alone_gives_the_campaign_row(local_campaign):
     out, _ = local_campaign
     ran = [r for r in read_rows(out) if r["metrics"] is not None]
     assert ran, "no valid variant to compare"
-    # One after the other: two workers started at once from two threads of this process
-    # gave another last digit in one row of four (measured; cause not found).
+    # One after the other (the engines' concurrency is compared by the dask test).
     alone = [run_isolated(short_config(), r["index"], r["method"], timeout=600) for r in ran]
     assert [r["failure_cause"] for r in alone] == [r["failure_cause"] for r in ran]
     assert_same_rows_or_known_last_digits(alone, ran)
@@ -462,6 +462,31 @@ def test_the_worker_bounds_the_qps_by_iterations_only():
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
+
+
+def test_workers_fix_the_entropy_scipy_stats_writes_into_its_docstrings():
+    from benchmarks.campaign.worker import WORKER_START
+
+    fix = WORKER_START.split("from benchmarks")[0]
+    code = "import scipy.stats\nprint(scipy.stats.Normal.__doc__)\n"
+
+    def docstring(source):
+        return subprocess.run([sys.executable, "-c", source], cwd=ROOT, capture_output=True,
+                              text=True, check=True, timeout=120).stdout
+
+    assert docstring(code) != docstring(code)  # a random sample's repr, new in each process
+    assert docstring(fix + code) == docstring(fix + code)
+
+
+def test_a_worker_started_without_the_fixed_entropy_refuses_to_run():
+    from benchmarks.campaign.worker import task_payload
+
+    result = subprocess.run(
+        [sys.executable, "-m", "benchmarks.campaign.worker"], cwd=ROOT, capture_output=True,
+        text=True, timeout=120, input=task_payload(short_config(variants=1), 0, "iterative"),
+    )
+    assert result.returncode != 0 and result.stdout == ""
+    assert "start workers with worker_command() (python -c WORKER_START)" in result.stderr
 
 
 def test_a_run_past_its_time_budget_is_stopped_and_recorded():
