@@ -234,43 +234,6 @@ def _assert_same(value, reference, where):
         assert type(value) is type(reference) and value == reference, where
 
 
-def assert_same_rows_or_known_last_digits(rows, expected):
-    """:func:`assert_same_rows`, an expected failure where only the last digits differ.
-
-    Workers still differ from one another in one known way (docs/campaigns.md,
-    "Bit-identical rows", "What is still not the same"): clarabel (Rust, imported by
-    qpsolvers) takes random hash-map keys from the OS at import, which Python cannot seed
-    (measured: 2 workers of 10 moved a row's last digit; none with those bytes fixed).
-    The rows must still agree to 1e-9 relative, with the same keys, integers, strings and
-    causes.
-    """
-    try:
-        assert_same_rows(rows, expected)
-    except AssertionError as error:
-        # Still a hard check: the same rows to round-off, only the last bits may differ.
-        for row, reference in zip(without_timing(rows), without_timing(expected), strict=True):
-            _assert_close(row, reference, f"row {reference['index']} {reference['method']}")
-        pytest.xfail(f"not bit-identical (the known last-digit case): {error}")
-
-
-def _assert_close(value, reference, where, rel=1e-9):
-    """:func:`_assert_same` with floats equal to ``rel`` (relative) in place of their bits."""
-    if isinstance(reference, dict):
-        assert isinstance(value, dict) and set(value) == set(reference), where
-        for key in reference:
-            _assert_close(value[key], reference[key], f"{where}.{key}", rel)
-    elif isinstance(reference, list):
-        assert isinstance(value, list) and len(value) == len(reference), where
-        for k, (a, b) in enumerate(zip(value, reference, strict=True)):
-            _assert_close(a, b, f"{where}[{k}]", rel)
-    elif isinstance(reference, float):
-        assert isinstance(value, float) and math.isclose(
-            value, reference, rel_tol=rel, abs_tol=1e-12
-        ), f"{where}: {value!r} != {reference!r}"
-    else:
-        assert type(value) is type(reference) and value == reference, where
-
-
 def read_rows(directory: Path) -> list[dict]:
     return [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
 
@@ -311,7 +274,7 @@ def test_a_run_alone_gives_the_campaign_row(local_campaign):
     # One after the other (the engines' concurrency is compared by the dask test).
     alone = [run_isolated(short_config(), r["index"], r["method"], timeout=600) for r in ran]
     assert [r["failure_cause"] for r in alone] == [r["failure_cause"] for r in ran]
-    assert_same_rows_or_known_last_digits(alone, ran)
+    assert_same_rows(alone, ran)
 
 
 def test_a_directory_of_another_campaign_is_refused(local_campaign):
@@ -331,7 +294,7 @@ def test_dask_local_cluster_gives_the_local_rows(local_campaign, tmp_path):
     rows, expected = sorted(read_rows(tmp_path), key=key), sorted(read_rows(out), key=key)
     assert [key(r) for r in rows] == [key(r) for r in expected]
     assert [r["failure_cause"] for r in rows] == [r["failure_cause"] for r in expected]
-    assert_same_rows_or_known_last_digits(rows, expected)
+    assert_same_rows(rows, expected)
 
 
 def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path):
@@ -357,7 +320,7 @@ def test_a_killed_campaign_resumes_with_every_row_once(local_campaign, tmp_path)
     keys = [(r["index"], r["method"]) for r in rows]
     assert sorted(keys) == sorted(set(keys)) and len(keys) == 6
     key = lambda row: (row["index"], row["method"])  # noqa: E731
-    assert_same_rows_or_known_last_digits(sorted(rows, key=key), sorted(read_rows(out), key=key))
+    assert_same_rows(sorted(rows, key=key), sorted(read_rows(out), key=key))
 
 
 def kill_hook(monkeypatch, index: int, method: str, how: str) -> Path:
@@ -430,7 +393,7 @@ def test_the_rows_a_dying_worker_spares_agree_across_engines(killed_campaigns):
     key = lambda row: (row["index"], row["method"])  # noqa: E731
     local, dask = (sorted(killed_campaigns[e][0], key=key) for e in ("local", "dask"))
     assert any(r["metrics"] is not None for r in local)
-    assert_same_rows_or_known_last_digits(dask, local)
+    assert_same_rows(dask, local)
 
 
 def test_a_worker_that_exits_without_a_row_is_retried_once(monkeypatch):
@@ -467,7 +430,7 @@ def test_the_worker_bounds_the_qps_by_iterations_only():
 def test_workers_fix_the_entropy_scipy_stats_writes_into_its_docstrings():
     from benchmarks.campaign.worker import WORKER_START
 
-    fix = WORKER_START.split("from benchmarks")[0]
+    fix = WORKER_START.split("task = ")[0]  # the entropy lines alone
     code = "import scipy.stats\nprint(scipy.stats.Normal.__doc__)\n"
 
     def docstring(source):

@@ -70,10 +70,13 @@ FIXED_ENTROPY = 0x5EED_5EED_5EED_5EED_5EED_5EED_5EED_5EED
 """The entropy numpy's unseeded generators draw in a worker, in place of the OS's."""
 
 WORKER_START = (
-    "import secrets\n"
+    "import json, secrets, sys\n"
     f"secrets.randbits = lambda bits: {FIXED_ENTROPY} % (1 << bits)\n"
+    "task = json.loads(sys.stdin.read())\n"
+    "if task['config']['contacts'] == 'bilateral' and 'clarabel' not in task['config']['solver']:\n"
+    "    sys.modules['clarabel'] = None\n"
     "from benchmarks.campaign.worker import main\n"
-    "main()\n"
+    "main(task)\n"
 )
 """The code a worker process runs (``python -c``): numpy's entropy fixed, then :func:`main`.
 
@@ -88,7 +91,15 @@ numpy binds ``secrets.randbits`` (``numpy.random`` imports it once), and before 
 imports scipy (the package's ``__init__`` does, through the summary), hence ``-c`` and not
 ``-m``. Nothing in a worker needs secret random numbers. Every random draw of a run is
 seeded from ``(seed, index)`` (:func:`benchmarks.campaign.variants.draw_variant`); only what
-nothing seeds changes."""
+nothing seeds changes.
+
+A worker of a run on bilateral contacts also keeps ``clarabel`` out (``qpsolvers`` then
+lists it as unavailable). clarabel (Rust) takes random hash-map keys from the OS as it
+loads, which Python cannot seed, and that moved the later heap: with numpy's entropy fixed,
+2 workers of 10 started in pairs still gave another last digit, 0 of 8 with clarabel kept
+out. Such a run never uses it: only the grasp-force optimisation does
+(``coop/model/grasp_cones.py``), the default force reference on frictional contacts alone
+(``PlannerSettings``; bilateral contacts take the squeeze, and the campaign sets no other)."""
 
 
 class WorkerDied(RuntimeError):
@@ -317,12 +328,14 @@ def _check_fixed_entropy() -> None:
         )
 
 
-def main() -> None:
+def main(task: dict | None = None) -> None:
+    """Run the task (read from stdin if not given) and print its row."""
     from benchmarks.campaign.runs import run_task
     from benchmarks.campaign.store import dumps
 
     _check_fixed_entropy()
-    task = json.loads(sys.stdin.read())
+    if task is None:
+        task = json.loads(sys.stdin.read())
     _test_kill_hook(task["index"], task["method"])
     without_wall_clock_qp_limits()
     row = run_task(config_from_identity(task["config"]), task["index"], task["method"])
