@@ -427,6 +427,21 @@ def test_the_worker_bounds_the_qps_by_iterations_only():
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
 
 
+def test_every_library_module_that_takes_qp_budget_loses_its_time_limit_in_a_worker():
+    """The worker's list is every module of hqp that imports ``qp_budget`` (read by AST)."""
+    import ast
+
+    from benchmarks.campaign.worker import _QP_BUDGET_USERS
+
+    importers = set()
+    for path in sorted((ROOT / "hqp").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and any(a.name == "qp_budget" for a in node.names):
+                parts = path.relative_to(ROOT).with_suffix("").parts
+                importers.add(".".join(parts))
+    assert importers == set(_QP_BUDGET_USERS)
+
+
 def test_workers_fix_the_entropy_scipy_stats_writes_into_its_docstrings():
     from benchmarks.campaign.worker import WORKER_START
 

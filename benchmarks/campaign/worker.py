@@ -61,6 +61,7 @@ _QP_BUDGET_USERS = (
     "hqp.solvers.proxsuite_backend",
     "hqp.solvers.daqp_level",
     "hqp.solvers.daqp_hierarchy",
+    "hqp.solvers.daqp_certified",
     "hqp.solvers.qpsolvers_backend",
 )
 """The library's modules that bound their QPs with ``qp_budget`` (iterations and time)."""
