@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -178,6 +181,110 @@ def test_infeasible_distribution_names_the_contact_and_the_cone(three_pa10, cone
     assert "pyramid of 8 edges" in str(error) or "exact cone" in str(error)
     assert "mu_design 0.2" in str(error) and "f_max 50 N" in str(error)
     assert error.shortfall > 0
+
+
+def clarabel_slacks(scenario, configuration, settings, acceleration):
+    """Independent solver: clarabel on the diagnosis's slack LP (each contact's rows relaxed
+    by s_c >= 0, min sum s_c, the same 1e-9 regularisation), built here from the cone rows."""
+    import qpsolvers
+    import scipy.sparse as sparse
+
+    from coop.model.grasp_cones import cone_rows
+    from coop.model.grasp_forces import grasp_matrix
+
+    system = scenario.system
+    grasp = grasp_matrix(system, configuration, None)
+    wrench = object_wrench(system, configuration, acceleration, None, None)
+    rows, count = grasp.shape[1], len(system.contacts)
+    C, d, owners = cone_rows(system, contact_force_maps(system, configuration), settings)
+    relax = np.eye(count)[owners]
+    inequality = np.block([[C, -relax], [np.zeros((count, rows)), -np.eye(count)]])
+    problem = qpsolvers.Problem(
+        sparse.csc_matrix(1e-9 * np.eye(rows + count)),
+        np.concatenate([np.zeros(rows), np.ones(count)]),
+        sparse.csc_matrix(inequality), np.concatenate([d, np.zeros(count)]),
+        sparse.csc_matrix(np.hstack([grasp, np.zeros((6, count))])), wrench)
+    solution = qpsolvers.solve_problem(problem, solver="clarabel")
+    assert solution.found
+    return solution.x[rows:]
+
+
+@pytest.mark.parametrize(
+    "name, mu_design, f_max, acceleration",
+    [
+        ("three_pa10", 0.2, 50.0, None),  # the test above's state
+        ("three_pa10", 0.1, 20.0, [2.0, -1.0, 0.0, 0.0, 0.5, 0.0]),
+        ("two_panda", 0.3, 10.0, [2.0, -1.0, 0.0, 0.0, 0.5, 0.0]),  # no tie: one contact
+        ("two_panda", 0.05, 50.0, [0.0, 0.0, 3.0, 0.0, 0.0, 0.0]),
+    ],
+)
+def test_the_diagnosis_agrees_with_clarabel(name, mu_design, f_max, acceleration, request):
+    """daqp solves the diagnosis (always); clarabel, the solver it replaced, is the reference.
+    Measured on 68 infeasible states: within 1e-6 N; asserted to 1e-5 N. The named contact is
+    one whose relaxation is the largest (the side contacts of three_pa10 tie)."""
+    scenario = request.getfixturevalue(name)
+    configuration = configuration_at_rest(scenario)
+    settings = coop.GraspForceSettings(mu_design=mu_design, f_min=2.0, f_max=f_max)
+    acceleration = None if acceleration is None else np.array(acceleration)
+    with pytest.raises(coop.InfeasibleGraspError) as caught:
+        coop.optimize_grasp_forces(scenario.system, configuration, settings,
+                                   object_acceleration=acceleration)
+    error = caught.value
+    reference = clarabel_slacks(scenario, configuration, settings, acceleration)
+    assert error.shortfall == pytest.approx(reference.max(), abs=1e-5)
+    largest = {contact.name for contact, slack in zip(scenario.system.contacts, reference,
+                                                      strict=True)
+               if slack >= reference.max() - 1e-5}
+    assert error.contact in largest
+
+
+def test_the_diagnosis_does_not_depend_on_clarabel_being_importable(three_pa10):
+    """A process that keeps clarabel out (as a campaign worker does) gets the diagnosis of one
+    that has it. Before, clarabel solved it when importable and daqp otherwise: the shortfalls
+    differed by 1e-7 N. The two processes may round the inputs differently in the last digit
+    (their heaps differ), hence 1e-12 N, not bit for bit."""
+    import qpsolvers
+
+    assert "clarabel" in qpsolvers.available_solvers
+    code = (
+        "import sys\n"
+        "sys.modules['clarabel'] = None\n"
+        "import numpy as np, coop, qpsolvers\n"
+        "assert 'clarabel' not in qpsolvers.available_solvers\n"
+        "scenario = coop.three_pa10()\n"
+        "system = scenario.system\n"
+        "configuration = system.configuration(scenario.q0, np.zeros(system.nv), geometry=False)\n"
+        "settings = coop.GraspForceSettings(mu_design=0.2, f_max=50.0)\n"
+        "try:\n"
+        "    coop.optimize_grasp_forces(system, configuration, settings)\n"
+        "except coop.InfeasibleGraspError as error:\n"
+        "    print(error.contact, error.shortfall.hex())\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120, check=True)
+    contact, shortfall = result.stdout.split()
+    with pytest.raises(coop.InfeasibleGraspError) as caught:
+        coop.optimize_grasp_forces(three_pa10.system, configuration_at_rest(three_pa10),
+                                   coop.GraspForceSettings(mu_design=0.2, f_max=50.0))
+    assert caught.value.shortfall == pytest.approx(float.fromhex(shortfall), abs=1e-12)
+    assert contact in ("contact1", "contact2") and caught.value.contact in ("contact1",
+                                                                             "contact2")
+
+
+def test_a_wrench_the_grasp_cannot_span_is_diagnosed_as_such(three_pa10):
+    from coop.model.grasp_cones import _infeasible, cone_rows
+    from coop.model.grasp_forces import grasp_matrix
+
+    system = three_pa10.system
+    configuration = configuration_at_rest(three_pa10)
+    settings = coop.GraspForceSettings(mu_design=0.2, f_max=50.0)
+    grasp = grasp_matrix(system, configuration, None).copy()
+    grasp[5] = 0.0  # no contact force makes a torque about z ...
+    wrench = np.array([0.0, 0.0, 29.43, 0.0, 0.0, 1.0])  # ... and the object needs one
+    C, d, owners = cone_rows(system, contact_force_maps(system, configuration), settings)
+    error = _infeasible(system, grasp, wrench, C, d, owners, settings)
+    assert error.contact is None and error.shortfall == float("inf")
+    assert "does not span it" in str(error)
 
 
 @pytest.mark.parametrize("mu", [0.0, -0.3, float("nan"), float("inf")])

@@ -4,7 +4,7 @@ r"""The friction cones of the grasp-force optimisation, and its two solvers.
 linear maps from the stacked rows to each contact's normal and tangential force
 (:func:`contact_force_maps`), the cone rows, the pyramid QP (``qpsolvers``' ``daqp``), the
 exact second-order cone (clarabel), and the diagnosis of an infeasible distribution
-(:class:`InfeasibleGraspError`: which contact's cone binds, by how much). The problem they
+(:class:`InfeasibleGraspError`: which contact's cone binds, by how much; daqp). The problem they
 solve is in :mod:`coop.model.grasp_forces`.
 """
 
@@ -336,7 +336,13 @@ def _infeasible(
 
     Each contact gets a slack ``s_c >= 0`` on its pyramid and normal-force rows
     (``C lam <= d + s_c``); the LP ``min sum s_c`` (with a tiny regularisation, as a QP) tells
-    how much each misses by.
+    how much each misses by. Always solved by daqp (exact, deterministic, and imported here
+    anyway), whatever ``settings.solver`` and whichever solvers are installed: the same state
+    gets the same diagnosis in every process. It used to be clarabel when installed, and a
+    campaign worker that imports clarabel draws random hash keys that move its heap
+    (docs/campaigns.md, "Bit-identical rows"). On 68 infeasible states of three_pa10 and
+    two_panda daqp's slacks were within 1e-6 N of clarabel's, and named the same contact
+    wherever the largest slack was not a tie.
     """
     rows, count = grasp.shape[1], len(system.contacts)
     cone = settings.describe_cone()
@@ -348,23 +354,15 @@ def _infeasible(
     inequality = np.block([[inequalities, -selector], [np.zeros((count, rows)), -np.eye(count)]])
     bound = np.concatenate([bounds, np.zeros(count)])
     equality = np.hstack([grasp, np.zeros((6, count))])
-    if "clarabel" in qpsolvers.available_solvers:  # an interior point: no H > 0 needed
-        solver = "clarabel"
-        hessian, inequality, equality = (
-            sparse.csc_matrix(m) for m in (hessian, inequality, equality)
-        )
-    else:
-        solver = settings.solver
-    problem = qpsolvers.Problem(hessian, linear, inequality, bound, equality, wrench)
-    solution = qpsolvers.solve_problem(problem, solver=solver)
-    if not solution.found or solution.x is None:
+    solution = _solve_daqp(hessian, linear, inequality, bound, equality, wrench)
+    if solution is None:
         return InfeasibleGraspError(
             f"optimize_grasp_forces: no contact forces can balance the object's wrench "
             f"{np.round(wrench, 4).tolist()} at all (the grasp matrix does not span it), "
             f"whatever the cones ({cone})",
             contact=None, cone=cone, shortfall=float("inf"),
         )
-    slack = np.asarray(solution.x[rows:], dtype=float)
+    slack = np.asarray(solution[rows:], dtype=float)
     worst = int(np.argmax(slack))
     contact = system.contacts[worst]
     return InfeasibleGraspError(
