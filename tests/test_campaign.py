@@ -518,6 +518,77 @@ def test_a_frictional_mujoco_run_uses_the_variant_friction_coefficient():
     assert "slip_distance_m" in row["metrics"]  # the frictional metrics of mujoco2
 
 
+def frictional_config(**changes) -> CampaignConfig:
+    return short_config(plant="mujoco", contacts="friction", **changes)
+
+
+def test_frictional_workers_start_alike():
+    """Three workers of a frictional run, started together, up to their run: the same count
+    of Python allocations and the same address of a new numpy array. With clarabel loaded
+    (its hash keys come from the OS) 4 workers of 4 differed in both; kept out, 4 of 4 agreed."""
+    from benchmarks.campaign.worker import (
+        WORKER_START,
+        prepare_workers,
+        task_payload,
+        worker_command,
+        worker_environment,
+    )
+
+    prepare_workers()  # the same bytecode for all three
+    probe = WORKER_START.replace("main(task)\n", (
+        "import numpy, mujoco, coop\n"
+        "print(sys.getallocatedblocks(), hex(id(numpy.empty(3))),\n"
+        "      'clarabel_kept_out' if sys.modules.get('clarabel', 0) is None else 'clarabel')\n"))
+    assert probe != WORKER_START
+    command = worker_command()[:-1] + [probe]
+    workers = [subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                text=True, cwd=ROOT, env=worker_environment())
+               for _ in range(3)]
+    task = task_payload(frictional_config(variants=1), 0, "iterative")
+    states = [worker.communicate(task, timeout=120)[0].split() for worker in workers]
+    assert len({tuple(state) for state in states}) == 1, states
+    assert states[0][2] == "clarabel_kept_out"
+
+
+def test_frictional_rows_are_bit_identical_on_local_and_alone(tmp_path):
+    """A frictional campaign (variant 0, both methods, run side by side on ``local``) and the
+    same runs alone, bit for bit. Before clarabel was kept out of frictional workers, 7 of 32
+    such rows differed in their last digits (against local: dask, alone, paired workers)."""
+    from benchmarks.campaign.worker import run_isolated
+
+    config = frictional_config(variants=1)
+    run_campaign(config, tmp_path, LocalEngine(2), report=False)
+    rows = sorted(read_rows(tmp_path), key=lambda row: row["method"])
+    assert [row["method"] for row in rows] == ["iterative", "two_stage"]
+    assert all(row["metrics"] is not None for row in rows)
+    alone = [run_isolated(config, 0, row["method"], timeout=600) for row in rows]
+    assert_same_rows(alone, rows)
+
+
+def test_a_worker_keeps_clarabel_out_only_where_no_run_calls_it(monkeypatch):
+    """WORKER_START keeps clarabel out unless the stack solver names it; a campaign's runs
+    call it through that solver only (the grasp-force design is the default pyramid), and a
+    worker refuses a run that would call it anyway."""
+    import dataclasses
+
+    from benchmarks.campaign import worker
+    from benchmarks.campaign.runs import planner_settings
+    from coop import GraspForceSettings
+
+    for config in (short_config(), frictional_config(),
+                   frictional_config(solver="qpsolvers:clarabel")):
+        settings = planner_settings(config, draw_variant(config.ranges, config.seed, 0).params)
+        assert worker.uses_clarabel(settings) == ("clarabel" in config.solver)
+    exact_cone = dataclasses.replace(settings, solver="proxsuite",
+                                     grasp_forces=GraspForceSettings(cone="soc"))
+    assert worker.uses_clarabel(exact_cone)
+    monkeypatch.setitem(sys.modules, "clarabel", None)
+    worker._check_clarabel_kept_out_only_if_unused(frictional_config(), 0)  # the default
+    monkeypatch.setattr(worker, "planner_settings", lambda config, params: exact_cone)
+    with pytest.raises(RuntimeError, match="this run calls clarabel"):
+        worker._check_clarabel_kept_out_only_if_unused(frictional_config(), 0)
+
+
 def test_the_progress_bar_draws_on_a_terminal_only():
     import io
 

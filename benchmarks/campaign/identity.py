@@ -6,6 +6,7 @@ row by row, ``identical`` or the values that differ (timings aside). Exits with 
 differ. The check of issue 10's claim on any machine, e.g.::
 
     python -m benchmarks.campaign.identity --variants 3 --seed 5 --max-iterations 150
+    python -m benchmarks.campaign.identity --plant mujoco --contacts friction
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from benchmarks.campaign.campaign import run_campaign
+from benchmarks.campaign.campaign import CONTACTS, PLANTS, run_campaign
 from benchmarks.campaign.engines import DaskEngine, LocalEngine
 from benchmarks.campaign.runs import CampaignConfig
 from benchmarks.campaign.worker import run_isolated
@@ -61,9 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--max-iterations", type=int, default=150)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--plant", default="own", choices=PLANTS)
+    parser.add_argument("--contacts", default="bilateral", choices=CONTACTS)
     args = parser.parse_args(argv)
     config = CampaignConfig(scenario=args.scenario, variants=args.variants, seed=args.seed,
-                            max_iterations=args.max_iterations)
+                            max_iterations=args.max_iterations, plant=args.plant,
+                            contacts=args.contacts)
     base = Path(tempfile.mkdtemp(prefix="identity-"))
     run_campaign(config, base / "local", LocalEngine(args.workers), report=False)
     run_campaign(config, base / "dask", DaskEngine(args.workers), report=False)

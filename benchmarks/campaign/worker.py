@@ -42,7 +42,9 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.campaign.ranges import VariantRanges
-from benchmarks.campaign.runs import CampaignConfig
+from benchmarks.campaign.runs import CampaignConfig, planner_settings
+from benchmarks.campaign.variants import draw_variant
+from coop import PlannerSettings
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 """The checkout the workers import ``benchmarks`` and ``coop`` from."""
@@ -74,7 +76,7 @@ WORKER_START = (
     "import json, secrets, sys\n"
     f"secrets.randbits = lambda bits: {FIXED_ENTROPY} % (1 << bits)\n"
     "task = json.loads(sys.stdin.read())\n"
-    "if task['config']['contacts'] == 'bilateral' and 'clarabel' not in task['config']['solver']:\n"
+    "if 'clarabel' not in task['config']['solver']:\n"
     "    sys.modules['clarabel'] = None\n"
     "from benchmarks.campaign.worker import main\n"
     "main(task)\n"
@@ -94,13 +96,17 @@ imports scipy (the package's ``__init__`` does, through the summary), hence ``-c
 seeded from ``(seed, index)`` (:func:`benchmarks.campaign.variants.draw_variant`); only what
 nothing seeds changes.
 
-A worker of a run on bilateral contacts also keeps ``clarabel`` out (``qpsolvers`` then
-lists it as unavailable). clarabel (Rust) takes random hash-map keys from the OS as it
-loads, which Python cannot seed, and that moved the later heap: with numpy's entropy fixed,
-2 workers of 10 started in pairs still gave another last digit, 0 of 8 with clarabel kept
-out. Such a run never uses it: only the grasp-force optimisation does
-(``coop/model/grasp_cones.py``), the default force reference on frictional contacts alone
-(``PlannerSettings``; bilateral contacts take the squeeze, and the campaign sets no other)."""
+A worker also keeps ``clarabel`` out (``qpsolvers`` then lists it as unavailable) unless
+the campaign's stack solver is clarabel's (``qpsolvers:clarabel``). clarabel (Rust) takes
+random hash-map keys from the OS as it loads, which Python cannot seed, and that moved the
+later heap: with numpy's entropy fixed, 2 bilateral workers of 10 started in pairs still gave
+another last digit, 0 of 8 with clarabel kept out; on frictional contacts 7 rows of 32, 0 of
+32 with it kept out. Apart from that solver only the grasp-force optimisation's exact cone
+uses it (``GraspForceSettings(cone="soc")``, ``coop/model/grasp_cones.py``), and a campaign
+never asks for it: its runs take :class:`coop.PlannerSettings`' default grasp-force design,
+the pyramid QP (daqp), whose infeasibility diagnosis is daqp's too. :func:`main` checks that
+before the run (:func:`uses_clarabel`), so a later option cannot make a run lose its solver
+silently."""
 
 
 class WorkerDied(RuntimeError):
@@ -317,6 +323,35 @@ def _test_kill_hook(index: int, method: str) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+def uses_clarabel(settings: PlannerSettings) -> bool:
+    """Whether a run with these settings may call clarabel.
+
+    Through the stacks' solver (``qpsolvers:clarabel``) or the grasp-force design: the exact
+    cone (``cone="soc"``) or a pyramid QP through clarabel. The design counts even where the
+    force reference does not optimise grasp forces (bilateral contacts): an overestimate is
+    safe, a worker then refuses to run.
+    """
+    design = settings.grasp_design
+    return "clarabel" in settings.solver or design.cone == "soc" or design.solver == "clarabel"
+
+
+def _check_clarabel_kept_out_only_if_unused(config: CampaignConfig, index: int) -> None:
+    """Refuse a run that needs clarabel in a worker that kept it out (:data:`WORKER_START`).
+
+    Raises:
+        RuntimeError: clarabel is kept out of this process and the run would call it.
+    """
+    if sys.modules.get("clarabel", False) is not None:  # imported, or importable
+        return
+    params = draw_variant(config.ranges, config.seed, index).params
+    if uses_clarabel(planner_settings(config, params)):
+        raise RuntimeError(
+            "benchmarks.campaign.worker: this run calls clarabel (its stack solver or its "
+            "grasp-force design), which WORKER_START keeps out of the worker when the solver "
+            f"{config.solver!r} does not name it; extend WORKER_START's condition"
+        )
+
+
 def _check_fixed_entropy() -> None:
     """Refuse to run in a process that did not start with :data:`WORKER_START`."""
     import numpy.random.bit_generator
@@ -339,7 +374,9 @@ def main(task: dict | None = None) -> None:
         task = json.loads(sys.stdin.read())
     _test_kill_hook(task["index"], task["method"])
     without_wall_clock_qp_limits()
-    row = run_task(config_from_identity(task["config"]), task["index"], task["method"])
+    config = config_from_identity(task["config"])
+    _check_clarabel_kept_out_only_if_unused(config, task["index"])
+    row = run_task(config, task["index"], task["method"])
     sys.stdout.write(dumps(row) + "\n")
     sys.stdout.flush()
 
