@@ -14,9 +14,10 @@ alone, so that a row is bit-identical whichever engine ran it. Two things made r
   the same environment (:func:`worker_environment`, nothing inherited), no address-space
   randomisation, the same bytecode (:func:`prepare_workers`), the same numba cache
   (:func:`warm_up_compiled_kernels`), no subprocess of its own
-  (``MUJOCO_GL=disable``: see :func:`worker_environment`), and no entropy from the
+  (``MUJOCO_GL=disable``: see :func:`worker_environment`), no entropy from the
   operating system in numpy's unseeded generators (:data:`WORKER_START`): scipy.stats
-  writes random samples into its docstrings at import, and their lengths moved the heap.
+  writes random samples into its docstrings at import, and their lengths moved the heap;
+  and no clarabel, whose Rust hash keys come from the OS as it loads (same place).
 * The wall clock. The library bounds each level QP by time as well as by iterations
   (``hqp.solvers.level_qp.qp_budget``): proxsuite starts no further fresh attempt once a
   QP's time is spent (``hqp/solvers/proxsuite_backend.py``, ``ProxsuiteBackend.solve``) and
