@@ -338,11 +338,9 @@ def _infeasible(
     (``C lam <= d + s_c``); the LP ``min sum s_c`` (with a tiny regularisation, as a QP) tells
     how much each misses by. Always solved by daqp (exact, deterministic, and imported here
     anyway), whatever ``settings.solver`` and whichever solvers are installed: the same state
-    gets the same diagnosis in every process. It used to be clarabel when installed, and a
-    campaign worker that imports clarabel draws random hash keys that move its heap
-    (docs/campaigns.md, "Bit-identical rows"). On 68 infeasible states of three_pa10 and
-    two_panda daqp's slacks were within 1e-6 N of clarabel's, and named the same contact
-    wherever the largest slack was not a tie.
+    gets the same diagnosis in every process, including campaign workers that keep clarabel
+    out (docs/campaigns.md, "Bit-identical rows"). On 68 infeasible states of three_pa10 and
+    two_panda daqp's slacks were within 1e-6 N of clarabel's.
     """
     rows, count = grasp.shape[1], len(system.contacts)
     cone = settings.describe_cone()
