@@ -353,3 +353,52 @@ def joint_ids(
         if not model.existJointName(joint):
             raise error(f"{label} holds {joint!r}, not a joint")
     return [model.getJointId(joint) for joint in joints]
+
+
+def collision_pair_index(
+    geometry_model: pin.GeometryModel,
+    pair: tuple[str, str] | int,
+    label: str,
+    error: type[HQPError] = TaskDefinitionError,
+    *,
+    allow_index: bool = False,
+) -> int:
+    """Index in ``geometry_model.collisionPairs`` of a pair named by its two geometries.
+
+    Args:
+        geometry_model: The geometry model that holds the pairs.
+        pair: ``(name1, name2)``, in either order; or, with ``allow_index``, the
+            pair's index.
+        label: What held the pair (``"CollisionAvoidance 'collisions': pairs"``).
+        error: The exception class to raise.
+        allow_index: Whether an integer index is accepted.
+
+    Returns:
+        The pair's index.
+
+    Raises:
+        HQPError: ``error``, when ``pair`` is not a pair of geometry names (or an
+            index in range), a name is not a geometry, or the two geometries are
+            not a collision pair of the model.
+    """
+    count = len(geometry_model.collisionPairs)
+    if allow_index and isinstance(pair, int | np.integer):
+        if not 0 <= pair < count:
+            raise error(f"{label}: collision pair index {pair} is outside [0, {count})")
+        return int(pair)
+    form = "(name1, name2) tuples or indices" if allow_index else "(name1, name2) tuples"
+    if isinstance(pair, str) or len(pair) != 2 or not all(isinstance(g, str) for g in pair):
+        raise error(f"{label} must hold {form}, got {pair!r}")
+    for name in pair:
+        if not geometry_model.existGeometryName(name):
+            raise error(
+                f"{label} holds {tuple(pair)!r}: {name!r} is not a geometry of the geometry "
+                f"model ({geometry_model.ngeoms} geometries)"
+            )
+    collision_pair = pin.CollisionPair(*(geometry_model.getGeometryId(name) for name in pair))
+    if not geometry_model.existCollisionPair(collision_pair):
+        raise error(
+            f"{label} holds {tuple(pair)!r}, which is not a collision pair of the geometry "
+            "model; add it with addCollisionPair before creating the GeometryData"
+        )
+    return geometry_model.findCollisionPair(collision_pair)

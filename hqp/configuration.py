@@ -263,8 +263,12 @@ class Configuration:
         """Activate exactly ``pairs`` in the geometry data."""
         geometry_model, geometry_data = self.require_geometry("Configuration: collision_pairs")
         chosen = np.zeros(len(self.distance_results), dtype=bool)
+        label = "Configuration: collision_pairs"
         for pair in pairs:
-            chosen[_pair_index(geometry_model, pair)] = True
+            index = _checks.collision_pair_index(
+                geometry_model, pair, label, ConfigurationError, allow_index=True
+            )
+            chosen[index] = True
         for k, on in enumerate(chosen.tolist()):
             if on:
                 geometry_data.activateCollisionPair(k)
@@ -417,34 +421,6 @@ def _geometry_data(
             "collision pairs; create the GeometryData after adding the pairs"
         )
     return geometry_data
-
-
-def _pair_index(geometry_model: pin.GeometryModel, pair: tuple[str, str] | int) -> int:
-    """Index in ``geometry_model.collisionPairs`` of a pair given by names or by index."""
-    count = len(geometry_model.collisionPairs)
-    if isinstance(pair, int | np.integer):
-        if not 0 <= pair < count:
-            raise ConfigurationError(
-                f"Configuration: collision pair index {pair} is outside [0, {count})"
-            )
-        return int(pair)
-    if len(pair) != 2 or not all(isinstance(name, str) for name in pair):
-        raise ConfigurationError(
-            f"Configuration: collision_pairs must hold (name1, name2) tuples or indices, "
-            f"got {pair!r}"
-        )
-    for name in pair:
-        if not geometry_model.existGeometryName(name):
-            raise ConfigurationError(
-                f"Configuration: collision pair {tuple(pair)!r}: {name!r} is not a geometry "
-                f"of the geometry model ({geometry_model.ngeoms} geometries)"
-            )
-    collision_pair = pin.CollisionPair(*(geometry_model.getGeometryId(name) for name in pair))
-    if not geometry_model.existCollisionPair(collision_pair):
-        raise ConfigurationError(
-            f"Configuration: {tuple(pair)!r} is not a collision pair of the geometry model"
-        )
-    return geometry_model.findCollisionPair(collision_pair)
 
 
 def add_obstacle(

@@ -124,7 +124,8 @@ def test_named_pairs_select_rows_in_order(box_system):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"pairs": [("arm0/link4", "nope")]}, "pairs holds 'nope', not a geometry"),
+        ({"pairs": [("arm0/link4", "nope")]},
+         r"pairs holds \('arm0/link4', 'nope'\): 'nope' is not a geometry"),
         ({"pairs": [("arm0/link2", "arm1/link2")]}, "is not a collision pair"),
         ({"pairs": ["arm0/link4"]}, r"pairs must hold \(name1, name2\) tuples"),
         ({"safety_distance": 0.1, "influence_distance": 0.1},

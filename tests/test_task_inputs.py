@@ -199,6 +199,26 @@ def test_a_collision_task_refuses_pairs_the_configuration_skips(obstacle_system)
         configuration.set_collision_pairs([("nope", "obstacle0")])
 
 
+@pytest.mark.parametrize(
+    ("pair", "match"),
+    [
+        (10**6, r"collision_pairs: collision pair index 1000000 is outside \[0, \d+\)"),
+        (-1, r"collision pair index -1 is outside"),
+        ("arm0/link4", r"collision_pairs must hold \(name1, name2\) tuples or indices"),
+        (("arm0/link4",), r"must hold \(name1, name2\) tuples or indices, got \('arm0/link4',\)"),
+        (("arm0/link2", "arm0/link4"), r"\('arm0/link2', 'arm0/link4'\), which is not a collision"),
+    ],
+)
+def test_configuration_names_the_collision_pair_it_cannot_resolve(obstacle_system, pair, match):
+    configuration = hqp.Configuration(obstacle_system.model, obstacle_system.q0,
+                                      geometry_model=obstacle_system.geometry_model)
+    with pytest.raises(hqp.ConfigurationError, match=match):
+        configuration.set_collision_pairs([pair])
+    pairs = obstacle_system.geometry_model.collisionPairs
+    configuration.set_collision_pairs([len(pairs) - 1])  # a valid index is taken as it is
+    assert configuration.computed_pairs.tolist() == [False] * (len(pairs) - 1) + [True]
+
+
 def test_add_obstacle_pairs_and_distances_against_coal():
     system = rm.panda_and_obstacle()
     geometry = system.geometry_model

@@ -101,30 +101,11 @@ class PairDistanceTask(InequalityTask):
         if pairs is None:
             indices = list(range(len(geometry_model.collisionPairs)))
         else:
-            indices = [self._pair_index(geometry_model, pair) for pair in pairs]
+            label = f"{self._label}: pairs"
+            indices = [_checks.collision_pair_index(geometry_model, p, label) for p in pairs]
         if not indices:
             raise TaskDefinitionError(f"{self._label}: no collision pair")
         return indices
-
-    def _pair_index(self, geometry_model: pin.GeometryModel, pair: tuple[str, str]) -> int:
-        """Index of one named pair, which must be a collision pair of the model."""
-        if len(pair) != 2:
-            raise TaskDefinitionError(
-                f"{self._label}: pairs must hold (name1, name2) tuples, got {pair!r}"
-            )
-        for geometry in pair:
-            if not geometry_model.existGeometryName(geometry):
-                raise TaskDefinitionError(
-                    f"{self._label}: pairs holds {geometry!r}, not a geometry of the "
-                    f"geometry model ({geometry_model.ngeoms} geometries)"
-                )
-        collision_pair = pin.CollisionPair(*(geometry_model.getGeometryId(g) for g in pair))
-        if not geometry_model.existCollisionPair(collision_pair):
-            raise TaskDefinitionError(
-                f"{self._label}: {tuple(pair)!r} is not a collision pair of the geometry "
-                "model; add it with addCollisionPair before creating the GeometryData"
-            )
-        return geometry_model.findCollisionPair(collision_pair)
 
     def _pair_supports(
         self, model: pin.Model, geometry_model: pin.GeometryModel
