@@ -211,3 +211,123 @@ def test_wall_contact_gets_its_normal_force_only():
 def test_bad_magnitudes(system, configuration, magnitude):
     with pytest.raises(coop.ContactForceError, match="magnitude"):
         coop.internal_contact_forces(system, configuration, magnitude)
+
+
+# SqueezeAndLoad and its kernel: the functions' numbers, bit for bit.
+
+
+def frictionless_box_system() -> coop.CooperativeSystem:
+    box = ObjectSpec("box", (0.35, 0.40, 0.30), MASS, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
+    arms = [
+        pa10_arm(yaw(np.pi, 1.175, 0.0)),
+        pa10_arm(yaw(np.pi / 2, 0.0, -1.0)),
+        pa10_arm(yaw(-np.pi / 2, 0.0, 1.0)),
+    ]
+    contacts = [
+        ContactSpec(0, (0.175, 0, 0), "frictionless"),
+        ContactSpec(1, (0, -0.2, 0), "frictionless"),
+        ContactSpec(2, (0, 0.2, 0), "frictionless"),
+    ]
+    return build_system(arms, box, contacts)
+
+
+def rigid_pair_system() -> coop.CooperativeSystem:
+    box = ObjectSpec("box", (0.3, 0.3, 0.3), 2.0, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
+    arms = [pa10_arm(yaw(np.pi / 2, 0.0, -0.9)), pa10_arm(yaw(-np.pi / 2, 0.0, 0.9))]
+    contacts = [ContactSpec(0, (0, -0.15, 0), "rigid"), ContactSpec(1, (0, 0.15, 0), "rigid")]
+    return build_system(arms, box, contacts)
+
+
+def random_configurations(system, count, seed):
+    """The closed grasp, and configurations moved off it (the contacts then open)."""
+    rng = np.random.default_rng(seed)
+    start = coop.solve_initial_configuration(system)
+    yield system.configuration(start)
+    for _ in range(count):
+        step = rng.normal(scale=0.05, size=system.nv)
+        yield system.configuration(pin.integrate(system.model, start, step))
+
+
+@pytest.mark.parametrize("shape", [(9, 9), (6, 9), (8, 12), (6, 12), (2, 2), (7, 3)])
+def test_the_kernels_least_squares_is_numpys_bit_for_bit(shape):
+    from coop.model._contact_kernel import min_norm_solution
+
+    rng = np.random.default_rng(sum(shape))
+    for trial in range(200):
+        matrix = rng.standard_normal(shape)
+        if trial % 3 == 0 and shape[0] > 2:  # dependent rows, as two facing grasps give
+            matrix[-1] = matrix[0] - 2.0 * matrix[1]
+        rhs = rng.standard_normal(shape[0])
+        np.testing.assert_array_equal(
+            min_norm_solution(matrix, rhs), np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+        )
+
+
+@pytest.mark.parametrize("make", [three_point_system, rigid_pair_system])
+def test_squeeze_and_load_is_the_functions_sum_bit_for_bit(make):
+    system = make()
+    # two facing grasps squeeze each other: only equal normal forces balance
+    squeeze = np.array([8.0, 12.0, 10.0]) if len(system.contacts) == 3 else np.array([15.0, 15.0])
+    forces = coop.SqueezeAndLoad(system, squeeze)
+    offset = np.array([0.3, -0.2, 1.0, 0.01, 0.02, -0.03])
+    for configuration in random_configurations(system, 5, seed=len(system.contacts)):
+        jacobian = system.contact_jacobian(configuration)
+        expected = coop.internal_contact_forces(
+            system, configuration, squeeze, jacobian
+        ) + coop.load_contact_forces(system, configuration, jacobian)
+        result = forces(configuration, jacobian)
+        np.testing.assert_array_equal(result.lam, expected)
+        np.testing.assert_array_equal(
+            result.normal_matrix, coop.normal_force_matrix(system, configuration)
+        )
+        np.testing.assert_array_equal(
+            result.wrench, coop.object_gravity_wrench(system, configuration)
+        )
+        share = np.linalg.lstsq(jacobian[:, system.object_v].T, offset, rcond=None)[0]
+        np.testing.assert_array_equal(forces(configuration, offset=offset).lam, expected + share)
+    # and the closed forms: no net wrench from the squeeze, the object held
+    grasp = coop.grasp_matrix(system, configuration)
+    np.testing.assert_allclose(
+        grasp @ result.lam, coop.object_gravity_wrench(system, configuration), atol=1e-10
+    )
+
+
+@pytest.mark.parametrize("make", [three_point_system, rigid_pair_system, frictionless_box_system])
+def test_normal_force_matrix_is_the_tasks_rows_bit_for_bit(make):
+    system = make()
+    for configuration in random_configurations(system, 3, seed=7):
+        normal = coop.normal_force_matrix(system, configuration)
+        for i, contact in enumerate(system.contacts):
+            np.testing.assert_array_equal(
+                normal[i, contact.rows], contact.task.compute_normal_force_row(configuration)
+            )
+            assert not normal[i, : contact.rows.start].any()
+            assert not normal[i, contact.rows.stop :].any()
+
+
+def test_squeeze_and_load_without_an_object():
+    wall = ObstacleSpec(coal.Box(0.05, 1.0, 1.0), pin.SE3(np.eye(3), np.array([0.8, 0, 0.5])))
+    system = build_system(
+        [pa10_arm(pin.SE3.Identity())],
+        contacts=[ContactSpec(0, (-0.025, 0.0, 0.0), "point", surface="obstacle0")],
+        obstacles=[wall],
+    )
+    configuration = system.configuration(system.q_reference)
+    result = coop.SqueezeAndLoad(system, 20.0)(configuration)
+    np.testing.assert_array_equal(
+        result.lam, coop.internal_contact_forces(system, configuration, 20.0)
+    )
+    assert result.wrench.shape == (0,)
+
+
+def test_squeeze_and_load_raises_the_functions_errors():
+    system = frictionless_box_system()
+    configuration = system.configuration(system.q_reference)
+    with pytest.raises(coop.ContactForceError, match="cannot balance"):
+        coop.SqueezeAndLoad(system)(configuration)
+
+
+@pytest.mark.parametrize("magnitude", [0.0, -5.0, [10.0, 10.0], np.nan])
+def test_squeeze_and_load_checks_its_magnitudes_once(system, magnitude):
+    with pytest.raises(coop.ContactForceError, match="magnitude"):
+        coop.SqueezeAndLoad(system, magnitude)

@@ -18,6 +18,8 @@ from coop.model.build import (
 )
 from coop.model.contact_forces import (
     DEFAULT_SQUEEZE,
+    SqueezeAndLoad,
+    SqueezeLoad,
     grasp_matrix,
     internal_contact_forces,
     load_contact_forces,
@@ -94,6 +96,8 @@ __all__ = [
     "PA10_JOINTS",
     "PA10_TIP_FRAME",
     "PANDA_READY",
+    "SqueezeAndLoad",
+    "SqueezeLoad",
     "Unreachable",
     "build_system",
     "contact_force_maps",

@@ -21,9 +21,15 @@ Two references are built from it:
 
 A controller that must hold the object still tracks :math:`\lambda_{int} + \lambda_{load}`;
 internal forces alone cannot, since they exert no net wrench on the object.
+
+The functions are the definition. :class:`SqueezeAndLoad` gives their sum at each step of a
+planner: it checks the squeeze once and solves both systems in one compiled call
+(:mod:`coop.model._contact_kernel`), with the same numbers bit for bit.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -31,12 +37,18 @@ import pinocchio as pin
 
 import hqp
 from coop.exceptions import ContactForceError
+from coop.model._contact_kernel import squeeze_and_load
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
 
 DEFAULT_SQUEEZE = 10.0
 """Default normal force per contact of the internal forces [N]."""
+
+BALANCE_TOLERANCE = 1e-9
+"""A contact-force system is solved when its residual is at most this times ``1 + |rhs|``."""
+
+_NO_OFFSET = np.zeros(0)
 
 
 def grasp_matrix(
@@ -81,9 +93,30 @@ def normal_force_matrix(system: CooperativeSystem, configuration: hqp.Configurat
         ``N``, shape (n_contacts, n_contact_rows): ``N @ lambda`` are the normal forces [N].
     """
     out = np.zeros((len(system.contacts), system.n_contact_rows))
-    for i, contact in enumerate(system.contacts):
-        out[i, contact.rows] = contact.task.compute_normal_force_row(configuration)
+    _write_normal_rows(system.contacts, configuration.data.oMf, out)
     return out
+
+
+def _write_normal_rows(contacts, placements, out: Array) -> None:
+    """Row ``i`` of ``out``: ``contacts[i].task.compute_normal_force_row``, the same numbers.
+
+    Its formula read straight from ``data.oMf`` (the task's goes through the
+    configuration's checked getters, which copy each placement).
+    """
+    for i, contact in enumerate(contacts):
+        task = contact.task
+        if contact.kind == "frictionless":
+            out[i, contact.rows] = 1.0
+            continue
+        oMb = placements[task.frame_b_id]
+        normal_world = oMb.rotation @ task.normal
+        if contact.kind == "point":
+            out[i, contact.rows] = normal_world
+            continue
+        oMa = placements[task.frame_a_id]
+        direction = np.zeros(6)
+        direction[:3] = oMa.rotation.T @ normal_world
+        out[i, contact.rows] = pin.Jlog6(oMb.actInv(oMa)) @ direction
 
 
 def _magnitudes(system: CooperativeSystem, magnitude: npt.ArrayLike) -> Array:
@@ -139,14 +172,26 @@ def internal_contact_forces(
     matrix, rhs = np.vstack(rows), np.concatenate(target)
     solution = _min_norm_solution(matrix, rhs)
     mismatch = float(np.linalg.norm(matrix @ solution - rhs))
-    if mismatch > 1e-9 * (1.0 + float(np.linalg.norm(forces))):
-        kinds = sorted({c.kind for c in system.contacts})
-        raise ContactForceError(
-            "internal_contact_forces: no squeezing force with normal forces "
-            f"{forces.tolist()} N exists for these {kinds} contacts (the best one misses by "
-            f"{mismatch:.3g}); their normals cannot balance each other on the object"
-        )
+    if mismatch > BALANCE_TOLERANCE * (1.0 + float(np.linalg.norm(forces))):
+        _raise_no_squeeze(system, forces, mismatch)
     return solution
+
+
+def _raise_no_squeeze(system: CooperativeSystem, forces: Array, mismatch: float) -> None:
+    kinds = sorted({c.kind for c in system.contacts})
+    raise ContactForceError(
+        "internal_contact_forces: no squeezing force with normal forces "
+        f"{forces.tolist()} N exists for these {kinds} contacts (the best one misses by "
+        f"{mismatch:.3g}); their normals cannot balance each other on the object"
+    )
+
+
+def _raise_no_load(system: CooperativeSystem, mismatch: float) -> None:
+    kinds = sorted({c.kind for c in system.contacts})
+    raise ContactForceError(
+        f"load_contact_forces: these {kinds} contacts cannot hold the object against "
+        f"gravity: the best forces leave a wrench of {mismatch:.3g} unbalanced"
+    )
 
 
 def _min_norm_solution(matrix: Array, rhs: Array) -> Array:
@@ -207,10 +252,95 @@ def load_contact_forces(
     wrench = object_gravity_wrench(system, configuration, data)
     solution = _min_norm_solution(grasp, wrench)
     mismatch = float(np.linalg.norm(grasp @ solution - wrench))
-    if mismatch > 1e-9 * (1.0 + float(np.linalg.norm(wrench))):
-        kinds = sorted({c.kind for c in system.contacts})
-        raise ContactForceError(
-            f"load_contact_forces: these {kinds} contacts cannot hold the object against "
-            f"gravity: the best forces leave a wrench of {mismatch:.3g} unbalanced"
-        )
+    if mismatch > BALANCE_TOLERANCE * (1.0 + float(np.linalg.norm(wrench))):
+        _raise_no_load(system, mismatch)
     return solution
+
+
+class SqueezeLoad(NamedTuple):
+    """What :class:`SqueezeAndLoad` gives at a configuration.
+
+    Attributes:
+        lam: ``lambda_int + lambda_load`` (plus the share of the offset, if one was
+            given), shape (n_contact_rows,) [N, N m].
+        normal_matrix: ``N`` (:func:`normal_force_matrix`), shape (n_contacts, n_contact_rows).
+        wrench: The object's gravity wrench :func:`object_gravity_wrench`, shape (6,)
+            (empty without an object) [N, N m].
+    """
+
+    lam: Array
+    normal_matrix: Array
+    wrench: Array
+
+
+class SqueezeAndLoad:
+    r"""The squeeze plus the load share of one system, at each configuration.
+
+    The sum :func:`internal_contact_forces` ``+`` :func:`load_contact_forces` (``+`` the
+    minimum-norm :math:`\lambda` with :math:`G \lambda = d` of an offset wrench :math:`d`),
+    the same numbers bit for bit: the squeeze's magnitudes are checked once, here, and the
+    solves run in one compiled call.
+
+    Attributes:
+        system: The system.
+        forces: The squeeze's normal force per contact [N], shape (n_contacts,).
+    """
+
+    def __init__(self, system: CooperativeSystem, magnitude: npt.ArrayLike = DEFAULT_SQUEEZE):
+        """Check the squeeze and keep the system's fixed structure.
+
+        Args:
+            system: The system.
+            magnitude: Normal force per contact [N], > 0: a scalar or shape (n_contacts,).
+
+        Raises:
+            ContactForceError: A non-positive or misshaped magnitude.
+        """
+        self.system = system
+        self.forces = _magnitudes(system, magnitude)
+        self.forces.setflags(write=False)
+        self._object_v = (np.zeros(0, np.intp) if system.object is None
+                          else np.asarray(system.object_v, dtype=np.intp))
+        self._data = system.model.createData()
+        self._shape = (len(system.contacts), system.n_contact_rows)
+
+    def __call__(
+        self,
+        configuration: hqp.Configuration,
+        contact_jacobian: Array | None = None,
+        offset: Array | None = None,
+    ) -> SqueezeLoad:
+        """The forces at ``configuration``.
+
+        Args:
+            configuration: The system's configuration, updated.
+            contact_jacobian: ``J_Phi`` there if the caller has it, shape (r, nv).
+            offset: A wrench :math:`d` to share as well, object LOCAL frame, shape (6,)
+                (``None``: none; ignored without an object).
+
+        Returns:
+            The forces, ``N`` and the object's gravity wrench.
+
+        Raises:
+            ContactForceError: No squeeze with these normal forces exists, or the contacts
+                cannot hold the object (the functions' messages).
+        """
+        system = self.system
+        normal = np.zeros(self._shape)
+        _write_normal_rows(system.contacts, configuration.data.oMf, normal)
+        if contact_jacobian is None:
+            contact_jacobian = system.contact_jacobian(configuration)
+        if self._object_v.size:
+            model = system.model
+            gravity = pin.computeGeneralizedGravity(model, self._data, configuration.q)
+        else:
+            gravity = _NO_OFFSET
+        lam, internal_mismatch, load_mismatch, wrench = squeeze_and_load(
+            contact_jacobian, self._object_v, normal, self.forces, gravity,
+            _NO_OFFSET if offset is None else offset, BALANCE_TOLERANCE,
+        )
+        if internal_mismatch:
+            _raise_no_squeeze(system, self.forces, internal_mismatch)
+        if load_mismatch:
+            _raise_no_load(system, load_mismatch)
+        return SqueezeLoad(lam, normal, wrench)

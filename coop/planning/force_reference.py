@@ -40,12 +40,7 @@ import numpy.typing as npt
 import hqp
 from coop._checks import is_positive
 from coop.exceptions import PlannerError
-from coop.model.contact_forces import (
-    internal_contact_forces,
-    load_contact_forces,
-    normal_force_matrix,
-    object_gravity_wrench,
-)
+from coop.model.contact_forces import SqueezeAndLoad
 from coop.model.grasp_forces import GraspForceOptimizer
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
@@ -169,7 +164,7 @@ class SqueezeReference(_MeasuredLoad):
     def __init__(self, scenario: Scenario, settings: PlannerSettings | None = None) -> None:
         """Args: scenario: the problem; settings: resolved settings (``None``: no estimator)."""
         super().__init__(scenario, settings)
-        self._data = scenario.system.model.createData()
+        self._forces = SqueezeAndLoad(scenario.system, scenario.contact_force)
 
     def reset(self) -> None:
         """Forget the load estimate, if any (the reference is a function of the state)."""
@@ -194,22 +189,11 @@ class SqueezeReference(_MeasuredLoad):
         Returns:
             The reference and the normal-force map.
         """
-        system = self.scenario.system
-        normal_matrix = normal_force_matrix(system, configuration)
-        reference = internal_contact_forces(
-            system, configuration, self.scenario.contact_force, contact_jacobian, normal_matrix
-        )
-        if system.object is not None:
-            reference = reference + load_contact_forces(
-                system, configuration, contact_jacobian, self._data
-            )
-            if self.load is not None:
-                jacobian = (system.contact_jacobian(configuration) if contact_jacobian is None
-                            else contact_jacobian)
-                grasp = jacobian[:, system.object_v].T
-                reference = reference + np.linalg.lstsq(grasp, self.load.offset, rcond=None)[0]
-                self._nominal = object_gravity_wrench(system, configuration, self._data)
-        return ForceReference(reference, normal_matrix)
+        offset = None if self.load is None else self.load.offset
+        forces = self._forces(configuration, contact_jacobian, offset)
+        if offset is not None and self.scenario.system.object is not None:
+            self._nominal = forces.wrench
+        return ForceReference(forces.lam, forces.normal_matrix)
 
 
 class GraspForceReference(_MeasuredLoad):
