@@ -72,3 +72,69 @@ def test_rigid_readings_are_the_grasp_force_along_the_face(two_panda):
         assert readings.tangential_force[k] == pytest.approx(
             np.linalg.norm(force - (force @ n_world) * n_world), rel=1e-10)
         assert readings.slip_speed[k] == 0.0
+
+
+def random_geometry(rng, count):
+    """Inputs of the geometry kernel: forces, points, unit normals, velocities."""
+    normals = rng.standard_normal((count, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return (
+        rng.standard_normal((count, 2)) * 10.0,
+        rng.standard_normal((count, 3)),
+        rng.standard_normal((count, 3)),
+        normals,
+        rng.standard_normal((count, 3)),
+        rng.standard_normal((count, 6)),
+    )
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 6])
+def test_the_geometry_kernel_is_the_numpy_reference_bit_for_bit(count):
+    from coop.model._contact_kernel import contact_geometry
+    from coop.model.contact_readings import contact_geometry_reference
+
+    rng = np.random.default_rng(count)
+    for _ in range(300):
+        inputs = random_geometry(rng, count)
+        # also on the surface (a zero gap, a drift of rounding size, no tangential force)
+        inputs[1][0] = inputs[2][0]
+        inputs[0][-1] = 0.0
+        for compiled, reference in zip(
+            contact_geometry(*inputs), contact_geometry_reference(*inputs), strict=True
+        ):
+            np.testing.assert_array_equal(compiled, reference)
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_readings_are_the_numpy_references(name, request):
+    """contact_readings through the kernel: the reference formulas at the same state."""
+    from coop.model.contact_readings import contact_geometry_reference
+    from coop.model.grasp_forces import contact_force_maps
+
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(5)
+    q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.02, size=system.nv))
+    v = rng.normal(scale=0.2, size=system.nv)
+    lam = rng.normal(scale=10.0, size=system.n_contact_rows)
+    configuration = system.configuration(q)
+    readings = coop.contact_readings(system, configuration, v, lam)
+    maps = contact_force_maps(system, configuration)
+    model, data = system.model, configuration.data
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    tasks = [c.task for c in system.contacts]
+    expected = contact_geometry_reference(
+        maps.tangent @ lam,
+        np.array([data.oMf[t.frame_a_id].translation for t in tasks]),
+        np.array([data.oMf[t.frame_b_id].translation for t in tasks]),
+        maps.normal_world,
+        np.array([pin.getFrameJacobian(model, data, t.frame_a_id, lwa)[:3] @ v for t in tasks]),
+        np.array([pin.getFrameJacobian(model, data, t.frame_b_id, lwa) @ v for t in tasks]),
+    )
+    np.testing.assert_array_equal(readings.normal_force, maps.normal @ lam)
+    for value, reference in zip(
+        (readings.tangential_force, readings.gap, readings.tangential_drift, readings.slip_speed),
+        expected, strict=True,
+    ):
+        np.testing.assert_array_equal(value, reference)
+    np.testing.assert_array_equal(readings.contact_point_drift, readings.tangential_drift)

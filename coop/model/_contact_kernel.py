@@ -126,3 +126,66 @@ def squeeze_and_load(
     if offset.size:
         lam = lam + min_norm_solution(grasp, offset)
     return lam, internal_mismatch, load_mismatch, wrench
+
+
+@numba.njit(cache=True)
+def _row_dot(a: np.ndarray, b: np.ndarray, k: int) -> float:
+    """``np.einsum("ci,ci->c", a, b)[k]`` for rows of 3, bit for bit.
+
+    numpy's two-operand sum of products runs in SIMD lanes of two doubles (its
+    x86-64-v2 baseline, no FMA): lanes ``(p0 + p2, p1)``, then their sum.
+    """
+    return (a[k, 0] * b[k, 0] + a[k, 2] * b[k, 2]) + a[k, 1] * b[k, 1]
+
+
+@numba.njit(cache=True)
+def _norm_along(vectors: np.ndarray, normals: np.ndarray, k: int) -> float:
+    """Row ``k`` of :func:`coop.model.contact_readings._norm_along_surface`, bit for bit."""
+    along = _row_dot(vectors, normals, k)
+    return math.sqrt(max(_row_dot(vectors, vectors, k) - along * along, 0.0))
+
+
+@numba.njit(cache=True)
+def contact_geometry(
+    tangent_forces: np.ndarray,
+    tip_points: np.ndarray,
+    surface_points: np.ndarray,
+    normals: np.ndarray,
+    tip_velocity: np.ndarray,
+    surface_velocity: np.ndarray,
+):
+    """The force magnitudes and the geometry of :func:`coop.contact_readings`, bit for bit.
+
+    Args:
+        tangent_forces: ``T @ lam``, shape (count, 2) [N].
+        tip_points: ``p_a``, world, shape (count, 3) [m].
+        surface_points: ``p_b``, world, shape (count, 3) [m].
+        normals: The surfaces' outward unit normals ``n_w``, shape (count, 3).
+        tip_velocity: The tip points' linear velocities, shape (count, 3) [m/s].
+        surface_velocity: Frame ``b``'s ``[v_b, w_b]``, world-aligned, shape (count, 6).
+
+    Returns:
+        ``(tangential_force, gap, drift, slip_speed)``, shape (count,) each.
+    """
+    count = tip_points.shape[0]
+    tangential = np.empty(count)
+    gap = np.empty(count)
+    drift = np.empty(count)
+    slip = np.empty(count)
+    offset = np.empty((count, 3))
+    relative = np.empty((count, 3))
+    for k in range(count):
+        t0, t1 = tangent_forces[k, 0], tangent_forces[k, 1]
+        tangential[k] = math.sqrt(t0 * t0 + t1 * t1)
+        for i in range(3):
+            offset[k, i] = tip_points[k, i] - surface_points[k, i]
+        gap[k] = _row_dot(normals, offset, k)
+        drift[k] = _norm_along(offset, normals, k)
+        # the object's material point under the tip: v_b + w_b x offset (numpy's cross)
+        w0, w1, w2 = surface_velocity[k, 3], surface_velocity[k, 4], surface_velocity[k, 5]
+        o0, o1, o2 = offset[k, 0], offset[k, 1], offset[k, 2]
+        relative[k, 0] = tip_velocity[k, 0] - (surface_velocity[k, 0] + (w1 * o2 - w2 * o1))
+        relative[k, 1] = tip_velocity[k, 1] - (surface_velocity[k, 1] + (w2 * o0 - w0 * o2))
+        relative[k, 2] = tip_velocity[k, 2] - (surface_velocity[k, 2] + (w0 * o1 - w1 * o0))
+        slip[k] = _norm_along(relative, normals, k)
+    return tangential, gap, drift, slip

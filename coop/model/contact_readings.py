@@ -29,6 +29,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from coop.model._contact_kernel import contact_geometry
 from coop.model.grasp_forces import contact_force_maps
 from coop.model.system import CooperativeSystem
 
@@ -91,8 +92,6 @@ def contact_readings(
     lam = np.asarray(lam, dtype=float)
     velocity = np.asarray(v, dtype=float)
     maps = contact_force_maps(system, configuration)
-    normal = maps.normal @ lam
-    tangential = np.sqrt(np.square(maps.tangent @ lam).sum(axis=1))
     model, data = configuration.model, configuration.data
     oMf = data.oMf
     tip_points, surface_points = np.empty((count, 3)), np.empty((count, 3))
@@ -104,16 +103,34 @@ def contact_readings(
         surface_points[k] = oMf[task.frame_b_id].translation
         tip_jacobians[k] = pin.getFrameJacobian(model, data, task.frame_a_id, _LWA)[:3]
         surface_jacobians[k] = pin.getFrameJacobian(model, data, task.frame_b_id, _LWA)
-    normals = maps.normal_world
+    tangential, gap, drift, slip = contact_geometry(
+        maps.tangent @ lam, tip_points, surface_points, maps.normal_world,
+        tip_jacobians @ velocity, surface_jacobians @ velocity,
+    )
+    return ContactReadings(
+        maps.normal @ lam, tangential, gap, drift, drift.copy(), slip, np.ones(count, dtype=bool)
+    )
+
+
+def contact_geometry_reference(
+    tangent_forces: Array,
+    tip_points: Array,
+    surface_points: Array,
+    normals: Array,
+    tip_velocity: Array,
+    surface_velocity: Array,
+) -> tuple[Array, Array, Array, Array]:
+    """What :func:`coop.model._contact_kernel.contact_geometry` computes, in numpy.
+
+    The definition the compiled kernel is tested against (its arguments and results).
+    """
+    tangential = np.sqrt(np.square(tangent_forces).sum(axis=1))
     offset = tip_points - surface_points
     gap = np.einsum("ci,ci->c", normals, offset)
     drift = _norm_along_surface(offset, normals)
-    surface = surface_jacobians @ velocity  # (count, 6): [v_b, w_b]
-    under_tip = surface[:, :3] + np.cross(surface[:, 3:], offset)  # the object's point there
-    slip = _norm_along_surface(tip_jacobians @ velocity - under_tip, normals)
-    return ContactReadings(
-        normal, tangential, gap, drift, drift.copy(), slip, np.ones(count, dtype=bool)
-    )
+    under_tip = surface_velocity[:, :3] + np.cross(surface_velocity[:, 3:], offset)
+    slip = _norm_along_surface(tip_velocity - under_tip, normals)
+    return tangential, gap, drift, slip
 
 
 def _norm_along_surface(vectors: Array, normals: Array) -> Array:
