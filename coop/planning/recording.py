@@ -18,13 +18,14 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 import hqp
 from coop.dynamics.mujoco.plant import MujocoStep
 from coop.dynamics.simulator import SimulationStep
 from coop.exceptions import PlannerError
 from coop.model.contact_readings import ContactReadings, contact_readings
-from coop.model.poses import pose_error
+from coop.planning._monitor_kernel import limits_and_closure
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
 from coop.planning.trajectory import RUN_STATUSES, STAGES, Trajectory
@@ -124,13 +125,25 @@ class PlantMonitor:
         self.linear_rows = linear
         self._n_contacts = len(system.contacts)
         self.dt = planning.settings.dt
+        goal = scenario.object_goal
+        if goal is not None:  # pose_error's operands that do not change
+            self._object_q = system.object_q
+            self._goal_translation = goal.translation
+            self._goal_rotation_t = goal.rotation.T
 
     def object_error(self, q: Array) -> tuple[float, float]:
-        """Position [m] and orientation [rad] error of the object to the final goal."""
-        goal = self.scenario.object_goal
-        if goal is None:
+        """Position [m] and orientation [rad] error of the object to the final goal.
+
+        :func:`coop.pose_error` of the object's placement and the goal, the same numbers
+        (``np.linalg.norm`` of a vector is ``sqrt(x.dot(x))``), with the goal's parts read
+        once.
+        """
+        if self.scenario.object_goal is None:
             return float("nan"), float("nan")
-        return pose_error(self.scenario.system.object_placement(q), goal)
+        current = pin.XYZQUATToSE3(q[self._object_q])
+        position = current.translation - self._goal_translation
+        rotation = pin.log3(self._goal_rotation_t @ current.rotation)
+        return math.sqrt(position.dot(position)), math.sqrt(rotation.dot(rotation))
 
     def closure_of(self, phi: Array) -> tuple[Array, Array]:
         """Per contact, the norms of the linear [m] and angular [rad] parts of ``Phi``."""
@@ -171,13 +184,17 @@ class PlantMonitor:
         # The planner's collision task holds every pair in order: its broad phase reads
         # only the pairs near the influence distance (the minima are the same numbers).
         collisions = self.planning.collisions
-        joints = configuration.q[self._limited_q]
+        excess, closure_error, closure_angle = limits_and_closure(
+            configuration.q[self._limited_q], self._lower, self._upper, phi,
+            self._contact_of_row, self.linear_rows, self._n_contacts,
+        )
         return StateMeasures(
             collisions.smallest_distance(configuration),
             collisions.smallest_distance(configuration, self._obstacle_mask),
-            max(0.0, float(np.max(joints - self._upper)), float(np.max(self._lower - joints))),
+            excess,
             self.object_error(configuration.q),
-            *self.closure_of(phi),
+            closure_error,
+            closure_angle,
         )
 
     def recorder(self, capacity: int) -> TrajectoryRecorder:
@@ -194,6 +211,26 @@ class PlantMonitor:
             monitor=self,
             friction_coefficient=self.planning.settings.friction_coefficient,
         )
+
+
+def limits_and_closure_reference(
+    joints: Array,
+    lower: Array,
+    upper: Array,
+    phi: Array,
+    contact_of_row: npt.NDArray[np.intp],
+    linear_rows: npt.NDArray[np.bool_],
+    count: int,
+) -> tuple[float, Array, Array]:
+    """What :func:`coop.planning._monitor_kernel.limits_and_closure` computes, in numpy.
+
+    The definition the compiled kernel is tested against (its arguments and results).
+    """
+    excess = max(0.0, float(np.max(joints - upper)), float(np.max(lower - joints)))
+    squares = phi * phi
+    linear = np.bincount(contact_of_row, squares * linear_rows, count)
+    angular = np.bincount(contact_of_row, squares * ~linear_rows, count)
+    return excess, np.sqrt(linear), np.sqrt(angular)
 
 
 class TrajectoryRecorder:

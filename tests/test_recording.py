@@ -1,0 +1,48 @@
+"""PlantMonitor's measures: the compiled kernel and the lean object error against numpy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import coop
+from coop.planning._monitor_kernel import limits_and_closure
+from coop.planning.recording import limits_and_closure_reference
+
+
+@pytest.mark.parametrize("rows", [[3, 3, 3], [6, 6], [1, 6, 3]])
+def test_limits_and_closure_is_the_numpy_reference_bit_for_bit(rows):
+    rng = np.random.default_rng(len(rows) + sum(rows))
+    contact_of_row = np.concatenate([np.full(n, k) for k, n in enumerate(rows)]).astype(np.intp)
+    linear = np.ones(contact_of_row.size, dtype=bool)
+    start = 0
+    for n in rows:
+        if n == 6:  # a rigid grasp's angular rows
+            linear[start + 3 : start + 6] = False
+        start += n
+    for trial in range(300):
+        joints = rng.uniform(-3.0, 3.0, 14)
+        lower, upper = -np.full(14, 2.5), np.full(14, 2.5)
+        if trial % 4 == 0:  # within the limits: no excess
+            joints = np.clip(joints, -2.4, 2.4)
+        phi = rng.normal(scale=1e-3, size=contact_of_row.size)
+        arguments = (joints, lower, upper, phi, contact_of_row, linear, len(rows))
+        excess, error, angle = limits_and_closure(*arguments)
+        expected = limits_and_closure_reference(*arguments)
+        assert excess == expected[0]
+        np.testing.assert_array_equal(error, expected[1])
+        np.testing.assert_array_equal(angle, expected[2])
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_the_monitors_object_error_is_pose_error(name, request):
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    settings = coop.PlannerSettings().resolved(scenario)
+    monitor = coop.PlantMonitor(scenario, coop.PlanningStack(scenario, settings))
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.3, size=system.nv))
+        expected = coop.pose_error(system.object_placement(q), scenario.object_goal)
+        assert monitor.object_error(q) == expected
