@@ -331,3 +331,18 @@ def test_squeeze_and_load_raises_the_functions_errors():
 def test_squeeze_and_load_checks_its_magnitudes_once(system, magnitude):
     with pytest.raises(coop.ContactForceError, match="magnitude"):
         coop.SqueezeAndLoad(system, magnitude)
+
+
+def test_normal_force_matrix_of_another_models_configuration_goes_through_the_tasks(system):
+    """A copy of the model: the tasks accept it (their check), the rows are the same."""
+    import hqp
+
+    q = coop.solve_initial_configuration(system)
+    copied = hqp.Configuration(pin.Model(system.model), q)
+    np.testing.assert_array_equal(
+        coop.normal_force_matrix(system, copied),
+        coop.normal_force_matrix(system, system.configuration(q)),
+    )
+    other = build_system([pa10_arm(pin.SE3.Identity())])
+    with pytest.raises(hqp.ConfigurationError, match="model"):
+        coop.normal_force_matrix(system, other.configuration(other.q_reference))

@@ -93,6 +93,10 @@ def normal_force_matrix(system: CooperativeSystem, configuration: hqp.Configurat
         ``N``, shape (n_contacts, n_contact_rows): ``N @ lambda`` are the normal forces [N].
     """
     out = np.zeros((len(system.contacts), system.n_contact_rows))
+    if configuration.model is not system.model:  # the tasks' rows, with their model check
+        for i, contact in enumerate(system.contacts):
+            out[i, contact.rows] = contact.task.compute_normal_force_row(configuration)
+        return out
     _write_normal_rows(system.contacts, configuration.data.oMf, out)
     return out
 
@@ -100,8 +104,9 @@ def normal_force_matrix(system: CooperativeSystem, configuration: hqp.Configurat
 def _write_normal_rows(contacts, placements, out: Array) -> None:
     """Row ``i`` of ``out``: ``contacts[i].task.compute_normal_force_row``, the same numbers.
 
-    Its formula read straight from ``data.oMf`` (the task's goes through the
-    configuration's checked getters, which copy each placement).
+    Its formula read straight from ``data.oMf`` of a configuration of the tasks' own model
+    (the task's goes through the configuration's checked getters, which copy each
+    placement).
     """
     for i, contact in enumerate(contacts):
         task = contact.task
@@ -302,7 +307,6 @@ class SqueezeAndLoad:
         self._object_v = (np.zeros(0, np.intp) if system.object is None
                           else np.asarray(system.object_v, dtype=np.intp))
         self._data = system.model.createData()
-        self._shape = (len(system.contacts), system.n_contact_rows)
 
     def __call__(
         self,
@@ -326,8 +330,7 @@ class SqueezeAndLoad:
                 cannot hold the object (the functions' messages).
         """
         system = self.system
-        normal = np.zeros(self._shape)
-        _write_normal_rows(system.contacts, configuration.data.oMf, normal)
+        normal = normal_force_matrix(system, configuration)
         if contact_jacobian is None:
             contact_jacobian = system.contact_jacobian(configuration)
         if self._object_v.size:
