@@ -606,3 +606,87 @@ def test_the_channel_reads_views_of_contiguous_indices(three_pa10):
     assert np.shares_memory(channel.arm_jacobian(J), J)
     signals = channel.signals(q, np.ones(27), np.arange(9.0), J)
     assert np.shares_memory(signals.q, q) and np.array_equal(signals.lam, [3.0, 4.0, 5.0])
+
+
+def _random_system_inputs(rng, scenario, J):
+    system = scenario.system
+    return (
+        scenario.q0 + 0.01 * rng.normal(size=system.nq),
+        rng.normal(size=system.nv),
+        10 * rng.normal(size=system.n_contact_rows),
+        scenario.q0 + 0.01 * rng.normal(size=system.nq),
+        rng.normal(size=system.nv),
+        10 * rng.normal(size=system.n_contact_rows),
+        J + 0.01 * rng.normal(size=J.shape),
+    )
+
+
+@pytest.mark.parametrize("options", [{}, EXACT_SIGN, ALL_EXACT])
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_the_compiled_law_is_the_reference_bit_for_bit(name, options, request, monkeypatch):
+    """step_in_system's compiled kernels against the reference (ArmChannel.read and
+    fused_step) on random whole-system inputs, with resets, prior force integrals and
+    restored memories: every command field and the memory equal, bit for bit, and the
+    reference never runs on the compiled side."""
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(len(name) + len(options))
+    J = system.contact_jacobian(system.configuration(scenario.q0, geometry=False))
+    gains = dataclasses.replace(scenario.controller_gains, **options)
+    calls = []
+    reference_step = fmc.fused_step
+    monkeypatch.setattr(fmc, "fused_step", lambda *a: calls.append(1) or reference_step(*a))
+    for arm in range(len(system.arms)):
+        fast = ForceMotionController.for_arm(system, arm, gains)
+        reference = ForceMotionController.for_arm(system, arm, gains)
+        reference._compiled = None  # the reference path
+        assert fast._compiled is not None
+        r = fast.n_rows
+        for k in range(120):
+            if k % 41 == 20:
+                prior = rng.normal(size=r) if k % 2 else None
+                fast.reset(prior)
+                reference.reset(prior)
+            if k == 70:
+                state = random_state(rng, fast.n_joints, r)
+                fast.set_state(state)
+                reference.set_state(state)
+            inputs = _random_system_inputs(rng, scenario, J)
+            before = len(calls)
+            command = fast.step_in_system(*inputs, DT)
+            assert len(calls) == before
+            expected = reference.step_in_system(*inputs, DT)
+            assert len(calls) == before + 1
+            for field in coop.ForceMotionCommand._fields:
+                assert np.array_equal(getattr(command, field), getattr(expected, field)), (
+                    k, field)
+            memory, memory_expected = fast.state, reference.state
+            assert memory.anchored == memory_expected.anchored
+            assert memory.elapsed == memory_expected.elapsed
+            for field in ForceMotionState._fields[2:]:
+                assert np.array_equal(getattr(memory, field), getattr(memory_expected, field))
+
+
+def test_the_compiled_law_leaves_other_cases_to_the_reference(three_pa10, wall):
+    """A J_Phi with strided columns, a dt that is not a float, and an arm with one contact
+    row run the reference; a torque that overflows raises as before with the memory kept."""
+    system = three_pa10.system
+    rng = np.random.default_rng(8)
+    J = system.contact_jacobian(system.configuration(three_pa10.q0, geometry=False))
+    fast = ForceMotionController.for_arm(system, 0, GAINS)
+    reference = ForceMotionController.for_arm(system, 0, GAINS)
+    reference._compiled = None
+    for k in range(4):
+        q, v, lam, q_d, v_d, lam_d, Jk = _random_system_inputs(rng, three_pa10, J)
+        strided = np.asfortranarray(Jk) if k % 2 else np.repeat(Jk, 2, axis=1)[:, ::2]
+        dt = DT if k < 2 else np.float64(DT)
+        command = fast.step_in_system(q, v, lam, q_d, v_d, lam_d, strided, dt)
+        expected = reference.step_in_system(q, v, lam, q_d, v_d, lam_d, Jk, dt)
+        assert np.array_equal(command.tau, expected.tau)
+    kept = fast.state
+    q, v, lam, q_d, v_d, lam_d, Jk = _random_system_inputs(rng, three_pa10, J)
+    with pytest.raises(ControllerError, match="overflowed"):
+        fast.step_in_system(q, v * 1e305, lam, q_d, v_d, lam_d, Jk, DT)
+    assert all(np.array_equal(a, b) for a, b in zip(fast.state[2:], kept[2:], strict=True))
+    one_row = [ForceMotionController.for_arm(wall.system, k) for k in range(len(wall.system.arms))]
+    assert all(c._compiled is None for c in one_row if c.n_rows < 2)

@@ -27,11 +27,15 @@ Array = npt.NDArray[np.float64]
 
 @dataclass(slots=True, eq=False)
 class Memory:
-    """The law's state in the kernel's layout (:class:`ForceMotionState` in another order).
+    """The law's state in the kernels' layout (:class:`ForceMotionState` in another order).
+
+    The arrays are views of one buffer, ``[xi_q0, xi_f0, integrals, sgn_integrals]``, which
+    both this module and :mod:`coop.control._force_motion_compiled` advance in place.
 
     Attributes:
         anchored: ``t0`` is fixed.
         elapsed: ``t - t0`` at the next step [s].
+        buffer: The four arrays below, in this order, shape (2 n + 5 r,).
         xi_q0: ``Xi_q(t0)``, shape (n,).
         xi_f0: ``Xi_f(t0)``, shape (r,).
         integrals: ``[Delta F, Delta P]``, shape (2 r,).
@@ -40,6 +44,7 @@ class Memory:
 
     anchored: bool
     elapsed: float
+    buffer: Array
     xi_q0: Array
     xi_f0: Array
     integrals: Array
@@ -47,16 +52,20 @@ class Memory:
 
     @classmethod
     def from_state(cls, state: ForceMotionState) -> Memory:
-        """The kernel's copy of a (checked) :class:`ForceMotionState`."""
+        """The kernels' copy of a (checked) :class:`ForceMotionState`."""
+        n, r = np.size(state.xi_q0), np.size(state.xi_f0)
+        buffer = np.concatenate([
+            state.xi_q0, state.xi_f0, state.force_error_integral, state.p_error_integral,
+            state.sgn_b_integral, state.sgn_c_integral, state.sgn_a_integral,
+        ]).astype(float)
         return cls(
             anchored=bool(state.anchored),
             elapsed=float(state.elapsed),
-            xi_q0=np.array(state.xi_q0, dtype=float),
-            xi_f0=np.array(state.xi_f0, dtype=float),
-            integrals=np.concatenate([state.force_error_integral, state.p_error_integral]),
-            sgn_integrals=np.concatenate(
-                [state.sgn_b_integral, state.sgn_c_integral, state.sgn_a_integral]
-            ),
+            buffer=buffer,
+            xi_q0=buffer[:n],
+            xi_f0=buffer[n : n + r],
+            integrals=buffer[n + r : n + 3 * r],
+            sgn_integrals=buffer[n + 3 * r :],
         )
 
     def to_state(self) -> ForceMotionState:
@@ -260,8 +269,10 @@ def fused_step(
     if np.count_nonzero(np.isfinite(tau)) != ws.n:
         return None
     memory.anchored, memory.elapsed = True, elapsed + dt
-    memory.xi_q0, memory.xi_f0 = xi_q0, xi_f0
-    memory.integrals, memory.sgn_integrals = integrals, sgn_integrals
+    memory.xi_q0[...] = xi_q0
+    memory.xi_f0[...] = xi_f0
+    memory.integrals[...] = integrals
+    memory.sgn_integrals[...] = sgn_integrals
     # tuple.__new__: the NamedTuple's own __new__ adds a Python call to every step.
     return tuple.__new__(
         ForceMotionCommand,

@@ -183,9 +183,12 @@ class ArmController(abc.ABC, Generic[Command]):
         if (q.shape, v.shape, lam.shape, q_d.shape, v_d.shape, lam_d.shape,
                 J.shape) != self._system_shapes:
             channel.check_system_shapes(self.label, (q, v, lam, q_d, v_d, lam_d, J))
-        reading = channel.read(q, v, lam, q_d, v_d, lam_d, J, self._reading)
-        reading.a_d = None if a_d is None else self._acceleration(a_d, channel.nv, channel.v_index)
-        command = self._control(reading, dt)
+        if a_d is None:
+            command = self._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
+        else:
+            reading = channel.read(q, v, lam, q_d, v_d, lam_d, J, self._reading)
+            reading.a_d = self._acceleration(a_d, channel.nv, channel.v_index)
+            command = self._control(reading, dt)
         if command is None:
             self._diagnose(channel.signals(q, v, lam, J), channel.signals(q_d, v_d, lam_d, J),
                            channel.arm_jacobian(J), dt)
@@ -194,6 +197,19 @@ class ArmController(abc.ABC, Generic[Command]):
     @abc.abstractmethod
     def _control(self, reading: ArmReading, dt: float) -> Command | None:
         """The law: the command, or ``None`` (state unchanged) when it is not finite."""
+
+    def _control_in_system(
+        self, q: Array, v: Array, lam: Array, q_d: Array, v_d: Array, lam_d: Array, J: Array,
+        dt: float,
+    ) -> Command | None:
+        """The law from whole-system arrays of the channel's shapes, without ``a_d``.
+
+        :meth:`ArmChannel.read` then :meth:`_control`; a law with a compiled path that reads
+        the system's arrays itself overrides this.
+        """
+        reading = self._channel.read(q, v, lam, q_d, v_d, lam_d, J, self._reading)
+        reading.a_d = None
+        return self._control(reading, dt)
 
     def _read_signals(
         self, measured: ArmSignals, desired: ArmSignals, jacobian: npt.ArrayLike, dt: float

@@ -20,15 +20,17 @@ memory. The derivation of every sign, the discrete-time scheme and the gain tuni
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NoReturn
 
 import numpy as np
 import numpy.typing as npt
 
 from coop._checks import checked_vector, is_positive
-from coop.control._force_motion_kernel import Memory, build_workspace, fused_step
+from coop.control import _force_motion_compiled as compiled
+from coop.control._force_motion_kernel import Memory, Workspace, build_workspace, fused_step
 from coop.control.arm_controller import ArmController
-from coop.control.channel import ArmChannel, ArmReading, ArmSignals
+from coop.control.channel import ArmChannel, ArmReading, ArmSignals, Array
 from coop.control.force_motion_law import (
     ForceMotionCommand,
     ForceMotionGains,
@@ -132,6 +134,7 @@ class ForceMotionController(ArmController[ForceMotionCommand]):
         kd = gains.kd_vector(self.n_joints)
         self._gains = gains
         self._workspace = build_workspace(gains, kd, self.n_joints, self.n_rows)
+        self._compiled = _compiled_workspace(self._workspace, self._channel)
 
     def reset(self, force_integral: npt.ArrayLike | None = None) -> None:
         r"""Forget the integrals; the next step is ``t0``.
@@ -165,10 +168,44 @@ class ForceMotionController(ArmController[ForceMotionCommand]):
         checked = check_state(self.label, state, self.n_joints, self.n_rows)
         self._memory = Memory.from_state(checked)
 
+    @ArmController.channel.setter
+    def channel(self, channel: ArmChannel | None) -> None:
+        """Set the channel (:attr:`ArmController.channel`) and the compiled law's buffers."""
+        ArmController.channel.fset(self, channel)
+        workspace = getattr(self, "_workspace", None)  # None while __init__ runs
+        self._compiled = None if workspace is None else _compiled_workspace(workspace, channel)
+
     def _control(self, reading: ArmReading, dt: float) -> ForceMotionCommand | None:
         if not ((dt.__class__ is float and 0.0 < dt < _INF) or is_positive(dt)):
             return None  # (a float tested first: the common case costs one type test)
         return fused_step(self._workspace, self._memory, reading, dt)
+
+    def _control_in_system(
+        self, q: Array, v: Array, lam: Array, q_d: Array, v_d: Array, lam_d: Array, J: Array,
+        dt: float,
+    ) -> ForceMotionCommand | None:
+        """The compiled law (:mod:`coop.control._force_motion_compiled`), or the reference."""
+        ws = self._compiled
+        if ws is None or not (dt.__class__ is float and 0.0 < dt < _INF):
+            return super()._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
+        memory = self._memory
+        status = compiled.prepare(q, v, lam, q_d, v_d, lam_d, J, ws.index, ws.constants,
+                                  memory.buffer, ws.scratch, ws.tanh, memory.anchored,
+                                  memory.elapsed, dt)
+        if status == compiled.DONE:
+            tanh = ws.tanh
+            np.tanh(tanh, tanh)  # numpy's tanh, as the reference's
+            out = np.empty(ws.output_size)
+            status = compiled.finish(lam_d, ws.index, ws.constants, memory.buffer, ws.scratch,
+                                     tanh, ws.smooth, dt, out)
+            if status == compiled.DONE:
+                memory.elapsed = (memory.elapsed if memory.anchored else 0.0) + dt
+                memory.anchored = True
+                # tuple.__new__: the NamedTuple's own __new__ adds a Python call.
+                return tuple.__new__(ForceMotionCommand, [out[part] for part in ws.parts])
+            if status == compiled.NOT_FINITE:
+                return None
+        return super()._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
 
     def _diagnose(
         self, measured: ArmSignals, desired: ArmSignals, jacobian: npt.ArrayLike, dt: float
@@ -176,3 +213,55 @@ class ForceMotionController(ArmController[ForceMotionCommand]):
         diagnose_step(
             self.label, self._gains, self.n_joints, self.n_rows, measured, desired, jacobian, dt
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _CompiledWorkspace:
+    """The buffers of the compiled law (layouts in :mod:`coop.control._force_motion_compiled`).
+
+    Attributes:
+        index: ``[first q, first v, first row, n, r, nv]`` (int64).
+        constants: The gains and per-entry constants.
+        scratch: The scratch buffer (its ``rho I`` block filled).
+        tanh: The tanh's arguments, then its values, shape (m + r,).
+        smooth: No sgn is exact.
+        output_size: Length of one command's buffer.
+        parts: The command's fields as slices of that buffer.
+    """
+
+    index: npt.NDArray[np.int64]
+    constants: Array
+    scratch: Array
+    tanh: Array
+    smooth: bool
+    output_size: int
+    parts: tuple[slice, ...]
+
+
+def _compiled_workspace(ws: Workspace, channel: ArmChannel | None) -> _CompiledWorkspace | None:
+    """The compiled law's buffers for an arm in a system, or ``None`` where it does not apply.
+
+    It applies to an arm with a channel of slices (contiguous indices) and at least two
+    contact rows (with fewer, numpy's products take other BLAS paths: the reference runs).
+    """
+    if channel is None or ws.r < 2 or not all(
+        isinstance(index, slice) for index in (channel.q_index, channel.v_index, channel.row_index)
+    ):
+        return None
+    n, r, nv = ws.n, ws.r, channel.nv
+    index = np.array([channel.q_index.start, channel.v_index.start, channel.row_index.start,
+                      n, r, nv], dtype=np.int64)
+    constants = np.concatenate([
+        [ws.alpha, ws.alpha_r, ws.beta_q, ws.beta_f, ws.eta], ws.kd, ws.inverse_sqrt_kd,
+        ws.tanh_scale, ws.sliding_gain, ws.sgn_gain, ws.exact.astype(float),
+    ])
+    scratch = np.zeros(compiled.scratch_size(n, r, nv))
+    sizes = np.cumsum((0, *compiled.scratch_blocks(n, r, nv)))
+    augmented = scratch[sizes[13] : sizes[14]].reshape(r, n + r)
+    augmented[:, n:] = ws.augmented[:, n:]  # rho I
+    bounds = np.cumsum((0, n, n, n, n, n, r, n, r))
+    return _CompiledWorkspace(
+        index=index, constants=constants, scratch=scratch, tanh=np.empty(ws.m + r),
+        smooth=ws.smooth, output_size=compiled.output_size(n, r),
+        parts=tuple(slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)),
+    )
