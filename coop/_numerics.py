@@ -152,19 +152,22 @@ def matvec_into(A: np.ndarray, lda: int, rows: int, columns: int, x: np.ndarray,
 
 @numba.njit(cache=True)
 def matmul_into(A: np.ndarray, lda: int, B: np.ndarray, ldb: int, rows: int, inner: int,
-                columns: int, C: np.ndarray) -> None:
+                columns: int, C: np.ndarray, transposed_b: bool = False) -> None:
     """``C = A @ B`` as numpy computes it for row-major matrices (each dimension > 1).
 
-    ``A`` (rows, inner), ``B`` (inner, columns) and ``C`` (rows, columns, contiguous) as 1-D
-    row-major memory. numpy's ``cblas_dgemm(RowMajor, NoTrans, NoTrans, ...)`` is Fortran's
-    ``dgemm('N', 'N')`` of the transposes: ``C^T = B^T A^T`` on the same memory.
+    ``A`` (rows, inner) and ``C`` (rows, columns, contiguous) as 1-D row-major memory; ``B``
+    (inner, columns) likewise, or, when ``transposed_b``, the row-major memory of ``B^T``
+    (what numpy reads for the transposed view of a C-ordered matrix). numpy's
+    ``cblas_dgemm(RowMajor, NoTrans, NoTrans or Trans, ...)`` is Fortran's ``dgemm`` of the
+    transposes, ``C^T = B^T A^T``, on the same memory.
     """
-    trans = _character(_NO_TRANSPOSE)
+    trans_a = _character(_NO_TRANSPOSE)
+    trans_b = _character(_TRANSPOSE if transposed_b else _NO_TRANSPOSE)
     m, n, k = _integer(columns), _integer(rows), _integer(inner)
     ld_a, ld_b, ld_c = _integer(lda), _integer(ldb), _integer(columns)
     alpha, beta = np.ones(1), np.zeros(1)
-    _dgemm(trans.ctypes, trans.ctypes, m.ctypes, n.ctypes, k.ctypes, alpha.ctypes, B.ctypes,
-           ld_b.ctypes, A.ctypes, ld_a.ctypes, beta.ctypes, C.ctypes, ld_c.ctypes)
+    _dgemm(trans_b.ctypes, trans_a.ctypes, m.ctypes, n.ctypes, k.ctypes, alpha.ctypes,
+           B.ctypes, ld_b.ctypes, A.ctypes, ld_a.ctypes, beta.ctypes, C.ctypes, ld_c.ctypes)
 
 
 @numba.njit(cache=True)

@@ -358,3 +358,59 @@ def test_rank_deficient_solve_is_the_minimum_norm_one_even_near_the_threshold():
     np.testing.assert_allclose(result.qddot, [1.0, 1.0, 0.0], atol=1e-6)
     assert result.residual < 1e-9
 
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_the_compiled_solve_is_the_reference_bit_for_bit(name, request, monkeypatch):
+    """constrained_dynamics with its compiled dense solve against the numpy reference
+    (compiled_solve refused: the reference path) at random states and torques off the
+    manifold: every field equal, bit for bit; and the compiled path does run."""
+    import coop.dynamics._kernel as kernel
+
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(len(name))
+    simulator = coop.Simulator.for_system(system)
+    compiled = kernel.compiled_solve
+    solved = []
+
+    def counted(*args):
+        result = compiled(*args)
+        solved.append(result[0])
+        return result
+
+    for _ in range(40):
+        q = pin.integrate(system.model, scenario.q0, 0.05 * rng.normal(size=system.nv))
+        v = rng.normal(size=system.nv)
+        tau = random_torque(system, rng)
+        monkeypatch.setattr(kernel, "compiled_solve", counted)
+        fast = simulator.dynamics(q, v, tau)
+        monkeypatch.setattr(kernel, "compiled_solve", lambda *args: (False,) + (None,) * 5)
+        reference = simulator.dynamics(q, v, tau)
+        for field in coop.ConstrainedDynamics._fields:
+            assert np.array_equal(getattr(fast, field), getattr(reference, field)), field
+    assert len(solved) == 40 and all(solved)
+
+
+def test_the_compiled_solve_leaves_a_singular_delassus_matrix_to_the_reference(three_pa10):
+    """A duplicated contact (rank-deficient J_Phi): the compiled fast path refuses it and the
+    proximal reference answers, as before."""
+    import coop.dynamics._kernel as kernel
+
+    system = three_pa10.system
+    contacts = system.contact_tasks + system.contact_tasks[:1]
+    configuration = system.configuration(three_pa10.q0, np.zeros(system.nv), geometry=False)
+    J = np.concatenate([c.compute_jacobian(configuration) for c in contacts])
+    phi = np.concatenate([c.compute_error(configuration) for c in contacts])
+    drift = np.concatenate([c.compute_drift(configuration) for c in contacts])
+    model, data = system.model, configuration.data
+    tau = random_torque(system, np.random.default_rng(0))
+    solved, *_ = kernel.compiled_solve(
+        pin.computeMinverse(model, data, configuration.q),
+        pin.nonLinearEffects(model, data, configuration.q, configuration.v), tau, J,
+        configuration.v, phi, drift, 100.0, 20.0, ProximalSettings().rcond,
+        kernel.RESIDUAL_TOLERANCE,
+    )
+    assert not solved
+    result = compute_constrained_dynamics(configuration, contacts, tau)
+    assert result.proximal and result.rank == 9

@@ -15,12 +15,20 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop._numerics import cholesky_solve, max_abs
+from coop._numerics import (
+    cholesky_solve,
+    cholesky_solve_into,
+    matmul_into,
+    matvec_into,
+    max_abs,
+    well_factored,
+)
 
 if TYPE_CHECKING:
     from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
@@ -131,6 +139,17 @@ def constrained_dynamics(
     # tests check both against inv(crba)).
     inverse_mass = pin.computeMinverse(model, data, q)
     nonlinear = pin.nonLinearEffects(model, data, q, v)
+    if terms.jacobian.shape[0] >= 2:  # the compiled solve (fewer rows: other BLAS paths)
+        solved, qddot, lam, phi_dot, u, residual = compiled_solve(
+            inverse_mass, nonlinear, tau, terms.jacobian, v, terms.phi, terms.drift,
+            gains.kp, gains.kd, proximal.rcond, RESIDUAL_TOLERANCE,
+        )
+        if solved:
+            r = lam.size
+            return ConstrainedDynamics(
+                qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, r, False,
+                residual,
+            )
     phi_dot = terms.jacobian.dot(v)
     u = -gains.kp * terms.phi - gains.kd * phi_dot
     solution = solve_schur(
@@ -197,3 +216,91 @@ def _solve_modal(
     qddot = free + minv_jt @ lam
     residual = float(np.abs(J @ qddot - c).max())
     return KKTSolution(qddot, lam, rank, used, residual)
+
+
+@numba.njit(cache=True)
+def compiled_solve(
+    inverse_mass: Array,
+    nonlinear: Array,
+    tau: Array,
+    J: Array,
+    v: Array,
+    phi: Array,
+    drift: Array,
+    kp: float,
+    kd: float,
+    rcond: float,
+    tolerance: float,
+):
+    """The dense part of :func:`constrained_dynamics` and :func:`solve_schur`'s fast path, compiled.
+
+    The same BLAS and LAPACK routines on the same memory as numpy's and scipy's calls
+    (:mod:`coop._numerics`) and the same elementwise arithmetic in the same order, so the
+    result is the reference's bit for bit (tests/test_constrained_dynamics.py).
+
+    Args:
+        inverse_mass: ``M^-1``, shape (nv, nv), C-ordered.
+        nonlinear: ``h(q, v)``, shape (nv,).
+        tau: Torques, shape (nv,).
+        J: ``J_Phi``, shape (r, nv), C-ordered, ``r >= 2``.
+        v: Velocity, shape (nv,).
+        phi: ``Phi``, shape (r,).
+        drift: ``Jdot_Phi v``, shape (r,).
+        kp: Baumgarte's ``kp``.
+        kd: Baumgarte's ``kd``.
+        rcond: The fast path's pivot test (:class:`ProximalSettings`).
+        tolerance: :data:`RESIDUAL_TOLERANCE`.
+
+    Returns:
+        ``(solved, qddot, lam, phi_dot, u, residual)``; ``solved`` false where the reference
+        leaves the fast path (a refused Cholesky factor or residual): then run it.
+    """
+    r, nv = J.shape
+    phi_dot = np.empty(r)
+    matvec_into(J, nv, r, nv, v, phi_dot)
+    u = np.empty(r)
+    c = np.empty(r)
+    for i in range(r):
+        u[i] = -kp * phi[i] - kd * phi_dot[i]
+        c[i] = u[i] - drift[i]
+    f = np.empty(nv)
+    for k in range(nv):
+        f[k] = tau[k] - nonlinear[k]
+    free = np.empty(nv)
+    matvec_into(inverse_mass, nv, nv, nv, f, free)
+    minv_jt = np.empty(nv * r)  # M^-1 J^T, (nv, r) row-major
+    matmul_into(inverse_mass, nv, J, nv, nv, nv, r, minv_jt, True)
+    delassus = np.empty(r * r)
+    matmul_into(J, nv, minv_jt, r, r, nv, r, delassus)
+    j_free = np.empty(r)
+    matvec_into(J, nv, r, nv, free, j_free)
+    lam = np.empty(r)
+    for i in range(r):
+        lam[i] = c[i] - j_free[i]
+    factor = np.empty(r * r)  # scipy's column-major copy of the Delassus matrix
+    for i in range(r):
+        for j in range(r):
+            factor[j * r + i] = delassus[i * r + j]
+    info = cholesky_solve_into(factor, r, lam, 1)
+    qddot = np.empty(nv)
+    if info != 0 or not well_factored(factor, delassus, r, rcond):
+        return False, qddot, lam, phi_dot, u, 0.0
+    matvec_into(minv_jt, r, nv, r, lam, qddot)
+    for k in range(nv):
+        qddot[k] = free[k] + qddot[k]
+    achieved = np.empty(r)
+    matvec_into(J, nv, r, nv, qddot, achieved)
+    residual = 0.0  # np.maximum.reduce(np.abs(J qddot - c)): NaN propagates
+    for i in range(r):
+        value = abs(achieved[i] - c[i])
+        if value > residual or np.isnan(value):
+            residual = value
+            if np.isnan(value):
+                break
+    if residual <= tolerance:
+        return True, qddot, lam, phi_dot, u, residual
+    largest = abs(c[0])  # Python's max(map(abs, c.tolist()))
+    for i in range(1, r):
+        if abs(c[i]) > largest:
+            largest = abs(c[i])
+    return residual <= tolerance * (1.0 + largest), qddot, lam, phi_dot, u, residual
