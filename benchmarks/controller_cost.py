@@ -6,8 +6,10 @@ dynamics step solves Eq. 12.
 The three arms hold the box still (the closed loop of tests/test_controller_scenarios.py:
 force reference = squeeze + load share at the measured configuration), so every timed call
 sees a new state. Each step times, on the same inputs: the three force-motion controllers
-(``step_in_system``, whose torques drive the plant), the three computed-torque controllers
-(timed only), and ``Simulator.step`` with semi-implicit Euler (the plant), the same step
+(``step_in_system``, whose torques drive the plant; compiled), the same three on the numpy
+reference path (timed only; the ratio of the two medians is printed), the three
+computed-torque controllers (timed only), and ``Simulator.step`` with semi-implicit Euler
+(the plant), the same step
 given the caller's ``J_Phi`` at ``q`` (what ``coop.ClosedLoop`` does with the planner's
 contact rows; the result is the same) and with RK4 (timed only). Medians and 90th
 percentiles are over the steps, single thread; the machine is shared, so expect +-30 %.
@@ -31,6 +33,7 @@ from benchmarks._cli import Parser, output_file, run_main, write_outputs, write_
 STAGES = {
     "force_motion_arm": "force-motion controller (Eq. 13), one arm",
     "force_motion_3_arms": "force-motion controllers, three arms",
+    "force_motion_3_arms_reference": "the same, the numpy reference path",
     "computed_torque_arm": "computed-torque baseline, one arm",
     "computed_torque_3_arms": "computed-torque baselines, three arms",
     "dynamics_step_euler": "dynamics step, semi-implicit Euler (1 solve)",
@@ -55,6 +58,11 @@ def measure(steps: int = 2000) -> dict[str, object]:
     rk4 = coop.Simulator.for_system(system, integrator="rk4")
     gains = scenario.controller_gains
     model_free = [coop.ForceMotionController.for_arm(system, k, gains) for k in range(3)]
+    # The same law on the numpy reference path (ArmChannel.read + fused_step), which the
+    # compiled one equals bit for bit: the same inputs give it the same states.
+    reference = [coop.ForceMotionController.for_arm(system, k, gains) for k in range(3)]
+    for controller in reference:
+        controller._compiled = None
     baseline = [coop.ComputedTorqueController.for_arm(system, k) for k in range(3)]
     q, v = scenario.q0.copy(), np.zeros(system.nv)
     lam = np.zeros(system.n_contact_rows)
@@ -76,6 +84,10 @@ def measure(steps: int = 2000) -> dict[str, object]:
             tau[controller.channel.v_indices] = command.tau
         samples["force_motion_arm"].extend(arm_times)
         samples["force_motion_3_arms"].append(sum(arm_times))
+        start = clock()
+        for controller in reference:
+            controller.step_in_system(q, v, lam, scenario.q0, v_d, lam_d, J, dt)
+        samples["force_motion_3_arms_reference"].append(clock() - start)
         arm_times = []
         for controller in baseline:
             start = clock()
@@ -97,12 +109,15 @@ def measure(steps: int = 2000) -> dict[str, object]:
                 step = plant.step(q, v, tau, dt)
                 samples["dynamics_step_euler"].append(clock() - start)
         q, v, lam = step.q, step.v, step.lam
+    median = {k: 1e6 * float(np.median(s)) for k, s in samples.items()}
     return {
         "scenario": "three_pa10",
         "steps": steps,
         "dt_s": dt,
-        "median_us": {k: 1e6 * float(np.median(s)) for k, s in samples.items()},
+        "median_us": median,
         "p90_us": {k: 1e6 * float(np.percentile(s, 90)) for k, s in samples.items()},
+        "force_motion_ratio": median["force_motion_3_arms"]
+        / median["force_motion_3_arms_reference"],
     }
 
 
@@ -119,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     print(f"{'stage':<48} {'median [us]':>12} {'p90 [us]':>10}")
     for key, label in STAGES.items():
         print(f"{label:<48} {results['median_us'][key]:>12.1f} {results['p90_us'][key]:>10.1f}")
+    ratio = results["force_motion_ratio"]
+    print(f"force-motion controllers, compiled / reference (medians, same run): {ratio:.2f}")
     if arguments.json is not None:
         text = json.dumps(results, indent=2) + "\n"
         if not write_outputs(parser.prog, [("--json", lambda: write_text(arguments.json, text))]):
