@@ -114,6 +114,13 @@ _dgemm = _routine("blas", "dgemm", 13)
 _dsyrk = _routine("blas", "dsyrk", 10)
 _dposv = _routine("lapack", "dposv", 8)
 
+VECTOR_IN = types.Array(types.float64, 1, "A", readonly=True)
+"""A kernel's input vector: any float64 vector (a writable or contiguous one converts)."""
+MATRIX_IN = types.Array(types.float64, 2, "A", readonly=True)
+"""A kernel's input matrix: any float64 matrix (kernels check the strides they need)."""
+BUFFER = types.Array(types.float64, 1, "C")
+"""A kernel's contiguous float64 buffer, written in place."""
+
 _NO_TRANSPOSE = ord("N")
 _TRANSPOSE = ord("T")
 _UPPER = ord("U")

@@ -12,7 +12,7 @@ LAPACK routine numpy or scipy calls, with the same flags and sizes
 order, so the command and the memory are the reference's bit for bit
 (tests/test_force_motion_controller.py checks it on random inputs). The reference stays the
 definition; a case these kernels leave to it (fewer than two rows, indices that are not
-slices, a ``J_Phi`` whose columns are strided, a Gram matrix the Cholesky fast path
+slices, a ``J_Phi`` that is not C-ordered, a Gram matrix the Cholesky fast path
 refuses) runs the reference.
 
 Layouts (``n`` joints, ``r`` rows, ``m = n + 2 r``), all float64:
@@ -29,9 +29,13 @@ import math
 
 import numba
 import numpy as np
+from numba import types
 
 from coop._numerics import (
+    BUFFER,
+    MATRIX_IN,
     SINGULAR_RATIO,
+    VECTOR_IN,
     cholesky_solve_into,
     gram_into,
     matmul_into,
@@ -99,7 +103,17 @@ def _scratch(s: np.ndarray, n: int, r: int, nv: int):
     )
 
 
-@numba.njit(cache=True)
+# Explicit signatures: one compiled version whatever the inputs' layouts and write flags.
+_INDEX = types.Array(types.int64, 1, "C", readonly=True)
+_CONSTANTS = types.Array(types.float64, 1, "C", readonly=True)
+
+
+@numba.njit(
+    types.int64(VECTOR_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN, MATRIX_IN,
+                _INDEX, _CONSTANTS, BUFFER, BUFFER, BUFFER, types.boolean, types.float64,
+                types.float64),
+    cache=True,
+)
 def prepare(q, v, lam, q_d, v_d, lam_d, J, index, constants, memory, scratch, tanh, anchored,
             elapsed, dt):
     """The arm's errors and sliding variables; ``tanh`` gets the arguments of its tanh.
@@ -111,8 +125,7 @@ def prepare(q, v, lam, q_d, v_d, lam_d, J, index, constants, memory, scratch, ta
         q_d: Desired configuration, shape (nq,).
         v_d: Desired velocity, shape (nv,).
         lam_d: Desired multipliers, shape (n_contact_rows,).
-        J: ``J_Phi``, shape (n_contact_rows, nv), of unit column stride (else
-            :data:`FALLBACK`).
+        J: ``J_Phi``, shape (n_contact_rows, nv), C-ordered (else :data:`FALLBACK`).
         index: ``[first q, first v, first row, n, r, nv]`` of the arm (int64).
         constants: The constants (module docstring).
         memory: The memory (read only here).
@@ -125,9 +138,9 @@ def prepare(q, v, lam, q_d, v_d, lam_d, J, index, constants, memory, scratch, ta
     Returns:
         :data:`DONE` or :data:`FALLBACK`.
     """
-    if J.strides[1] != 8:
-        return FALLBACK
     q0, v0, row0, n, r, nv = index[0], index[1], index[2], index[3], index[4], index[5]
+    if J.strides[1] != 8 or J.strides[0] != 8 * nv:  # numpy would copy: leave it to numpy
+        return FALLBACK
     m = n + 2 * r
     (velocity_error, product, arm_product, errors, integrals, surface, xi_q0, xi_f0, xi_q,
      xi_f, sliding, _, jacobian, _, _, _, _, _, _) = _scratch(scratch, n, r, nv)
@@ -137,7 +150,7 @@ def prepare(q, v, lam, q_d, v_d, lam_d, J, index, constants, memory, scratch, ta
         velocity_error[k] = v[k] - v_d[k]
     # ArmChannel.read: Delta Pdot = J[rows] (v - v_d) - J[rows, arm] (v - v_d)[arm].
     # numpy multiplies the rows in place (contiguous) and the arm's block as a copy.
-    matvec_into(J[row0 : row0 + r], J.strides[0] // 8, r, nv, velocity_error, product)
+    matvec_into(J[row0 : row0 + r], nv, r, nv, velocity_error, product)
     for i in range(r):
         for j in range(n):
             jacobian[i * n + j] = J[row0 + i, v0 + j]
@@ -183,7 +196,11 @@ def _sign(x: float) -> float:
     return x
 
 
-@numba.njit(cache=True)
+@numba.njit(
+    types.int64(VECTOR_IN, _INDEX, _CONSTANTS, BUFFER, BUFFER, BUFFER, types.boolean,
+                types.float64, BUFFER),
+    cache=True,
+)
 def finish(lam_d, index, constants, memory, scratch, tanh, smooth, dt, out):
     """The feedback, the Gram solve and the torques; the memory advanced when they are finite.
 

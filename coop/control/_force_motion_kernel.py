@@ -269,10 +269,8 @@ def fused_step(
     if np.count_nonzero(np.isfinite(tau)) != ws.n:
         return None
     memory.anchored, memory.elapsed = True, elapsed + dt
-    memory.xi_q0[...] = xi_q0
-    memory.xi_f0[...] = xi_f0
-    memory.integrals[...] = integrals
-    memory.sgn_integrals[...] = sgn_integrals
+    memory.xi_q0[...], memory.xi_f0[...] = xi_q0, xi_f0  # in place: the buffer is shared
+    memory.integrals[...], memory.sgn_integrals[...] = integrals, sgn_integrals
     # tuple.__new__: the NamedTuple's own __new__ adds a Python call to every step.
     return tuple.__new__(
         ForceMotionCommand,

@@ -19,9 +19,13 @@ import numba
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
+from numba import types
 
 import hqp
 from coop._numerics import (
+    BUFFER,
+    MATRIX_IN,
+    VECTOR_IN,
     cholesky_solve,
     cholesky_solve_into,
     matmul_into,
@@ -218,7 +222,13 @@ def _solve_modal(
     return KKTSolution(qddot, lam, rank, used, residual)
 
 
-@numba.njit(cache=True)
+@numba.njit(
+    types.Tuple((types.boolean, BUFFER, BUFFER, BUFFER, BUFFER, types.float64))(
+        MATRIX_IN, VECTOR_IN, VECTOR_IN, MATRIX_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN,
+        types.float64, types.float64, types.float64, types.float64,
+    ),
+    cache=True,
+)
 def compiled_solve(
     inverse_mass: Array,
     nonlinear: Array,
@@ -253,12 +263,20 @@ def compiled_solve(
 
     Returns:
         ``(solved, qddot, lam, phi_dot, u, residual)``; ``solved`` false where the reference
-        leaves the fast path (a refused Cholesky factor or residual): then run it.
+        leaves the fast path (a refused Cholesky factor or residual) or where the products
+        would not be numpy's (a matrix not C-ordered, a strided vector): then run it.
     """
     r, nv = J.shape
+    qddot = np.empty(nv)
+    lam = np.empty(r)
     phi_dot = np.empty(r)
-    matvec_into(J, nv, r, nv, v, phi_dot)
     u = np.empty(r)
+    if not (
+        J.strides[1] == 8 and J.strides[0] == 8 * nv and inverse_mass.strides[1] == 8
+        and inverse_mass.strides[0] == 8 * nv and v.strides[0] == 8
+    ):
+        return False, qddot, lam, phi_dot, u, 0.0
+    matvec_into(J, nv, r, nv, v, phi_dot)
     c = np.empty(r)
     for i in range(r):
         u[i] = -kp * phi[i] - kd * phi_dot[i]
@@ -274,7 +292,6 @@ def compiled_solve(
     matmul_into(J, nv, minv_jt, r, r, nv, r, delassus)
     j_free = np.empty(r)
     matvec_into(J, nv, r, nv, free, j_free)
-    lam = np.empty(r)
     for i in range(r):
         lam[i] = c[i] - j_free[i]
     factor = np.empty(r * r)  # scipy's column-major copy of the Delassus matrix
@@ -282,7 +299,6 @@ def compiled_solve(
         for j in range(r):
             factor[j * r + i] = delassus[i * r + j]
     info = cholesky_solve_into(factor, r, lam, 1)
-    qddot = np.empty(nv)
     if info != 0 or not well_factored(factor, delassus, r, rcond):
         return False, qddot, lam, phi_dot, u, 0.0
     matvec_into(minv_jt, r, nv, r, lam, qddot)

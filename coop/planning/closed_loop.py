@@ -265,7 +265,7 @@ class ClosedLoop:
             self.planning.forces.observe(lam, contact_jacobian)
         for controller in self.controllers:
             command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
-            tau[controller.channel.v_indices] = command.tau
+            tau[controller.channel.v_index] = command.tau  # a slice when contiguous: a view
         controlled = clock()
         plant = self.plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian, **disturbed)
         return LoopStep(plant, controlled - start, clock() - controlled)
