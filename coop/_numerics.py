@@ -128,15 +128,23 @@ _LOWER = ord("L")
 
 
 @numba.njit(cache=True)
-def _integer(value: int) -> np.ndarray:
-    out = np.empty(1, np.int32)
-    out[0] = value
+def _arguments(a: int, b: int, c: int, d: int, e: int, f: int, g: int, h: int) -> np.ndarray:
+    """The integer and character arguments of one call, in one int32 array.
+
+    Fortran takes every argument by address: ``arguments[k:].ctypes`` is the ``k``-th. A
+    character argument is its code (little-endian: the entry's first byte is the code).
+    """
+    out = np.empty(8, np.int32)
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7] = a, b, c, d, e, f, g, h
     return out
 
 
 @numba.njit(cache=True)
-def _character(code: int) -> np.ndarray:
-    return np.full(1, code, np.uint8)
+def _one_and_zero() -> np.ndarray:
+    """``[alpha, beta] = [1, 0]``: the products are plain ``C = A B``."""
+    out = np.empty(2)
+    out[0], out[1] = 1.0, 0.0
+    return out
 
 
 @numba.njit(cache=True)
@@ -144,17 +152,16 @@ def matvec_into(A: np.ndarray, lda: int, rows: int, columns: int, x: np.ndarray,
                 y: np.ndarray) -> None:
     """``y = B @ x`` as numpy computes it for a row-major ``B`` (rows, columns) at ``A``.
 
-    ``A`` is 1-D memory holding ``B`` row by row with leading dimension ``lda``; ``x``, ``y``
+    ``A`` is memory holding ``B`` row by row with leading dimension ``lda``; ``x``, ``y``
     contiguous. numpy's ``cblas_dgemv(RowMajor, NoTrans, ...)`` is Fortran's ``dgemv('T')``
     on the same memory. Only for ``rows > 1`` and ``columns > 1`` (numpy's other cases are a
     dot product or elementwise).
     """
-    # Every pointer argument lives in a local, alive across the call.
-    trans = _character(_TRANSPOSE)
-    m, n, ld, one = _integer(columns), _integer(rows), _integer(lda), _integer(1)
-    alpha, beta = np.ones(1), np.zeros(1)
-    _dgemv(trans.ctypes, m.ctypes, n.ctypes, alpha.ctypes, A.ctypes, ld.ctypes, x.ctypes,
-           one.ctypes, beta.ctypes, y.ctypes, one.ctypes)
+    # The argument arrays live in locals, alive across the call.
+    a = _arguments(_TRANSPOSE, columns, rows, lda, 1, 0, 0, 0)
+    scalars = _one_and_zero()
+    _dgemv(a.ctypes, a[1:].ctypes, a[2:].ctypes, scalars.ctypes, A.ctypes, a[3:].ctypes,
+           x.ctypes, a[4:].ctypes, scalars[1:].ctypes, y.ctypes, a[4:].ctypes)
 
 
 @numba.njit(cache=True)
@@ -162,19 +169,18 @@ def matmul_into(A: np.ndarray, lda: int, B: np.ndarray, ldb: int, rows: int, inn
                 columns: int, C: np.ndarray, transposed_b: bool = False) -> None:
     """``C = A @ B`` as numpy computes it for row-major matrices (each dimension > 1).
 
-    ``A`` (rows, inner) and ``C`` (rows, columns, contiguous) as 1-D row-major memory; ``B``
+    ``A`` (rows, inner) and ``C`` (rows, columns, contiguous) as row-major memory; ``B``
     (inner, columns) likewise, or, when ``transposed_b``, the row-major memory of ``B^T``
     (what numpy reads for the transposed view of a C-ordered matrix). numpy's
     ``cblas_dgemm(RowMajor, NoTrans, NoTrans or Trans, ...)`` is Fortran's ``dgemm`` of the
     transposes, ``C^T = B^T A^T``, on the same memory.
     """
-    trans_a = _character(_NO_TRANSPOSE)
-    trans_b = _character(_TRANSPOSE if transposed_b else _NO_TRANSPOSE)
-    m, n, k = _integer(columns), _integer(rows), _integer(inner)
-    ld_a, ld_b, ld_c = _integer(lda), _integer(ldb), _integer(columns)
-    alpha, beta = np.ones(1), np.zeros(1)
-    _dgemm(trans_b.ctypes, trans_a.ctypes, m.ctypes, n.ctypes, k.ctypes, alpha.ctypes,
-           B.ctypes, ld_b.ctypes, A.ctypes, ld_a.ctypes, beta.ctypes, C.ctypes, ld_c.ctypes)
+    trans_b = _TRANSPOSE if transposed_b else _NO_TRANSPOSE
+    a = _arguments(trans_b, _NO_TRANSPOSE, columns, rows, inner, ldb, lda, columns)
+    scalars = _one_and_zero()
+    _dgemm(a.ctypes, a[1:].ctypes, a[2:].ctypes, a[3:].ctypes, a[4:].ctypes, scalars.ctypes,
+           B.ctypes, a[5:].ctypes, A.ctypes, a[6:].ctypes, scalars[1:].ctypes, C.ctypes,
+           a[7:].ctypes)
 
 
 @numba.njit(cache=True)
@@ -185,11 +191,10 @@ def gram_into(A: np.ndarray, rows: int, columns: int, C: np.ndarray) -> None:
     ``cblas_dsyrk(RowMajor, Upper, NoTrans)`` (Fortran's ``dsyrk('L', 'T')`` on the same
     memory), then copies the upper triangle to the lower one.
     """
-    uplo, trans = _character(_LOWER), _character(_TRANSPOSE)
-    n, k, ld_a, ld_c = _integer(rows), _integer(columns), _integer(columns), _integer(rows)
-    alpha, beta = np.ones(1), np.zeros(1)
-    _dsyrk(uplo.ctypes, trans.ctypes, n.ctypes, k.ctypes, alpha.ctypes, A.ctypes, ld_a.ctypes,
-           beta.ctypes, C.ctypes, ld_c.ctypes)
+    a = _arguments(_LOWER, _TRANSPOSE, rows, columns, columns, rows, 0, 0)
+    scalars = _one_and_zero()
+    _dsyrk(a.ctypes, a[1:].ctypes, a[2:].ctypes, a[3:].ctypes, scalars.ctypes, A.ctypes,
+           a[4:].ctypes, scalars[1:].ctypes, C.ctypes, a[5:].ctypes)
     for i in range(rows):
         for j in range(i + 1, rows):
             C[j * rows + i] = C[i * rows + j]
@@ -207,11 +212,10 @@ def cholesky_solve_into(factor: np.ndarray, size: int, solution: np.ndarray,
     Returns:
         LAPACK's ``info`` (0: factored and solved).
     """
-    uplo = _character(_UPPER)
-    n, k, info = _integer(size), _integer(columns), _integer(0)
-    _dposv(uplo.ctypes, n.ctypes, k.ctypes, factor.ctypes, n.ctypes, solution.ctypes,
-           n.ctypes, info.ctypes)
-    return info[0]
+    a = _arguments(_UPPER, size, columns, 0, 0, 0, 0, 0)
+    _dposv(a.ctypes, a[1:].ctypes, a[2:].ctypes, factor.ctypes, a[1:].ctypes,
+           solution.ctypes, a[1:].ctypes, a[3:].ctypes)
+    return a[3]
 
 
 @numba.njit(cache=True)
