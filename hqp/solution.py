@@ -147,6 +147,52 @@ def make_solution(
     judged = [_level_result_and_scale(level, x) for level in stack.levels]
     levels = tuple(result for result, _ in judged)
     met = all(result.residual <= tolerance * scale for result, scale in judged)
+    return _packaged(stack, x, levels, met, solve_time, solver, dict(extras or {}))
+
+
+def solution_of_residuals(
+    stack: Stack,
+    x: Array,
+    residuals: tuple[list[float], list[float], list[float]],
+    *,
+    solve_time: float,
+    solver: str,
+    tolerance: float,
+    extras: dict[str, Any],
+) -> Solution:
+    """:func:`make_solution` from residuals computed elsewhere (a compiled kernel).
+
+    Args:
+        stack: The stack that was solved.
+        x: The solution, shape (n,) (made read-only).
+        residuals: Per level, ``||A x - b||``, ``||viol(C x)||`` and the scale
+            of :func:`_level_result_and_scale`, computed as it computes them.
+        solve_time: Wall time of the solve [s].
+        solver: Backend name.
+        tolerance: As :func:`make_solution`'s.
+        extras: Backend-specific details (kept, not copied).
+    """
+    x.setflags(write=False)
+    levels = tuple(
+        LevelResult(level.name, math.hypot(eq, ineq), eq, ineq)
+        for level, eq, ineq in zip(stack.levels, residuals[0], residuals[1], strict=True)
+    )
+    met = all(
+        result.residual <= tolerance * scale
+        for result, scale in zip(levels, residuals[2], strict=True)
+    )
+    return _packaged(stack, x, levels, met, solve_time, solver, extras)
+
+
+def _packaged(
+    stack: Stack,
+    x: Array,
+    levels: tuple[LevelResult, ...],
+    met: bool,
+    solve_time: float,
+    solver: str,
+    extras: dict[str, Any],
+) -> Solution:
     return Solution(
         x=x,
         levels=levels,
@@ -154,5 +200,5 @@ def make_solution(
         solve_time=solve_time,
         solver=solver,
         bound_violation=bound_violation(stack, x),
-        extras=dict(extras or {}),
+        extras=extras,
     )

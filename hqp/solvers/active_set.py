@@ -239,10 +239,42 @@ class ActiveSetMemory:
         self.tolerance = tolerance
         self.compiled = compiled
         self._sets: dict[int, ActiveSet] = {}
+        self._packed: tuple[int, tuple[Array, ...]] | None = None  # packed()'s, while valid
 
     def clear(self) -> None:
         """Forget every slot's set."""
         self._sets.clear()
+        self._packed = None
+
+    def _store(self, slot: int, active: ActiveSet) -> None:
+        if self._sets.get(slot) is not active:
+            self._sets[slot] = active
+            self._packed = None
+
+    def adopt(self, slot: int, source: int) -> None:
+        """Keep slot ``source``'s set as ``slot``'s too (it passed the KKT test there)."""
+        self._store(slot, self._sets[source])
+
+    def packed(self, levels: int) -> tuple[Array, ...]:
+        """The sets of slots ``0 .. levels - 1`` and the tie-break's, as arrays for a kernel.
+
+        Returns:
+            ``(rows, alias, up_ptr, up_idx, low_ptr, low_idx)``: per slot (the
+            tie-break last) the row count of its set (-1: none) and whether it
+            is the tie-break's set object; the rows at their upper and lower
+            bounds, slot ``s``'s at ``up_idx[up_ptr[s]:up_ptr[s + 1]]``.
+        """
+        if self._packed is not None and self._packed[0] == levels:
+            return self._packed[1]
+        tie = self._sets.get(TIE_BREAK_SLOT)
+        sets = [self._sets.get(slot) for slot in range(levels)] + [tie]
+        none = np.zeros(0, np.int64)
+        rows = np.array([-1 if s is None else s.rows for s in sets], np.int64)
+        alias = np.array([s is not None and s is tie for s in sets])
+        packed = (rows, alias, *_stacked([none if s is None else s.upper for s in sets]),
+                  *_stacked([none if s is None else s.lower for s in sets]))
+        self._packed = (levels, packed)
+        return packed
 
     def previous(self, slot: int, rows: int) -> list[ActiveSet]:
         """The slot's last set, then the tie-break's (same frozen rows), if they fit ``rows``.
@@ -285,10 +317,17 @@ class ActiveSetMemory:
         for active in candidates:
             y = solve_on_active_set(problem, active, center, self.tolerance, self.compiled)
             if y is not None:
-                self._sets[slot] = active
+                self._store(slot, active)
                 return y
         return None
 
     def remember(self, slot: int, problem: LevelQP, y: Array) -> None:
         """Keep the rows at a bound at a backend's optimum ``y`` as the slot's set."""
-        self._sets[slot] = rows_at_bounds(problem, y, 10.0 * self.tolerance)
+        self._store(slot, rows_at_bounds(problem, y, 10.0 * self.tolerance))
+
+
+def _stacked(parts: list[Array]) -> tuple[Array, Array]:
+    """Index arrays end to end (int64) and their offsets, shape (len(parts) + 1,)."""
+    pointers = np.zeros(len(parts) + 1, np.int64)
+    np.cumsum([part.size for part in parts], out=pointers[1:])
+    return pointers, np.concatenate(parts).astype(np.int64, copy=False)

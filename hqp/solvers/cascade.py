@@ -80,12 +80,14 @@ task's own rows ``A_k`` are frozen (the trap of OpenSoT issue 159).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from hqp.exceptions import SolverError
-from hqp.solution import Solution, make_solution
+from hqp.solution import Solution, make_solution, solution_of_residuals
+from hqp.solvers import _warm_kernel
 from hqp.solvers._kernels import frozen_intervals, inequality_level, min_norm_point
 from hqp.solvers.active_set import ActiveSetMemory
 from hqp.solvers.cascade_options import (
@@ -132,11 +134,20 @@ class CascadeSolver:
         self._active = ActiveSetMemory(options.feasibility_tolerance, options.compiled)
         fallbacks = (DaqpLevelBackend(), ProxsuiteBackend()) if options.fallback else ()
         self._fallbacks = tuple(b for b in fallbacks if b.name != backend.name)
+        # The whole solve in one kernel call where the Python path would reuse
+        # active sets only (see _warm_solve).
+        self._fused = options.compiled and options.reuse_active_set and not options.regularization
+        # The last fused solves' warm-start points, written to _previous when
+        # the Python path needs them: (slots written as bits of slot + 1, outputs).
+        self._pending: list[tuple[int, tuple[Any, ...]]] = []
+        self._pending_slots = 0
 
     def reset(self) -> None:
         """Drop the backend's workspaces, warm-start points and active sets."""
         self.backend.reset()
         self._previous.clear()
+        self._pending.clear()
+        self._pending_slots = 0
         self._active.clear()
 
     def solve(self, stack: Stack) -> Solution:
@@ -155,6 +166,11 @@ class CascadeSolver:
         """
         start = time.perf_counter()
         damping = damping_per_level(self.options.damping, len(stack.levels), self.name)
+        if self._fused and not any(damping):
+            solution = self._warm_solve(stack, start)
+            if solution is not None:
+                return solution
+        self._flush_warm_starts()
         run = CascadeRun(stack.n, self.options.feasibility_tolerance, self.options.compiled)
         self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):
@@ -174,6 +190,107 @@ class CascadeSolver:
             tolerance=self.options.residual_tolerance,
             extras=run.extras(),
         )
+
+    # -- the fused warm path ---------------------------------------------------
+
+    def _warm_solve(self, stack: Stack, start: float) -> Solution | None:
+        """The solve in one call of :func:`~hqp.solvers._warm_kernel.warm_solve`, or ``None``.
+
+        The kernel is the Python path's steps bit for bit, where every QP is
+        settled by a remembered active set; it answers ``None`` (nothing
+        changed) otherwise, and for rows that are not C-ordered (numpy's
+        products on them may round differently).
+        """
+        levels = stack.levels
+        count = len(levels)
+        a_ptr = np.zeros(count + 1, np.int64)
+        c_ptr = np.zeros(count + 1, np.int64)
+        has_tasks = np.zeros(count, np.bool_)
+        for k, level in enumerate(levels):
+            A, C = level.A, level.C
+            if not (A.flags.c_contiguous and C.flags.c_contiguous):
+                return None
+            a_ptr[k + 1] = a_ptr[k] + A.shape[0]
+            c_ptr[k + 1] = c_ptr[k] + C.shape[0]
+            has_tasks[k] = bool(level.tasks)
+        n = stack.n
+        if stack.has_bounds:
+            lb, ub = stack.full_bounds()
+            rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
+            D0, low0, high0 = np.eye(n)[rows], lb[rows], ub[rows]
+        else:
+            D0, low0, high0 = np.zeros((0, n)), np.zeros(0), np.zeros(0)
+        opt = self.options
+        try:
+            out = _warm_kernel.warm_solve(
+                n,
+                _stacked([level.A for level in levels], (0, n)),
+                _stacked([level.b for level in levels], (0,)),
+                _stacked([level.C for level in levels], (0, n)),
+                _stacked([level.lower for level in levels], (0,)),
+                _stacked([level.upper for level in levels], (0,)),
+                a_ptr, c_ptr, has_tasks, D0, low0, high0, *self._active.packed(count),
+                opt.rank_tolerance, opt.feasibility_tolerance, opt.freeze_margin,
+            )
+        except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
+            return None
+        status, x, kinds, used, _, _, _, null_dim, equality, inequality, scale = out
+        if not status:
+            return None
+        kinds, used = kinds.tolist(), used.tolist()
+        reused, skipped, written = [], [], 0
+        for slot, kind in enumerate(kinds):
+            key = TIE_BREAK_SLOT if slot == count else slot
+            if kind == _warm_kernel.REUSED:
+                reused.append(key)
+                if used[slot] == 1:
+                    self._active.adopt(key, TIE_BREAK_SLOT)
+            elif kind == _warm_kernel.SKIPPED:
+                skipped.append(key)
+            if kind in (_warm_kernel.CLOSED_FORM, _warm_kernel.REUSED):
+                written |= 1 << (key + 1)
+        self._keep_warm_starts(written, out)
+        extras = {
+            "backend_qps": (),
+            "reused_active_sets": tuple(reused),
+            "polished_answers": (),
+            "fallback_qps": (),
+            "skipped_levels": tuple(skipped),
+            "iterations": {},
+            "null_space_dim": null_dim,
+        }
+        return solution_of_residuals(
+            stack,
+            x,
+            (equality.tolist(), inequality.tolist(), scale.tolist()),
+            solve_time=time.perf_counter() - start,
+            solver=self.name,
+            tolerance=opt.residual_tolerance,
+            extras=extras,
+        )
+
+    def _keep_warm_starts(self, written: int, out: tuple[Any, ...]) -> None:
+        """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
+        if written & self._pending_slots == self._pending_slots:
+            self._pending.clear()  # every slot they wrote is written again
+            self._pending_slots = 0
+        elif len(self._pending) >= 16:
+            self._flush_warm_starts()
+        self._pending.append((written, out))
+        self._pending_slots |= written
+
+    def _flush_warm_starts(self) -> None:
+        """Write the queued warm-start points into ``_previous`` (oldest first)."""
+        for written, out in self._pending:
+            previous, slack, slack_ptr = out[4], out[5], out[6]
+            count = previous.shape[0] - 1
+            for row in range(count + 1):
+                key = TIE_BREAK_SLOT if row == count else row
+                if written >> (key + 1) & 1:
+                    w = np.zeros(0) if row == count else slack[slack_ptr[row] : slack_ptr[row + 1]]
+                    self._previous[key] = (previous[row], w)
+        self._pending.clear()
+        self._pending_slots = 0
 
     # -- pieces ---------------------------------------------------------------
 
@@ -463,3 +580,10 @@ class CascadeSolver:
         x_new = x + run.lift(y)
         self._previous[TIE_BREAK_SLOT] = (x_new, np.zeros(0))
         return x_new
+
+
+def _stacked(parts: list[Array], empty_shape: tuple[int, ...]) -> Array:
+    """The level arrays end to end (C-ordered), one copy."""
+    if not parts:
+        return np.zeros(empty_shape)
+    return np.concatenate(parts)
