@@ -233,9 +233,7 @@ def warm_solve(
     C_all: np.ndarray,
     lower_all: np.ndarray,
     upper_all: np.ndarray,
-    a_ptr: np.ndarray,
-    c_ptr: np.ndarray,
-    has_tasks: np.ndarray,
+    shape: np.ndarray,
     D0: np.ndarray,
     low0: np.ndarray,
     high0: np.ndarray,
@@ -258,9 +256,8 @@ def warm_solve(
         C_all: Every level's inequality rows, stacked (C-ordered), shape (m_c, n).
         lower_all: Their lower bounds, shape (m_c,).
         upper_all: Their upper bounds, shape (m_c,).
-        a_ptr: Level ``k``'s equality rows are ``a_ptr[k]:a_ptr[k + 1]``, shape (L + 1,).
-        c_ptr: Level ``k``'s inequality rows are ``c_ptr[k]:c_ptr[k + 1]``, shape (L + 1,).
-        has_tasks: Whether level ``k`` has tasks, shape (L,).
+        shape: Per level, its equality and inequality row counts and whether
+            it has tasks (1) or not (0), shape (L, 3).
         D0: The hard bounds' frozen rows, shape (m_0, n).
         low0: Their lower bounds, shape (m_0,).
         high0: Their upper bounds, shape (m_0,).
@@ -285,7 +282,12 @@ def warm_solve(
         left; each level's equality residual, inequality violation and scale
         (:func:`hqp.solution._level_result_and_scale`).
     """
-    levels = has_tasks.size
+    levels = shape.shape[0]
+    a_ptr = np.zeros(levels + 1, np.int64)
+    c_ptr = np.zeros(levels + 1, np.int64)
+    for k in range(levels):
+        a_ptr[k + 1] = a_ptr[k] + shape[k, 0]
+        c_ptr[k + 1] = c_ptr[k] + shape[k, 1]
     tie = levels
     kinds = np.zeros(levels + 1, np.int64)
     used = np.full(levels + 1, -1, np.int64)
@@ -308,7 +310,7 @@ def warm_solve(
     dim = n
     for k in range(levels):
         slack_ptr[k + 1] = slack_ptr[k]
-        if not has_tasks[k]:
+        if not shape[k, 2]:
             continue
         if dim == 0:
             kinds[k] = SKIPPED

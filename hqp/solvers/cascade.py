@@ -111,6 +111,8 @@ from hqp.stack import Stack
 
 Array = npt.NDArray[np.float64]
 
+_NOTHING = np.zeros(0)
+
 
 class CascadeSolver:
     """Strict-priority cascade with a pluggable per-level QP backend.
@@ -203,23 +205,19 @@ class CascadeSolver:
         """
         levels = stack.levels
         count = len(levels)
-        a_ptr = np.zeros(count + 1, np.int64)
-        c_ptr = np.zeros(count + 1, np.int64)
-        has_tasks = np.zeros(count, np.bool_)
-        for k, level in enumerate(levels):
+        shape = []
+        for level in levels:
             A, C = level.A, level.C
             if not (A.flags.c_contiguous and C.flags.c_contiguous):
                 return None
-            a_ptr[k + 1] = a_ptr[k] + A.shape[0]
-            c_ptr[k + 1] = c_ptr[k] + C.shape[0]
-            has_tasks[k] = bool(level.tasks)
+            shape.append((A.shape[0], C.shape[0], 1 if level.tasks else 0))
         n = stack.n
-        if stack.has_bounds:
+        if (stack.lb is not None or stack.ub is not None) and stack.has_bounds:
             lb, ub = stack.full_bounds()
             rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
             D0, low0, high0 = np.eye(n)[rows], lb[rows], ub[rows]
         else:
-            D0, low0, high0 = np.zeros((0, n)), np.zeros(0), np.zeros(0)
+            D0, low0, high0 = np.zeros((0, n)), _NOTHING, _NOTHING
         opt = self.options
         try:
             out = _warm_kernel.warm_solve(
@@ -229,7 +227,8 @@ class CascadeSolver:
                 _stacked([level.C for level in levels], (0, n)),
                 _stacked([level.lower for level in levels], (0,)),
                 _stacked([level.upper for level in levels], (0,)),
-                a_ptr, c_ptr, has_tasks, D0, low0, high0, *self._active.packed(count),
+                np.array(shape, np.int64).reshape(count, 3), D0, low0, high0,
+                *self._active.packed(count),
                 opt.rank_tolerance, opt.feasibility_tolerance, opt.freeze_margin,
             )
         except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
