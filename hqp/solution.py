@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -153,7 +153,7 @@ def make_solution(
 def solution_of_residuals(
     stack: Stack,
     x: Array,
-    residuals: tuple[list[float], list[float], list[float]],
+    residuals: Sequence[Sequence[float]],
     *,
     solve_time: float,
     solver: str,

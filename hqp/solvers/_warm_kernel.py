@@ -189,31 +189,32 @@ def _reuse(
     lower: np.ndarray,
     upper: np.ndarray,
     center: np.ndarray,
-    set_rows: np.ndarray,
-    set_alias: np.ndarray,
-    up_ptr: np.ndarray,
-    up_idx: np.ndarray,
-    low_ptr: np.ndarray,
-    low_idx: np.ndarray,
+    sets: np.ndarray,
     tie: int,
     tol: float,
 ):
     """:meth:`ActiveSetMemory.previous` and ``first_optimal``: the slot's set, then the tie-break's.
 
+    ``sets`` is :meth:`ActiveSetMemory.packed`'s array (``tie + 1`` slots).
+
     Returns:
         ``(used, y)``: 0 the slot's own set passed, 1 the tie-break's, -1
         neither (or one needs the degenerate-vertex step: the Python path's).
     """
+    count = tie + 1
+    set_rows, set_alias = sets[:count], sets[count : 2 * count]
+    up_ptr = sets[2 * count : 3 * count + 1]
+    low_ptr = sets[3 * count + 1 : 4 * count + 2]
+    up_idx = sets[4 * count + 2 : 4 * count + 2 + up_ptr[count]]
+    low_idx = sets[4 * count + 2 + up_ptr[count] :]
     rows = C.shape[0]
     delta = _proximal_weight(H)
     for choice in range(2):
         source = slot if choice == 0 else tie
         if set_rows[source] != rows:
             continue
-        if choice == 1 and slot != tie and set_alias[slot] and set_rows[slot] == rows:
+        if choice == 1 and (slot == tie or (set_alias[slot] and set_rows[slot] == rows)):
             continue  # the same set object, tried already
-        if choice == 1 and slot == tie:
-            continue
         status, y, held = active_set_kkt(
             H, g, C, lower, upper, up_idx[up_ptr[source] : up_ptr[source + 1]],
             low_idx[low_ptr[source] : low_ptr[source + 1]], center, tol, delta,
@@ -227,22 +228,11 @@ def _reuse(
 
 @numba.njit(cache=True)
 def warm_solve(
-    n: int,
-    A_all: np.ndarray,
-    b_all: np.ndarray,
-    C_all: np.ndarray,
-    lower_all: np.ndarray,
-    upper_all: np.ndarray,
+    rows: np.ndarray,
+    vectors: np.ndarray,
     shape: np.ndarray,
-    D0: np.ndarray,
-    low0: np.ndarray,
-    high0: np.ndarray,
-    set_rows: np.ndarray,
-    set_alias: np.ndarray,
-    up_ptr: np.ndarray,
-    up_idx: np.ndarray,
-    low_ptr: np.ndarray,
-    low_idx: np.ndarray,
+    bound_rows: int,
+    sets: np.ndarray,
     rtol: float,
     tol: float,
     margin: float,
@@ -250,60 +240,58 @@ def warm_solve(
     """A cascade solve (no damping, no regularisation) if every QP's remembered set passes.
 
     Args:
-        n: Variables.
-        A_all: Every level's equality rows, stacked (C-ordered), shape (m_a, n).
-        b_all: Their targets, shape (m_a,).
-        C_all: Every level's inequality rows, stacked (C-ordered), shape (m_c, n).
-        lower_all: Their lower bounds, shape (m_c,).
-        upper_all: Their upper bounds, shape (m_c,).
+        rows: Every level's equality rows, then every level's inequality
+            rows, then the hard bounds' frozen rows, C-ordered, shape (m, n).
+        vectors: The equality targets, the lower bounds, the upper bounds
+            (level by level each), then the bound rows' lower and upper bounds.
         shape: Per level, its equality and inequality row counts and whether
             it has tasks (1) or not (0), shape (L, 3).
-        D0: The hard bounds' frozen rows, shape (m_0, n).
-        low0: Their lower bounds, shape (m_0,).
-        high0: Their upper bounds, shape (m_0,).
-        set_rows: Per slot (levels, then the tie-break at ``L``) the row count
-            of its remembered active set, -1 for none, shape (L + 1,).
-        set_alias: Whether a slot's set is the tie-break's (the same object).
-        up_ptr: Slot ``s``'s rows at their upper bound are
-            ``up_idx[up_ptr[s]:up_ptr[s + 1]]``, shape (L + 2,).
-        up_idx: Those rows, stacked.
-        low_ptr: As ``up_ptr``, for the rows at their lower bound.
-        low_idx: Those rows, stacked.
+        bound_rows: The number of hard-bound rows.
+        sets: The remembered active sets (:meth:`ActiveSetMemory.packed`).
         rtol: The cascade's rank tolerance.
         tol: Its feasibility tolerance.
         margin: Its freeze margin.
 
     Returns:
-        ``(status, x, kinds, used, previous, slack, slack_ptr, null_dim,
-        equality, inequality, scale)``: status 1 when solved (0: redo in
-        Python); per level what it came to (``kinds``); per slot which set
-        passed (``used``: 0 its own, 1 the tie-break's, -1 no QP); the slots'
-        warm-start points (rows of ``previous``) and slacks; the freedom
-        left; each level's equality residual, inequality violation and scale
+        ``(status, x, counts, previous, slack, residuals)``: status 1 when
+        solved (0: redo in Python); ``counts`` holds per slot (levels, then
+        the tie-break) what it came to (``kinds``), then per slot which set
+        passed (0 its own, 1 the tie-break's, -1 no QP), then the slack
+        offsets (shape (L + 2,)), then the freedom left; rows of
+        ``previous`` are the slots' warm-start points, ``slack[offsets[k]:
+        offsets[k + 1]]`` level ``k``'s slack; ``residuals`` (3, L) each
+        level's equality residual, inequality violation and scale
         (:func:`hqp.solution._level_result_and_scale`).
     """
+    n = rows.shape[1]
     levels = shape.shape[0]
+    tie = levels
     a_ptr = np.zeros(levels + 1, np.int64)
     c_ptr = np.zeros(levels + 1, np.int64)
     for k in range(levels):
         a_ptr[k + 1] = a_ptr[k] + shape[k, 0]
         c_ptr[k + 1] = c_ptr[k] + shape[k, 1]
-    tie = levels
-    kinds = np.zeros(levels + 1, np.int64)
-    used = np.full(levels + 1, -1, np.int64)
+    m_a, m_c = a_ptr[levels], c_ptr[levels]
+    A_all, C_all = rows[:m_a], rows[m_a : m_a + m_c]
+    b_all = vectors[:m_a]
+    lower_all, upper_all = vectors[m_a : m_a + m_c], vectors[m_a + m_c : m_a + 2 * m_c]
+    counts = np.zeros(3 * levels + 5, np.int64)
+    kinds = counts[: levels + 1]
+    used = counts[levels + 1 : 2 * levels + 2]
+    used[:] = -1
+    slack_ptr = counts[2 * levels + 2 : 3 * levels + 4]
     previous = np.zeros((levels + 1, n))
-    slack = np.zeros(C_all.shape[0])
-    slack_ptr = np.zeros(levels + 2, np.int64)
+    slack = np.zeros(m_c)
     empty = np.zeros(0)
-    failed = (0, empty, kinds, used, previous, slack, slack_ptr, 0, empty, empty, empty)
+    failed = (0, empty, counts, previous, slack, np.zeros((3, 0)))
 
-    m = D0.shape[0]
-    D_buf = np.empty((m + C_all.shape[0], n))
-    low_buf = np.empty(m + C_all.shape[0])
-    high_buf = np.empty(m + C_all.shape[0])
-    D_buf[:m] = D0
-    low_buf[:m] = low0
-    high_buf[:m] = high0
+    m = bound_rows
+    D_buf = np.empty((m + m_c, n))
+    low_buf = np.empty(m + m_c)
+    high_buf = np.empty(m + m_c)
+    D_buf[:m] = rows[m_a + m_c :]
+    low_buf[:m] = vectors[m_a + 2 * m_c : m_a + 2 * m_c + m]
+    high_buf[:m] = vectors[m_a + 2 * m_c + m :]
     x = np.zeros(n)
     Z = np.zeros((n, 0))
     has_z = False
@@ -375,8 +363,7 @@ def warm_solve(
                 uq = np.concatenate((high - Dx, upper - Cx))
             center = np.zeros(ny)
             center[:dim] = -(_matvec_transposed(Z, x) if has_z else x)
-            choice, y = _reuse(k, H, g, Cq, lq, uq, center, set_rows, set_alias, up_ptr,
-                               up_idx, low_ptr, low_idx, tie, tol)
+            choice, y = _reuse(k, H, g, Cq, lq, uq, center, sets, tie, tol)
             if choice < 0:
                 return failed
             used[k] = choice
@@ -420,8 +407,7 @@ def warm_solve(
             Dx = _matvec(D, x)
             H = np.eye(dim)
             choice, y = _reuse(tie, H, g, _reduce(D, Z, has_z), low - Dx, high - Dx,
-                               np.zeros(dim), set_rows, set_alias, up_ptr, up_idx, low_ptr,
-                               low_idx, tie, tol)
+                               np.zeros(dim), sets, tie, tol)
             if choice < 0:
                 return failed
             used[tie] = choice
@@ -429,17 +415,15 @@ def warm_solve(
         previous[tie] = x_try
         x = x_try
 
-    equality = np.zeros(levels)
-    inequality = np.zeros(levels)
-    scale = np.zeros(levels)
+    residuals = np.zeros((3, levels))  # equality, inequality, scale
     x_norm = _norm(x)
     for k in range(levels):
         A = A_all[a_ptr[k] : a_ptr[k + 1]]
         C = C_all[c_ptr[k] : c_ptr[k + 1]]
         if A.shape[0]:
             b = b_all[a_ptr[k] : a_ptr[k + 1]]
-            equality[k] = _norm(_matvec(A, x) - b)
-            scale[k] = _norm(A) * x_norm + _norm(b)
+            residuals[0, k] = _norm(_matvec(A, x) - b)
+            residuals[2, k] = _norm(A) * x_norm + _norm(b)
         if C.shape[0]:
             y_c = _matvec(C, x)
             lower = lower_all[c_ptr[k] : c_ptr[k + 1]]
@@ -447,6 +431,7 @@ def warm_solve(
             v = np.empty(y_c.size)
             for i in range(y_c.size):
                 v[i] = y_c[i] - _minimum(_maximum(y_c[i], lower[i]), upper[i])
-            inequality[k] = _norm(v)
-            scale[k] += _norm(C) * x_norm + _norm(y_c - v)
-    return (1, x, kinds, used, previous, slack, slack_ptr, dim, equality, inequality, scale)
+            residuals[1, k] = _norm(v)
+            residuals[2, k] += _norm(C) * x_norm + _norm(y_c - v)
+    counts[-1] = dim
+    return (1, x, counts, previous, slack, residuals)

@@ -239,7 +239,7 @@ class ActiveSetMemory:
         self.tolerance = tolerance
         self.compiled = compiled
         self._sets: dict[int, ActiveSet] = {}
-        self._packed: tuple[int, tuple[Array, ...]] | None = None  # packed()'s, while valid
+        self._packed: tuple[int, Array] | None = None  # packed()'s, while valid
 
     def clear(self) -> None:
         """Forget every slot's set."""
@@ -255,24 +255,30 @@ class ActiveSetMemory:
         """Keep slot ``source``'s set as ``slot``'s too (it passed the KKT test there)."""
         self._store(slot, self._sets[source])
 
-    def packed(self, levels: int) -> tuple[Array, ...]:
-        """The sets of slots ``0 .. levels - 1`` and the tie-break's, as arrays for a kernel.
+    def packed(self, levels: int) -> Array:
+        """The sets of slots ``0 .. levels - 1`` and the tie-break's, as one array for a kernel.
 
         Returns:
-            ``(rows, alias, up_ptr, up_idx, low_ptr, low_idx)``: per slot (the
-            tie-break last) the row count of its set (-1: none) and whether it
-            is the tie-break's set object; the rows at their upper and lower
-            bounds, slot ``s``'s at ``up_idx[up_ptr[s]:up_ptr[s + 1]]``.
+            int64: per slot (the tie-break last) the row count of its set (-1:
+            none); whether it is the tie-break's set object; the offsets of its
+            rows at their upper bound, then of those at their lower bound
+            (``levels + 2`` each); those rows, upper then lower.
         """
         if self._packed is not None and self._packed[0] == levels:
             return self._packed[1]
         tie = self._sets.get(TIE_BREAK_SLOT)
         sets = [self._sets.get(slot) for slot in range(levels)] + [tie]
         none = np.zeros(0, np.int64)
-        rows = np.array([-1 if s is None else s.rows for s in sets], np.int64)
-        alias = np.array([s is not None and s is tie for s in sets])
-        packed = (rows, alias, *_stacked([none if s is None else s.upper for s in sets]),
-                  *_stacked([none if s is None else s.lower for s in sets]))
+        uppers = [none if s is None else s.upper for s in sets]
+        lowers = [none if s is None else s.lower for s in sets]
+        packed = np.concatenate([
+            [-1 if s is None else s.rows for s in sets],
+            [s is not None and s is tie for s in sets],
+            _offsets(uppers),
+            _offsets(lowers),
+            *uppers,
+            *lowers,
+        ]).astype(np.int64)
         self._packed = (levels, packed)
         return packed
 
@@ -326,8 +332,8 @@ class ActiveSetMemory:
         self._store(slot, rows_at_bounds(problem, y, 10.0 * self.tolerance))
 
 
-def _stacked(parts: list[Array]) -> tuple[Array, Array]:
-    """Index arrays end to end (int64) and their offsets, shape (len(parts) + 1,)."""
+def _offsets(parts: list[Array]) -> Array:
+    """Where each of ``parts`` starts and ends laid end to end, shape (len(parts) + 1,)."""
     pointers = np.zeros(len(parts) + 1, np.int64)
     np.cumsum([part.size for part in parts], out=pointers[1:])
-    return pointers, np.concatenate(parts).astype(np.int64, copy=False)
+    return pointers

@@ -111,8 +111,6 @@ from hqp.stack import Stack
 
 Array = npt.NDArray[np.float64]
 
-_NOTHING = np.zeros(0)
-
 
 class CascadeSolver:
     """Strict-priority cascade with a pluggable per-level QP backend.
@@ -205,38 +203,39 @@ class CascadeSolver:
         """
         levels = stack.levels
         count = len(levels)
+        if not count:
+            return None
         shape = []
         for level in levels:
             A, C = level.A, level.C
             if not (A.flags.c_contiguous and C.flags.c_contiguous):
                 return None
             shape.append((A.shape[0], C.shape[0], 1 if level.tasks else 0))
-        n = stack.n
+        rows = [level.A for level in levels] + [level.C for level in levels]
+        vectors = ([level.b for level in levels] + [level.lower for level in levels]
+                   + [level.upper for level in levels])
+        bound_rows = 0
         if (stack.lb is not None or stack.ub is not None) and stack.has_bounds:
             lb, ub = stack.full_bounds()
-            rows = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
-            D0, low0, high0 = np.eye(n)[rows], lb[rows], ub[rows]
-        else:
-            D0, low0, high0 = np.zeros((0, n)), _NOTHING, _NOTHING
+            finite = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
+            rows.append(np.eye(stack.n)[finite])
+            vectors += [lb[finite], ub[finite]]
+            bound_rows = finite.size
         opt = self.options
         try:
             out = _warm_kernel.warm_solve(
-                n,
-                _stacked([level.A for level in levels], (0, n)),
-                _stacked([level.b for level in levels], (0,)),
-                _stacked([level.C for level in levels], (0, n)),
-                _stacked([level.lower for level in levels], (0,)),
-                _stacked([level.upper for level in levels], (0,)),
-                np.array(shape, np.int64).reshape(count, 3), D0, low0, high0,
-                *self._active.packed(count),
+                np.concatenate(rows), np.concatenate(vectors),
+                np.array(shape, np.int64).reshape(count, 3), bound_rows,
+                self._active.packed(count),
                 opt.rank_tolerance, opt.feasibility_tolerance, opt.freeze_margin,
             )
         except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
             return None
-        status, x, kinds, used, _, _, _, null_dim, equality, inequality, scale = out
+        status, x, counts, _, _, residuals = out
         if not status:
             return None
-        kinds, used = kinds.tolist(), used.tolist()
+        counts = counts.tolist()
+        kinds, used = counts[: count + 1], counts[count + 1 : 2 * count + 2]
         reused, skipped, written = [], [], 0
         for slot, kind in enumerate(kinds):
             key = TIE_BREAK_SLOT if slot == count else slot
@@ -256,12 +255,12 @@ class CascadeSolver:
             "fallback_qps": (),
             "skipped_levels": tuple(skipped),
             "iterations": {},
-            "null_space_dim": null_dim,
+            "null_space_dim": counts[-1],
         }
         return solution_of_residuals(
             stack,
             x,
-            (equality.tolist(), inequality.tolist(), scale.tolist()),
+            residuals.tolist(),
             solve_time=time.perf_counter() - start,
             solver=self.name,
             tolerance=opt.residual_tolerance,
@@ -281,8 +280,9 @@ class CascadeSolver:
     def _flush_warm_starts(self) -> None:
         """Write the queued warm-start points into ``_previous`` (oldest first)."""
         for written, out in self._pending:
-            previous, slack, slack_ptr = out[4], out[5], out[6]
+            counts, previous, slack = out[2], out[3], out[4]
             count = previous.shape[0] - 1
+            slack_ptr = counts[2 * count + 2 :]
             for row in range(count + 1):
                 key = TIE_BREAK_SLOT if row == count else row
                 if written >> (key + 1) & 1:
@@ -579,10 +579,3 @@ class CascadeSolver:
         x_new = x + run.lift(y)
         self._previous[TIE_BREAK_SLOT] = (x_new, np.zeros(0))
         return x_new
-
-
-def _stacked(parts: list[Array], empty_shape: tuple[int, ...]) -> Array:
-    """The level arrays end to end (C-ordered), one copy."""
-    if not parts:
-        return np.zeros(empty_shape)
-    return np.concatenate(parts)
