@@ -15,13 +15,14 @@ from test_hqp_solvers import HYPOTHESIS, data_scale, integer_stacks, mixed_stack
 
 import hqp
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
+from hqp.solvers._kernels import svd_step
 from hqp.solvers.active_set import (
     ActiveSet,
     equality_qp,
     equality_qp_reference,
     solve_on_active_set,
 )
-from hqp.solvers.cascade_state import equality_step
+from hqp.solvers.cascade_state import equality_step, full_rank_step, svd_equality_step
 from hqp.solvers.level_qp import LevelQP
 
 
@@ -92,23 +93,82 @@ def test_kkt_kernel_reports_a_singular_system_as_the_reference():
     assert kernel[1] == reference[1] is False
 
 
+def random_rows(rng: np.random.Generator):
+    """Random rows of random rank (some layouts other than C order), and a residual."""
+    m, nz = int(rng.integers(1, 10)), int(rng.integers(1, 28))
+    rank = int(rng.integers(1, min(m, nz) + 1))
+    M = rng.standard_normal((m, rank)) @ rng.standard_normal((rank, nz))
+    if rng.random() < 0.3:  # a column-ordered or strided input
+        M = np.asfortranarray(M) if rng.random() < 0.5 else np.repeat(M, 2, axis=1)[:, ::2]
+    return M, rng.standard_normal(m)
+
+
+def assert_same_step(compiled, reference):
+    for a, b in zip(compiled, reference, strict=True):
+        assert a.shape == b.shape and np.array_equal(a, b)
+        if min(a.shape) > 1:  # the orientation that later products see
+            assert a.strides == b.strides
+
+
 @pytest.mark.parametrize("seed", range(2))
 def test_svd_step_kernel_is_the_reference_bit_for_bit(seed):
     rng = np.random.default_rng(seed)
     ranks = set()
     for _ in range(300):
-        m, nz = int(rng.integers(1, 10)), int(rng.integers(1, 28))
-        rank = int(rng.integers(1, min(m, nz) + 1))
-        M = rng.standard_normal((m, rank)) @ rng.standard_normal((rank, nz))
-        if rng.random() < 0.3:  # a column-ordered or strided input
-            M = np.asfortranarray(M) if rng.random() < 0.5 else np.repeat(M, 2, axis=1)[:, ::2]
-        residual = rng.standard_normal(m)
-        compiled = equality_step(M, residual, 1e-9, 0.0, None, compiled=True)
-        reference = equality_step(M, residual, 1e-9, 0.0, None, compiled=False)
-        for a, b in zip(compiled, reference, strict=True):
-            assert a.shape == b.shape and a.strides == b.strides and np.array_equal(a, b)
-        ranks.add(compiled.V.shape[0])
+        M, residual = random_rows(rng)
+        compiled = svd_step(M, residual, 1e-9)
+        assert_same_step(compiled, svd_equality_step(M, residual, 1e-9, 0.0, None))
+        ranks.add(compiled[0].shape[0])
     assert {1, 2, 5} <= ranks  # single-row and rank-deficient cases included
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_equality_step_kernels_are_the_reference_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    paths = set()
+    for _ in range(300):
+        M, residual = random_rows(rng)
+        compiled = equality_step(M, residual, 1e-9, 0.0, None, compiled=True)
+        assert_same_step(compiled, equality_step(M, residual, 1e-9, 0.0, None, compiled=False))
+        paths.add(full_rank_step(M, residual, 1e-9, compiled=False) is not None)
+    assert paths == {True, False}  # both the QR and the SVD path
+
+
+def test_the_qr_step_is_the_svd_step_where_it_certifies_full_rank():
+    rng = np.random.default_rng(5)
+    certified = 0
+    for _ in range(300):
+        M, residual = random_rows(rng)
+        qr = full_rank_step(M, residual, 1e-9, compiled=False)
+        svd = svd_equality_step(M, residual, 1e-9, 0.0, None)
+        rank = np.linalg.matrix_rank(M)
+        if qr is None:
+            continue
+        certified += 1
+        assert rank == M.shape[0] == svd.V.shape[0]  # the SVD keeps every row too
+        scale = 1.0 + np.abs(svd.step).max()
+        np.testing.assert_allclose(qr.step, svd.step, rtol=0, atol=1e-10 * scale)
+        # the same null space (projectors), the same Hessian and linear cost
+        P_qr, P_svd = qr.null_basis @ qr.null_basis.T, svd.null_basis @ svd.null_basis.T
+        np.testing.assert_allclose(P_qr, P_svd, rtol=0, atol=1e-10)
+        np.testing.assert_allclose((qr.V.T * qr.gain) @ qr.V, (svd.V.T * svd.gain) @ svd.V,
+                                   rtol=0, atol=1e-10 * (1 + np.abs(M).max() ** 2))
+        np.testing.assert_allclose(qr.V.T @ qr.target, svd.V.T @ svd.target, rtol=0,
+                                   atol=1e-10 * (1 + np.abs(M).max() * np.abs(residual).max()))
+    assert certified > 50
+
+
+def test_the_qr_step_leaves_dependent_rows_to_the_svd():
+    rng = np.random.default_rng(6)
+    M = rng.standard_normal((3, 8))
+    dependent = np.vstack([M, M[0] + 2 * M[1]])
+    nearly = np.vstack([M, M[0] + 1e-12 * rng.standard_normal(8)])
+    ill = np.vstack([M, M[0] + 1e-7 * rng.standard_normal(8)])  # condition ~1e7
+    assert 1e6 < np.linalg.cond(ill) < 1e9  # full rank at the rank tolerance
+    for rows in (dependent, nearly, ill, rng.standard_normal((9, 8))):
+        for compiled in (True, False):
+            assert full_rank_step(rows, np.ones(rows.shape[0]), 1e-9, compiled) is None
+    assert full_rank_step(M, np.ones(3), 1e-9, compiled=True) is not None
 
 
 def solve_both(stack: hqp.Stack) -> tuple[hqp.Solution, hqp.Solution]:

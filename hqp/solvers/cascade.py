@@ -87,7 +87,7 @@ import numpy.typing as npt
 
 from hqp.exceptions import SolverError
 from hqp.solution import Solution, make_solution, solution_of_residuals
-from hqp.solvers import _warm_kernel
+from hqp.solvers import _kernels
 from hqp.solvers._kernels import frozen_intervals, inequality_level, min_norm_point
 from hqp.solvers.active_set import ActiveSetMemory
 from hqp.solvers.cascade_options import (
@@ -194,7 +194,7 @@ class CascadeSolver:
     # -- the fused warm path ---------------------------------------------------
 
     def _warm_solve(self, stack: Stack, start: float) -> Solution | None:
-        """The solve in one call of :func:`~hqp.solvers._warm_kernel.warm_solve`, or ``None``.
+        """The solve in one call of :func:`~hqp.solvers._kernels.warm_solve`, or ``None``.
 
         The kernel is the Python path's steps bit for bit, where every QP is
         settled by a remembered active set; it answers ``None`` (nothing
@@ -223,7 +223,7 @@ class CascadeSolver:
             bound_rows = finite.size
         opt = self.options
         try:
-            out = _warm_kernel.warm_solve(
+            out = _kernels.warm_solve(
                 np.concatenate(rows), np.concatenate(vectors),
                 np.array(shape, np.int64).reshape(count, 3), bound_rows,
                 self._active.packed(count),
@@ -239,13 +239,13 @@ class CascadeSolver:
         reused, skipped, written = [], [], 0
         for slot, kind in enumerate(kinds):
             key = TIE_BREAK_SLOT if slot == count else slot
-            if kind == _warm_kernel.REUSED:
+            if kind == _kernels.REUSED:
                 reused.append(key)
                 if used[slot] == 1:
                     self._active.adopt(key, TIE_BREAK_SLOT)
-            elif kind == _warm_kernel.SKIPPED:
+            elif kind == _kernels.SKIPPED:
                 skipped.append(key)
-            if kind in (_warm_kernel.CLOSED_FORM, _warm_kernel.REUSED):
+            if kind in (_kernels.CLOSED_FORM, _kernels.REUSED):
                 written |= 1 << (key + 1)
         self._keep_warm_starts(written, out)
         extras = {

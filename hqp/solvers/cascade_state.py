@@ -15,7 +15,16 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import lapack
 
-from hqp.solvers._kernels import include_point, level_scale, rows_admit, svd_step
+from hqp.solution import norm
+from hqp.solvers._kernels import (
+    QR_CONDITION_LIMIT,
+    QR_WORKSPACE,
+    include_point,
+    level_scale,
+    qr_step,
+    rows_admit,
+    svd_step,
+)
 from hqp.solvers.active_set import widened, within
 from hqp.solvers.cascade_options import SCALE_WINDOW
 from hqp.stack import Level
@@ -150,18 +159,24 @@ def _normalised(
 
 
 class EqualityStep(NamedTuple):
-    """A level's equality rows in the current null space, through their SVD ``U S V^T``.
+    """A level's equality rows ``M`` in the current null space: their QP terms, step, null space.
+
+    Through the SVD ``M = U S V^T`` in general; through a QR factorisation
+    where ``M`` has full row rank, certified (:func:`full_rank_step`): then
+    ``V = M``, ``gain = 1``, ``target = residual``, the same Hessian
+    ``M^T M`` and linear cost ``-M^T residual``.
 
     Attributes:
         V: The rows of ``V^T`` kept (singular values above the rank tolerance),
-            shape (r, nz).
+            shape (r, nz), or ``M``.
         gain: ``S^2 + damping``, shape (r,): the reduced Hessian is
             ``V^T diag(gain) V``.
         target: ``S U^T residual - damping V Z^T x``, shape (r,): the linear
             cost is ``-V^T target``.
         null_basis: Orthonormal basis of the null space of the kept rows,
             shape (nz, nz - r).
-        step: The closed-form step ``V^T (target / gain)``, shape (nz,).
+        step: The closed-form step: the min-norm least-squares solution of
+            ``M dz = residual`` on the kept directions, shape (nz,).
     """
 
     V: Array
@@ -188,13 +203,31 @@ def equality_step(
         damping: ``epsilon_k s_k^2`` (0: the min-norm least-squares step).
         coordinates: ``Z^T x``, shape (nz,), when ``damping`` is nonzero.
         compiled: Without damping, the whole step in one kernel call
-            (:func:`~hqp.solvers._kernels.svd_step`, the same values).
+            (:func:`~hqp.solvers._kernels.qr_step`, else
+            :func:`~hqp.solvers._kernels.svd_step`; the same values).
+
+    Without damping, rows of certified full rank take the QR factorisation
+    (:func:`full_rank_step`), the others the SVD (:func:`svd_equality_step`).
     """
+    if not damping:
+        qr = full_rank_step(M, residual, rtol, compiled)
+        if qr is not None:
+            return qr
     if compiled and not damping:
         try:
             return EqualityStep(*svd_step(M, residual, rtol))
         except np.linalg.LinAlgError:  # the SVD did not converge: the path below
             pass
+    return svd_equality_step(M, residual, rtol, damping, coordinates)
+
+
+def svd_equality_step(
+    M: Array, residual: Array, rtol: float, damping: float, coordinates: Array | None
+) -> EqualityStep:
+    """:func:`equality_step` through the SVD ``M = U S V^T`` (pure Python, any rank, damped).
+
+    Singular values at most ``rtol max(1, sigma_max)`` are dropped.
+    """
     u, s, vt, info = lapack.dgesdd(M, full_matrices=1)
     if info != 0:  # LAPACK did not converge: numpy's driver as a fallback
         u, s, vt = np.linalg.svd(M, full_matrices=True)
@@ -206,6 +239,68 @@ def equality_step(
         gain = gain + damping
         target = target - damping * (V @ coordinates)
     return EqualityStep(V, gain, target, vt[rank:].T, V.T @ (target / gain))
+
+
+def full_rank_step(
+    M: Array, residual: Array, rtol: float, compiled: bool = True
+) -> EqualityStep | None:
+    """The equality step through a QR factorisation, where ``M`` certifiably has full row rank.
+
+    ``M^T = Q R`` (``Q`` square, orthogonal; ``R_1 = R[:m]`` upper triangular):
+    the singular values of ``M`` are those of ``R_1``, which lie in
+    ``[1 / ||R_1^{-1}||_F, ||R_1||_F]``, so ``1 / ||R_1^{-1}||_F > rtol
+    max(1, ||R_1||_F)`` certifies that the SVD would keep every one of them
+    (:func:`equality_step`'s rank test); ``||R_1||_F ||R_1^{-1}||_F <=``
+    :data:`~hqp.solvers._kernels.QR_CONDITION_LIMIT` bounds the condition
+    number, so that the two differ by round-off only. Then the min-norm step is
+    ``Q_1 R_1^{-T} residual``, the null space ``Q[:, m:]``, and the level's
+    Hessian ``M^T M``: what the SVD gives, without it (about five times
+    cheaper on the paper's levels).
+
+    Args:
+        M: The level's equality rows in reduced coordinates, shape (m, nz).
+        residual: ``b - A x``, shape (m,).
+        rtol: Relative rank tolerance.
+        compiled: Through the kernel (:func:`~hqp.solvers._kernels.qr_step`,
+            the same values).
+
+    Returns:
+        The step (``V = M`` in column-major order, ``gain = 1``, ``target =
+        residual``), or ``None`` where the test does not certify full rank
+        and a condition number within the limit (more rows than freedom,
+        dependent, nearly dependent or ill-conditioned rows).
+    """
+    m, nz = M.shape
+    if m > nz or m == 0:
+        return None
+    if compiled:
+        certified, *step = qr_step(np.ascontiguousarray(M), residual, rtol)
+        return EqualityStep(*step) if certified else None
+    lwork = QR_WORKSPACE * nz
+    qr, tau, _, info = lapack.dgeqrf(M.T, lwork=lwork)
+    if info != 0:
+        return None
+    R = np.asfortranarray(np.triu(qr[:m]))
+    inverse, info = lapack.dtrtri(R)
+    if info != 0:
+        return None
+    largest, inverse_norm = norm(R.ravel(order="F")), norm(inverse.ravel(order="F"))
+    if not 1.0 / inverse_norm > rtol * max(1.0, largest):
+        return None
+    if not largest * inverse_norm <= QR_CONDITION_LIMIT:
+        return None
+    w, info = lapack.dtrtrs(R, residual, lower=0, trans=1)
+    if info != 0:
+        return None
+    q = np.zeros((nz, nz), order="F")
+    q[:, :m] = qr
+    Q, _, info = lapack.dorgqr(q, tau, lwork=lwork)
+    if info != 0:
+        return None
+    return EqualityStep(
+        np.asfortranarray(M), np.ones(m), residual.copy(), np.ascontiguousarray(Q[:, m:]),
+        Q[:, :m] @ w,
+    )
 
 
 def null_basis(M: Array, rtol: float) -> Array:
