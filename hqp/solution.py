@@ -173,15 +173,13 @@ def solution_of_residuals(
         extras: Backend-specific details (kept, not copied).
     """
     x.setflags(write=False)
-    levels = tuple(
-        LevelResult(level.name, math.hypot(eq, ineq), eq, ineq)
-        for level, eq, ineq in zip(stack.levels, residuals[0], residuals[1], strict=True)
-    )
-    met = all(
-        result.residual <= tolerance * scale
-        for result, scale in zip(levels, residuals[2], strict=True)
-    )
-    return _packaged(stack, x, levels, met, solve_time, solver, extras)
+    results = []
+    met = True
+    for level, eq, ineq, scale in zip(stack.levels, *residuals, strict=True):
+        residual = math.hypot(eq, ineq)
+        results.append(LevelResult(level.name, residual, eq, ineq))
+        met = met and residual <= tolerance * scale
+    return _packaged(stack, x, tuple(results), met, solve_time, solver, extras)
 
 
 def _packaged(

@@ -205,15 +205,20 @@ class CascadeSolver:
         count = len(levels)
         if not count:
             return None
-        shape = []
+        shape: list[int] = []
+        rows, inequality_rows, b, lower, upper = [], [], [], [], []
         for level in levels:
             A, C = level.A, level.C
             if not (A.flags.c_contiguous and C.flags.c_contiguous):
                 return None
-            shape.append((A.shape[0], C.shape[0], 1 if level.tasks else 0))
-        rows = [level.A for level in levels] + [level.C for level in levels]
-        vectors = ([level.b for level in levels] + [level.lower for level in levels]
-                   + [level.upper for level in levels])
+            shape += (A.shape[0], C.shape[0], 1 if level.tasks else 0)
+            rows.append(A)
+            inequality_rows.append(C)
+            b.append(level.b)
+            lower.append(level.lower)
+            upper.append(level.upper)
+        rows += inequality_rows
+        vectors = b + lower + upper
         bound_rows = 0
         if (stack.lb is not None or stack.ub is not None) and stack.has_bounds:
             lb, ub = stack.full_bounds()
