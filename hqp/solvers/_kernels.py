@@ -83,29 +83,37 @@ def _int(value: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def _integers(a: int, b: int, c: int, d: int, e: int) -> np.ndarray:
+    """Scalar arguments of a Fortran routine in one allocation (``.ctypes`` of its views).
+
+    A character argument is an entry holding its code: Fortran reads its first
+    byte, the low one (little-endian).
+    """
+    out = np.empty(5, np.int32)
+    out[0], out[1], out[2], out[3], out[4] = a, b, c, d, e
+    return out
+
+
+_UNIT = np.array([1.0, 0.0])  # alpha, beta of the products
+
+
+@numba.njit(cache=True)
 def _gemv(
     trans: int, rows: int, columns: int, A: np.ndarray, lda: int, x: np.ndarray, y: np.ndarray
 ) -> None:
     """Fortran ``dgemv(trans, rows, columns, 1, A, lda, x, 1, 0, y, 1)`` on ``A``'s memory."""
-    # Every pointer argument lives in a local, alive across the call.
-    code = np.full(1, trans, np.uint8)
-    m = _int(rows)
-    n = _int(columns)
-    ld = _int(lda)
-    alpha = np.ones(1)
-    beta = np.zeros(1)
-    one = _int(1)
-    _dgemv(code.ctypes, m.ctypes, n.ctypes, alpha.ctypes, A.ctypes, ld.ctypes, x.ctypes,
-           one.ctypes, beta.ctypes, y.ctypes, one.ctypes)
+    # The pointers' owners stay alive across the call (ctypes keeps the meminfo).
+    ints = _integers(trans, rows, columns, lda, 1)
+    _dgemv(ints[0:].ctypes, ints[1:].ctypes, ints[2:].ctypes, _UNIT[0:].ctypes, A.ctypes,
+           ints[3:].ctypes, x.ctypes, ints[4:].ctypes, _UNIT[1:].ctypes, y.ctypes,
+           ints[4:].ctypes)
 
 
 @numba.njit(cache=True)
 def _dot(size: int, a: np.ndarray, stride: int, x: np.ndarray) -> float:
     """The numpy.dot of ``a[0], a[stride], ...`` (``size`` entries) and ``x``: ``0 + ddot``."""
-    n = _int(size)
-    step = _int(stride)
-    one = _int(1)
-    return 0.0 + _ddot(n.ctypes, a.ctypes, step.ctypes, x.ctypes, one.ctypes)
+    ints = _integers(size, stride, 1, 0, 0)
+    return 0.0 + _ddot(ints[0:].ctypes, a.ctypes, ints[1:].ctypes, x.ctypes, ints[2:].ctypes)
 
 
 @numba.njit(cache=True)
@@ -157,15 +165,11 @@ def _matvec_transposed(A: np.ndarray, x: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True)
 def _lu_solve(lu: np.ndarray, pivots: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, int]:
     """``dgetrs``: solve with the factors of :func:`kkt_solve`'s ``dgesv`` (a copy of ``rhs``)."""
-    size = rhs.size
     out = rhs.copy()
-    info = _int(0)
-    trans = np.full(1, _NO_TRANSPOSE, np.uint8)
-    n = _int(size)
-    one = _int(1)
-    _dgetrs(trans.ctypes, n.ctypes, one.ctypes, lu.ctypes, n.ctypes, pivots.ctypes, out.ctypes,
-            n.ctypes, info.ctypes)
-    return out, info[0]
+    ints = _integers(_NO_TRANSPOSE, rhs.size, 1, 0, 0)  # trans, n, nrhs, info
+    _dgetrs(ints[0:].ctypes, ints[1:].ctypes, ints[2:].ctypes, lu.ctypes, ints[1:].ctypes,
+            pivots.ctypes, out.ctypes, ints[1:].ctypes, ints[3:].ctypes)
+    return out, ints[3]
 
 
 @numba.njit(cache=True)
@@ -265,12 +269,10 @@ def kkt_solve(
         lu[i, i] -= 1e-12
     pivots = np.empty(size, np.int32)
     solution = rhs.copy()
-    info = _int(0)
-    n = _int(size)
-    one = _int(1)
-    _dgesv(n.ctypes, one.ctypes, lu.ctypes, n.ctypes, pivots.ctypes, solution.ctypes, n.ctypes,
-           info.ctypes)
-    if info[0] != 0 or not _all_finite(solution):
+    ints = _integers(size, 1, 0, 0, 0)  # n, nrhs, info
+    _dgesv(ints[0:].ctypes, ints[1:].ctypes, lu.ctypes, ints[0:].ctypes, pivots.ctypes,
+           solution.ctypes, ints[0:].ctypes, ints[2:].ctypes)
+    if ints[2] != 0 or not _all_finite(solution):
         return -1, np.empty(0), np.empty(0)
     solution = _refined(kkt, lu, pivots, rhs, solution)
     rhs[:ny] = delta * solution[:ny] - g
@@ -471,9 +473,8 @@ def _norm(v: np.ndarray) -> float:
     """BLAS ``dnrm2`` of ``v``'s entries in memory order (``v`` contiguous)."""
     if v.size == 0:
         return 0.0
-    n = _int(v.size)
-    one = _int(1)
-    return _dnrm2(n.ctypes, v.ctypes, one.ctypes)
+    ints = _integers(v.size, 1, 0, 0, 0)
+    return _dnrm2(ints[0:].ctypes, v.ctypes, ints[1:].ctypes)
 
 
 @numba.njit(cache=True)
