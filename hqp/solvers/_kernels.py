@@ -815,15 +815,16 @@ def warm_solve(
         margin: Its freeze margin.
 
     Returns:
-        ``(status, x, counts, previous, slack, residuals)``: status 1 when
-        solved (0: redo in Python); ``counts`` holds per slot (levels, then
-        the tie-break) what it came to (``kinds``), then per slot which set
-        passed (0 its own, 1 the tie-break's, -1 no QP), then the slack
-        offsets (shape (L + 2,)), then the freedom left; rows of
-        ``previous`` are the slots' warm-start points, ``slack[offsets[k]:
-        offsets[k + 1]]`` level ``k``'s slack; ``residuals`` (3, L) each
-        level's equality residual, inequality violation and scale
-        (:func:`hqp.solution._level_result_and_scale`).
+        ``(status, solution, counts, warm)``: status 1 when solved (0: redo in
+        Python); ``solution`` holds ``x`` (shape (n,)), then each level's
+        equality residual, then its inequality violation, then its scale
+        (:func:`hqp.solution._level_result_and_scale`); ``counts`` holds per
+        slot (levels, then the tie-break) what it came to (``kinds``), then
+        per slot which set passed (0 its own, 1 the tie-break's, -1 no QP),
+        then the slack offsets (shape (L + 2,)), then the freedom left;
+        ``warm`` holds the slots' warm-start points (shape (L + 1, n), row by
+        row), then the levels' slacks (level ``k``'s at the offsets ``k``,
+        ``k + 1``).
     """
     n = rows.shape[1]
     levels = shape.shape[0]
@@ -842,10 +843,10 @@ def warm_solve(
     used = counts[levels + 1 : 2 * levels + 2]
     used[:] = -1
     slack_ptr = counts[2 * levels + 2 : 3 * levels + 4]
-    previous = np.zeros((levels + 1, n))
-    slack = np.zeros(m_c)
-    empty = np.zeros(0)
-    failed = (0, empty, counts, previous, slack, np.zeros((3, 0)))
+    warm = np.zeros((levels + 1) * n + m_c)
+    previous = warm[: (levels + 1) * n].reshape((levels + 1, n))
+    slack = warm[(levels + 1) * n :]
+    failed = (0, np.zeros(0), counts, warm)
 
     m = bound_rows
     D_buf = np.empty((m + m_c, n))
@@ -980,7 +981,9 @@ def warm_solve(
         previous[tie] = x_try
         x = x_try
 
-    residuals = np.zeros((3, levels))  # equality, inequality, scale
+    solution = np.zeros(n + 3 * levels)
+    solution[:n] = x
+    residuals = solution[n:].reshape((3, levels))  # equality, inequality, scale
     x_norm = _norm_of(x)
     for k in range(levels):
         A = A_all[a_ptr[k] : a_ptr[k + 1]]
@@ -999,4 +1002,4 @@ def warm_solve(
             residuals[1, k] = _norm_of(v)
             residuals[2, k] += _norm_of(C) * x_norm + _norm_of(y_c - v)
     counts[-1] = dim
-    return (1, x, counts, previous, slack, residuals)
+    return (1, solution, counts, warm)

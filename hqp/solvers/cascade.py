@@ -139,7 +139,7 @@ class CascadeSolver:
         self._fused = options.compiled and options.reuse_active_set and not options.regularization
         # The last fused solves' warm-start points, written to _previous when
         # the Python path needs them: (slots written as bits of slot + 1, outputs).
-        self._pending: list[tuple[int, tuple[Any, ...]]] = []
+        self._pending: list[tuple[int, int, tuple[Any, ...]]] = []
         self._pending_slots = 0
 
     def reset(self) -> None:
@@ -236,9 +236,10 @@ class CascadeSolver:
             )
         except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
             return None
-        status, x, counts, _, _, residuals = out
+        status, values, counts, _ = out
         if not status:
             return None
+        n = stack.n
         counts = counts.tolist()
         kinds, used = counts[: count + 1], counts[count + 1 : 2 * count + 2]
         reused, skipped, written = [], [], 0
@@ -252,7 +253,7 @@ class CascadeSolver:
                 skipped.append(key)
             if kind in (_kernels.CLOSED_FORM, _kernels.REUSED):
                 written |= 1 << (key + 1)
-        self._keep_warm_starts(written, out)
+        self._keep_warm_starts(written, n, out)
         extras = {
             "backend_qps": (),
             "reused_active_sets": tuple(reused),
@@ -262,37 +263,38 @@ class CascadeSolver:
             "iterations": {},
             "null_space_dim": counts[-1],
         }
+        residuals = values[n:].tolist()
         return solution_of_residuals(
             stack,
-            x,
-            residuals.tolist(),
+            values[:n],
+            (residuals[:count], residuals[count : 2 * count], residuals[2 * count :]),
             solve_time=time.perf_counter() - start,
             solver=self.name,
             tolerance=opt.residual_tolerance,
             extras=extras,
         )
 
-    def _keep_warm_starts(self, written: int, out: tuple[Any, ...]) -> None:
+    def _keep_warm_starts(self, written: int, n: int, out: tuple[Any, ...]) -> None:
         """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
         if written & self._pending_slots == self._pending_slots:
             self._pending.clear()  # every slot they wrote is written again
             self._pending_slots = 0
         elif len(self._pending) >= 16:
             self._flush_warm_starts()
-        self._pending.append((written, out))
+        self._pending.append((written, n, out))
         self._pending_slots |= written
 
     def _flush_warm_starts(self) -> None:
         """Write the queued warm-start points into ``_previous`` (oldest first)."""
-        for written, out in self._pending:
-            counts, previous, slack = out[2], out[3], out[4]
-            count = previous.shape[0] - 1
-            slack_ptr = counts[2 * count + 2 :]
+        for written, n, out in self._pending:
+            counts, warm = out[2], out[3]
+            count = (counts.size - 5) // 3
+            slack_ptr = counts[2 * count + 2 :] + (count + 1) * n
             for row in range(count + 1):
                 key = TIE_BREAK_SLOT if row == count else row
                 if written >> (key + 1) & 1:
-                    w = np.zeros(0) if row == count else slack[slack_ptr[row] : slack_ptr[row + 1]]
-                    self._previous[key] = (previous[row], w)
+                    w = np.zeros(0) if row == count else warm[slack_ptr[row] : slack_ptr[row + 1]]
+                    self._previous[key] = (warm[row * n : (row + 1) * n], w)
         self._pending.clear()
         self._pending_slots = 0
 
