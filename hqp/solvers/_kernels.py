@@ -76,13 +76,6 @@ the SVD (so that the hard stacks' answers do not move).
 
 
 @numba.njit(cache=True)
-def _int(value: int) -> np.ndarray:
-    out = np.empty(1, np.int32)
-    out[0] = value
-    return out
-
-
-@numba.njit(cache=True)
 def _integers(a: int, b: int, c: int, d: int, e: int) -> np.ndarray:
     """Scalar arguments of a Fortran routine in one allocation (``.ctypes`` of its views).
 
@@ -378,6 +371,22 @@ def frozen_intervals(
 
 
 @numba.njit(cache=True)
+def _unfixed(rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The entries of ``rows`` whose bounds differ, in order (int64)."""
+    count = 0
+    for i in rows:
+        if lower[i] != upper[i]:
+            count += 1
+    out = np.empty(count, np.int64)
+    count = 0
+    for i in rows:
+        if lower[i] != upper[i]:
+            out[count] = i
+            count += 1
+    return out
+
+
+@numba.njit(cache=True)
 def active_set_kkt(
     H: np.ndarray,
     g: np.ndarray,
@@ -401,10 +410,18 @@ def active_set_kkt(
         number of rows held (the reference tries its degenerate-vertex step
         when the test failed and they outnumber the variables).
     """
-    fixed = lower == upper
-    up = np.array([i for i in upper_rows if not fixed[i]], np.int64)
-    low = np.array([i for i in lower_rows if not fixed[i]], np.int64)
-    equal = np.flatnonzero(fixed).astype(np.int64)
+    up = _unfixed(upper_rows, lower, upper)
+    low = _unfixed(lower_rows, lower, upper)
+    n_equal = 0
+    for i in range(lower.size):
+        if lower[i] == upper[i]:
+            n_equal += 1
+    equal = np.empty(n_equal, np.int64)
+    n_equal = 0
+    for i in range(lower.size):
+        if lower[i] == upper[i]:
+            equal[n_equal] = i
+            n_equal += 1
     status, y, _ = kkt_solve(H, g, C, lower, upper, up, low, equal, center, tol, delta)
     return status, y, up.size + low.size + equal.size
 
@@ -502,24 +519,24 @@ def qr_step(M: np.ndarray, residual: np.ndarray, rtol: float):
     tau = np.empty(m)
     lwork = QR_WORKSPACE * nz
     work = np.empty(lwork)
-    info = _int(0)
-    rows, columns, width = _int(nz), _int(m), _int(lwork)
-    _dgeqrf(rows.ctypes, columns.ctypes, qr.ctypes, rows.ctypes, tau.ctypes, work.ctypes,
-            width.ctypes, info.ctypes)
+    ints = _integers(nz, m, lwork, 0, _UPPER)  # rows, columns, lwork, info, "U"
+    rows, columns, width, info, upper = (ints[0:].ctypes, ints[1:].ctypes, ints[2:].ctypes,
+                                         ints[3:].ctypes, ints[4:].ctypes)
+    _dgeqrf(rows, columns, qr.ctypes, rows, tau.ctypes, work.ctypes, width, info)
     failed = (False, np.asfortranarray(np.zeros((0, 0))), np.zeros(0), np.zeros(0),
               np.zeros((0, 0)), np.zeros(0))
-    if info[0] != 0:
+    if ints[3] != 0:
         return failed
     R_t = np.zeros((m, m))  # C memory of R^T: R column-major
     for j in range(m):
         for i in range(j + 1):
             R_t[j, i] = qr[j, i]
     inverse = R_t.copy()
-    upper = np.full(1, _UPPER, np.uint8)
-    no = np.full(1, _NO_TRANSPOSE, np.uint8)
-    order = _int(m)
-    _dtrtri(upper.ctypes, no.ctypes, order.ctypes, inverse.ctypes, order.ctypes, info.ctypes)
-    if info[0] != 0:
+    chars = _integers(_NO_TRANSPOSE, _TRANSPOSE, 1, 0, 0)  # "N", "T", one
+    no, transpose, one = chars[0:].ctypes, chars[1:].ctypes, chars[2:].ctypes
+    order = columns
+    _dtrtri(upper, no, order, inverse.ctypes, order, info)
+    if ints[3] != 0:
         return failed
     largest, inverse_norm = _norm(R_t), _norm(inverse)
     if not 1.0 / inverse_norm > rtol * (largest if largest > 1.0 else 1.0):
@@ -527,17 +544,13 @@ def qr_step(M: np.ndarray, residual: np.ndarray, rtol: float):
     if not largest * inverse_norm <= QR_CONDITION_LIMIT:
         return failed
     w = np.ascontiguousarray(residual).copy()
-    transpose = np.full(1, _TRANSPOSE, np.uint8)
-    one = _int(1)
-    _dtrtrs(upper.ctypes, transpose.ctypes, no.ctypes, order.ctypes, one.ctypes, R_t.ctypes,
-            order.ctypes, w.ctypes, order.ctypes, info.ctypes)
-    if info[0] != 0:
+    _dtrtrs(upper, transpose, no, order, one, R_t.ctypes, order, w.ctypes, order, info)
+    if ints[3] != 0:
         return failed
     q = np.zeros((nz, nz))  # C memory of Q^T: Q column-major
     q[:m] = qr
-    _dorgqr(rows.ctypes, rows.ctypes, columns.ctypes, q.ctypes, rows.ctypes, tau.ctypes,
-            work.ctypes, width.ctypes, info.ctypes)
-    if info[0] != 0:
+    _dorgqr(rows, rows, columns, q.ctypes, rows, tau.ctypes, work.ctypes, width, info)
+    if ints[3] != 0:
         return failed
     step = _product(q.reshape(-1), nz, nz, m, False, w)  # Q[:, :m] @ w
     return (True, np.asfortranarray(M), np.ones(m), np.ascontiguousarray(residual).copy(),
