@@ -35,8 +35,12 @@ rewritings keep those QPs well posed:
 A level's equality rows enter its QP through their SVD in the current null
 space, ``A_k Z = U S V^T``: singular values below ``rank_tolerance`` (times
 the level's scale) are dropped, both from the closed-form step and from the
-QP's Hessian, so that both paths agree on what the level can move. The last
-step is the tie-break ``min ||x||^2`` over :math:`S_K`.
+QP's Hessian, so that both paths agree on what the level can move. Rows
+certified to have full row rank and a condition number of at most 1e6 (a
+triangular factor's norms bound both) take a QR factorisation instead: the
+same Hessian ``M^T M``, min-norm step and null space up to round-off, at a
+fifth of the cost. The last step is the tie-break ``min ||x||^2`` over
+:math:`S_K`.
 
 Exact shortcuts avoid most backend calls; each returns the QP's optimum:
 
@@ -64,6 +68,13 @@ Exact shortcuts avoid most backend calls; each returns the QP's optimum:
   :class:`~hqp.SolverError`.
 
 ``Solution.extras`` lists which slots went which way.
+
+The warm path in one call: with the compiled kernels on (and no damping or
+regularisation), :meth:`CascadeSolver.solve` first runs the whole solve, every
+level, the tie-break and the residuals, in one kernel call
+(:func:`~hqp.solvers._kernels.warm_solve`), which repeats the steps below bit
+for bit. It answers where every QP is settled by a remembered active set;
+otherwise it gives up with nothing changed and the steps below run in Python.
 
 Damping (``damping``, per level, off by default) keeps the strict order and
 damps each level's own directions: level ``k`` minimises
