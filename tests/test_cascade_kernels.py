@@ -206,3 +206,59 @@ def test_compiled_cascade_is_the_python_cascade_along_a_warm_started_sequence():
         assert a.extras["reused_active_sets"] == b.extras["reused_active_sets"]
         reused += len(a.extras["reused_active_sets"])
     assert reused > 150  # the kernel's path (active-set reuse) is the common one
+
+
+def drifting_mixed_stacks(seed: int, count: int):
+    """Slowly varying stacks with hard bounds, ``l = u`` rows, an empty level, conflicts."""
+    rng = np.random.default_rng(seed)
+    n = 7
+    parts = [rng.standard_normal(shape) for shape in ((2, n), (4, n), (3, n), (3, n), (2, n))]
+    drift = [rng.standard_normal(p.shape) for p in parts]
+    targets = 3 * rng.standard_normal(3)
+    for step in range(count):
+        s = 0.01 * step
+        E, J, Dr, G, F = (p + s * d for p, d in zip(parts, drift, strict=True))
+        J = J / np.linalg.norm(J, axis=1, keepdims=True)
+        fixed = np.array([0.1 * np.sin(3 * s), 0.0])
+        yield hqp.Stack(
+            [
+                hqp.Level([hqp.Equality(E, np.sin(s) * np.ones(2), "contact")]),
+                hqp.Level([hqp.Inequality(J, np.full(4, -0.4), np.full(4, 0.3 + s), "limits"),
+                           hqp.Inequality(F, fixed, fixed, "fixed rows")]),
+                hqp.Level([]),
+                hqp.Level([hqp.Inequality(Dr, np.full(3, -np.inf), [-0.8, 0.1, 2.0], "d")]),
+                hqp.Level([hqp.Equality(G, targets, "goal")]),
+            ],
+            lb=np.full(n, -1.5),
+            ub=np.full(n, 1.5),
+        )
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypatch):
+    from hqp.solvers import _kernels
+
+    answered = []
+    kernel = _kernels.warm_solve
+
+    def counted(*args):
+        out = kernel(*args)
+        answered.append(out[0])
+        return out
+
+    monkeypatch.setattr(_kernels, "warm_solve", counted)
+    compiled = hqp.make_solver("proxsuite")
+    python = hqp.make_solver("proxsuite", compiled=False)
+    stacks = list(drifting_mixed_stacks(seed, 60))
+    for k, stack in enumerate(stacks):
+        a, b = compiled.solve(stack), python.solve(stack)
+        assert np.array_equal(a.x, b.x)
+        assert a.levels == b.levels and a.status == b.status
+        assert a.extras["reused_active_sets"] == b.extras["reused_active_sets"]
+        assert a.extras["skipped_levels"] == b.extras["skipped_levels"]
+        if k % 20 == 0:  # and both are the independent reference's optimum
+            tol = 1e-6 * (1 + data_scale(stack))
+            np.testing.assert_allclose(a.residuals, residuals_at(stack, reference_cascade(stack)),
+                                       rtol=tol, atol=tol)
+    assert sum(answered) >= 5  # the one-call path answered (and kept its state right)
+    assert len(answered) > sum(answered)  # and gave some up to the Python path

@@ -223,8 +223,10 @@ class CascadeSolver:
             if not (A.flags.c_contiguous and C.flags.c_contiguous):
                 return None
             shape += (A.shape[0], C.shape[0], 1 if level.tasks else 0)
-            rows.append(A)
-            inequality_rows.append(C)
+            if A.shape[0]:  # a level without tasks has (0, 0) arrays
+                rows.append(A)
+            if C.shape[0]:
+                inequality_rows.append(C)
             b.append(level.b)
             lower.append(level.lower)
             upper.append(level.upper)
@@ -237,6 +239,8 @@ class CascadeSolver:
             rows.append(np.eye(stack.n)[finite])
             vectors += [lb[finite], ub[finite]]
             bound_rows = finite.size
+        if not rows:
+            return None
         opt = self.options
         try:
             out = _kernels.warm_solve(
