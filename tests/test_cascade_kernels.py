@@ -236,17 +236,17 @@ def drifting_mixed_stacks(seed: int, count: int):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypatch):
-    from hqp.solvers import _kernels
+    from hqp.solvers import _warm_kernel
 
     answered = []
-    kernel = _kernels.warm_solve
+    kernel = _warm_kernel.warm_solve
 
     def counted(*args):
         out = kernel(*args)
         answered.append(out[0])
         return out
 
-    monkeypatch.setattr(_kernels, "warm_solve", counted)
+    monkeypatch.setattr(_warm_kernel, "warm_solve", counted)
     compiled = hqp.make_solver("proxsuite")
     python = hqp.make_solver("proxsuite", compiled=False)
     stacks = list(drifting_mixed_stacks(seed, 60))

@@ -72,8 +72,8 @@ Exact shortcuts avoid most backend calls; each returns the QP's optimum:
 The warm path in one call: with the compiled kernels on (and no damping or
 regularisation), :meth:`CascadeSolver.solve` first runs the whole solve, every
 level, the tie-break and the residuals, in one kernel call
-(:func:`~hqp.solvers._kernels.warm_solve`), which repeats the steps below bit
-for bit. It answers where every QP is settled by a remembered active set;
+(:class:`~hqp.solvers.warm_path.OneCallPath`), which repeats the steps below
+bit for bit. It answers where every QP is settled by a remembered active set;
 otherwise it gives up with nothing changed and the steps below run in Python.
 
 Damping (``damping``, per level, off by default) keeps the strict order and
@@ -91,15 +91,14 @@ task's own rows ``A_k`` are frozen (the trap of OpenSoT issue 159).
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from hqp.exceptions import SolverError
-from hqp.solution import Solution, make_solution, solution_of_residuals
-from hqp.solvers import _kernels
-from hqp.solvers._kernels import frozen_intervals, inequality_level, min_norm_point
+from hqp.solution import Solution, make_solution
+from hqp.solvers._kernels import frozen_intervals
+from hqp.solvers._step_kernels import inequality_level, min_norm_point
 from hqp.solvers.active_set import ActiveSetMemory
 from hqp.solvers.cascade_options import (
     CascadeOptions,
@@ -118,6 +117,7 @@ from hqp.solvers.cascade_state import (
 from hqp.solvers.daqp_level import DaqpLevelBackend
 from hqp.solvers.level_qp import TIE_BREAK_SLOT, LevelQP, LevelQPBackend, LevelQPResult
 from hqp.solvers.proxsuite_backend import ProxsuiteBackend
+from hqp.solvers.warm_path import OneCallPath
 from hqp.stack import Stack
 
 Array = npt.NDArray[np.float64]
@@ -145,20 +145,15 @@ class CascadeSolver:
         self._active = ActiveSetMemory(options.feasibility_tolerance, options.compiled)
         fallbacks = (DaqpLevelBackend(), ProxsuiteBackend()) if options.fallback else ()
         self._fallbacks = tuple(b for b in fallbacks if b.name != backend.name)
-        # The whole solve in one kernel call where the Python path would reuse
-        # active sets only (see _warm_solve).
-        self._fused = options.compiled and options.reuse_active_set and not options.regularization
-        # The last fused solves' warm-start points, written to _previous when
-        # the Python path needs them: (slots written as bits of slot + 1, outputs).
-        self._pending: list[tuple[int, int, tuple[Any, ...]]] = []
-        self._pending_slots = 0
+        fused = options.compiled and options.reuse_active_set and not options.regularization
+        self._one_call = OneCallPath(name, options, self._active, self._previous) if fused else None
 
     def reset(self) -> None:
         """Drop the backend's workspaces, warm-start points and active sets."""
         self.backend.reset()
         self._previous.clear()
-        self._pending.clear()
-        self._pending_slots = 0
+        if self._one_call is not None:
+            self._one_call.clear()
         self._active.clear()
 
     def solve(self, stack: Stack) -> Solution:
@@ -177,11 +172,12 @@ class CascadeSolver:
         """
         start = time.perf_counter()
         damping = damping_per_level(self.options.damping, len(stack.levels), self.name)
-        if self._fused and not any(damping):
-            solution = self._warm_solve(stack, start)
-            if solution is not None:
-                return solution
-        self._flush_warm_starts()
+        if self._one_call is not None:
+            if not any(damping):
+                solution = self._one_call.solve(stack, start)
+                if solution is not None:
+                    return solution
+            self._one_call.flush()
         run = CascadeRun(stack.n, self.options.feasibility_tolerance, self.options.compiled)
         self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):
@@ -201,117 +197,6 @@ class CascadeSolver:
             tolerance=self.options.residual_tolerance,
             extras=run.extras(),
         )
-
-    # -- the fused warm path ---------------------------------------------------
-
-    def _warm_solve(self, stack: Stack, start: float) -> Solution | None:
-        """The solve in one call of :func:`~hqp.solvers._kernels.warm_solve`, or ``None``.
-
-        The kernel is the Python path's steps bit for bit, where every QP is
-        settled by a remembered active set; it answers ``None`` (nothing
-        changed) otherwise, and for rows that are not C-ordered (numpy's
-        products on them may round differently).
-        """
-        levels = stack.levels
-        count = len(levels)
-        if not count:
-            return None
-        shape: list[int] = []
-        rows, inequality_rows, b, lower, upper = [], [], [], [], []
-        for level in levels:
-            A, C = level.A, level.C
-            if not (A.flags.c_contiguous and C.flags.c_contiguous):
-                return None
-            shape += (A.shape[0], C.shape[0], 1 if level.tasks else 0)
-            if A.shape[0]:  # a level without tasks has (0, 0) arrays
-                rows.append(A)
-            if C.shape[0]:
-                inequality_rows.append(C)
-            b.append(level.b)
-            lower.append(level.lower)
-            upper.append(level.upper)
-        rows += inequality_rows
-        vectors = b + lower + upper
-        bound_rows = 0
-        if (stack.lb is not None or stack.ub is not None) and stack.has_bounds:
-            lb, ub = stack.full_bounds()
-            finite = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
-            rows.append(np.eye(stack.n)[finite])
-            vectors += [lb[finite], ub[finite]]
-            bound_rows = finite.size
-        if not rows:
-            return None
-        opt = self.options
-        try:
-            out = _kernels.warm_solve(
-                np.concatenate(rows), np.concatenate(vectors),
-                np.array(shape, np.int64).reshape(count, 3), bound_rows,
-                self._active.packed(count),
-                opt.rank_tolerance, opt.feasibility_tolerance, opt.freeze_margin,
-            )
-        except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
-            return None
-        status, values, counts, _ = out
-        if not status:
-            return None
-        n = stack.n
-        counts = counts.tolist()
-        kinds, used = counts[: count + 1], counts[count + 1 : 2 * count + 2]
-        reused, skipped, written = [], [], 0
-        for slot, kind in enumerate(kinds):
-            key = TIE_BREAK_SLOT if slot == count else slot
-            if kind == _kernels.REUSED:
-                reused.append(key)
-                if used[slot] == 1:
-                    self._active.adopt(key, TIE_BREAK_SLOT)
-            elif kind == _kernels.SKIPPED:
-                skipped.append(key)
-            if kind in (_kernels.CLOSED_FORM, _kernels.REUSED):
-                written |= 1 << (key + 1)
-        self._keep_warm_starts(written, n, out)
-        extras = {
-            "backend_qps": (),
-            "reused_active_sets": tuple(reused),
-            "polished_answers": (),
-            "fallback_qps": (),
-            "skipped_levels": tuple(skipped),
-            "iterations": {},
-            "null_space_dim": counts[-1],
-        }
-        residuals = values[n:].tolist()
-        return solution_of_residuals(
-            stack,
-            values[:n],
-            (residuals[:count], residuals[count : 2 * count], residuals[2 * count :]),
-            solve_time=time.perf_counter() - start,
-            solver=self.name,
-            tolerance=opt.residual_tolerance,
-            extras=extras,
-        )
-
-    def _keep_warm_starts(self, written: int, n: int, out: tuple[Any, ...]) -> None:
-        """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
-        if written & self._pending_slots == self._pending_slots:
-            self._pending.clear()  # every slot they wrote is written again
-            self._pending_slots = 0
-        elif len(self._pending) >= 16:
-            self._flush_warm_starts()
-        self._pending.append((written, n, out))
-        self._pending_slots |= written
-
-    def _flush_warm_starts(self) -> None:
-        """Write the queued warm-start points into ``_previous`` (oldest first)."""
-        for written, n, out in self._pending:
-            counts, warm = out[2], out[3]
-            count = (counts.size - 5) // 3
-            slack_ptr = counts[2 * count + 2 :] + (count + 1) * n
-            for row in range(count + 1):
-                key = TIE_BREAK_SLOT if row == count else row
-                if written >> (key + 1) & 1:
-                    w = np.zeros(0) if row == count else warm[slack_ptr[row] : slack_ptr[row + 1]]
-                    self._previous[key] = (warm[row * n : (row + 1) * n], w)
-        self._pending.clear()
-        self._pending_slots = 0
 
     # -- pieces ---------------------------------------------------------------
 

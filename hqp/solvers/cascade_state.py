@@ -16,15 +16,8 @@ import numpy.typing as npt
 from scipy.linalg import lapack
 
 from hqp.solution import norm
-from hqp.solvers._kernels import (
-    QR_CONDITION_LIMIT,
-    QR_WORKSPACE,
-    include_point,
-    level_scale,
-    qr_step,
-    rows_admit,
-    svd_step,
-)
+from hqp.solvers._kernels import include_point, level_scale, rows_admit, svd_step
+from hqp.solvers._step_kernels import QR_CONDITION_LIMIT, QR_WORKSPACE, qr_step
 from hqp.solvers.active_set import widened, within
 from hqp.solvers.cascade_options import SCALE_WINDOW
 from hqp.stack import Level
@@ -203,7 +196,7 @@ def equality_step(
         damping: ``epsilon_k s_k^2`` (0: the min-norm least-squares step).
         coordinates: ``Z^T x``, shape (nz,), when ``damping`` is nonzero.
         compiled: Without damping, the whole step in one kernel call
-            (:func:`~hqp.solvers._kernels.qr_step`, else
+            (:func:`~hqp.solvers._step_kernels.qr_step`, else
             :func:`~hqp.solvers._kernels.svd_step`; the same values).
 
     Without damping, rows of certified full rank take the QR factorisation
@@ -251,7 +244,7 @@ def full_rank_step(
     ``[1 / ||R_1^{-1}||_F, ||R_1||_F]``, so ``1 / ||R_1^{-1}||_F > rtol
     max(1, ||R_1||_F)`` certifies that the SVD would keep every one of them
     (:func:`equality_step`'s rank test); ``||R_1||_F ||R_1^{-1}||_F <=``
-    :data:`~hqp.solvers._kernels.QR_CONDITION_LIMIT` bounds the condition
+    :data:`~hqp.solvers._step_kernels.QR_CONDITION_LIMIT` bounds the condition
     number, so that the two differ by round-off only. Then the min-norm step is
     ``Q_1 R_1^{-T} residual``, the null space ``Q[:, m:]``, and the level's
     Hessian ``M^T M``: what the SVD gives, without it (about five times
@@ -261,7 +254,7 @@ def full_rank_step(
         M: The level's equality rows in reduced coordinates, shape (m, nz).
         residual: ``b - A x``, shape (m,).
         rtol: Relative rank tolerance.
-        compiled: Through the kernel (:func:`~hqp.solvers._kernels.qr_step`,
+        compiled: Through the kernel (:func:`~hqp.solvers._step_kernels.qr_step`,
             the same values).
 
     Returns:

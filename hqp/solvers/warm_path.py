@@ -1,0 +1,184 @@
+"""The cascade's warm path in one kernel call, and the warm-start points it leaves.
+
+:class:`OneCallPath` stacks a stack's rows into two arrays, calls
+:func:`~hqp.solvers._warm_kernel.warm_solve` once and packages its answer as
+the :class:`~hqp.Solution` the Python path would have returned (bit for bit).
+The kernel's warm-start points are queued and written into the cascade's
+``_previous`` only when the Python path needs them.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hqp.solution import Solution, solution_of_residuals
+from hqp.solvers import _warm_kernel
+from hqp.solvers.active_set import ActiveSetMemory
+from hqp.solvers.cascade_options import CascadeOptions
+from hqp.solvers.level_qp import TIE_BREAK_SLOT
+from hqp.stack import Stack
+
+Array = npt.NDArray[np.float64]
+
+
+class OneCallPath:
+    """A :class:`~hqp.solvers.cascade.CascadeSolver`'s solves in one kernel call each.
+
+    Args:
+        name: The solver's name (:attr:`Solution.solver`).
+        options: The cascade's options (compiled, no regularisation).
+        active: The cascade's active-set memory (read, and updated on success).
+        previous: The cascade's warm-start points per slot (written by :meth:`flush`).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        options: CascadeOptions,
+        active: ActiveSetMemory,
+        previous: dict[int, tuple[Array, Array]],
+    ) -> None:
+        self._name = name
+        self._options = options
+        self._active = active
+        self._previous = previous
+        # The last solves' outputs, not yet written into previous: (slots
+        # written as bits of slot + 1, n, outputs).
+        self._pending: list[tuple[int, int, tuple[Any, ...]]] = []
+        self._pending_slots = 0
+
+    def clear(self) -> None:
+        """Forget the queued warm-start points."""
+        self._pending.clear()
+        self._pending_slots = 0
+
+    def solve(self, stack: Stack, start: float) -> Solution | None:
+        """The solve in one call of :func:`~hqp.solvers._warm_kernel.warm_solve`, or ``None``.
+
+        The kernel is the Python path's steps bit for bit, where every QP is
+        settled by a remembered active set; it answers ``None`` (nothing
+        changed) otherwise, and for rows that are not C-ordered (numpy's
+        products on them may round differently).
+        """
+        arguments = _arguments(stack)
+        if arguments is None:
+            return None
+        count = len(stack.levels)
+        opt = self._options
+        try:
+            out = _warm_kernel.warm_solve(
+                *arguments, self._active.packed(count),
+                opt.rank_tolerance, opt.feasibility_tolerance, opt.freeze_margin,
+            )
+        except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
+            return None
+        status, values, counts, _ = out
+        if not status:
+            return None
+        n = stack.n
+        counts = counts.tolist()
+        reused, skipped = self._record(counts, count, n, out)
+        extras = {
+            "backend_qps": (),
+            "reused_active_sets": reused,
+            "polished_answers": (),
+            "fallback_qps": (),
+            "skipped_levels": skipped,
+            "iterations": {},
+            "null_space_dim": counts[-1],
+        }
+        residuals = values[n:].tolist()
+        return solution_of_residuals(
+            stack,
+            values[:n],
+            (residuals[:count], residuals[count : 2 * count], residuals[2 * count :]),
+            solve_time=time.perf_counter() - start,
+            solver=self._name,
+            tolerance=opt.residual_tolerance,
+            extras=extras,
+        )
+
+    def _record(
+        self, counts: list[int], count: int, n: int, out: tuple[Any, ...]
+    ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Keep what the kernel's solve changed: active sets, warm starts; extras' slot lists."""
+        kinds, used = counts[: count + 1], counts[count + 1 : 2 * count + 2]
+        reused, skipped, written = [], [], 0
+        for slot, kind in enumerate(kinds):
+            key = TIE_BREAK_SLOT if slot == count else slot
+            if kind == _warm_kernel.REUSED:
+                reused.append(key)
+                if used[slot] == 1:
+                    self._active.adopt(key, TIE_BREAK_SLOT)
+            elif kind == _warm_kernel.SKIPPED:
+                skipped.append(key)
+            if kind in (_warm_kernel.CLOSED_FORM, _warm_kernel.REUSED):
+                written |= 1 << (key + 1)
+        self._keep(written, n, out)
+        return tuple(reused), tuple(skipped)
+
+    def _keep(self, written: int, n: int, out: tuple[Any, ...]) -> None:
+        """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
+        if written & self._pending_slots == self._pending_slots:
+            self._pending.clear()  # every slot they wrote is written again
+            self._pending_slots = 0
+        elif len(self._pending) >= 16:
+            self.flush()
+        self._pending.append((written, n, out))
+        self._pending_slots |= written
+
+    def flush(self) -> None:
+        """Write the queued warm-start points into ``_previous`` (oldest first)."""
+        for written, n, out in self._pending:
+            counts, warm = out[2], out[3]
+            count = (counts.size - 5) // 3
+            slack_ptr = counts[2 * count + 2 :] + (count + 1) * n
+            for row in range(count + 1):
+                key = TIE_BREAK_SLOT if row == count else row
+                if written >> (key + 1) & 1:
+                    w = np.zeros(0) if row == count else warm[slack_ptr[row] : slack_ptr[row + 1]]
+                    self._previous[key] = (warm[row * n : (row + 1) * n], w)
+        self._pending.clear()
+        self._pending_slots = 0
+
+
+def _arguments(stack: Stack) -> tuple[Array, Array, npt.NDArray[np.int64], int] | None:
+    """The stack's rows, vectors, level shapes and bound-row count for the kernel.
+
+    ``None`` where the kernel does not answer: no levels, no rows, rows that
+    are not C-ordered.
+    """
+    levels = stack.levels
+    if not levels:
+        return None
+    shape: list[int] = []
+    rows, inequality_rows, b, lower, upper = [], [], [], [], []
+    for level in levels:
+        A, C = level.A, level.C
+        if not (A.flags.c_contiguous and C.flags.c_contiguous):
+            return None
+        shape += (A.shape[0], C.shape[0], 1 if level.tasks else 0)
+        if A.shape[0]:  # a level without tasks has (0, 0) arrays
+            rows.append(A)
+        if C.shape[0]:
+            inequality_rows.append(C)
+        b.append(level.b)
+        lower.append(level.lower)
+        upper.append(level.upper)
+    rows += inequality_rows
+    vectors = b + lower + upper
+    bound_rows = 0
+    if (stack.lb is not None or stack.ub is not None) and stack.has_bounds:
+        lb, ub = stack.full_bounds()
+        finite = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
+        rows.append(np.eye(stack.n)[finite])
+        vectors += [lb[finite], ub[finite]]
+        bound_rows = finite.size
+    if not rows:
+        return None
+    shapes = np.array(shape, np.int64).reshape(len(levels), 3)
+    return np.concatenate(rows), np.concatenate(vectors), shapes, bound_rows
