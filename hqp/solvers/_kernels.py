@@ -470,21 +470,31 @@ def svd_step(M: np.ndarray, residual: np.ndarray, rtol: float):
 
 
 def drop_stale_cache(module_file: str, *dependencies: str) -> None:
-    """Drop ``module_file``'s cached kernels if a module they inline changed after them.
+    """Drop ``module_file``'s cached kernels if a module they inline changed since.
 
     numba's disk cache (``cache=True``) keys a kernel on its own source file
     only: a kernel that inlines kernels of another file would keep running
-    their old code after that file is edited.
+    their old code after that file is edited. A stamp file beside the cache
+    records the dependencies' modification times; when they differ, the
+    module's cached kernels are deleted and the stamp rewritten. The common
+    case reads one small file and lists no directory, so that every process
+    allocates alike (campaign workers rely on identical heaps, see
+    ``benchmarks/campaign/worker.py``).
 
     Args:
         module_file: The dependent module's ``__file__``.
         dependencies: The ``__file__`` of each module whose kernels it inlines.
     """
     source = Path(module_file)
+    cache = source.parent / "__pycache__"
+    stamp = cache / f"{source.stem}.dependencies"
     try:
-        newest = max(Path(path).stat().st_mtime for path in dependencies)
-        for cached in (source.parent / "__pycache__").glob(f"{source.stem}.*.nb[ic]"):
-            if cached.stat().st_mtime < newest:
-                cached.unlink(missing_ok=True)
+        current = " ".join(str(Path(path).stat().st_mtime_ns) for path in dependencies)
+        if stamp.is_file() and stamp.read_text() == current:
+            return
+        for cached in cache.glob(f"{source.stem}.*.nb[ic]"):
+            cached.unlink(missing_ok=True)
+        cache.mkdir(exist_ok=True)
+        stamp.write_text(current)
     except OSError:  # a read-only install: numba keeps its cache elsewhere, untouched here
         pass
