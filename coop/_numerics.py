@@ -7,13 +7,13 @@ calls than the usual idiom (``benchmarks/controller_cost.py`` measures the step)
 
 from __future__ import annotations
 
-import llvmlite.binding
 import numba
 import numpy as np
 import numpy.typing as npt
 from numba import types
-from numba.extending import get_cython_function_address
 from scipy.linalg import lapack
+
+from hqp._compiled import lapack_routine
 
 Array = npt.NDArray[np.float64]
 
@@ -95,24 +95,10 @@ def solve_small_spd(matrix: Array, rhs: Array) -> Array:
 # that a kernel's products are numpy's bit for bit (the kernels' tests check it).
 
 
-def _routine(
-    module: str, name: str, arguments: int, returns: types.Type = types.void
-) -> types.ExternalFunction:
-    """A scipy Cython BLAS/LAPACK routine (Fortran style: every argument a pointer).
-
-    Bound by symbol name (the address registered with LLVM at import), not as a ctypes
-    pointer, so that the kernels that call it can be cached on disk.
-    """
-    symbol = f"coop_numerics_{name}"
-    address = get_cython_function_address(f"scipy.linalg.cython_{module}", name)
-    llvmlite.binding.add_symbol(symbol, address)
-    return types.ExternalFunction(symbol, returns(*([types.voidptr] * arguments)))
-
-
-_dgemv = _routine("blas", "dgemv", 11)
-_dgemm = _routine("blas", "dgemm", 13)
-_dsyrk = _routine("blas", "dsyrk", 10)
-_dposv = _routine("lapack", "dposv", 8)
+_dgemv = lapack_routine("blas", "dgemv", 11)
+_dgemm = lapack_routine("blas", "dgemm", 13)
+_dsyrk = lapack_routine("blas", "dsyrk", 10)
+_dposv = lapack_routine("lapack", "dposv", 8)
 
 VECTOR_IN = types.Array(types.float64, 1, "A", readonly=True)
 """A kernel's input vector: any float64 vector (a writable or contiguous one converts)."""

@@ -31,6 +31,7 @@ import numba
 import numpy as np
 from numba import types
 
+import coop._numerics as _numerics
 from coop._numerics import (
     BUFFER,
     MATRIX_IN,
@@ -42,6 +43,10 @@ from coop._numerics import (
     matvec_into,
     well_factored,
 )
+from hqp._compiled import drop_stale_cache
+
+# The kernels below inline coop._numerics' kernels: numba's cache does not see edits there.
+drop_stale_cache(__file__, _numerics.__file__)
 
 DONE = 0
 """The kernels computed the step."""

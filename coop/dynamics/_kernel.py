@@ -21,6 +21,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from numba import types
 
+import coop._numerics as _numerics
 import hqp
 from coop._numerics import (
     BUFFER,
@@ -33,6 +34,10 @@ from coop._numerics import (
     max_abs,
     well_factored,
 )
+from hqp._compiled import drop_stale_cache
+
+# The kernels below inline coop._numerics' kernels: numba's cache does not see edits there.
+drop_stale_cache(__file__, _numerics.__file__)
 
 if TYPE_CHECKING:
     from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings

@@ -12,7 +12,7 @@ module only makes it cheap.
 
 The cascade's other kernels, which inline these, are in
 :mod:`hqp.solvers._step_kernels` and :mod:`hqp.solvers._warm_kernel`; numba's
-disk cache tracks a kernel's own file only, so :func:`drop_stale_cache` drops
+disk cache tracks a kernel's own file only, so :func:`hqp._compiled.drop_stale_cache` drops
 their cached copies when this file is newer.
 
 The kernels compile on first use and are cached on disk (``cache=True``):
@@ -22,38 +22,21 @@ load the cache in well under a second.
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import llvmlite.binding
 import numba
 import numpy as np
 from numba import types
-from numba.extending import get_cython_function_address
 
+from hqp._compiled import lapack_routine
 
-def _routine(
-    module: str, name: str, arguments: int, returns: types.Type = types.void
-) -> types.ExternalFunction:
-    """A scipy Cython BLAS/LAPACK routine (Fortran style: every argument a pointer).
-
-    Bound by symbol name (the address registered with LLVM at import), not as a
-    ctypes pointer, so that the kernels that call it can be cached on disk.
-    """
-    symbol = f"hqp_kernels_{name}"
-    address = get_cython_function_address(f"scipy.linalg.cython_{module}", name)
-    llvmlite.binding.add_symbol(symbol, address)
-    return types.ExternalFunction(symbol, returns(*([types.voidptr] * arguments)))
-
-
-_dgesv = _routine("lapack", "dgesv", 8)
-_dgeqrf = _routine("lapack", "dgeqrf", 8)
-_dorgqr = _routine("lapack", "dorgqr", 9)
-_dtrtri = _routine("lapack", "dtrtri", 6)
-_dtrtrs = _routine("lapack", "dtrtrs", 10)
-_dgetrs = _routine("lapack", "dgetrs", 9)
-_dgemv = _routine("blas", "dgemv", 11)
-_ddot = _routine("blas", "ddot", 5, types.float64)
-_dnrm2 = _routine("blas", "dnrm2", 3, types.float64)
+_dgesv = lapack_routine("lapack", "dgesv", 8)
+_dgeqrf = lapack_routine("lapack", "dgeqrf", 8)
+_dorgqr = lapack_routine("lapack", "dorgqr", 9)
+_dtrtri = lapack_routine("lapack", "dtrtri", 6)
+_dtrtrs = lapack_routine("lapack", "dtrtrs", 10)
+_dgetrs = lapack_routine("lapack", "dgetrs", 9)
+_dgemv = lapack_routine("blas", "dgemv", 11)
+_ddot = lapack_routine("blas", "ddot", 5, types.float64)
+_dnrm2 = lapack_routine("blas", "dnrm2", 3, types.float64)
 
 _NO_TRANSPOSE = ord("N")
 _TRANSPOSE = ord("T")
@@ -469,32 +452,3 @@ def svd_step(M: np.ndarray, residual: np.ndarray, rtol: float):
     return vt[:rank], gain, target, vt[rank:].T, step
 
 
-def drop_stale_cache(module_file: str, *dependencies: str) -> None:
-    """Drop ``module_file``'s cached kernels if a module they inline changed since.
-
-    numba's disk cache (``cache=True``) keys a kernel on its own source file
-    only: a kernel that inlines kernels of another file would keep running
-    their old code after that file is edited. A stamp file beside the cache
-    records the dependencies' modification times; when they differ, the
-    module's cached kernels are deleted and the stamp rewritten. The common
-    case reads one small file and lists no directory, so that every process
-    allocates alike (campaign workers rely on identical heaps, see
-    ``benchmarks/campaign/worker.py``).
-
-    Args:
-        module_file: The dependent module's ``__file__``.
-        dependencies: The ``__file__`` of each module whose kernels it inlines.
-    """
-    source = Path(module_file)
-    cache = source.parent / "__pycache__"
-    stamp = cache / f"{source.stem}.dependencies"
-    try:
-        current = " ".join(str(Path(path).stat().st_mtime_ns) for path in dependencies)
-        if stamp.is_file() and stamp.read_text() == current:
-            return
-        for cached in cache.glob(f"{source.stem}.*.nb[ic]"):
-            cached.unlink(missing_ok=True)
-        cache.mkdir(exist_ok=True)
-        stamp.write_text(current)
-    except OSError:  # a read-only install: numba keeps its cache elsewhere, untouched here
-        pass

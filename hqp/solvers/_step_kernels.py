@@ -16,6 +16,7 @@ import math
 import numba
 import numpy as np
 
+from hqp._compiled import drop_stale_cache
 from hqp.solvers import _kernels
 from hqp.solvers._kernels import (
     _NO_TRANSPOSE,
@@ -30,7 +31,6 @@ from hqp.solvers._kernels import (
     _matvec,
     _matvec_transposed,
     _product,
-    drop_stale_cache,
     frozen_intervals,
     include_point,
     level_scale,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from hqp._compiled import drop_stale_cache
 from hqp.solvers import _kernels, _step_kernels
 from hqp.solvers._kernels import (
     _matvec,
@@ -30,7 +31,6 @@ from hqp.solvers._kernels import (
     _maximum,
     _minimum,
     active_set_kkt,
-    drop_stale_cache,
     frozen_intervals,
     include_point,
     rows_admit,
