@@ -140,18 +140,7 @@ def test_reference_leaves_the_object_in_static_equilibrium(system, configuration
 
 def test_frictionless_contacts_cannot_hold_this_box():
     """The paper's frictionless contacts, at the three_pa10 face centres: no squeeze, no hold."""
-    box = ObjectSpec("box", (0.35, 0.40, 0.30), MASS, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
-    arms = [
-        pa10_arm(yaw(np.pi, 1.175, 0.0)),
-        pa10_arm(yaw(np.pi / 2, 0.0, -1.0)),
-        pa10_arm(yaw(-np.pi / 2, 0.0, 1.0)),
-    ]
-    contacts = [
-        ContactSpec(0, (0.175, 0, 0), "frictionless"),
-        ContactSpec(1, (0, -0.2, 0), "frictionless"),
-        ContactSpec(2, (0, 0.2, 0), "frictionless"),
-    ]
-    system = build_system(arms, box, contacts)
+    system = frictionless_box_system()
     configuration = system.configuration(system.q_reference)
     with pytest.raises(coop.ContactForceError, match="cannot balance"):
         coop.internal_contact_forces(system, configuration)
@@ -217,6 +206,7 @@ def test_bad_magnitudes(system, configuration, magnitude):
 
 
 def frictionless_box_system() -> coop.CooperativeSystem:
+    """three_pa10's box held by three frictionless point contacts at its face centres."""
     box = ObjectSpec("box", (0.35, 0.40, 0.30), MASS, pin.SE3(np.eye(3), np.array([0, 0, 0.5])))
     arms = [
         pa10_arm(yaw(np.pi, 1.175, 0.0)),
