@@ -262,3 +262,99 @@ def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypa
                                        rtol=tol, atol=tol)
     assert sum(answered) >= 5  # the one-call path answered (and kept its state right)
     assert len(answered) > sum(answered)  # and gave some up to the Python path
+
+
+def structure_changing_stacks():
+    """Stacks whose structure changes from one to the next: sizes, bounds, empty levels."""
+    paper = list(paper_shaped_stacks(27, 6, seed=3))
+    small = list(paper_shaped_stacks(14, 4, seed=4))
+    mixed = list(drifting_mixed_stacks(1, 6))
+    unbounded = [hqp.Stack(stack.levels) for stack in mixed[:2]]
+    lb = np.r_[-np.inf, np.full(6, -1.0)]
+    one_sided = [hqp.Stack(stack.levels, lb=lb) for stack in mixed[2:4]]
+    # paper, its 14-variable twin, bounded, unbounded, one-sided bounds, back and forth
+    return [
+        paper[0], paper[1], small[0], paper[2], mixed[0], mixed[1], unbounded[0], mixed[2],
+        one_sided[0], one_sided[1], unbounded[1], small[1], small[2], paper[3], mixed[3],
+        paper[4], mixed[4], small[3], mixed[5], paper[5],
+    ]
+
+
+def kernel_structure(stack):
+    """What the argument buffers are kept for: level shapes, bound rows, ``n``."""
+    from hqp.solvers.warm_path import kernel_arguments
+
+    rows, _, shapes, bound_rows = kernel_arguments(stack)
+    return rows.shape, shapes.tolist(), bound_rows
+
+
+def test_the_argument_buffers_hold_the_fresh_assembly_as_the_structure_changes():
+    from hqp.solvers.warm_path import KernelArgumentBuffers, kernel_arguments
+
+    buffers = KernelArgumentBuffers()
+    stacks = structure_changing_stacks()
+    no_rows = hqp.Stack([hqp.Level([])], lb=np.full(3, -np.inf))
+    fortran = hqp.Stack([hqp.Level([hqp.Equality(np.asfortranarray(np.ones((2, 3))), [1, 2])])])
+    for stack in [*stacks, no_rows, stacks[0], fortran, stacks[0], stacks[0], stacks[4]]:
+        cached, fresh = buffers.of(stack), kernel_arguments(stack)
+        assert (cached is None) == (fresh is None)
+        if fresh is None:
+            continue
+        for a, b in zip(cached, fresh, strict=True):
+            assert np.array_equal(a, b) and np.asarray(a).dtype == np.asarray(b).dtype
+    assert kernel_arguments(no_rows) is None and kernel_arguments(fortran) is None
+
+
+def test_the_same_stack_object_updated_in_place_is_read_anew():
+    """A StackBuilder hands the same stack at every step: its new rows must reach the kernel."""
+    from hqp.solvers.warm_path import KernelArgumentBuffers, kernel_arguments
+
+    rng = np.random.default_rng(0)
+    stack = hqp.Stack(
+        [hqp.Level([hqp.Equality(rng.standard_normal((3, 5)), rng.standard_normal(3))]),
+         hqp.Level([hqp.Inequality(rng.standard_normal((2, 5)), -np.ones(2), np.ones(2))])],
+        lb=-np.ones(5),
+    )
+    A, upper = stack.levels[0].A, stack.levels[1].upper
+    for array in (A, upper):
+        array.setflags(write=True)  # as a StackBuilder's buffers are
+    buffers = KernelArgumentBuffers()
+    for step in range(3):
+        A += 0.1 * step
+        upper *= 1.5
+        cached, fresh = buffers.of(stack), kernel_arguments(stack)
+        for a, c in zip(cached, fresh, strict=True):
+            assert np.array_equal(a, c)
+        assert np.array_equal(cached[0][:3], A)
+
+
+def test_a_structure_change_between_solves_is_the_python_cascade_bit_for_bit(monkeypatch):
+    from hqp.solvers import _warm_kernel
+
+    answered = []
+    kernel = _warm_kernel.warm_solve
+
+    def counted(*args):
+        out = kernel(*args)
+        answered.append(out[0])
+        return out
+
+    monkeypatch.setattr(_warm_kernel, "warm_solve", counted)
+    compiled = hqp.make_solver("proxsuite")
+    python = hqp.make_solver("proxsuite", compiled=False)
+    after_a_change, previous = 0, None
+    for stack in structure_changing_stacks() * 3:
+        answered.clear()
+        a, b = compiled.solve(stack), python.solve(stack)
+        structure = kernel_structure(stack)
+        after_a_change += answered == [1] and structure != previous
+        previous = structure
+        assert np.array_equal(a.x, b.x)
+        assert a.levels == b.levels and a.status == b.status
+        assert a.extras["reused_active_sets"] == b.extras["reused_active_sets"]
+        assert a.extras["skipped_levels"] == b.extras["skipped_levels"]
+        # and a solver that never saw another structure agrees on the optimum
+        alone = hqp.make_solver("proxsuite").solve(stack)
+        tol = 1e-6 * (1 + data_scale(stack))
+        np.testing.assert_allclose(a.residuals, alone.residuals, rtol=tol, atol=tol)
+    assert after_a_change > 0  # the one-call path answered on rebuilt buffers

@@ -147,6 +147,12 @@ class CascadeSolver:
         self._fallbacks = tuple(b for b in fallbacks if b.name != backend.name)
         fused = options.compiled and options.reuse_active_set and not options.regularization
         self._one_call = OneCallPath(name, options, self._active, self._previous) if fused else None
+        # The default: no level damped, whatever the stack (the one-call path's case).
+        self._undamped = isinstance(options.damping, int | float) and options.damping == 0
+
+    def _damping(self, stack: Stack) -> tuple[float, ...]:
+        """One damping value per level of ``stack``."""
+        return damping_per_level(self.options.damping, len(stack.levels), self.name)
 
     def reset(self) -> None:
         """Drop the backend's workspaces, warm-start points and active sets."""
@@ -171,13 +177,13 @@ class CascadeSolver:
             SolverOptionError: ``damping`` has neither one entry nor one per level.
         """
         start = time.perf_counter()
-        damping = damping_per_level(self.options.damping, len(stack.levels), self.name)
         if self._one_call is not None:
-            if not any(damping):
+            if self._undamped or not any(self._damping(stack)):
                 solution = self._one_call.solve(stack, start)
                 if solution is not None:
                     return solution
             self._one_call.flush()
+        damping = self._damping(stack)
         run = CascadeRun(stack.n, self.options.feasibility_tolerance, self.options.compiled)
         self._freeze_bounds(stack, run.frozen)
         for k, level in enumerate(stack.levels):

@@ -10,7 +10,7 @@ The kernel's warm-start points are queued and written into the cascade's
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -50,6 +50,9 @@ class OneCallPath:
         # written as bits of slot + 1, n, outputs).
         self._pending: list[tuple[int, int, tuple[Any, ...]]] = []
         self._pending_slots = 0
+        self._arguments = KernelArgumentBuffers()
+        # What each kernel outcome means (_record_of's answers, by outcome).
+        self._records: dict[tuple[int, ...], tuple[Any, ...]] = {}
 
     def clear(self) -> None:
         """Forget the queued warm-start points."""
@@ -64,15 +67,18 @@ class OneCallPath:
         changed) otherwise, and for rows that are not C-ordered (numpy's
         products on them may round differently).
         """
-        arguments = _arguments(stack)
+        arguments = self._arguments.of(stack)
         if arguments is None:
             return None
         count = len(stack.levels)
         opt = self._options
         try:
             out = _warm_kernel.warm_solve(
-                *arguments, self._active.packed(count),
-                opt.rank_tolerance, opt.feasibility_tolerance, opt.freeze_margin,
+                *arguments,
+                self._active.packed(count),
+                opt.rank_tolerance,
+                opt.feasibility_tolerance,
+                opt.freeze_margin,
             )
         except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
             return None
@@ -91,11 +97,10 @@ class OneCallPath:
             "iterations": {},
             "null_space_dim": counts[-1],
         }
-        residuals = values[n:].tolist()
         return solution_of_residuals(
             stack,
             values[:n],
-            (residuals[:count], residuals[count : 2 * count], residuals[2 * count :]),
+            values[n:].reshape(3, count).tolist(),
             solve_time=time.perf_counter() - start,
             solver=self._name,
             tolerance=opt.residual_tolerance,
@@ -106,20 +111,17 @@ class OneCallPath:
         self, counts: list[int], count: int, n: int, out: tuple[Any, ...]
     ) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """Keep what the kernel's solve changed: active sets, warm starts; extras' slot lists."""
-        kinds, used = counts[: count + 1], counts[count + 1 : 2 * count + 2]
-        reused, skipped, written = [], [], 0
-        for slot, kind in enumerate(kinds):
-            key = TIE_BREAK_SLOT if slot == count else slot
-            if kind == _warm_kernel.REUSED:
-                reused.append(key)
-                if used[slot] == 1:
-                    self._active.adopt(key, TIE_BREAK_SLOT)
-            elif kind == _warm_kernel.SKIPPED:
-                skipped.append(key)
-            if kind in (_warm_kernel.CLOSED_FORM, _warm_kernel.REUSED):
-                written |= 1 << (key + 1)
+        outcome = tuple(counts[: 2 * count + 2])  # per slot its kind, then the set it used
+        record = self._records.get(outcome)
+        if record is None:
+            if len(self._records) >= 64:  # a bound on memory; outcomes repeat in a sequence
+                self._records.clear()
+            record = self._records[outcome] = _record_of(outcome, count)
+        reused, skipped, adopted, written = record
+        for key in adopted:
+            self._active.adopt(key, TIE_BREAK_SLOT)
         self._keep(written, n, out)
-        return tuple(reused), tuple(skipped)
+        return reused, skipped
 
     def _keep(self, written: int, n: int, out: tuple[Any, ...]) -> None:
         """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
@@ -146,8 +148,148 @@ class OneCallPath:
         self._pending_slots = 0
 
 
-def _arguments(stack: Stack) -> tuple[Array, Array, npt.NDArray[np.int64], int] | None:
+def _record_of(
+    outcome: tuple[int, ...], count: int
+) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...], int]:
+    """What a kernel outcome (per slot its kind, then the set it used) means for the cascade.
+
+    Returns:
+        The slots whose remembered set was reused, the skipped ones (both for
+        the extras), the slots that adopt the tie-break's set, and the slots
+        whose warm-start point the kernel wrote (as bits of ``slot + 1``).
+    """
+    kinds, used = outcome[: count + 1], outcome[count + 1 :]
+    reused, skipped, adopted, written = [], [], [], 0
+    for slot, kind in enumerate(kinds):
+        key = TIE_BREAK_SLOT if slot == count else slot
+        if kind == _warm_kernel.REUSED:
+            reused.append(key)
+            if used[slot] == 1:
+                adopted.append(key)
+        elif kind == _warm_kernel.SKIPPED:
+            skipped.append(key)
+        if kind in (_warm_kernel.CLOSED_FORM, _warm_kernel.REUSED):
+            written |= 1 << (key + 1)
+    return tuple(reused), tuple(skipped), tuple(adopted), written
+
+
+KernelArguments = tuple[Array, Array, npt.NDArray[np.int64], int]
+"""The stack's part of :func:`~hqp.solvers._warm_kernel.warm_solve`'s arguments:
+rows, vectors, level shapes and the bound-row count."""
+
+
+class _Layout(NamedTuple):
+    """The kernel's arguments for one stack structure: buffers the rows are copied into.
+
+    Attributes:
+        key: The structure (:meth:`KernelArgumentBuffers.of`'s key).
+        rows: The rows' buffer, shape (m, n).
+        vectors: The vectors' buffer.
+        shapes: Per level its equality and inequality row counts and whether it
+            has tasks, shape (L, 3).
+        bound_rows: The identity rows of the finite hard bounds, shape (k, n), or none.
+        finite: The indices of those bounds, shape (k,).
+    """
+
+    key: tuple[Any, ...]
+    rows: Array
+    vectors: Array
+    shapes: npt.NDArray[np.int64]
+    bound_rows: list[Array]
+    finite: npt.NDArray[np.intp]
+
+
+class KernelArgumentBuffers:
+    """:func:`kernel_arguments` without re-assembling what the stack's structure fixes.
+
+    The level shapes, the hard bounds' identity rows and the two buffers are
+    kept for the last structure seen (each level's row counts and whether it
+    has tasks, ``n``, which hard bounds are finite); a solve on that structure
+    only copies the rows and vectors into the buffers, one call each. The
+    buffers are the kernel's input only (nothing it returns refers to them),
+    so the next solve may overwrite them. The answer is
+    :func:`kernel_arguments`' bit for bit.
+    """
+
+    def __init__(self) -> None:
+        self._layout: _Layout | None = None
+        # The last stack and its parts: a StackBuilder hands the same stack,
+        # its arrays updated in place, at every step.
+        self._stack: Stack | None = None
+        self._parts: tuple[list[Array], list[Array], tuple[Any, ...]] = ([], [], ())
+
+    def of(self, stack: Stack) -> KernelArguments | None:
+        """:func:`kernel_arguments` of ``stack``, in this object's buffers."""
+        if stack is self._stack:
+            rows, vectors, key = self._parts
+        else:
+            parts = _parts(stack)
+            if parts is None:
+                return None
+            self._stack, self._parts = stack, parts
+            rows, vectors, key = parts
+        bounded = stack.lb is not None or stack.ub is not None
+        if bounded:  # their values may change from one solve of the stack to the next
+            lb, ub = stack.full_bounds()
+            key = (*key, (np.isfinite(lb) | np.isfinite(ub)).tobytes())
+        layout = self._layout
+        if layout is None or layout.key != key:
+            layout = self._layout = _layout(stack, key)
+        if not layout.rows.shape[0]:
+            return None
+        finite = layout.finite
+        if finite.size:
+            rows, vectors = rows + layout.bound_rows, [*vectors, lb[finite], ub[finite]]
+        np.concatenate(rows, out=layout.rows)
+        if vectors:
+            np.concatenate(vectors, out=layout.vectors)
+        return layout.rows, layout.vectors, layout.shapes, finite.size
+
+
+def _parts(stack: Stack) -> tuple[list[Array], list[Array], tuple[Any, ...]] | None:
+    """The stack's nonempty row blocks and their vectors, in the kernel's order; its structure.
+
+    ``None`` where the kernel does not answer: no levels, rows that are not C-ordered.
+    """
+    levels = stack.levels
+    if not levels:
+        return None
+    shape: list[int] = [stack.n]
+    rows, inequality_rows, b, lower, upper = [], [], [], [], []
+    for level in levels:
+        A, C = level.A, level.C
+        if not (A.flags.c_contiguous and C.flags.c_contiguous):
+            return None
+        shape += (A.shape[0], C.shape[0], 1 if level.tasks else 0)
+        if A.shape[0]:  # a level without tasks has (0, 0) arrays
+            rows.append(A)
+            b.append(level.b)
+        if C.shape[0]:
+            inequality_rows.append(C)
+            lower.append(level.lower)
+            upper.append(level.upper)
+    return rows + inequality_rows, b + lower + upper, tuple(shape)
+
+
+def _layout(stack: Stack, key: tuple[Any, ...]) -> _Layout:
+    """The buffers and fixed arguments for ``stack``'s structure (``key``)."""
+    levels, n = len(stack.levels), stack.n
+    shapes = np.array(key[1 : 1 + 3 * levels], np.int64).reshape(levels, 3)
+    finite = np.zeros(0, np.intp)
+    if stack.lb is not None or stack.ub is not None:
+        lb, ub = stack.full_bounds()
+        finite = np.flatnonzero(np.isfinite(lb) | np.isfinite(ub))
+    bound_rows = [np.eye(n)[finite]] if finite.size else []
+    m = int(shapes[:, 0].sum() + shapes[:, 1].sum()) + finite.size
+    vectors = np.empty(int(shapes[:, 0].sum() + 2 * shapes[:, 1].sum()) + 2 * finite.size)
+    return _Layout(key, np.empty((m, n)), vectors, shapes, bound_rows, finite)
+
+
+def kernel_arguments(stack: Stack) -> KernelArguments | None:
     """The stack's rows, vectors, level shapes and bound-row count for the kernel.
+
+    The reference :class:`KernelArgumentBuffers` is tested against (it keeps
+    buffers; this assembles everything anew).
 
     ``None`` where the kernel does not answer: no levels, no rows, rows that
     are not C-ordered.
