@@ -273,11 +273,13 @@ def structure_changing_stacks():
     lb = np.r_[-np.inf, np.full(6, -1.0)]
     one_sided = [hqp.Stack(stack.levels, lb=lb) for stack in mixed[2:4]]
     # paper, its 14-variable twin, bounded, unbounded, one-sided bounds, back and forth
-    return [
-        paper[0], paper[1], small[0], paper[2], mixed[0], mixed[1], unbounded[0], mixed[2],
-        one_sided[0], one_sided[1], unbounded[1], small[1], small[2], paper[3], mixed[3],
-        paper[4], mixed[4], small[3], mixed[5], paper[5],
-    ]
+    order = [
+        (paper, 0), (paper, 1), (small, 0), (paper, 2), (mixed, 0), (mixed, 1),
+        (unbounded, 0), (mixed, 2), (one_sided, 0), (one_sided, 1), (unbounded, 1),
+        (small, 1), (small, 2), (paper, 3), (mixed, 3), (paper, 4), (mixed, 4),
+        (small, 3), (mixed, 5), (paper, 5),
+    ]  # fmt: skip
+    return [stacks[k] for stacks, k in order]
 
 
 def kernel_structure(stack):
@@ -311,8 +313,10 @@ def test_the_same_stack_object_updated_in_place_is_read_anew():
 
     rng = np.random.default_rng(0)
     stack = hqp.Stack(
-        [hqp.Level([hqp.Equality(rng.standard_normal((3, 5)), rng.standard_normal(3))]),
-         hqp.Level([hqp.Inequality(rng.standard_normal((2, 5)), -np.ones(2), np.ones(2))])],
+        [
+            hqp.Level([hqp.Equality(rng.standard_normal((3, 5)), rng.standard_normal(3))]),
+            hqp.Level([hqp.Inequality(rng.standard_normal((2, 5)), -np.ones(2), np.ones(2))]),
+        ],
         lb=-np.ones(5),
     )
     A, upper = stack.levels[0].A, stack.levels[1].upper
