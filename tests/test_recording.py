@@ -35,6 +35,18 @@ def test_limits_and_closure_is_the_numpy_reference_bit_for_bit(rows):
         np.testing.assert_array_equal(angle, expected[2])
 
 
+def test_pose_error_is_the_norms_of_the_translation_and_of_log3():
+    """coop.pose_error against its definition with np.linalg.norm, the same numbers."""
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        target = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3))
+        offset = rng.normal(scale=10.0 ** rng.integers(-6, 2), size=3)
+        current = pin.SE3(pin.exp3(rng.normal(size=3)), target.translation + offset)
+        position = float(np.linalg.norm(current.translation - target.translation))
+        rotation = float(np.linalg.norm(pin.log3(target.rotation.T @ current.rotation)))
+        assert coop.pose_error(current, target) == (position, rotation)
+
+
 @pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
 def test_the_monitors_object_error_is_pose_error(name, request):
     scenario = request.getfixturevalue(name)

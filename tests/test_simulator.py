@@ -317,3 +317,71 @@ def test_the_planners_contact_rows_are_the_plants_contact_jacobian(three_pa10):
         v, tau = rng.normal(size=system.nv), np.zeros(system.nv)
         step = planner.loop.plant.step(q, v, tau, three_pa10.dt)
         assert np.array_equal(stack.levels[0].A, step.dynamics.jacobian)
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_a_step_from_the_callers_kinematics_is_the_same_step(name, integrator, request):
+    """step_from reads Phi, J_Phi and the drift from the caller's configuration (a planner's,
+    with geometry) instead of updating its own: the step is the same, bit for bit, and the
+    caller's kinematics are left as they were (M^-1 and h go to the simulator's own data)."""
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(5)
+    reference = Simulator.for_system(system, integrator=integrator)
+    simulator = Simulator.for_system(system, integrator=integrator)
+    q, v = scenario.q0, np.zeros(system.nv)
+    for _ in range(3):  # the simulator's own data keeps the previous states' leftovers
+        q = pin.integrate(system.model, q, 0.01 * rng.normal(size=system.nv))
+        v = 0.1 * rng.normal(size=system.nv)
+        tau = np.zeros(system.nv)
+        tau[system.actuated_v] = rng.normal(scale=20.0, size=system.actuated_v.size)
+        kinematics = system.configuration(q, v)
+        placements = [kinematics.data.oMf[i].homogeneous.copy() for i in range(3, 9)]
+        joint_jacobians, drift = kinematics.data.J.copy(), system.contacts[0].task
+        drift = drift.compute_drift(kinematics)
+        J = system.contact_jacobian(kinematics)
+        own = reference.step(q, v, tau, 1e-3, contact_jacobian=J)
+        given = simulator.step_from(kinematics, tau, 1e-3, contact_jacobian=J)
+        for field in ("q", "v", "qddot", "lam", "lam_mean", "tau", "saturated"):
+            assert np.array_equal(getattr(own, field), getattr(given, field)), field
+        for field in ("phi", "drift", "baumgarte", "residual"):
+            assert np.array_equal(getattr(own.dynamics, field), getattr(given.dynamics, field))
+        assert np.array_equal(kinematics.data.J, joint_jacobians)
+        assert all(
+            np.array_equal(kinematics.data.oMf[i].homogeneous, placement)
+            for i, placement in zip(range(3, 9), placements, strict=True)
+        )
+        assert np.array_equal(system.contacts[0].task.compute_drift(kinematics), drift)
+    with pytest.raises(DynamicsError, match="updated with a velocity, got no velocity"):
+        simulator.step_from(system.configuration(q), tau, 1e-3)
+    other = Simulator.for_system(without_gravity(system))
+    with pytest.raises(DynamicsError, match="got another model"):
+        other.step_from(system.configuration(q, v), tau, 1e-3)
+
+
+def test_the_closed_loop_steps_the_plant_from_the_planners_kinematics(three_pa10):
+    """ClosedLoop.step with the planner's configuration (updated at the state, with the
+    velocity) gives the step of the plant's own update, bit for bit; a configuration at
+    another state is refused."""
+    from coop.exceptions import PlannerError
+    from coop.planning.closed_loop import LoopReference, PlantState
+
+    system = three_pa10.system
+    planner = IterativePlanner(three_pa10)
+    rng = np.random.default_rng(6)
+    q = pin.integrate(system.model, three_pa10.q0, 0.01 * rng.normal(size=system.nv))
+    v = 0.05 * rng.normal(size=system.nv)
+    configuration = system.configuration(q, v)
+    plan = planner.planning.plan(configuration, planner.solver, velocity=v)
+    state = PlantState(q, v, plan.lam_d)
+    reference = LoopReference(plan.q_d, plan.v_d, plan.lam_d)
+    planner.loop.reset()
+    own = planner.loop.step(state, reference, plan.contact_jacobian).plant
+    planner.loop.reset()
+    shared = planner.loop.step(state, reference, plan.contact_jacobian, configuration).plant
+    for field in ("q", "v", "qddot", "lam", "tau"):
+        assert np.array_equal(getattr(own, field), getattr(shared, field)), field
+    for stale in (system.configuration(q), system.configuration(q, 2 * v)):
+        with pytest.raises(PlannerError, match="kinematics must be updated at the state"):
+            planner.loop.step(state, reference, plan.contact_jacobian, stale)

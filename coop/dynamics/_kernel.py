@@ -138,9 +138,16 @@ def constrained_dynamics(
     gains: BaumgarteGains,
     proximal: ProximalSettings,
     jacobian: Array | None = None,
+    dynamics_data: pin.Data | None = None,
 ) -> ConstrainedDynamics:
-    """Accelerations and contact forces at the configuration's ``(q, v)`` under ``tau``."""
-    model, data = configuration.model, configuration.data
+    """Accelerations and contact forces at the configuration's ``(q, v)`` under ``tau``.
+
+    ``M^-1`` and ``h`` are computed in ``dynamics_data`` (``configuration.data`` if
+    ``None``): both algorithms compute from ``(q, v)`` alone, so another data of the model
+    gives the same numbers and leaves the configuration's kinematics as they were.
+    """
+    model = configuration.model
+    data = configuration.data if dynamics_data is None else dynamics_data
     terms = contact_terms(configuration, contacts, jacobian)
     q, v = configuration.q, configuration.v
     # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included), cheaper

@@ -261,14 +261,70 @@ class Simulator:
                 non-positive ``dt``, a ``contact_jacobian`` not finite of shape (r, nv), or
                 an ``external_force`` not finite of shape (nv,).
         """
+        return self._step(q, v, None, tau, dt, contact_jacobian, external_force)
+
+    def step_from(
+        self,
+        kinematics: hqp.Configuration,
+        tau: npt.ArrayLike,
+        dt: float,
+        *,
+        contact_jacobian: npt.ArrayLike | None = None,
+        external_force: npt.ArrayLike | None = None,
+    ) -> SimulationStep:
+        """:meth:`step` from the state of a configuration the caller has already updated.
+
+        The same step as ``step(kinematics.q, kinematics.v, ...)``, the same numbers, without
+        the simulator's own update at that state: Phi, J_Phi and the drift are read from
+        ``kinematics`` (a planner's configuration, say, updated once per step for both);
+        ``M^-1`` and ``h`` go to the simulator's own data, so ``kinematics`` keeps its
+        kinematics. Only the start state uses it (the other RK4 stages update the
+        simulator's own).
+
+        Args:
+            kinematics: A configuration of :attr:`model`, updated with a velocity
+                (``kinematics.update(q, v)``: validated, joint Jacobians and frame placements).
+            tau: Requested torques, shape (nv,) [N m]; zero on unactuated coordinates.
+            dt: Step [s], > 0.
+            contact_jacobian: As for :meth:`step`.
+            external_force: As for :meth:`step`.
+
+        Returns:
+            The :class:`SimulationStep`, as :meth:`step`'s.
+
+        Raises:
+            DynamicsError: ``kinematics`` of another model or without a velocity, and
+                :meth:`step`'s errors.
+        """
+        if kinematics.model is not self.model or kinematics.v is None:
+            raise DynamicsError(
+                "Simulator.step_from: kinematics must be a configuration of the simulator's "
+                "model updated with a velocity, got "
+                + ("another model" if kinematics.model is not self.model else "no velocity")
+            )
+        q, v = kinematics.q, kinematics.v
+        return self._step(q, v, kinematics, tau, dt, contact_jacobian, external_force)
+
+    def _step(
+        self,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        kinematics: hqp.Configuration | None,
+        tau: npt.ArrayLike,
+        dt: float,
+        contact_jacobian: npt.ArrayLike | None,
+        external_force: npt.ArrayLike | None,
+    ) -> SimulationStep:
+        """:meth:`step` at ``(q, v)``, from ``kinematics`` there (``None``: its own update)."""
         if not (math.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
         applied, saturated = self.saturate(tau)
         drive = applied
         if self._friction is not None or external_force is not None:
             drive = self._drive(applied, v, external_force)
-        first = self._solve(q, v, drive, contact_jacobian)
-        q0, v0 = self._configuration.q, self._configuration.v  # validated copies
+        first = self._solve(q, v, drive, contact_jacobian, kinematics)
+        start = self._configuration if kinematics is None else kinematics
+        q0, v0 = start.q, start.v  # validated copies
         if self.integrator == "semi_implicit_euler":
             v_next = v0 + first.qddot * dt
             q_next = pin.integrate(self.model, q0, v_next * dt)
@@ -300,16 +356,26 @@ class Simulator:
         v: npt.ArrayLike,
         tau: Array,
         contact_jacobian: npt.ArrayLike | None = None,
+        kinematics: hqp.Configuration | None = None,
     ) -> ConstrainedDynamics:
-        """Update the workspace at ``(q, v)`` (validating them) and solve Eq. 12."""
-        try:
-            self._configuration.update(q, v)
-        except hqp.ConfigurationError as error:
-            model = self.model
-            raise DynamicsError(
-                f"Simulator: bad state (q must have shape ({model.nq},) with unit quaternions, "
-                f"v ({model.nv},), both finite): {error}"
-            ) from None
+        """Update the workspace at ``(q, v)`` (validating them) and solve Eq. 12.
+
+        With ``kinematics`` (updated at ``(q, v)`` by the caller, :meth:`step_from`), the
+        kinematics are read there and only ``M^-1`` and ``h`` use the workspace's data.
+        """
+        dynamics_data = None
+        if kinematics is None:
+            kinematics = self._configuration
+            try:
+                kinematics.update(q, v)
+            except hqp.ConfigurationError as error:
+                model = self.model
+                raise DynamicsError(
+                    f"Simulator: bad state (q must have shape ({model.nq},) with unit "
+                    f"quaternions, v ({model.nv},), both finite): {error}"
+                ) from None
+        else:
+            dynamics_data = self._configuration.data
         jacobian = None
         if contact_jacobian is not None:
             jacobian = checked_matrix(
@@ -319,7 +385,7 @@ class Simulator:
                 DynamicsError,
             )
         return constrained_dynamics(
-            self._configuration, self.contacts, tau, self.baumgarte, self.proximal, jacobian
+            kinematics, self.contacts, tau, self.baumgarte, self.proximal, jacobian, dynamics_data
         )
 
     def _rk4(

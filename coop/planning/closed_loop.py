@@ -28,6 +28,7 @@ from coop.dynamics.disturbances import (
 )
 from coop.dynamics.mujoco.plant import MujocoPlant, MujocoStep
 from coop.dynamics.simulator import SimulationStep, Simulator
+from coop.exceptions import PlannerError
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
 from coop.planning.stack import PlanningStack
@@ -237,7 +238,11 @@ class ClosedLoop:
             self._noise = np.random.default_rng(self.disturbances.noise_seed)
 
     def step(
-        self, state: PlantState, reference: LoopReference, contact_jacobian: Array
+        self,
+        state: PlantState,
+        reference: LoopReference,
+        contact_jacobian: Array,
+        kinematics: hqp.Configuration | None = None,
     ) -> LoopStep:
         """Torques from the references (lines 4-5 of Algorithm 2), then the dynamics (line 6).
 
@@ -247,9 +252,17 @@ class ClosedLoop:
             contact_jacobian: ``J_Phi`` at ``state.q``, shape (r, nv): read by the
                 controllers and reused by the dynamics step (exactly the Jacobian the plant
                 would compute, which saves computing it twice).
+            kinematics: The caller's configuration at exactly ``(state.q, state.v)``,
+                updated with the velocity (the planner's): the own plant steps from its
+                kinematics (:meth:`coop.Simulator.step_from`, the same step) instead of
+                updating its own at the same state; ignored by MuJoCo and by a plant of
+                another model. ``None``: the plant updates its own.
 
         Returns:
             The plant's step and the time each part took.
+
+        Raises:
+            PlannerError: ``kinematics`` is at another state than ``state``.
         """
         clock = time.perf_counter
         start = clock()
@@ -267,8 +280,31 @@ class ClosedLoop:
             command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
             tau[controller.channel.v_index] = command.tau  # a slice when contiguous: a view
         controlled = clock()
-        plant = self.plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian, **disturbed)
+        plant = self.plant
+        if kinematics is not None and self._steps_from(kinematics, q, v):
+            plant = plant.step_from(
+                kinematics, tau, dt, contact_jacobian=contact_jacobian, **disturbed
+            )
+        else:
+            plant = plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian, **disturbed)
         return LoopStep(plant, controlled - start, clock() - controlled)
+
+    def _steps_from(self, kinematics: hqp.Configuration, q: Array, v: Array) -> bool:
+        """Whether the plant can step from ``kinematics`` (the own plant, of its model).
+
+        Raises:
+            PlannerError: ``kinematics`` is not at ``(q, v)``.
+        """
+        plant = self.plant
+        if not isinstance(plant, Simulator) or kinematics.model is not plant.model:
+            return False
+        at = kinematics.v is not None and np.array_equal(kinematics.q, q)
+        if not (at and np.array_equal(kinematics.v, v)):
+            raise PlannerError(
+                "ClosedLoop.step: kinematics must be updated at the state's (q, v), with the "
+                "velocity"
+            )
+        return True
 
     def _disturb(self, q: Array, lam: Array) -> tuple[Array, dict]:
         """The force sensor's reading with its noise; the pulses' generalized force now."""
@@ -305,19 +341,21 @@ class ClosedLoop:
         """
         system = self.scenario.system
         steps = int(round(duration / self.settings.dt))
-        configuration = system.configuration(q0, geometry=False)
         q, v = np.array(q0, dtype=float), np.zeros(system.nv)
         zero = np.zeros(system.nv)
+        # With the velocity: the same kinematics serve the plant's step.
+        configuration = system.configuration(q0, v, geometry=False)
         lam = self.planning.force_reference(configuration).lam_d
         lowest = np.inf
         for k in range(steps):
             if k:
-                configuration.update(q)
+                configuration.update(q, v)
             jacobian = system.contact_jacobian(configuration)
             lam_d, normal_matrix = self.planning.force_reference(
                 configuration, jacobian, velocity=v
             )
-            plant = self.step(PlantState(q, v, lam), LoopReference(q, zero, lam_d), jacobian).plant
+            reference = LoopReference(q, zero, lam_d)
+            plant = self.step(PlantState(q, v, lam), reference, jacobian, configuration).plant
             if normal_matrix.size:
                 lowest = min(lowest, float((normal_matrix @ plant.lam).min()))
             q, v, lam = plant.q, plant.v, plant.lam

@@ -89,7 +89,8 @@ class IterativePlanner:
         self.solver.reset()
         self.loop.reset()
         held = self.loop.hold(scenario.q0, settings.hold_time)
-        configuration = scenario.system.configuration(held.q)
+        # With the velocity: the planner's kinematics also serve the plant's step.
+        configuration = scenario.system.configuration(held.q, held.v)
         recorder = self.monitor.recorder(settings.max_iterations)
         end = self._loop(held.state, configuration, recorder, progress)
         configuration.update(end.state.q)
@@ -138,7 +139,7 @@ class IterativePlanner:
             # Lines 1 and 7: evaluate E(q_c); while E(q_c) >= tol (and within the budget).
             while not (converged := planning.arrived(state.q)) and row < budget:
                 if row:
-                    configuration.update(state.q)
+                    configuration.update(state.q, state.v)
                 # Lines 2-3: qdot_c^d from the stack (the HQP in place of Algorithm 1);
                 # q_c^d = q_c + qdot_c^d dt, on the manifold.
                 plan = planning.plan(configuration, self.solver, watch, velocity=state.v)
@@ -147,7 +148,7 @@ class IterativePlanner:
                 # dynamics gave at the previous step, a force sensor's reading); Eq. 12
                 # gives the real motion and the new forces.
                 desired = LoopReference(plan.q_d, plan.v_d, plan.lam_d)
-                step = self.loop.step(state, desired, plan.contact_jacobian)
+                step = self.loop.step(state, desired, plan.contact_jacobian, configuration)
                 recorder.record(row, self._record(configuration, state, plan, step))
                 # Line 7: the new state, fed back to the planner.
                 recorder.iteration_time[row] = watch.total()
