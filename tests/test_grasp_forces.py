@@ -320,3 +320,45 @@ def test_previous_of_the_wrong_shape_is_refused(three_pa10):
     configuration = configuration_at_rest(three_pa10)
     with pytest.raises(coop.ContactForceError, match=r"previous must be finite of shape \(9,\)"):
         coop.optimize_grasp_forces(three_pa10.system, configuration, previous=np.zeros(4))
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda", "pa10_wall"])
+def test_the_compiled_force_maps_are_the_references_bit_for_bit(name):
+    """contact_force_maps (bases and point/frictionless rows compiled) against the loop of
+    contact_force_maps_reference, at random states: the same numbers, not merely close."""
+    from coop.model.grasp_cones import contact_force_maps_reference
+
+    scenario = getattr(coop, name)()
+    system = scenario.system
+    rng = np.random.default_rng(11)
+    kinds = {contact.kind for contact in system.contacts}
+    assert kinds <= {"point", "rigid", "frictionless"} and kinds
+    for _ in range(20):
+        q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.5, size=system.nv))
+        configuration = system.configuration(q, geometry=False)
+        fast = contact_force_maps(system, configuration)
+        reference = contact_force_maps_reference(system, configuration)
+        for field in ("normal", "tangent", "normal_world"):
+            assert np.array_equal(getattr(fast, field), getattr(reference, field)), field
+
+
+def test_the_compiled_tangent_bases_are_the_references_on_both_hemispheres():
+    from coop.model._force_map_kernel import POINT, tangent_bases_and_rows
+    from coop.model.grasp_cones import _tangent_basis
+
+    rng = np.random.default_rng(12)
+    normals = rng.normal(size=(200, 3))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    normals[:2] = [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]
+    count = len(normals)
+    starts = np.arange(count, dtype=np.intp) * 3
+    normal, tangent = np.zeros((count, 3 * count)), np.zeros((count, 2, 3 * count))
+    bases = np.empty((count, 2, 3))
+    kinds = np.full(count, POINT, dtype=np.intp)
+    tangent_bases_and_rows(normals, kinds, starts, starts + 3, normal, tangent, bases)
+    assert (normals[:, 2] < 0).sum() > 50
+    for k in range(count):
+        assert np.array_equal(bases[k], _tangent_basis(normals[k]))
+        assert np.array_equal(tangent[k, :, 3 * k : 3 * k + 3], bases[k])
+        assert np.array_equal(normal[k, 3 * k : 3 * k + 3], normals[k])
+    assert np.count_nonzero(normal) <= 3 * count

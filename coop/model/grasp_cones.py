@@ -11,6 +11,7 @@ solve is in :mod:`coop.model.grasp_forces`.
 from __future__ import annotations
 
 import functools
+import weakref
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -24,6 +25,7 @@ import scipy.sparse as sparse
 import hqp
 from coop._checks import is_count, is_finite_real, is_positive
 from coop.exceptions import ContactForceError
+from coop.model._force_map_kernel import FRICTIONLESS, POINT, RIGID, tangent_bases_and_rows
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -149,6 +151,79 @@ def contact_force_maps(
     system: CooperativeSystem, configuration: hqp.Configuration
 ) -> ContactForceMaps:
     """The normal and tangential force of each contact as linear maps of ``lambda``.
+
+    Args:
+        system: The system.
+        configuration: Its configuration, updated.
+
+    Returns:
+        The :class:`ContactForceMaps` (tangent basis: any orthonormal pair of the surface's
+        plane; a frictionless contact's rows are zero).
+    """
+    layout = _force_map_layout(system)
+    count = len(layout.tasks)
+    normal = np.zeros((count, layout.rows))
+    tangent = np.zeros((count, 2, layout.rows))
+    normals = np.empty((count, 3))
+    oMf = configuration.data.oMf
+    for k, task in enumerate(layout.tasks):
+        normals[k] = oMf[task.frame_b_id].rotation @ task.normal
+    # The bases and the frictionless and point contacts' rows in one compiled call (the
+    # reference's arithmetic); the rigid grasps' maps below, as the reference's.
+    bases = np.empty((count, 2, 3))
+    tangent_bases_and_rows(
+        normals, layout.kinds, layout.starts, layout.stops, normal, tangent, bases
+    )
+    for k, frame_a, frame_b, block in layout.rigid:
+        oMa, oMb = oMf[frame_a], oMf[frame_b]
+        force_map = oMa.rotation @ pin.Jlog6(oMb.actInv(oMa)).T[:3]
+        normal[k, block] = normals[k].copy() @ force_map
+        tangent[k, :, block] = bases[k].copy() @ force_map
+    return ContactForceMaps(normal, tangent, normals)
+
+
+class _ForceMapLayout(NamedTuple):
+    """What :func:`contact_force_maps` reads of a system's contacts, once per system."""
+
+    rows: int
+    tasks: tuple[hqp.ContactTask, ...]
+    kinds: npt.NDArray[np.intp]
+    starts: npt.NDArray[np.intp]
+    stops: npt.NDArray[np.intp]
+    rigid: tuple[tuple[int, int, int, slice], ...]  # (contact, frame a, frame b, rows)
+
+
+_LAYOUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_KIND_CODES = {"frictionless": FRICTIONLESS, "point": POINT, "rigid": RIGID}
+
+
+def _force_map_layout(system: CooperativeSystem) -> _ForceMapLayout:
+    """The contacts' tasks, kinds and rows (a system's contacts are fixed)."""
+    layout = _LAYOUTS.get(system)
+    if layout is None:
+        contacts = system.contacts
+        layout = _ForceMapLayout(
+            system.n_contact_rows,
+            tuple(c.task for c in contacts),
+            np.array([_KIND_CODES[c.kind] for c in contacts], dtype=np.intp),
+            np.array([c.rows.start for c in contacts], dtype=np.intp),
+            np.array([c.rows.stop for c in contacts], dtype=np.intp),
+            tuple(
+                (k, c.task.frame_a_id, c.task.frame_b_id, c.rows)
+                for k, c in enumerate(contacts)
+                if c.kind == "rigid"
+            ),
+        )
+        _LAYOUTS[system] = layout
+    return layout
+
+
+def contact_force_maps_reference(
+    system: CooperativeSystem, configuration: hqp.Configuration
+) -> ContactForceMaps:
+    """What :func:`contact_force_maps` computes, one contact at a time in numpy.
+
+    The definition the compiled path is tested against (the same numbers, bit for bit).
 
     Args:
         system: The system.
