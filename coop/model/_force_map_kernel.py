@@ -1,5 +1,7 @@
 """The per-contact arithmetic of :func:`coop.contact_force_maps` in one compiled call (numba).
 
+:func:`force_map_layout` reads a system's contacts once (tasks, kinds, rows).
+
 :func:`tangent_bases_and_rows` computes each contact's tangent basis (the formula of
 :func:`coop.model.grasp_cones._tangent_basis`, the same operations in the same order: the
 same numbers, no fused multiply-add without ``fastmath``) and writes the rows of the
@@ -12,11 +14,54 @@ The kernel compiles on first use and is cached on disk (``cache=True``).
 
 from __future__ import annotations
 
+import weakref
+from typing import NamedTuple
+
 import numba
 import numpy as np
+import numpy.typing as npt
+
+import hqp
+from coop.model.system import CooperativeSystem
 
 FRICTIONLESS, POINT, RIGID = 0, 1, 2
 """The kind codes of :func:`tangent_bases_and_rows`."""
+
+
+class ForceMapLayout(NamedTuple):
+    """What :func:`coop.contact_force_maps` reads of a system's contacts, once per system."""
+
+    rows: int
+    tasks: tuple[hqp.ContactTask, ...]
+    kinds: npt.NDArray[np.intp]
+    starts: npt.NDArray[np.intp]
+    stops: npt.NDArray[np.intp]
+    rigid: tuple[tuple[int, int, int, slice], ...]  # (contact, frame a, frame b, rows)
+
+
+_LAYOUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_KIND_CODES = {"frictionless": FRICTIONLESS, "point": POINT, "rigid": RIGID}
+
+
+def force_map_layout(system: CooperativeSystem) -> ForceMapLayout:
+    """The contacts' tasks, kinds and rows (a system's contacts are fixed)."""
+    layout = _LAYOUTS.get(system)
+    if layout is None:
+        contacts = system.contacts
+        layout = ForceMapLayout(
+            system.n_contact_rows,
+            tuple(c.task for c in contacts),
+            np.array([_KIND_CODES[c.kind] for c in contacts], dtype=np.intp),
+            np.array([c.rows.start for c in contacts], dtype=np.intp),
+            np.array([c.rows.stop for c in contacts], dtype=np.intp),
+            tuple(
+                (k, c.task.frame_a_id, c.task.frame_b_id, c.rows)
+                for k, c in enumerate(contacts)
+                if c.kind == "rigid"
+            ),
+        )
+        _LAYOUTS[system] = layout
+    return layout
 
 
 @numba.njit(cache=True)

@@ -11,7 +11,6 @@ solve is in :mod:`coop.model.grasp_forces`.
 from __future__ import annotations
 
 import functools
-import weakref
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -25,7 +24,7 @@ import scipy.sparse as sparse
 import hqp
 from coop._checks import is_count, is_finite_real, is_positive
 from coop.exceptions import ContactForceError
-from coop.model._force_map_kernel import FRICTIONLESS, POINT, RIGID, tangent_bases_and_rows
+from coop.model._force_map_kernel import force_map_layout, tangent_bases_and_rows
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -160,7 +159,7 @@ def contact_force_maps(
         The :class:`ContactForceMaps` (tangent basis: any orthonormal pair of the surface's
         plane; a frictionless contact's rows are zero).
     """
-    layout = _force_map_layout(system)
+    layout = force_map_layout(system)
     count = len(layout.tasks)
     normal = np.zeros((count, layout.rows))
     tangent = np.zeros((count, 2, layout.rows))
@@ -180,42 +179,6 @@ def contact_force_maps(
         normal[k, block] = normals[k].copy() @ force_map
         tangent[k, :, block] = bases[k].copy() @ force_map
     return ContactForceMaps(normal, tangent, normals)
-
-
-class _ForceMapLayout(NamedTuple):
-    """What :func:`contact_force_maps` reads of a system's contacts, once per system."""
-
-    rows: int
-    tasks: tuple[hqp.ContactTask, ...]
-    kinds: npt.NDArray[np.intp]
-    starts: npt.NDArray[np.intp]
-    stops: npt.NDArray[np.intp]
-    rigid: tuple[tuple[int, int, int, slice], ...]  # (contact, frame a, frame b, rows)
-
-
-_LAYOUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_KIND_CODES = {"frictionless": FRICTIONLESS, "point": POINT, "rigid": RIGID}
-
-
-def _force_map_layout(system: CooperativeSystem) -> _ForceMapLayout:
-    """The contacts' tasks, kinds and rows (a system's contacts are fixed)."""
-    layout = _LAYOUTS.get(system)
-    if layout is None:
-        contacts = system.contacts
-        layout = _ForceMapLayout(
-            system.n_contact_rows,
-            tuple(c.task for c in contacts),
-            np.array([_KIND_CODES[c.kind] for c in contacts], dtype=np.intp),
-            np.array([c.rows.start for c in contacts], dtype=np.intp),
-            np.array([c.rows.stop for c in contacts], dtype=np.intp),
-            tuple(
-                (k, c.task.frame_a_id, c.task.frame_b_id, c.rows)
-                for k, c in enumerate(contacts)
-                if c.kind == "rigid"
-            ),
-        )
-        _LAYOUTS[system] = layout
-    return layout
 
 
 def contact_force_maps_reference(
