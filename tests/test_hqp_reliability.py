@@ -58,9 +58,11 @@ SHARED = {
 def test_shared_two_panda_stacks_solve_fast_on_every_backend(qp_solver, name):
     stack = load_stack(name)
     quadprog = hqp.solve(stack, solver="qpsolvers:quadprog")
+    hqp.solve(stack, solver=qp_solver)  # compiles the numba kernels on a cold cache
     solution = hqp.solve(stack, solver=qp_solver)
-    # A guard against the hangs of before (2.9 s to 177 s), not a speed
-    # target: the benchmark (hqp_speed, "shared stacks") prints the times.
+    # A guard against the hangs of before (2.9 s to 177 s, every solve of these
+    # stacks), not a speed target: the benchmark (hqp_speed, "shared stacks")
+    # prints the times. The first solve above keeps a cold cache's compile out.
     assert solution.solve_time < 0.5
     expected = np.array(SHARED[name])
     scale = np.abs(quadprog.x).max()
