@@ -234,8 +234,8 @@ def drifting_mixed_stacks(seed: int, count: int):
         )
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypatch):
+def count_kernel_answers(monkeypatch) -> list:
+    """The status of every one-call kernel solve from now on (truthy: it answered)."""
     from hqp.solvers import _warm_kernel
 
     answered = []
@@ -247,6 +247,12 @@ def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypa
         return out
 
     monkeypatch.setattr(_warm_kernel, "warm_solve", counted)
+    return answered
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypatch):
+    answered = count_kernel_answers(monkeypatch)
     compiled = hqp.make_solver("proxsuite")
     python = hqp.make_solver("proxsuite", compiled=False)
     stacks = list(drifting_mixed_stacks(seed, 60))
@@ -333,17 +339,7 @@ def test_the_same_stack_object_updated_in_place_is_read_anew():
 
 
 def test_a_structure_change_between_solves_is_the_python_cascade_bit_for_bit(monkeypatch):
-    from hqp.solvers import _warm_kernel
-
-    answered = []
-    kernel = _warm_kernel.warm_solve
-
-    def counted(*args):
-        out = kernel(*args)
-        answered.append(out[0])
-        return out
-
-    monkeypatch.setattr(_warm_kernel, "warm_solve", counted)
+    answered = count_kernel_answers(monkeypatch)
     compiled = hqp.make_solver("proxsuite")
     python = hqp.make_solver("proxsuite", compiled=False)
     after_a_change, previous = 0, None

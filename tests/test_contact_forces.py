@@ -182,13 +182,18 @@ def test_rigid_grasps():
     assert_minimum_norm(load, grasp)
 
 
-def test_wall_contact_gets_its_normal_force_only():
+def wall_contact_system() -> coop.CooperativeSystem:
+    """One PA10 pressing a wall at x = 0.8 m through a point contact, no object."""
     wall = ObstacleSpec(coal.Box(0.05, 1.0, 1.0), pin.SE3(np.eye(3), np.array([0.8, 0, 0.5])))
-    system = build_system(
+    return build_system(
         [pa10_arm(pin.SE3.Identity())],
         contacts=[ContactSpec(0, (-0.025, 0.0, 0.0), "point", surface="obstacle0")],
         obstacles=[wall],
     )
+
+
+def test_wall_contact_gets_its_normal_force_only():
+    system = wall_contact_system()
     configuration = system.configuration(system.q_reference)
     lam = coop.internal_contact_forces(system, configuration, 20.0)
     np.testing.assert_allclose(lam, [-20.0, 0.0, 0.0], atol=1e-12)  # outward normal is -x
@@ -296,12 +301,7 @@ def test_normal_force_matrix_is_the_tasks_rows_bit_for_bit(make):
 
 
 def test_squeeze_and_load_without_an_object():
-    wall = ObstacleSpec(coal.Box(0.05, 1.0, 1.0), pin.SE3(np.eye(3), np.array([0.8, 0, 0.5])))
-    system = build_system(
-        [pa10_arm(pin.SE3.Identity())],
-        contacts=[ContactSpec(0, (-0.025, 0.0, 0.0), "point", surface="obstacle0")],
-        obstacles=[wall],
-    )
+    system = wall_contact_system()
     configuration = system.configuration(system.q_reference)
     result = coop.SqueezeAndLoad(system, 20.0)(configuration)
     np.testing.assert_array_equal(
