@@ -690,3 +690,44 @@ def test_the_compiled_law_leaves_other_cases_to_the_reference(three_pa10, wall):
     assert all(np.array_equal(a, b) for a, b in zip(fast.state[2:], kept[2:], strict=True))
     one_row = [ForceMotionController.for_arm(wall.system, k) for k in range(len(wall.system.arms))]
     assert all(c._compiled is None for c in one_row if c.n_rows < 2)
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_torque_into_is_step_in_system(name, request):
+    """torque_into (the closed loop's entry, the compiled law into a reused buffer) writes
+    exactly step_in_system's tau at the arm's velocities, leaves the other entries alone and
+    the memory equal, on the compiled path, the reference path and a strided J_Phi; bad
+    input raises as step_in_system does, with tau and the memory unchanged."""
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(len(name))
+    J = system.contact_jacobian(system.configuration(scenario.q0, geometry=False))
+    for arm in range(len(system.arms)):
+        into = ForceMotionController.for_arm(system, arm, scenario.controller_gains)
+        stepped = ForceMotionController.for_arm(system, arm, scenario.controller_gains)
+        v_index = into.channel.v_index
+        for k in range(60):
+            if k == 30:  # the reference path on both sides
+                into._compiled = stepped._compiled = None
+            inputs = list(_random_system_inputs(rng, scenario, J))
+            if k % 7 == 3:
+                inputs[-1] = np.asfortranarray(inputs[-1])
+            tau = np.full(system.nv, 7.0)
+            into.torque_into(tau, *inputs, DT)
+            expected = stepped.step_in_system(*inputs, DT).tau
+            assert np.array_equal(tau[v_index], expected), (arm, k)
+            outside = np.ones(system.nv, dtype=bool)
+            outside[v_index] = False
+            assert np.all(tau[outside] == 7.0)
+            for a, b in zip(into.state, stepped.state, strict=True):
+                assert np.array_equal(a, b)
+        into = ForceMotionController.for_arm(system, arm, scenario.controller_gains)
+        into.torque_into(np.zeros(system.nv), *_random_system_inputs(rng, scenario, J), DT)
+        kept, tau = into.state, np.zeros(system.nv)
+        q, v, lam, q_d, v_d, lam_d, Jk = _random_system_inputs(rng, scenario, J)
+        with pytest.raises(ControllerError, match="measured.v contains NaN"):
+            into.torque_into(tau, q, np.full_like(v, np.nan), lam, q_d, v_d, lam_d, Jk, DT)
+        with pytest.raises(ControllerError, match="shape"):
+            into.torque_into(tau, q, v[:-1], lam, q_d, v_d, lam_d, Jk, DT)
+        assert not tau.any()
+        assert all(np.array_equal(a, b) for a, b in zip(into.state[2:], kept[2:], strict=True))

@@ -194,6 +194,41 @@ class ArmController(abc.ABC, Generic[Command]):
                            channel.arm_jacobian(J), dt)
         return command
 
+    def torque_into(
+        self,
+        tau: Array,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        lam: npt.ArrayLike,
+        q_d: npt.ArrayLike,
+        v_d: npt.ArrayLike,
+        lam_d: npt.ArrayLike,
+        contact_jacobian: npt.ArrayLike,
+        dt: float,
+    ) -> None:
+        """:meth:`step_in_system` (without ``a_d``) that writes only the torques.
+
+        The same step, the same memory afterwards: the command's ``tau`` goes to
+        ``tau[v_indices]`` and the rest of the command is not kept (a law with a compiled
+        path skips building it: the closed loop reads only the torques).
+
+        Args:
+            tau: The system's torques, shape (nv,); the arm's entries are written.
+            q: Measured configuration, shape (nq,).
+            v: Measured velocity, shape (nv,) [rad/s, m/s].
+            lam: Measured stacked contact multipliers, shape (n_contact_rows,) [N].
+            q_d: Desired configuration, shape (nq,).
+            v_d: Desired velocity, shape (nv,).
+            lam_d: Desired stacked multipliers, shape (n_contact_rows,) [N].
+            contact_jacobian: Stacked ``J_Phi`` at ``q``, shape (n_contact_rows, nv).
+            dt: Control period [s], > 0.
+
+        Raises:
+            ControllerError: As :meth:`step_in_system` (``tau`` is then unchanged).
+        """
+        command = self.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
+        tau[self._channel.v_index] = command.tau  # type: ignore[attr-defined, union-attr]
+
     @abc.abstractmethod
     def _control(self, reading: ArmReading, dt: float) -> Command | None:
         """The law: the command, or ``None`` (state unchanged) when it is not finite."""

@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from coop._checks import checked_vector, is_positive
+from coop._numerics import FLOAT64
 from coop.control import _force_motion_compiled as compiled
 from coop.control._force_motion_kernel import Memory, Workspace, build_workspace, fused_step
 from coop.control.arm_controller import ArmController
@@ -188,24 +189,63 @@ class ForceMotionController(ArmController[ForceMotionCommand]):
         ws = self._compiled
         if ws is None or not (dt.__class__ is float and 0.0 < dt < _INF):
             return super()._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
+        out = np.empty(ws.output_size)
+        status = self._compiled_step(ws, q, v, lam, q_d, v_d, lam_d, J, dt, out)
+        if status == compiled.DONE:
+            # tuple.__new__: the NamedTuple's own __new__ adds a Python call.
+            return tuple.__new__(ForceMotionCommand, [out[part] for part in ws.parts])
+        if status == compiled.NOT_FINITE:
+            return None
+        return super()._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
+
+    def torque_into(
+        self,
+        tau: Array,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        lam: npt.ArrayLike,
+        q_d: npt.ArrayLike,
+        v_d: npt.ArrayLike,
+        lam_d: npt.ArrayLike,
+        contact_jacobian: npt.ArrayLike,
+        dt: float,
+    ) -> None:
+        """:meth:`ArmController.torque_into`: the compiled law into a reused command buffer.
+
+        Where the compiled law does not apply or does not finish (:meth:`step_in_system`'s
+        cases), :meth:`step_in_system` runs it, and raises its errors.
+        """
+        ws = self._compiled
+        if ws is not None and dt.__class__ is float and 0.0 < dt < _INF:
+            arrays = (np.asarray(q, FLOAT64), np.asarray(v, FLOAT64), np.asarray(lam, FLOAT64),
+                      np.asarray(q_d, FLOAT64), np.asarray(v_d, FLOAT64),
+                      np.asarray(lam_d, FLOAT64), np.asarray(contact_jacobian, FLOAT64))
+            if tuple(x.shape for x in arrays) == self._system_shapes and self._compiled_step(
+                ws, *arrays, dt, ws.out
+            ) == compiled.DONE:
+                tau[ws.v_index] = ws.torque
+                return
+        super().torque_into(tau, q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
+
+    def _compiled_step(
+        self, ws: _CompiledWorkspace, q: Array, v: Array, lam: Array, q_d: Array, v_d: Array,
+        lam_d: Array, J: Array, dt: float, out: Array,
+    ) -> int:
+        """The compiled law's step into ``out``; the memory advanced on ``DONE`` only."""
         memory = self._memory
         status = compiled.prepare(q, v, lam, q_d, v_d, lam_d, J, ws.index, ws.constants,
                                   memory.buffer, ws.scratch, ws.tanh, memory.anchored,
                                   memory.elapsed, dt)
+        if status != compiled.DONE:
+            return status
+        tanh = ws.tanh
+        np.tanh(tanh, tanh)  # numpy's tanh, as the reference's
+        status = compiled.finish(lam_d, ws.index, ws.constants, memory.buffer, ws.scratch,
+                                 tanh, ws.smooth, dt, out)
         if status == compiled.DONE:
-            tanh = ws.tanh
-            np.tanh(tanh, tanh)  # numpy's tanh, as the reference's
-            out = np.empty(ws.output_size)
-            status = compiled.finish(lam_d, ws.index, ws.constants, memory.buffer, ws.scratch,
-                                     tanh, ws.smooth, dt, out)
-            if status == compiled.DONE:
-                memory.elapsed = (memory.elapsed if memory.anchored else 0.0) + dt
-                memory.anchored = True
-                # tuple.__new__: the NamedTuple's own __new__ adds a Python call.
-                return tuple.__new__(ForceMotionCommand, [out[part] for part in ws.parts])
-            if status == compiled.NOT_FINITE:
-                return None
-        return super()._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
+            memory.elapsed = (memory.elapsed if memory.anchored else 0.0) + dt
+            memory.anchored = True
+        return status
 
     def _diagnose(
         self, measured: ArmSignals, desired: ArmSignals, jacobian: npt.ArrayLike, dt: float
@@ -227,6 +267,9 @@ class _CompiledWorkspace:
         smooth: No sgn is exact.
         output_size: Length of one command's buffer.
         parts: The command's fields as slices of that buffer.
+        out: A command's buffer reused by :meth:`ForceMotionController.torque_into`.
+        torque: Its ``tau`` (a view).
+        v_index: The arm's velocities in the system (a slice).
     """
 
     index: npt.NDArray[np.int64]
@@ -236,6 +279,9 @@ class _CompiledWorkspace:
     smooth: bool
     output_size: int
     parts: tuple[slice, ...]
+    out: Array
+    torque: Array
+    v_index: slice
 
 
 def _compiled_workspace(ws: Workspace, channel: ArmChannel | None) -> _CompiledWorkspace | None:
@@ -260,8 +306,10 @@ def _compiled_workspace(ws: Workspace, channel: ArmChannel | None) -> _CompiledW
     augmented = scratch[sizes[13] : sizes[14]].reshape(r, n + r)
     augmented[:, n:] = ws.augmented[:, n:]  # rho I
     bounds = np.cumsum((0, n, n, n, n, n, r, n, r))
+    out = np.empty(compiled.output_size(n, r))
     return _CompiledWorkspace(
         index=index, constants=constants, scratch=scratch, tanh=np.empty(ws.m + r),
         smooth=ws.smooth, output_size=compiled.output_size(n, r),
         parts=tuple(slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)),
+        out=out, torque=out[:n], v_index=channel.v_index,
     )

@@ -276,9 +276,8 @@ class ClosedLoop:
             lam, disturbed = self._disturb(q, lam)
         if self._learns_load:  # the force reference learns the load from the reading
             self.planning.forces.observe(lam, contact_jacobian)
-        for controller in self.controllers:
-            command = controller.step_in_system(q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
-            tau[controller.channel.v_index] = command.tau  # a slice when contiguous: a view
+        for controller in self.controllers:  # each writes its arm's torques into tau
+            controller.torque_into(tau, q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
         controlled = clock()
         plant = self.plant
         if kinematics is not None and self._steps_from(kinematics, q, v):
