@@ -58,3 +58,28 @@ def test_the_monitors_object_error_is_pose_error(name, request):
         q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.3, size=system.nv))
         expected = coop.pose_error(system.object_placement(q), scenario.object_goal)
         assert monitor.object_error(q) == expected
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_a_recorded_row_keeps_the_plants_readings(name, request):
+    """TrajectoryRecorder.record of an own-plant iteration: the contact columns are
+    monitor.readings_of's (contact_readings) and the normal forces N lam, bit for bit."""
+    scenario = request.getfixturevalue(name)
+    planner = coop.IterativePlanner(scenario, coop.PlannerSettings(max_iterations=3))
+    rows = []
+    record = planner._record
+    planner._record = lambda *args: rows.append(record(*args)) or rows[-1]
+    trajectory = planner.run()
+    monitor = planner.monitor
+    assert len(rows) == 3
+    for k, step in enumerate(rows):
+        # the loop's configuration has moved on: the readings at the row's state
+        configuration = scenario.system.configuration(trajectory.q[k], trajectory.v[k])
+        readings = monitor.readings_of(configuration, trajectory.v[k], step.plant)
+        assert np.array_equal(trajectory.tangential_force[k], readings.tangential_force)
+        assert np.array_equal(trajectory.contact_gap[k], readings.gap)
+        assert np.array_equal(trajectory.tip_drift[k], readings.tangential_drift)
+        assert np.array_equal(trajectory.contact_drift[k], readings.contact_point_drift)
+        assert np.array_equal(trajectory.slip_speed[k], readings.slip_speed)
+        assert np.array_equal(trajectory.normal_force[k], step.normal_matrix @ step.plant.lam)
+        assert trajectory.saturated[k] == bool(step.plant.saturated.any())

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 import hqp
 from coop.model._contact_kernel import contact_geometry
-from coop.model.grasp_forces import contact_force_maps
+from coop.model.grasp_forces import ContactForceMaps, contact_force_maps
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -110,6 +110,88 @@ def contact_readings(
     return ContactReadings(
         maps.normal @ lam, tangential, gap, drift, drift.copy(), slip, np.ones(count, dtype=bool)
     )
+
+
+class ContactReader:
+    """:func:`contact_readings` of one system: the same numbers, its frames and buffers made once.
+
+    The planners record the readings at every iteration; this reads each contact's frame ids
+    once and reuses the gathered points and Jacobians (the kernel's inputs, not its results:
+    every returned array is new). ``tests/test_contact_readings.py`` checks it against
+    :func:`contact_readings` bit for bit.
+
+    Attributes:
+        system: The system whose contacts it reads.
+    """
+
+    def __init__(self, system: CooperativeSystem) -> None:
+        """Read the contacts' frames and allocate the buffers.
+
+        Args:
+            system: The system.
+        """
+        self.system = system
+        self._frames = tuple(
+            (k, contact.task.frame_a_id, contact.task.frame_b_id)
+            for k, contact in enumerate(system.contacts)
+        )
+        count, nv = len(system.contacts), system.model.nv
+        self._tip_points, self._surface_points = np.empty((count, 3)), np.empty((count, 3))
+        self._tip_jacobians = np.empty((count, 3, nv))
+        self._surface_jacobians = np.empty((count, 6, nv))
+
+    def __call__(
+        self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: npt.ArrayLike
+    ) -> ContactReadings:
+        """:func:`contact_readings` of :attr:`system` (the same arguments and result)."""
+        lam = np.asarray(lam, dtype=float)
+        maps = contact_force_maps(self.system, configuration)
+        tangential, gap, drift, slip = self._geometry(configuration, v, lam, maps)
+        return ContactReadings(
+            maps.normal @ lam, tangential, gap, drift, drift.copy(), slip,
+            np.ones(len(self._frames), dtype=bool),
+        )
+
+    def geometry(
+        self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: npt.ArrayLike
+    ) -> tuple[Array, Array, Array, Array]:
+        """The readings without the normal force: what a recorder keeps of them.
+
+        Args:
+            configuration: As for :func:`contact_readings`.
+            v: As for :func:`contact_readings`.
+            lam: As for :func:`contact_readings`.
+
+        Returns:
+            ``(tangential_force, gap, tangential_drift, slip_speed)``, shape
+            (n_contacts,) each, :class:`ContactReadings`' fields (``contact_point_drift`` is
+            ``tangential_drift``).
+        """
+        lam = np.asarray(lam, dtype=float)
+        return self._geometry(
+            configuration, v, lam, contact_force_maps(self.system, configuration)
+        )
+
+    def _geometry(
+        self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: Array,
+        maps: ContactForceMaps,
+    ) -> tuple[Array, Array, Array, Array]:
+        """``(tangential_force, gap, drift, slip_speed)``, as :func:`contact_readings`'s."""
+        velocity = np.asarray(v, dtype=float)
+        model, data = configuration.model, configuration.data
+        oMf = data.oMf
+        tip_points, surface_points = self._tip_points, self._surface_points
+        tip_jacobians, surface_jacobians = self._tip_jacobians, self._surface_jacobians
+        jacobian = pin.getFrameJacobian
+        for k, frame_a, frame_b in self._frames:
+            tip_points[k] = oMf[frame_a].translation
+            surface_points[k] = oMf[frame_b].translation
+            tip_jacobians[k] = jacobian(model, data, frame_a, _LWA)[:3]
+            surface_jacobians[k] = jacobian(model, data, frame_b, _LWA)
+        return contact_geometry(
+            maps.tangent @ lam, tip_points, surface_points, maps.normal_world,
+            tip_jacobians @ velocity, surface_jacobians @ velocity,
+        )
 
 
 def contact_geometry_reference(

@@ -24,7 +24,7 @@ import hqp
 from coop.dynamics.mujoco.plant import MujocoStep
 from coop.dynamics.simulator import SimulationStep
 from coop.exceptions import PlannerError
-from coop.model.contact_readings import ContactReadings, contact_readings
+from coop.model.contact_readings import ContactReader, ContactReadings, contact_readings
 from coop.planning._monitor_kernel import limits_and_closure
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
@@ -279,6 +279,7 @@ class TrajectoryRecorder:
             )
         n = capacity + 1
         self.monitor = monitor
+        self._reader: ContactReader | None = None
         self.friction_coefficient = float(friction_coefficient)
         self.linear_rows = mask.copy()
         self.level_names = level_names
@@ -331,9 +332,17 @@ class TrajectoryRecorder:
         if plant is not None:
             self.q_d[row], self.v_d[row] = step.q_d, step.v_d
             self.tau[row], self.lam[row], self.lam_d[row] = plant.tau, plant.lam, step.lam_d
-            self.saturated[row] = bool(plant.saturated.any())
+            self.saturated[row] = np.count_nonzero(plant.saturated) > 0
             self.normal_force[row] = step.normal_matrix @ plant.lam
-            self._record_contacts(row, monitor.readings_of(step.configuration, step.v, plant))
+            if isinstance(plant, MujocoStep):
+                self._record_contacts(row, plant.contacts)
+            else:  # monitor.readings_of's, without the normal force (recorded above)
+                tangential, gap, drift, slip = self._contact_reader(monitor).geometry(
+                    step.configuration, step.v, plant.lam
+                )
+                self.tangential_force[row], self.contact_gap[row] = tangential, gap
+                self.tip_drift[row], self.contact_drift[row] = drift, drift
+                self.slip_speed[row] = slip
         self._record_state(row, monitor.measure(step.configuration, step.phi))
 
     def record_final(
@@ -379,6 +388,13 @@ class TrajectoryRecorder:
         self.joint_limit_excess[row] = state.joint_limit_excess
         self.object_error[row] = state.object_error
         self.closure_error[row], self.closure_angle[row] = state.closure_error, state.closure_angle
+
+    def _contact_reader(self, monitor: PlantMonitor) -> ContactReader:
+        """The own plant's contact readings of the monitor's system, made at the first row."""
+        reader = self._reader
+        if reader is None or reader.system is not monitor.scenario.system:
+            reader = self._reader = ContactReader(monitor.scenario.system)
+        return reader
 
     def _monitor(self) -> PlantMonitor:
         if self.monitor is None:
