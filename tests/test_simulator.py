@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 
 import coop
-from coop import BaumgarteGains, DynamicsError, Simulator, damping_for_sampling
+from coop import BaumgarteGains, ConstrainedDynamics, DynamicsError, Simulator, damping_for_sampling
 from coop.planning.iterative import IterativePlanner
 
 
@@ -358,6 +358,46 @@ def test_a_step_from_the_callers_kinematics_is_the_same_step(name, integrator, r
     other = Simulator.for_system(without_gravity(system))
     with pytest.raises(DynamicsError, match="got another model"):
         other.step_from(system.configuration(q, v), tau, 1e-3)
+
+
+@pytest.mark.parametrize("integrator", ["semi_implicit_euler", "rk4"])
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_the_closed_loops_step_is_step_from(name, integrator, request):
+    """_step_from_controllers (ClosedLoop's: the torques and J_Phi not checked twice, J_Phi
+    not copied) is step_from bit for bit, saturated torques included; a J_Phi that is not
+    finite float64 of the right shape gets step_from's checks and messages."""
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    rng = np.random.default_rng(9)
+    reference = Simulator.for_system(system, integrator=integrator)
+    simulator = Simulator.for_system(system, integrator=integrator)
+    q = scenario.q0
+    limit = reference.effort_limit
+    for k in range(4):
+        q = pin.integrate(system.model, q, 0.01 * rng.normal(size=system.nv))
+        v = 0.1 * rng.normal(size=system.nv)
+        tau = np.zeros(system.nv)
+        scale = 3.0 if k % 2 else 0.3  # every other step saturates some joints
+        tau[system.actuated_v] = scale * limit[system.actuated_v] * rng.uniform(
+            -1, 1, size=system.actuated_v.size)
+        kinematics = system.configuration(q, v)
+        J = system.contact_jacobian(kinematics)
+        own = reference.step_from(kinematics, tau, 1e-3, contact_jacobian=J)
+        loop = simulator._step_from_controllers(kinematics, tau, 1e-3, J)
+        assert loop.saturated.any() == bool(k % 2)
+        for field in ("q", "v", "qddot", "lam", "lam_mean", "tau", "saturated"):
+            assert np.array_equal(getattr(own, field), getattr(loop, field)), field
+        for field in ConstrainedDynamics._fields:
+            assert np.array_equal(getattr(own.dynamics, field), getattr(loop.dynamics, field))
+        assert loop.dynamics.jacobian is J and own.dynamics.jacobian is not J
+    bad = J.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(DynamicsError, match="contact_jacobian must be finite"):
+        simulator._step_from_controllers(kinematics, tau, 1e-3, bad)
+    with pytest.raises(DynamicsError, match="contact_jacobian must be finite of shape"):
+        simulator._step_from_controllers(kinematics, tau, 1e-3, J[:-1])
+    with pytest.raises(DynamicsError, match="got no velocity"):
+        simulator._step_from_controllers(system.configuration(q), tau, 1e-3, J)
 
 
 def test_the_closed_loop_steps_the_plant_from_the_planners_kinematics(three_pa10):

@@ -305,6 +305,35 @@ class Simulator:
         q, v = kinematics.q, kinematics.v
         return self._step(q, v, kinematics, tau, dt, contact_jacobian, external_force)
 
+    def _step_from_controllers(
+        self,
+        kinematics: hqp.Configuration,
+        tau: Array,
+        dt: float,
+        contact_jacobian: Array,
+        external_force: npt.ArrayLike | None = None,
+    ) -> SimulationStep:
+        """:meth:`step_from` for :class:`coop.planning.closed_loop.ClosedLoop`: the same step.
+
+        Without the second look at inputs the loop has already made sure of: ``tau`` is the
+        controllers' torques (a float64 vector of shape (nv,), finite, as a controller raises
+        on a torque that is not, and zero off the arms' joints), and ``contact_jacobian`` is
+        the loop's own array of shape (r, nv), which it does not change afterwards: used
+        without a copy (its shape and finiteness are still checked).
+
+        Raises:
+            DynamicsError: As :meth:`step_from`, for the inputs still checked.
+        """
+        if kinematics.model is not self.model or kinematics.v is None:
+            return self.step_from(
+                kinematics, tau, dt, contact_jacobian=contact_jacobian,
+                external_force=external_force,
+            )  # raises, naming the cause
+        return self._step(
+            kinematics.q, kinematics.v, kinematics, tau, dt, contact_jacobian, external_force,
+            checked=True,
+        )
+
     def _step(
         self,
         q: npt.ArrayLike,
@@ -314,15 +343,24 @@ class Simulator:
         dt: float,
         contact_jacobian: npt.ArrayLike | None,
         external_force: npt.ArrayLike | None,
+        checked: bool = False,
     ) -> SimulationStep:
-        """:meth:`step` at ``(q, v)``, from ``kinematics`` there (``None``: its own update)."""
+        """:meth:`step` at ``(q, v)``, from ``kinematics`` there (``None``: its own update).
+
+        ``checked``: ``tau`` and ``contact_jacobian`` as :meth:`_step_from_controllers`
+        takes them.
+        """
         if not (math.isfinite(dt) and dt > 0):
             raise DynamicsError(f"Simulator.step: dt must be finite and > 0 [s], got {dt!r}")
-        applied, saturated = self.saturate(tau)
+        if checked:  # saturate's clip of the same array
+            applied = np.minimum(np.maximum(tau, self._lower_limit), self._effort_limit)
+            saturated = applied != tau
+        else:
+            applied, saturated = self.saturate(tau)
         drive = applied
         if self._friction is not None or external_force is not None:
             drive = self._drive(applied, v, external_force)
-        first = self._solve(q, v, drive, contact_jacobian, kinematics)
+        first = self._solve(q, v, drive, contact_jacobian, kinematics, checked)
         start = self._configuration if kinematics is None else kinematics
         q0, v0 = start.q, start.v  # validated copies
         if self.integrator == "semi_implicit_euler":
@@ -357,11 +395,14 @@ class Simulator:
         tau: Array,
         contact_jacobian: npt.ArrayLike | None = None,
         kinematics: hqp.Configuration | None = None,
+        owned: bool = False,
     ) -> ConstrainedDynamics:
         """Update the workspace at ``(q, v)`` (validating them) and solve Eq. 12.
 
         With ``kinematics`` (updated at ``(q, v)`` by the caller, :meth:`step_from`), the
         kinematics are read there and only ``M^-1`` and ``h`` use the workspace's data.
+        ``owned``: a finite float64 ``contact_jacobian`` of the right shape is used without a
+        copy (:meth:`_step_from_controllers`); any other is checked and copied as usual.
         """
         dynamics_data = None
         if kinematics is None:
@@ -377,7 +418,9 @@ class Simulator:
         else:
             dynamics_data = self._configuration.data
         jacobian = None
-        if contact_jacobian is not None:
+        if owned and _finite_of_shape(contact_jacobian, (self._contact_rows, self._nv)):
+            jacobian = contact_jacobian  # the caller's own array: no copy
+        elif contact_jacobian is not None:
             jacobian = checked_matrix(
                 contact_jacobian,
                 (self._contact_rows, self._nv),
@@ -409,6 +452,16 @@ class Simulator:
         v_next = v0 + dt * sum(w * a for w, a in zip(weights, accelerations, strict=True))
         lam_mean = sum(w * f for w, f in zip(weights, forces, strict=True))
         return pin.integrate(model, q0, delta), v_next, np.asarray(lam_mean, dtype=float)
+
+
+def _finite_of_shape(value: object, shape: tuple[int, int]) -> bool:
+    """Whether ``value`` is a finite float64 array of ``shape``."""
+    return (
+        type(value) is np.ndarray
+        and value.dtype == FLOAT64
+        and value.shape == shape
+        and all_finite(value)
+    )
 
 
 def _actuated_indices(actuated_v: npt.ArrayLike | None, nv: int) -> IndexArray:

@@ -281,8 +281,10 @@ class ClosedLoop:
         controlled = clock()
         plant = self.plant
         if kinematics is not None and self._steps_from(kinematics, q, v):
-            plant = plant.step_from(
-                kinematics, tau, dt, contact_jacobian=contact_jacobian, **disturbed
+            # tau: the controllers' (finite, zero on the object); contact_jacobian: this
+            # step's own. The plant skips its second look at both.
+            plant = plant._step_from_controllers(
+                kinematics, tau, dt, contact_jacobian, **disturbed
             )
         else:
             plant = plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian, **disturbed)
