@@ -217,11 +217,12 @@ class ForceMotionController(ArmController[ForceMotionCommand]):
         """
         ws = self._compiled
         if ws is not None and dt.__class__ is float and 0.0 < dt < _INF:
-            arrays = (np.asarray(q, FLOAT64), np.asarray(v, FLOAT64), np.asarray(lam, FLOAT64),
-                      np.asarray(q_d, FLOAT64), np.asarray(v_d, FLOAT64),
-                      np.asarray(lam_d, FLOAT64), np.asarray(contact_jacobian, FLOAT64))
-            if tuple(x.shape for x in arrays) == self._system_shapes and self._compiled_step(
-                ws, *arrays, dt, ws.out
+            q_, v_, lam_ = np.asarray(q, FLOAT64), np.asarray(v, FLOAT64), np.asarray(lam, FLOAT64)
+            q_d_, v_d_ = np.asarray(q_d, FLOAT64), np.asarray(v_d, FLOAT64)
+            lam_d_, J = np.asarray(lam_d, FLOAT64), np.asarray(contact_jacobian, FLOAT64)
+            if (q_.shape, v_.shape, lam_.shape, q_d_.shape, v_d_.shape, lam_d_.shape,
+                    J.shape) == self._system_shapes and self._compiled_step(
+                ws, q_, v_, lam_, q_d_, v_d_, lam_d_, J, dt, ws.out
             ) == compiled.DONE:
                 tau[ws.v_index] = ws.torque
                 return
