@@ -251,7 +251,8 @@ class ClosedLoop:
             reference: The desired state and contact forces.
             contact_jacobian: ``J_Phi`` at ``state.q``, shape (r, nv): read by the
                 controllers and reused by the dynamics step (exactly the Jacobian the plant
-                would compute, which saves computing it twice).
+                would compute, which saves computing it twice); the own plant keeps it in
+                its step's ``dynamics.jacobian`` without a copy, so do not change it after.
             kinematics: The caller's configuration at exactly ``(state.q, state.v)``,
                 updated with the velocity (the planner's): the own plant steps from its
                 kinematics (:meth:`coop.Simulator.step_from`, the same step) instead of
