@@ -36,6 +36,7 @@ import hqp
 from coop._checks import checked_matrix, checked_vector
 from coop._numerics import FLOAT64, all_finite
 from coop.dynamics._kernel import ConstrainedDynamics, constrained_dynamics
+from coop.dynamics._simulator_setup import actuated_indices, as_slice, effort_limits, friction_terms
 from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
 from coop.dynamics.disturbances import joint_friction_torque
 from coop.exceptions import DynamicsError
@@ -141,7 +142,7 @@ class Simulator:
                 f"Simulator: integrator={integrator!r} is not one of {list(INTEGRATORS)}"
             )
         nv = model.nv
-        actuated = _actuated_indices(actuated_v, nv)
+        actuated = actuated_indices(actuated_v, nv)
         self.model = model
         self.contacts = tuple(contacts)
         self.integrator = integrator
@@ -149,10 +150,10 @@ class Simulator:
         self.proximal = ProximalSettings() if proximal is None else proximal
         self._actuated_v = actuated
         self._unactuated = np.setdiff1d(np.arange(nv), actuated)
-        self._unactuated_index = _as_slice(self._unactuated)
-        self._effort_limit = _effort_limits(model, effort_limit, actuated, self._unactuated)
+        self._unactuated_index = as_slice(self._unactuated)
+        self._effort_limit = effort_limits(model, effort_limit, actuated, self._unactuated)
         self._lower_limit = -self._effort_limit
-        self._friction = _friction(viscous_friction, coulomb_friction, nv, self._unactuated)
+        self._friction = friction_terms(viscous_friction, coulomb_friction, nv, self._unactuated)
         self._configuration = hqp.Configuration(model)  # the validated state of each solve
         self._contact_rows = sum(c.dim for c in self.contacts)
         self._nv = nv
@@ -462,79 +463,3 @@ def _finite_of_shape(value: object, shape: tuple[int, int]) -> bool:
         and value.shape == shape
         and all_finite(value)
     )
-
-
-def _actuated_indices(actuated_v: npt.ArrayLike | None, nv: int) -> IndexArray:
-    """Distinct velocity indices in ``[0, nv)`` (every one if ``None``), read-only."""
-    if actuated_v is None:
-        actuated = np.arange(nv, dtype=np.intp)
-    else:
-        actuated = np.asarray(actuated_v)
-        if (
-            actuated.ndim != 1
-            or not np.issubdtype(actuated.dtype, np.integer)
-            or (actuated.size and (actuated.min() < 0 or actuated.max() >= nv))
-            or np.unique(actuated).size != actuated.size
-        ):
-            raise DynamicsError(
-                f"Simulator: actuated_v must be distinct velocity indices in [0, {nv}), "
-                f"got {actuated_v!r}"
-            )
-        actuated = actuated.astype(np.intp)
-    actuated.setflags(write=False)
-    return actuated
-
-
-def _effort_limits(
-    model: pin.Model,
-    effort_limit: npt.ArrayLike | None,
-    actuated: IndexArray,
-    unactuated: IndexArray,
-) -> Array:
-    """Torque bounds [N m], shape (nv,): > 0 on the actuated coordinates, 0 elsewhere."""
-    nv = model.nv
-    limits = np.array(model.effortLimit if effort_limit is None else effort_limit, float)
-    if limits.shape != (nv,):
-        raise DynamicsError(
-            f"Simulator: effort_limit must have shape ({nv},), got {limits.shape}"
-        )
-    if np.isnan(limits[actuated]).any() or (limits[actuated] <= 0).any():
-        raise DynamicsError(
-            "Simulator: every actuated coordinate needs an effort limit > 0 [N m] "
-            f"(inf for none), got {limits[actuated].tolist()}"
-        )
-    limits[unactuated] = 0.0
-    limits.setflags(write=False)
-    return limits
-
-
-def _friction(
-    viscous: npt.ArrayLike | None, coulomb: npt.ArrayLike | None, nv: int, unactuated: IndexArray
-) -> tuple[Array, Array] | None:
-    """``(b, c)`` per coordinate, zero on the unactuated ones; ``None`` when there is none."""
-    if viscous is None and coulomb is None:
-        return None
-    values = []
-    for name, value in (("viscous_friction", viscous), ("coulomb_friction", coulomb)):
-        try:
-            array = np.broadcast_to(np.asarray(0.0 if value is None else value, float), (nv,))
-        except ValueError:
-            array = np.full(nv, np.nan)  # a wrong shape: the error below names it
-        if not (np.isfinite(array).all() and (array >= 0).all()):
-            raise DynamicsError(
-                f"Simulator: {name} must be finite and >= 0, a scalar or shape ({nv},), "
-                f"got {value!r}"
-            )
-        array = array.copy()
-        array[unactuated] = 0.0
-        values.append(array)
-    return values[0], values[1]
-
-
-def _as_slice(indices: IndexArray) -> slice | IndexArray:
-    """A run of consecutive indices as a slice (a view, not a copy); others unchanged."""
-    if indices.size and np.array_equal(
-        indices, np.arange(indices[0], indices[0] + indices.size)
-    ):
-        return slice(int(indices[0]), int(indices[-1]) + 1)
-    return indices
