@@ -3,7 +3,9 @@
 A configuration with a geometry model computes, at each update, the distances
 of its collision pairs: all of them by default, or only those chosen with
 ``collision_pairs`` (the pairs the tasks use: a Panda's 44 built-in mesh
-self-pairs cost milliseconds that a few capsule or obstacle pairs do not).
+self-pairs cost milliseconds that a few capsule or obstacle pairs do not), or, with
+:meth:`Configuration.defer_distances`, only those a task asks for (a collision task's
+broad phase: the planners' stacks read a tenth of the pairs this way).
 :func:`add_obstacle` puts a static obstacle into a geometry model with its
 pairs.
 """
@@ -35,7 +37,8 @@ class Configuration:
     (``data.oMf``) and, when a geometry model is given, the geometry
     placements and the distances of all its collision pairs
     (``geometry_data.distanceResults``), or of the pairs chosen with
-    ``collision_pairs``. When ``v`` is given it also computes
+    ``collision_pairs`` (with :meth:`defer_distances`, on request instead). When ``v``
+    is given it also computes
     the joint velocities and the accelerations at ``qddot = 0``
     (``data.v``, ``data.a``), which the contact drift ``Jdot qdot`` needs.
     Tasks only read this object; they never run kinematics themselves.
@@ -46,18 +49,14 @@ class Configuration:
         geometry_model: The coal geometries and collision pairs, or ``None``.
         geometry_data: The geometry data (placements and distance results), or
             ``None``.
-        distance_results: The ``coal.DistanceResult`` of each collision pair,
-            in the order of ``geometry_model.collisionPairs``: references into
-            ``geometry_data.distanceResults``, refreshed in place by
-            :meth:`update` (a Python list reads them about ten times faster
-            than indexing the pinocchio vector). Empty without geometry.
+        distance_results: The ``coal.DistanceResult`` of each collision pair
+            (a property: see its docstring).
     """
 
     model: pin.Model
     data: pin.Data
     geometry_model: pin.GeometryModel | None
     geometry_data: pin.GeometryData | None
-    distance_results: list[coal.DistanceResult]
 
     def __init__(
         self,
@@ -97,9 +96,13 @@ class Configuration:
         self.data = model.createData() if data is None else data
         self.geometry_model = geometry_model
         self.geometry_data = _geometry_data(geometry_model, geometry_data)
-        self.distance_results = (
+        self._results: list[coal.DistanceResult] = (
             [] if self.geometry_data is None else list(self.geometry_data.distanceResults)
         )
+        self._deferred = False  # defer_distances(): coal runs per pair, on request
+        self._pending = False  # some computed pairs' results are not of this update yet
+        self._fresh = np.zeros(len(self._results), dtype=bool)  # of this update (deferred)
+        self._enabled_pairs = _enabled_pairs(geometry_model)  # pairs computeDistances runs
         self._computed_pairs = self._read_active_pairs()
         if collision_pairs is not None:
             self._select_pairs(collision_pairs)
@@ -168,7 +171,11 @@ class Configuration:
         pin.updateFramePlacements(model, data)
         if self.geometry_model is not None:
             pin.updateGeometryPlacements(model, data, self.geometry_model, self.geometry_data)
-            pin.computeDistances(self.geometry_model, self.geometry_data)
+            if self._deferred:
+                self._fresh.fill(False)
+                self._pending = True
+            else:
+                pin.computeDistances(self.geometry_model, self.geometry_data)
         self._q = q_new
         self._v = v_new
         self._distances: Array | None = None
@@ -212,6 +219,88 @@ class Configuration:
         self.update(self.integrate(v, dt))
 
     @property
+    def distance_results(self) -> list[coal.DistanceResult]:
+        """The ``coal.DistanceResult`` of each collision pair, of this update.
+
+        In the order of ``geometry_model.collisionPairs``: references into
+        ``geometry_data.distanceResults``, refreshed in place by :meth:`update` (a Python
+        list reads them about ten times faster than indexing the pinocchio vector). With
+        :meth:`defer_distances`, reading this computes the pairs not computed yet. Empty
+        without geometry.
+        """
+        if self._pending:
+            self._compute_pending()
+        return self._results
+
+    def defer_distances(self, defer: bool = True) -> None:
+        """Compute the distances on request instead of at each :meth:`update`.
+
+        A deferring configuration runs coal only for the pairs asked for with
+        :meth:`compute_distances_of` (a collision task's broad phase asks for the few
+        pairs near its influence distance), and for every pair once
+        :attr:`distance_results` or :attr:`distances` are read. Each pair is computed at
+        most once per update, in pair order within a request, so its results are coal's
+        for the same request; but pinocchio warm-starts coal's GJK from a pair's previous
+        result (``enable_cached_gjk_guess``), so a pair skipped at some updates can differ
+        in its last bits from the same pair computed at every update until its warm start
+        catches up (callers keep a band of pairs computed before they matter).
+        ``geometry_data.distanceResults`` read directly may then be stale.
+
+        Args:
+            defer: Whether to defer (``False`` computes what is pending and stops).
+
+        Raises:
+            ConfigurationError: ``defer`` without a geometry model.
+        """
+        if defer:
+            self.require_geometry("Configuration.defer_distances")
+        elif self._pending:
+            self._compute_pending()
+        self._deferred = bool(defer)
+
+    @property
+    def distances_deferred(self) -> bool:
+        """Whether :meth:`defer_distances` is on."""
+        return self._deferred
+
+    def compute_distances_of(self, pairs: npt.NDArray[np.intp]) -> list[coal.DistanceResult]:
+        """Make the results of ``pairs`` those of this update; every pair's result, as a list.
+
+        Without :meth:`defer_distances` (or once every pair is computed) nothing is
+        computed; otherwise coal runs for each of ``pairs`` not yet computed at this
+        update. Only the results of ``pairs`` (and of pairs computed earlier at this
+        update) are current in the list returned.
+
+        Args:
+            pairs: Indices into ``geometry_model.collisionPairs`` among the
+                :attr:`computed_pairs`.
+
+        Returns:
+            The list of every pair's ``coal.DistanceResult`` (as :attr:`distance_results`).
+        """
+        if self._pending:
+            fresh = self._fresh
+            geometry_model, geometry_data = self.geometry_model, self.geometry_data
+            enabled = self._enabled_pairs
+            for k in pairs.tolist():
+                if not fresh[k] and enabled[k]:
+                    pin.computeDistance(geometry_model, geometry_data, k)
+                    fresh[k] = True
+        return self._results
+
+    def _compute_pending(self) -> None:
+        """Compute the pairs ``pin.computeDistances`` would that this update has not."""
+        if self._fresh.any():  # once each: a second coal call would move the warm start
+            remaining = self._computed_pairs & ~self._fresh
+            geometry_model, geometry_data = self.geometry_model, self.geometry_data
+            for k in np.flatnonzero(remaining & self._enabled_pairs).tolist():
+                pin.computeDistance(geometry_model, geometry_data, k)
+        else:
+            pin.computeDistances(self.geometry_model, self.geometry_data)
+        self._fresh.fill(True)
+        self._pending = False
+
+    @property
     def distances(self) -> Array:
         """Signed distance of every collision pair at this configuration [m], shape (P,).
 
@@ -252,7 +341,7 @@ class Configuration:
         """
         self.require_geometry("Configuration.set_collision_pairs")
         if pairs is None:
-            for k in range(len(self.distance_results)):
+            for k in range(len(self._results)):
                 self.geometry_data.activateCollisionPair(k)
             self._computed_pairs = self._read_active_pairs()
         else:
@@ -262,7 +351,7 @@ class Configuration:
     def _select_pairs(self, pairs: Sequence[tuple[str, str] | int]) -> None:
         """Activate exactly ``pairs`` in the geometry data."""
         geometry_model, geometry_data = self.require_geometry("Configuration: collision_pairs")
-        chosen = np.zeros(len(self.distance_results), dtype=bool)
+        chosen = np.zeros(len(self._results), dtype=bool)
         label = "Configuration: collision_pairs"
         for pair in pairs:
             index = _checks.collision_pair_index(
@@ -400,6 +489,17 @@ class Configuration:
                 "Configuration(model, q, geometry_model=...)"
             )
         return self.geometry_model, self.geometry_data
+
+
+def _enabled_pairs(geometry_model: pin.GeometryModel | None) -> npt.NDArray[np.bool_]:
+    """The pairs ``pin.computeDistances`` computes when active: neither geometry disabled."""
+    if geometry_model is None:
+        return np.zeros(0, dtype=bool)
+    disabled = [g.disableCollision for g in geometry_model.geometryObjects]
+    return np.array(
+        [not (disabled[p.first] or disabled[p.second]) for p in geometry_model.collisionPairs],
+        dtype=bool,
+    )
 
 
 def _geometry_data(

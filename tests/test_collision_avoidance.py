@@ -7,7 +7,7 @@ import pytest
 import robot_models as rm
 
 import hqp
-from hqp.tasks import POSITION_ONLY, _pair_geometry
+from hqp.tasks import POSITION_ONLY, _pair_geometry, collision_avoidance
 from hqp.tasks._pair_geometry import translations_view
 
 INEQUALITY_SOLVERS = [s for s in ("proxsuite", "daqp-hierarchical") if s in hqp.available_solvers()]
@@ -280,7 +280,8 @@ def test_broad_phase_bounds_hold_and_rows_are_unchanged(box_system, max_rows):
         assert (bounds <= distances + 1e-9).all()  # a lower bound of coal's distance
         near = task._broad_phase.near_pairs(configuration.geometry_data, task._reach)
         # the square-root-free test reads the pairs the bounds select (none is near the edge)
-        np.testing.assert_array_equal(near, np.flatnonzero(bounds < task.influence_distance + 1e-4))
+        reach = task.influence_distance + collision_avoidance.WARM_START_BAND + 1e-4
+        np.testing.assert_array_equal(near, np.flatnonzero(bounds < reach))
         rows, expected = task.compute_rows(configuration), reference.compute_rows(configuration)
         np.testing.assert_array_equal(rows.C, expected.C)
         np.testing.assert_array_equal(rows.lower, expected.lower)
@@ -347,3 +348,42 @@ def test_broad_phase_without_the_view_selects_the_same_pairs(box_system, monkeyp
         data = configuration.geometry_data
         np.testing.assert_array_equal(read._broad_phase.lower_bounds(data), bounds)
         np.testing.assert_array_equal(read._broad_phase.near_pairs(data, read._reach), near)
+
+
+@pytest.mark.parametrize("max_rows", [None, 2])
+def test_deferred_distances_give_the_same_rows_and_minima(box_system, max_rows, monkeypatch):
+    """On a path, a configuration computing only the broad phase's pairs: the same bits."""
+    model, geometry = box_system.model, box_system.geometry_model
+    task = hqp.CollisionAvoidance(model, geometry, safety_distance=0.02,
+                                  influence_distance=0.15, max_rows=max_rows)
+    reference = hqp.CollisionAvoidance(model, geometry, safety_distance=0.02,
+                                       influence_distance=0.15, max_rows=max_rows)
+    eager = hqp.Configuration(model, box_system.q0, geometry_model=geometry)
+    deferred = hqp.Configuration(model, box_system.q0, geometry_model=geometry)
+    deferred.defer_distances()
+    calls = []
+    compute = pin.computeDistance
+    monkeypatch.setattr(pin, "computeDistance", lambda m, d, k: calls.append(k) or compute(m, d, k))
+    among = np.zeros(len(geometry.collisionPairs), dtype=bool)
+    among[[0, 2]] = True
+    rng = np.random.default_rng(12)
+    q, rows, active, fewest = box_system.q0, max_rows or among.size, 0, among.size
+    C, lower, upper = np.zeros((rows, model.nv)), np.zeros(rows), np.zeros(rows)
+    for _ in range(40):
+        q = pin.integrate(model, q, 0.03 * rng.standard_normal(model.nv))
+        eager.update(q)
+        deferred.update(q)
+        calls.clear()
+        expected = reference.compute_rows(eager)
+        task.write_rows(deferred, C, lower, upper)
+        np.testing.assert_array_equal(C, expected.C)
+        np.testing.assert_array_equal(lower, expected.lower)
+        near = task._near.near
+        assert calls == near.tolist()  # coal ran for the broad phase's pairs only
+        fewest = min(fewest, len(calls))
+        for mask in (None, among, ~among):
+            assert task.smallest_distance(deferred, mask) == reference.smallest_distance(
+                eager, mask)
+        active += int(np.isfinite(expected.lower).sum())
+    assert active  # some pairs were within the influence distance
+    assert fewest < among.size  # and the broad phase skipped some

@@ -244,3 +244,52 @@ def test_distances_are_the_coal_results_of_this_update():
     second = configuration.distances
     np.testing.assert_array_equal(second, [r.min_distance for r in configuration.distance_results])
     assert not np.allclose(first, second)
+
+
+def _results_of(results, pairs):
+    """The bits of the results ``pairs``: distance, witness points and normal."""
+    return [(results[k].min_distance, *results[k].getNearestPoint1(),
+             *results[k].getNearestPoint2(), *results[k].normal) for k in pairs]
+
+
+def test_deferred_distances_are_computed_on_request_once_per_update(monkeypatch):
+    """The pairs asked for every update are the eager configuration's, bit for bit."""
+    system = rm.arms_and_box(2)
+    rm.add_collision_pairs(system.geometry_model, rm.BOX_SYSTEM_PAIRS)
+    model, geometry = system.model, system.geometry_model
+    count = len(geometry.collisionPairs)
+    eager = hqp.Configuration(model, system.q0, geometry_model=geometry)
+    deferred = hqp.Configuration(model, system.q0, geometry_model=geometry)
+    deferred.defer_distances()
+    assert deferred.distances_deferred and not eager.distances_deferred
+    calls = []
+    compute = pin.computeDistance
+    monkeypatch.setattr(pin, "computeDistance", lambda m, d, k: calls.append(k) or compute(m, d, k))
+    asked = np.array([0, 2, count - 1], dtype=np.intp)
+    rng = np.random.default_rng(11)
+    q = system.q0
+    for step in range(6):  # a continuous path: the warm starts of the pairs asked agree
+        q = pin.integrate(model, q, 0.05 * rng.standard_normal(model.nv))
+        eager.update(q)
+        deferred.update(q)
+        calls.clear()
+        results = deferred.compute_distances_of(asked)
+        deferred.compute_distances_of(asked[:2])  # asked again: not computed again
+        assert calls == asked.tolist()
+        assert _results_of(results, asked) == _results_of(eager.distance_results, asked)
+        if step % 2:  # reading every distance computes the others, each once
+            distances = deferred.distances
+            assert sorted(calls) == list(range(count))
+            np.testing.assert_allclose(distances, eager.distances, rtol=0, atol=1e-12)
+            np.testing.assert_array_equal(distances[asked], eager.distances[asked])
+            deferred.compute_distances_of(asked)
+            assert len(calls) == count
+    deferred.defer_distances(False)  # back to computing every pair at each update
+    deferred.update(q)
+    assert not deferred.distances_deferred
+    np.testing.assert_allclose(deferred.distances, eager.distances, rtol=0, atol=1e-12)
+
+
+def test_defer_distances_needs_geometry(box_system):
+    with pytest.raises(hqp.ConfigurationError, match="defer_distances"):
+        hqp.Configuration(box_system.model).defer_distances()

@@ -367,3 +367,22 @@ def test_goal_rows_rate_limiter_equals_its_definition_to_the_last_bit(near_goal,
         np.testing.assert_array_equal(rows.b, expected)
         np.testing.assert_array_equal(rows.A, planning.goal.compute_jacobian(configuration))
         commanded = expected
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_deferred_distances_leave_every_recorded_number_unchanged(name, monkeypatch):
+    """The stack's configuration computes only the broad phase's pairs: the same run."""
+    scenario = getattr(coop, name)()
+    settings = PlannerSettings(max_iterations=60)
+    every_pair = []  # updates that ran coal on every pair
+    compute = pin.computeDistances
+    monkeypatch.setattr(pin, "computeDistances", lambda *a: every_pair.append(1) or compute(*a))
+    deferred = IterativePlanner(scenario, settings).run()
+    assert len(every_pair) < 5  # the configurations' first updates
+    monkeypatch.setattr(hqp.Configuration, "defer_distances", lambda self, defer=True: None)
+    every_pair.clear()
+    eager = IterativePlanner(scenario, settings).run()
+    assert len(every_pair) > 60
+    for field in ("q", "v", "q_d", "v_d", "lam", "lam_d", "tau", "level_residuals",
+                  "min_distance", "min_obstacle_distance", "object_error", "waypoint"):
+        np.testing.assert_array_equal(getattr(deferred, field), getattr(eager, field), field)

@@ -254,7 +254,14 @@ class PlanningStack:
         next ones have the tasks write their rows into that stack's buffers, so the
         returned stack (the same object each time) holds this call's rows until
         the next call.
+
+        A configuration with geometry is set to defer its distances
+        (:meth:`hqp.Configuration.defer_distances`): at its next updates coal runs only
+        for the pairs the collision task's broad phase reads (and for every pair when
+        something reads ``distances``).
         """
+        if configuration.geometry_model is not None and not configuration.distances_deferred:
+            configuration.defer_distances()
         if self._builder is None:
             levels: list = [[*self.contacts, *self.tilts], self.joint_limits, self.collisions]
             if self.goal is not None:

@@ -46,6 +46,17 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
 _CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
 
+_NO_PAIRS = np.zeros(0, dtype=np.intp)
+
+WARM_START_BAND = 0.05
+"""[m] The broad phase reads the pairs whose bound is below ``d_i`` plus this (and
+:data:`~hqp.tasks._pair_geometry.MARGIN`). On a configuration that defers its distances
+(:meth:`hqp.Configuration.defer_distances`) only those are computed: a pair is then computed
+at every update for at least this much approach before its distance can be below ``d_i``
+(a row, or the smallest distance), so that coal's warm start (pinocchio's cached GJK guess
+of the pair's previous call) has caught up with that of a pair computed at every update;
+the rows and minima read are the same either way (the pairs in the band are beyond ``d_i``)."""
+
 
 class PairDistanceTask(InequalityTask):
     """Base of the tasks on the signed distances of chosen coal collision pairs.
@@ -133,14 +144,21 @@ class PairDistanceTask(InequalityTask):
         supports = joint_supports(model)
         return supports[joints_1], supports[joints_2]
 
-    def _results(self, configuration: Configuration) -> list:
-        """The distance results of the task's pairs, once the configuration is checked."""
+    def _results(self, configuration: Configuration, current: bool = True) -> list:
+        """The distance results of the task's pairs, once the configuration is checked.
+
+        ``current=False``: as they are, without computing the pairs a configuration that
+        defers its distances has not computed yet (the caller asks for those it reads).
+        """
         self._check_model(configuration)
         if configuration.geometry_model is not self._accepted_geometry:
             self._accept_geometry(configuration)
         if configuration.computed_pairs is not self._checked_pairs:
             self._check_computed_pairs(configuration)
-        results = configuration.distance_results
+        if current:
+            results = configuration.distance_results
+        else:
+            results = configuration.compute_distances_of(_NO_PAIRS)
         if self._all_pairs_in_order and len(results) == self.pair_indices.size:
             return results
         return [results[k] for k in self._pair_list]
@@ -313,7 +331,7 @@ class CollisionAvoidance(PairDistanceTask):
         self._upper = np.full(len(self._pair_list), np.inf)
         self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
         self._broad_phase = SphereBroadPhase(geometry_model, self._pair_list)
-        self._reach = self._broad_phase.reach(self.influence_distance)
+        self._reach = self._broad_phase.reach(self.influence_distance + WARM_START_BAND)
         self._near: NearDistances | None = None
         for array in (self.safety_distance, self.influence_distance, self._upper):
             array.setflags(write=False)
@@ -365,7 +383,7 @@ class CollisionAvoidance(PairDistanceTask):
         Raises:
             ConfigurationError: The configuration has no geometry model.
         """
-        results = self._results(configuration)
+        results = self._results(configuration, current=False)
         distances = self._near_distances(configuration, results).distances
         active = self._active_pairs(distances)
         count = distances.size if self.max_rows is None else self.max_rows
@@ -393,7 +411,7 @@ class CollisionAvoidance(PairDistanceTask):
         Raises:
             ConfigurationError: The configuration has no geometry model.
         """
-        results = self._results(configuration)
+        results = self._results(configuration, current=False)
         distances = self._near_distances(configuration, results).distances
         active = self._active_pairs(distances)
         C.fill(0.0)
@@ -417,7 +435,7 @@ class CollisionAvoidance(PairDistanceTask):
         """
         if among is not None and not among.any():
             return float("inf")
-        near = self._near_distances(configuration, self._results(configuration))
+        near = self._near_distances(configuration, self._results(configuration, current=False))
         smallest = near.smallest(self.influence_distance, among)
         if smallest is None:
             distances = self._pair_distances(configuration)
@@ -434,6 +452,10 @@ class CollisionAvoidance(PairDistanceTask):
             return near
         if configuration.geometry_model is self._broad_phase.geometry_model:
             near_pairs = self._broad_phase.near_pairs(configuration.geometry_data, self._reach)
+            # Their coal results of this update (computed now if the configuration defers).
+            configuration.compute_distances_of(
+                near_pairs if self._all_pairs_in_order else self.pair_indices[near_pairs]
+            )
             near = NearDistances.read(configuration.q, near_pairs, results)
         else:
             distances = self._pair_distances(configuration)
