@@ -281,22 +281,27 @@ class Configuration:
         if self._pending:
             fresh = self._fresh
             geometry_model, geometry_data = self.geometry_model, self.geometry_data
-            enabled = self._enabled_pairs
+            computable = self._computable  # what pin.computeDistances would compute
             for k in pairs.tolist():
-                if not fresh[k] and enabled[k]:
+                if not fresh[k] and computable[k]:
                     pin.computeDistance(geometry_model, geometry_data, k)
                     fresh[k] = True
         return self._results
 
     def _compute_pending(self) -> None:
         """Compute the pairs ``pin.computeDistances`` would that this update has not."""
-        if self._fresh.any():  # once each: a second coal call would move the warm start
-            remaining = self._computed_pairs & ~self._fresh
-            geometry_model, geometry_data = self.geometry_model, self.geometry_data
-            for k in np.flatnonzero(remaining & self._enabled_pairs).tolist():
-                pin.computeDistance(geometry_model, geometry_data, k)
-        else:
-            pin.computeDistances(self.geometry_model, self.geometry_data)
+        geometry_data = self.geometry_data
+        # Once each: a second coal call would move a pair's warm start. The pairs computed
+        # already are switched off for pinocchio's loop, then on again (they are active
+        # pairs: compute_distances_of computes no other).
+        done = np.flatnonzero(self._fresh).tolist()
+        for k in done:
+            geometry_data.deactivateCollisionPair(k)
+        try:
+            pin.computeDistances(self.geometry_model, geometry_data)
+        finally:
+            for k in done:
+                geometry_data.activateCollisionPair(k)
         self._fresh.fill(True)
         self._pending = False
 
@@ -373,6 +378,7 @@ class Configuration:
             mask = np.array(list(self.geometry_data.activeCollisionPairs), dtype=bool)
         mask.setflags(write=False)
         self._all_pairs_computed = bool(mask.all())
+        self._computable = mask & self._enabled_pairs
         return mask
 
     def get_com_position(self) -> Array:

@@ -262,9 +262,15 @@ def test_deferred_distances_are_computed_on_request_once_per_update(monkeypatch)
     deferred = hqp.Configuration(model, system.q0, geometry_model=geometry)
     deferred.defer_distances()
     assert deferred.distances_deferred and not eager.distances_deferred
-    calls = []
-    compute = pin.computeDistance
+    calls, every = [], []
+    compute, compute_every = pin.computeDistance, pin.computeDistances
     monkeypatch.setattr(pin, "computeDistance", lambda m, d, k: calls.append(k) or compute(m, d, k))
+
+    def computed_every(model, data):  # the pairs pinocchio's loop runs: the others
+        every.append(np.flatnonzero(list(data.activeCollisionPairs)).tolist())
+        return compute_every(model, data)
+
+    monkeypatch.setattr(pin, "computeDistances", computed_every)
     asked = np.array([0, 2, count - 1], dtype=np.intp)
     rng = np.random.default_rng(11)
     q = system.q0
@@ -278,12 +284,15 @@ def test_deferred_distances_are_computed_on_request_once_per_update(monkeypatch)
         assert calls == asked.tolist()
         assert _results_of(results, asked) == _results_of(eager.distance_results, asked)
         if step % 2:  # reading every distance computes the others, each once
+            every.clear()
             distances = deferred.distances
-            assert sorted(calls) == list(range(count))
+            assert sorted(calls + every[0]) == list(range(count)) and len(every) == 1
+            assert all(deferred.geometry_data.activeCollisionPairs)  # switched on again
             np.testing.assert_allclose(distances, eager.distances, rtol=0, atol=1e-12)
             np.testing.assert_array_equal(distances[asked], eager.distances[asked])
             deferred.compute_distances_of(asked)
-            assert len(calls) == count
+            assert len(deferred.distance_results) == count  # read again: nothing pending
+            assert len(calls) == asked.size and len(every) == 1
     deferred.defer_distances(False)  # back to computing every pair at each update
     deferred.update(q)
     assert not deferred.distances_deferred
@@ -293,3 +302,24 @@ def test_deferred_distances_are_computed_on_request_once_per_update(monkeypatch)
 def test_defer_distances_needs_geometry(box_system):
     with pytest.raises(hqp.ConfigurationError, match="defer_distances"):
         hqp.Configuration(box_system.model).defer_distances()
+
+
+def test_deferred_distances_keep_the_chosen_pairs():
+    """Pairs the configuration does not compute stay so (NaN), asked for or not."""
+    system = rm.arms_and_box(2)
+    rm.add_collision_pairs(system.geometry_model, rm.BOX_SYSTEM_PAIRS)
+    model, geometry = system.model, system.geometry_model
+    chosen = [0, 2]
+    eager = hqp.Configuration(model, system.q0, geometry_model=geometry, collision_pairs=chosen)
+    deferred = hqp.Configuration(model, system.q0, geometry_model=geometry,
+                                 collision_pairs=chosen)
+    deferred.defer_distances()
+    q = pin.integrate(model, system.q0, 0.1 * np.ones(model.nv))
+    eager.update(q)
+    deferred.update(q)
+    deferred.compute_distances_of(np.array([1, 2], dtype=np.intp))  # 1 is not computed
+    np.testing.assert_array_equal(deferred.computed_pairs, eager.computed_pairs)
+    np.testing.assert_array_equal(list(deferred.geometry_data.activeCollisionPairs),
+                                  eager.computed_pairs)
+    np.testing.assert_array_equal(deferred.distances, eager.distances)  # NaN where not chosen
+    assert np.isnan(deferred.distances[1])
