@@ -8,7 +8,8 @@ configuration into such rows; :func:`solve_ik` solves one IK step from task
 objects and :func:`integrate` takes it.
 """
 
-from hqp.configuration import Configuration, add_obstacle
+from hqp.collision_geometry import add_obstacle
+from hqp.configuration import Configuration
 from hqp.exceptions import (
     ConfigurationError,
     HQPError,

@@ -21,6 +21,13 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from hqp import _checks
+from hqp.collision_geometry import (  # add_obstacle: re-exported, it was defined here
+    add_obstacle,  # noqa: F401
+    checked_geometry_data,
+    compute_remaining,
+    compute_requested,
+    enabled_pairs,
+)
 from hqp.exceptions import ConfigurationError
 
 if TYPE_CHECKING:
@@ -95,14 +102,14 @@ class Configuration:
         self.model = model
         self.data = model.createData() if data is None else data
         self.geometry_model = geometry_model
-        self.geometry_data = _geometry_data(geometry_model, geometry_data)
+        self.geometry_data = checked_geometry_data(geometry_model, geometry_data)
         self._results: list[coal.DistanceResult] = (
             [] if self.geometry_data is None else list(self.geometry_data.distanceResults)
         )
         self._deferred = False  # defer_distances(): coal runs per pair, on request
         self._pending = False  # some computed pairs' results are not of this update yet
         self._fresh = np.zeros(len(self._results), dtype=bool)  # of this update (deferred)
-        self._enabled_pairs = _enabled_pairs(geometry_model)  # pairs computeDistances runs
+        self._enabled_pairs = enabled_pairs(geometry_model)  # pairs computeDistances runs
         self._computed_pairs = self._read_active_pairs()
         if collision_pairs is not None:
             self._select_pairs(collision_pairs)
@@ -235,16 +242,11 @@ class Configuration:
     def defer_distances(self, defer: bool = True) -> None:
         """Compute the distances on request instead of at each :meth:`update`.
 
-        A deferring configuration runs coal only for the pairs asked for with
-        :meth:`compute_distances_of` (a collision task's broad phase asks for the few
-        pairs near its influence distance), and for every pair once
-        :attr:`distance_results` or :attr:`distances` are read. Each pair is computed at
-        most once per update, in pair order within a request, so its results are coal's
-        for the same request; but pinocchio warm-starts coal's GJK from a pair's previous
-        result (``enable_cached_gjk_guess``), so a pair skipped at some updates can differ
-        in its last bits from the same pair computed at every update until its warm start
-        catches up (callers keep a band of pairs computed before they matter).
-        ``geometry_data.distanceResults`` read directly may then be stale.
+        Coal then runs for the pairs asked for with :meth:`compute_distances_of` (a
+        collision task's near pairs), and for the others once :attr:`distance_results` or
+        :attr:`distances` are read, each pair at most once per update (see
+        :mod:`hqp.collision_geometry` on coal's warm start). ``geometry_data.distanceResults``
+        read directly may be stale.
 
         Args:
             defer: Whether to defer (``False`` computes what is pending and stops).
@@ -266,10 +268,8 @@ class Configuration:
     def compute_distances_of(self, pairs: npt.NDArray[np.intp]) -> list[coal.DistanceResult]:
         """Make the results of ``pairs`` those of this update; every pair's result, as a list.
 
-        Without :meth:`defer_distances` (or once every pair is computed) nothing is
-        computed; otherwise coal runs for each of ``pairs`` not yet computed at this
-        update. Only the results of ``pairs`` (and of pairs computed earlier at this
-        update) are current in the list returned.
+        Coal runs for those of ``pairs`` this (deferred) update has not computed; only
+        their results, and those computed earlier at this update, are current in the list.
 
         Args:
             pairs: Indices into ``geometry_model.collisionPairs`` among the
@@ -279,30 +279,14 @@ class Configuration:
             The list of every pair's ``coal.DistanceResult`` (as :attr:`distance_results`).
         """
         if self._pending:
-            fresh = self._fresh
-            geometry_model, geometry_data = self.geometry_model, self.geometry_data
-            computable = self._computable  # what pin.computeDistances would compute
-            for k in pairs.tolist():
-                if not fresh[k] and computable[k]:
-                    pin.computeDistance(geometry_model, geometry_data, k)
-                    fresh[k] = True
+            compute_requested(
+                self.geometry_model, self.geometry_data, pairs, self._fresh, self._computable
+            )
         return self._results
 
     def _compute_pending(self) -> None:
         """Compute the pairs ``pin.computeDistances`` would that this update has not."""
-        geometry_data = self.geometry_data
-        # Once each: a second coal call would move a pair's warm start. The pairs computed
-        # already are switched off for pinocchio's loop, then on again (they are active
-        # pairs: compute_distances_of computes no other).
-        done = np.flatnonzero(self._fresh).tolist()
-        for k in done:
-            geometry_data.deactivateCollisionPair(k)
-        try:
-            pin.computeDistances(self.geometry_model, geometry_data)
-        finally:
-            for k in done:
-                geometry_data.activateCollisionPair(k)
-        self._fresh.fill(True)
+        compute_remaining(self.geometry_model, self.geometry_data, self._fresh)
         self._pending = False
 
     @property
@@ -495,87 +479,3 @@ class Configuration:
                 "Configuration(model, q, geometry_model=...)"
             )
         return self.geometry_model, self.geometry_data
-
-
-def _enabled_pairs(geometry_model: pin.GeometryModel | None) -> npt.NDArray[np.bool_]:
-    """The pairs ``pin.computeDistances`` computes when active: neither geometry disabled."""
-    if geometry_model is None:
-        return np.zeros(0, dtype=bool)
-    disabled = [g.disableCollision for g in geometry_model.geometryObjects]
-    return np.array(
-        [not (disabled[p.first] or disabled[p.second]) for p in geometry_model.collisionPairs],
-        dtype=bool,
-    )
-
-
-def _geometry_data(
-    geometry_model: pin.GeometryModel | None, geometry_data: pin.GeometryData | None
-) -> pin.GeometryData | None:
-    """The given geometry data, or new data of ``geometry_model``, checked against it."""
-    if geometry_model is None:
-        if geometry_data is not None:
-            raise ConfigurationError(
-                "Configuration: geometry_data was given without geometry_model"
-            )
-        return None
-    if geometry_data is None:
-        return pin.GeometryData(geometry_model)
-    if len(geometry_data.distanceResults) != len(geometry_model.collisionPairs):
-        raise ConfigurationError(
-            f"Configuration: geometry_data holds {len(geometry_data.distanceResults)} "
-            f"distance results but geometry_model has {len(geometry_model.collisionPairs)} "
-            "collision pairs; create the GeometryData after adding the pairs"
-        )
-    return geometry_data
-
-
-def add_obstacle(
-    geometry_model: pin.GeometryModel,
-    name: str,
-    geometry: coal.CollisionGeometry,
-    placement: pin.SE3,
-    collide_with: Sequence[str] | None = None,
-) -> list[tuple[str, str]]:
-    """Add a static obstacle to a geometry model, with a collision pair per robot geometry.
-
-    Call it before creating the :class:`Configuration` (its geometry data must
-    be created after the pairs exist). The returned pairs are what a
-    collision task and ``Configuration(..., collision_pairs=...)`` take.
-
-    Args:
-        geometry_model: The robot's geometry model, changed in place.
-        name: Name of the new geometry, not yet used.
-        geometry: Its coal shape (``coal.Sphere(0.1)``, ``coal.Box(x, y, z)``
-            with full sides, ``coal.Capsule(radius, length)``).
-        placement: Its placement in the world, a ``pin.SE3`` or a 4x4
-            homogeneous matrix.
-        collide_with: Names of the geometries it may touch; every geometry
-            that moves (not on the universe) if ``None``.
-
-    Returns:
-        The new pairs ``(geometry, name)``, in the order of ``collide_with``.
-
-    Raises:
-        ConfigurationError: The name is taken, a geometry in ``collide_with``
-            does not exist, or the placement is not a rigid transform.
-    """
-    if geometry_model.existGeometryName(name):
-        raise ConfigurationError(f"add_obstacle: the geometry model already has a {name!r}")
-    transform = _checks.rigid_transform(placement, f"add_obstacle {name!r}: placement",
-                                        ConfigurationError)
-    if collide_with is None:
-        collide_with = [g.name for g in geometry_model.geometryObjects if g.parentJoint != 0]
-    for other in collide_with:
-        if not geometry_model.existGeometryName(other):
-            raise ConfigurationError(
-                f"add_obstacle {name!r}: collide_with holds {other!r}, not a geometry of the "
-                f"geometry model ({geometry_model.ngeoms} geometries)"
-            )
-    obstacle = geometry_model.addGeometryObject(pin.GeometryObject(name, 0, transform, geometry))
-    pairs = []
-    for other in collide_with:
-        geometry_model.addCollisionPair(
-            pin.CollisionPair(geometry_model.getGeometryId(other), obstacle)
-        )
-        pairs.append((other, name))
-    return pairs

@@ -49,13 +49,11 @@ _CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
 _NO_PAIRS = np.zeros(0, dtype=np.intp)
 
 WARM_START_BAND = 0.05
-"""[m] The broad phase reads the pairs whose bound is below ``d_i`` plus this (and
-:data:`~hqp.tasks._pair_geometry.MARGIN`). On a configuration that defers its distances
-(:meth:`hqp.Configuration.defer_distances`) only those are computed: a pair is then computed
-at every update for at least this much approach before its distance can be below ``d_i``
-(a row, or the smallest distance), so that coal's warm start (pinocchio's cached GJK guess
-of the pair's previous call) has caught up with that of a pair computed at every update;
-the rows and minima read are the same either way (the pairs in the band are beyond ``d_i``)."""
+"""[m] The broad phase reads the pairs whose bound is below ``d_i`` plus this (plus
+``MARGIN``); a configuration that defers its distances computes only those. A pair is so
+computed at every update for this much approach before its distance can be below ``d_i``
+(a row, a minimum): its coal warm start (:mod:`hqp.collision_geometry`) has caught up with
+an every-update one. The pairs in the band are beyond ``d_i``: the same rows and minima."""
 
 
 class PairDistanceTask(InequalityTask):
@@ -147,8 +145,7 @@ class PairDistanceTask(InequalityTask):
     def _results(self, configuration: Configuration, current: bool = True) -> list:
         """The distance results of the task's pairs, once the configuration is checked.
 
-        ``current=False``: as they are, without computing the pairs a configuration that
-        defers its distances has not computed yet (the caller asks for those it reads).
+        ``current=False``: as they are (a deferring configuration's: see _near_distances).
         """
         self._check_model(configuration)
         if configuration.geometry_model is not self._accepted_geometry:
