@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.optimize
 from hqp_reference import reference_cascade
 from hypothesis import given
 from test_hqp_solvers import HYPOTHESIS, data_scale, integer_stacks, mixed_stack, residuals_at
 
 import hqp
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
-from hqp.solvers._kernels import svd_step
+from hqp.solvers._kernels import active_set_kkt, degenerate_vertex_kkt, svd_step
 from hqp.solvers.active_set import (
     ActiveSet,
+    _proximal_weight,
     equality_qp,
     equality_qp_reference,
     solve_on_active_set,
@@ -80,6 +82,57 @@ def test_kkt_kernel_is_the_reference_bit_for_bit(seed):
         if compiled is not None:
             assert np.array_equal(compiled, reference)
     assert passed > 10 and failed > 10  # both outcomes of the test were exercised
+
+
+def degenerate_vertex_problem(rng: np.random.Generator):
+    """A level QP whose optimum is a degenerate vertex: more rows active there than variables.
+
+    The rows listed active pass through the optimum ``y`` (some with ``l = u``),
+    the multipliers (some zero) have the right signs, so the listed set is an
+    optimal active set; whether the first KKT solve passes, or the nnls step
+    must pick the rows, depends on the draw.
+    """
+    ny = int(rng.integers(2, 8))
+    active, inactive = ny + int(rng.integers(1, 5)), int(rng.integers(0, 4))
+    B = rng.standard_normal((ny, int(rng.integers(0, ny + 1))))
+    H = B @ B.T
+    y = rng.standard_normal(ny)
+    C = rng.standard_normal((active + inactive, ny))
+    Cy = C @ y
+    lower, upper = Cy - rng.uniform(0.1, 1, Cy.size), Cy + rng.uniform(0.1, 1, Cy.size)
+    up = np.sort(rng.permutation(active)[: active // 2])
+    low = np.setdiff1d(np.arange(active), up)
+    upper[up], lower[low] = Cy[up], Cy[low]
+    fixed = np.flatnonzero(rng.random(active) < 0.15)
+    lower[fixed] = upper[fixed] = Cy[fixed]
+    mu = np.zeros(Cy.size)
+    mu[up], mu[low] = rng.uniform(0, 1, up.size), -rng.uniform(0, 1, low.size)
+    mu[rng.random(Cy.size) < 0.3] = 0.0
+    problem = LevelQP(H, -(H @ y + C.T @ mu), C, lower, upper, None)
+    return problem, ActiveSet(up, low, Cy.size), rng.standard_normal(ny)
+
+
+def test_the_degenerate_vertex_kernel_is_the_reference_bit_for_bit():
+    """The nnls step in a kernel (the warm kernel's) against the pure-Python reference."""
+    rng = np.random.default_rng(0)
+    steps = {True: 0, False: 0}  # the nnls step's outcomes
+    for _ in range(200):
+        problem, active, center = degenerate_vertex_problem(rng)
+        H, g, C, lower, upper, _ = problem
+        delta = _proximal_weight(H)
+        status, y, held = active_set_kkt(
+            H, g, C, lower, upper, active.upper, active.lower, center, 1e-8, delta
+        )
+        if status == 0 and held > g.size:  # where the reference takes the nnls step
+            status, y = degenerate_vertex_kkt(
+                H, g, C, lower, upper, active.upper, active.lower, y, center, 1e-8, delta
+            )
+            steps[status == 1] += 1
+        reference = solve_on_active_set(problem, active, center, 1e-8, compiled=False)
+        assert (status == 1) == (reference is not None)
+        if reference is not None:
+            assert np.array_equal(y, reference)
+    assert steps[True] > 50 and steps[False] > 3  # both outcomes of the step were exercised
 
 
 def test_kkt_kernel_reports_a_singular_system_as_the_reference():
@@ -268,6 +321,44 @@ def test_the_one_call_warm_path_is_the_python_cascade_bit_for_bit(seed, monkeypa
                                        rtol=tol, atol=tol)
     assert sum(answered) >= 5  # the one-call path answered (and kept its state right)
     assert len(answered) > sum(answered)  # and gave some up to the Python path
+
+
+def test_the_one_call_path_takes_the_nnls_step_at_degenerate_vertices_bit_for_bit(monkeypatch):
+    """n = 14 paper stacks: about half the solves meet a degenerate vertex, in the kernel."""
+    from hqp.solvers import _warm_kernel
+
+    in_kernel = [False]
+    calls = []  # per nnls call: whether the kernel made it
+    kernel, nnls = _warm_kernel.warm_solve, scipy.optimize.nnls
+
+    def warm_solve(*args):
+        in_kernel[0] = True
+        try:
+            return kernel(*args)
+        finally:
+            in_kernel[0] = False
+
+    def counted_nnls(*args, **kwargs):
+        calls.append(in_kernel[0])
+        return nnls(*args, **kwargs)
+
+    monkeypatch.setattr(_warm_kernel, "warm_solve", warm_solve)
+    monkeypatch.setattr(scipy.optimize, "nnls", counted_nnls)
+    compiled = hqp.make_solver("proxsuite")
+    python = hqp.make_solver("proxsuite", compiled=False)
+    answered_with_nnls = 0
+    for stack in paper_shaped_stacks(14, 60, seed=14):
+        calls.clear()
+        a = compiled.solve(stack)
+        kernel_calls = sum(calls)
+        b = python.solve(stack)
+        # the kernel answered (the Python path did not redo it) after its own nnls step
+        answered_with_nnls += kernel_calls > 0 and len(calls) == 2 * kernel_calls
+        assert np.array_equal(a.x, b.x)
+        assert a.levels == b.levels and a.status == b.status
+        assert a.extras["reused_active_sets"] == b.extras["reused_active_sets"]
+        assert a.extras["backend_qps"] == b.extras["backend_qps"]
+    assert answered_with_nnls > 15
 
 
 def structure_changing_stacks():

@@ -12,9 +12,11 @@ of the same orientation (BLAS results do not depend on the leading
 dimension), so its point is the Python path's bit for bit
 (``tests/test_cascade_kernels.py`` checks it).
 
-It answers only where every QP is settled by a remembered active set: a QP
-that needs the backend, a degenerate vertex (non-negative least squares), a
-level that freezes violated rows (numpy's SVD) give up (status 0) before
+It answers only where every QP is settled by a remembered active set (at a
+degenerate vertex, after the reference's non-negative least squares step,
+:func:`~hqp.solvers._kernels.degenerate_vertex_kkt`, which calls scipy's
+``nnls`` itself): a QP that needs the backend, a level that freezes violated
+rows (numpy's SVD), an ``nnls`` that raises give up (status 0) before
 anything persistent changed, and the cascade redoes the solve in Python.
 """
 
@@ -31,6 +33,7 @@ from hqp.solvers._kernels import (
     _maximum,
     _minimum,
     active_set_kkt,
+    degenerate_vertex_kkt,
     frozen_intervals,
     include_point,
     rows_admit,
@@ -71,7 +74,7 @@ def _reuse(
 
     Returns:
         ``(used, y)``: 0 the slot's own set passed, 1 the tie-break's, -1
-        neither (or one needs the degenerate-vertex step: the Python path's).
+        neither (or ``nnls`` raised in the degenerate-vertex step).
     """
     count = tie + 1
     set_rows, set_alias = sets[:count], sets[count : 2 * count]
@@ -93,8 +96,16 @@ def _reuse(
         )
         if status == 1:
             return choice, y
-        if status >= 0 and held > g.size:  # the reference's nnls step: not here
-            return -1, y
+        if status >= 0 and held > g.size:  # a degenerate vertex: the reference's nnls step
+            up_rows = up_idx[up_ptr[source] : up_ptr[source + 1]]
+            low_rows = low_idx[low_ptr[source] : low_ptr[source + 1]]
+            status, y = degenerate_vertex_kkt(
+                H, g, C, lower, upper, up_rows, low_rows, y, center, tol, delta
+            )
+            if status == 1:
+                return choice, y
+            if status == -2:  # nnls raised: the reference's to raise
+                return -1, y
     return -1, np.zeros(0)
 
 
