@@ -191,12 +191,6 @@ def _packaged(
     solver: str,
     extras: dict[str, Any],
 ) -> Solution:
-    return Solution(
-        x=x,
-        levels=levels,
-        status=Status.OPTIMAL if met else Status.RESIDUAL,
-        solve_time=solve_time,
-        solver=solver,
-        bound_violation=bound_violation(stack, x),
-        extras=extras,
-    )
+    # Positional: a frozen dataclass's keyword call costs about 1 us more per solve.
+    status = Status.OPTIMAL if met else Status.RESIDUAL
+    return Solution(x, levels, status, solve_time, solver, bound_violation(stack, x), extras)

@@ -296,7 +296,7 @@ def count_kernel_answers(monkeypatch) -> list:
 
     def counted(*args):
         out = kernel(*args)
-        answered.append(out[0])
+        answered.append(int(out.size > 0))  # an empty answer: it gave up
         return out
 
     monkeypatch.setattr(_warm_kernel, "warm_solve", counted)

@@ -119,6 +119,7 @@ def warm_solve(
     rtol: float,
     tol: float,
     margin: float,
+    counts: np.ndarray,
 ):
     """A cascade solve (no damping, no regularisation) if every QP's remembered set passes.
 
@@ -134,18 +135,20 @@ def warm_solve(
         rtol: The cascade's rank tolerance.
         tol: Its feasibility tolerance.
         margin: Its freeze margin.
+        counts: Written (int64, shape (3 L + 5,)): per slot (levels, then the
+            tie-break) what it came to (``kinds``), then per slot which set
+            passed (0 its own, 1 the tie-break's, -1 no QP), then the slack
+            offsets (shape (L + 2,)), then the freedom left. An output
+            argument, like the answer's single array, because every array a
+            kernel returns costs a boxing (about 1.7 us).
 
     Returns:
-        ``(status, solution, counts, warm)``: status 1 when solved (0: redo in
-        Python); ``solution`` holds ``x`` (shape (n,)), then each level's
-        equality residual, then its inequality violation, then its scale
-        (:func:`hqp.solution._level_result_and_scale`); ``counts`` holds per
-        slot (levels, then the tie-break) what it came to (``kinds``), then
-        per slot which set passed (0 its own, 1 the tie-break's, -1 no QP),
-        then the slack offsets (shape (L + 2,)), then the freedom left;
-        ``warm`` holds the slots' warm-start points (shape (L + 1, n), row by
-        row), then the levels' slacks (level ``k``'s at the offsets ``k``,
-        ``k + 1``).
+        ``values``, empty where the kernel gave up (redo in Python); else
+        ``x`` (shape (n,)), then each level's equality residual, then its
+        inequality violation, then its scale
+        (:func:`hqp.solution._level_result_and_scale`), then the slots'
+        warm-start points (shape (L + 1, n), row by row), then the levels'
+        slacks (level ``k``'s at the offsets ``k``, ``k + 1`` of ``counts``).
     """
     n = rows.shape[1]
     levels = shape.shape[0]
@@ -155,10 +158,11 @@ def warm_solve(
         a_ptr[k + 1] = a_ptr[k] + shape[k, 0]
         c_ptr[k + 1] = c_ptr[k] + shape[k, 1]
     m_a, m_c = a_ptr[levels], c_ptr[levels]
-    counts = np.zeros(3 * levels + 5, np.int64)
+    counts[:] = 0
     counts[levels + 1 : 2 * levels + 2] = -1  # used
-    warm = np.zeros((levels + 1) * n + m_c)
-    failed = (0, np.zeros(0), counts, warm)
+    # The answer: x, the residuals (3 per level), then the warm starts.
+    values = np.zeros(n + 3 * levels + (levels + 1) * n + m_c)
+    warm = values[n + 3 * levels :]
     # The frozen rows, preallocated: the hard bounds' first.
     m = bound_rows
     D_buf = np.empty((m + m_c, n))
@@ -187,13 +191,14 @@ def warm_solve(
         ok, x, Z = _solve_level(k, level, x, Z, state, frozen, counts, warm, sets, levels,
                                 rtol, tol, margin)
         if not ok:
-            return failed
+            return np.zeros(0)
     counts[3 * levels + 3] = counts[3 * levels + 2]
     ok, x = _tie_break(x, Z, state, frozen, counts, warm, sets, levels, tol)
     if not ok:
-        return failed
+        return np.zeros(0)
     counts[-1] = state[1]
-    return (1, _solution(x, rows, vectors, a_ptr, c_ptr, m_a, m_c), counts, warm)
+    _solution(values[: n + 3 * levels], x, rows, vectors, a_ptr, c_ptr, m_a, m_c)
+    return values
 
 
 @numba.njit(cache=True)
@@ -341,10 +346,9 @@ def _tie_break(x, Z, state, frozen, counts, warm, sets, levels, tol):
 
 
 @numba.njit(cache=True)
-def _solution(x, rows, vectors, a_ptr, c_ptr, m_a, m_c):
-    """``x``, then the levels' residuals (``hqp.solution._level_result_and_scale``)."""
+def _solution(solution, x, rows, vectors, a_ptr, c_ptr, m_a, m_c):
+    """Write ``x``, then the levels' residuals (``hqp.solution._level_result_and_scale``)."""
     n, levels = x.size, a_ptr.size - 1
-    solution = np.zeros(n + 3 * levels)
     solution[:n] = x
     residuals = solution[n:].reshape((3, levels))  # equality, inequality, scale
     x_norm = _norm_of(x)
@@ -364,4 +368,3 @@ def _solution(x, rows, vectors, a_ptr, c_ptr, m_a, m_c):
                 v[i] = y[i] - _minimum(_maximum(y[i], lower[i]), upper[i])
             residuals[1, k] = _norm_of(v)
             residuals[2, k] += _norm_of(C) * x_norm + _norm_of(y - v)
-    return solution

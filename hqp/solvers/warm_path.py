@@ -46,11 +46,12 @@ class OneCallPath:
         self._options = options
         self._active = active
         self._previous = previous
-        # The last solves' outputs, not yet written into previous: (slots
-        # written as bits of slot + 1, n, outputs).
-        self._pending: list[tuple[int, int, tuple[Any, ...]]] = []
+        # The last solves' warm starts, not yet written into previous: (slots
+        # written as bits of slot + 1, n, the kernel's counts, its warm starts).
+        self._pending: list[tuple[int, int, list[int], Array]] = []
         self._pending_slots = 0
         self._arguments = KernelArgumentBuffers()
+        self._counts = np.zeros(0, np.int64)  # the kernel's counts (output argument)
         # What each kernel outcome means (_record_of's answers, by outcome).
         self._records: dict[tuple[int, ...], tuple[Any, ...]] = {}
 
@@ -72,22 +73,25 @@ class OneCallPath:
             return None
         count = len(stack.levels)
         opt = self._options
+        counts = self._counts
+        if counts.size != 3 * count + 5:
+            counts = self._counts = np.zeros(3 * count + 5, np.int64)
         try:
-            out = _warm_kernel.warm_solve(
+            values = _warm_kernel.warm_solve(
                 *arguments,
                 self._active.packed(count),
                 opt.rank_tolerance,
                 opt.feasibility_tolerance,
                 opt.freeze_margin,
+                counts,
             )
         except np.linalg.LinAlgError:  # an SVD did not converge: the Python path's fallback
             return None
-        status, values, counts, _ = out
-        if not status:
+        if not values.size:
             return None
         n = stack.n
         counts = counts.tolist()
-        reused, skipped = self._record(counts, count, n, out)
+        reused, skipped = self._record(counts, count, n, values[n + 3 * count :])
         extras = {
             "backend_qps": (),
             "reused_active_sets": reused,
@@ -100,7 +104,7 @@ class OneCallPath:
         return solution_of_residuals(
             stack,
             values[:n],
-            values[n:].reshape(3, count).tolist(),
+            values[n : n + 3 * count].reshape(3, count).tolist(),
             solve_time=time.perf_counter() - start,
             solver=self._name,
             tolerance=opt.residual_tolerance,
@@ -108,7 +112,7 @@ class OneCallPath:
         )
 
     def _record(
-        self, counts: list[int], count: int, n: int, out: tuple[Any, ...]
+        self, counts: list[int], count: int, n: int, warm: Array
     ) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """Keep what the kernel's solve changed: active sets, warm starts; extras' slot lists."""
         outcome = tuple(counts[: 2 * count + 2])  # per slot its kind, then the set it used
@@ -120,25 +124,24 @@ class OneCallPath:
         reused, skipped, adopted, written = record
         for key in adopted:
             self._active.adopt(key, TIE_BREAK_SLOT)
-        self._keep(written, n, out)
+        self._keep(written, n, counts, warm)
         return reused, skipped
 
-    def _keep(self, written: int, n: int, out: tuple[Any, ...]) -> None:
+    def _keep(self, written: int, n: int, counts: list[int], warm: Array) -> None:
         """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
         if written & self._pending_slots == self._pending_slots:
             self._pending.clear()  # every slot they wrote is written again
             self._pending_slots = 0
         elif len(self._pending) >= 16:
             self.flush()
-        self._pending.append((written, n, out))
+        self._pending.append((written, n, counts, warm))
         self._pending_slots |= written
 
     def flush(self) -> None:
         """Write the queued warm-start points into ``_previous`` (oldest first)."""
-        for written, n, out in self._pending:
-            counts, warm = out[2], out[3]
-            count = (counts.size - 5) // 3
-            slack_ptr = counts[2 * count + 2 :] + (count + 1) * n
+        for written, n, counts, warm in self._pending:
+            count = (len(counts) - 5) // 3
+            slack_ptr = [offset + (count + 1) * n for offset in counts[2 * count + 2 :]]
             for row in range(count + 1):
                 key = TIE_BREAK_SLOT if row == count else row
                 if written >> (key + 1) & 1:
