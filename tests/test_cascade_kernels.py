@@ -16,7 +16,8 @@ from test_hqp_solvers import HYPOTHESIS, data_scale, integer_stacks, mixed_stack
 
 import hqp
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
-from hqp.solvers._kernels import active_set_kkt, degenerate_vertex_kkt, svd_step
+from hqp.solvers._kernels import active_set_kkt, svd_step
+from hqp.solvers._warm_kernel import degenerate_vertex_kkt
 from hqp.solvers.active_set import (
     ActiveSet,
     _proximal_weight,

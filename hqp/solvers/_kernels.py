@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-import scipy.optimize
 from numba import types
 
 from hqp._compiled import lapack_routine
@@ -392,78 +391,6 @@ def active_set_kkt(
             n_equal += 1
     status, y, _ = kkt_solve(H, g, C, lower, upper, up, low, equal, center, tol, delta)
     return status, y, up.size + low.size + equal.size
-
-
-def _nnls_multipliers(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
-    """``scipy.optimize.nnls(A, b)``'s solution, and whether it raised (object mode, Python).
-
-    The reference's very call, so that its answer is the reference's; any
-    exception (an iteration limit) is reported, for the caller to leave the
-    solve to the reference, which raises it.
-    """
-    try:
-        return scipy.optimize.nnls(A, b)[0], False
-    except Exception:  # noqa: BLE001 -- the reference redoes the call and raises it
-        return np.zeros(A.shape[1]), True
-
-
-@numba.njit(cache=True)
-def degenerate_vertex_kkt(
-    H: np.ndarray,
-    g: np.ndarray,
-    C: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    upper_rows: np.ndarray,
-    lower_rows: np.ndarray,
-    y: np.ndarray,
-    center: np.ndarray,
-    tol: float,
-    delta: float,
-) -> tuple[int, np.ndarray]:
-    """:func:`~hqp.solvers.active_set.solve_on_active_set`'s degenerate-vertex step.
-
-    After :func:`active_set_kkt` failed the test with more rows held than
-    variables: sign-consistent multipliers by non-negative least squares
-    (scipy's ``nnls``, called in object mode, the reference's call), then
-    :func:`kkt_solve` on the rows they use. The arguments are
-    :func:`active_set_kkt`'s, with ``y`` its point.
-
-    Returns:
-        ``(status, y)``: :func:`kkt_solve`'s status and point, or status -2
-        where ``nnls`` raised (the reference raises it).
-    """
-    up = _unfixed(upper_rows, lower, upper)
-    low = _unfixed(lower_rows, lower, upper)
-    n_up, n_low = up.size, low.size
-    equal = np.flatnonzero(lower == upper)
-    n_eq = equal.size
-    gradient = _matvec(H, y) + g
-    signed = np.empty((n_up + n_low + 2 * n_eq, g.size))
-    for i in range(n_up):
-        signed[i] = C[up[i]]
-    for i in range(n_low):
-        signed[n_up + i] = -C[low[i]]
-    for i in range(n_eq):
-        signed[n_up + n_low + i] = C[equal[i]]
-        signed[n_up + n_low + n_eq + i] = -C[equal[i]]
-    signed_t, rhs = signed.T, -gradient
-    with numba.objmode(nu="float64[:]", failed="boolean"):
-        nu, failed = _nnls_multipliers(signed_t, rhs)
-    if failed:
-        return -2, y
-    largest = 0.0  # nu.max(initial=0.0), NaN propagating as numpy's does
-    for value in nu:
-        if np.isnan(value):
-            largest = value
-            break
-        if value > largest:
-            largest = value
-    threshold = 1e-9 * (1.0 + largest)
-    used = nu > threshold
-    kept_up, kept_low = up[used[:n_up]], low[used[n_up : n_up + n_low]]
-    status, y, _ = kkt_solve(H, g, C, lower, upper, kept_up, kept_low, equal, center, tol, delta)
-    return status, y
 
 
 @numba.njit(cache=True)

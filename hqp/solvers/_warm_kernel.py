@@ -14,7 +14,7 @@ dimension), so its point is the Python path's bit for bit
 
 It answers only where every QP is settled by a remembered active set (at a
 degenerate vertex, after the reference's non-negative least squares step,
-:func:`~hqp.solvers._kernels.degenerate_vertex_kkt`, which calls scipy's
+:func:`degenerate_vertex_kkt`, which calls scipy's
 ``nnls`` itself): a QP that needs the backend, a level that freezes violated
 rows (numpy's SVD), an ``nnls`` that raises give up (status 0) before
 anything persistent changed, and the cascade redoes the solve in Python.
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+import scipy.optimize
 
 from hqp._compiled import drop_stale_cache
 from hqp.solvers import _kernels, _step_kernels
@@ -32,10 +33,11 @@ from hqp.solvers._kernels import (
     _matvec_transposed,
     _maximum,
     _minimum,
+    _unfixed,
     active_set_kkt,
-    degenerate_vertex_kkt,
     frozen_intervals,
     include_point,
+    kkt_solve,
     rows_admit,
     svd_step,
 )
@@ -53,6 +55,78 @@ drop_stale_cache(__file__, _kernels.__file__, _step_kernels.__file__)
 
 # What a level came to (``kinds`` of :func:`warm_solve`).
 NO_TASKS, SKIPPED, CLOSED_FORM, REUSED = 0, 1, 2, 3
+
+
+def _nnls_multipliers(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``scipy.optimize.nnls(A, b)``'s solution, and whether it raised (object mode, Python).
+
+    The reference's very call, so that its answer is the reference's; any
+    exception (an iteration limit) is reported, for the caller to leave the
+    solve to the reference, which raises it.
+    """
+    try:
+        return scipy.optimize.nnls(A, b)[0], False
+    except Exception:  # noqa: BLE001 -- the reference redoes the call and raises it
+        return np.zeros(A.shape[1]), True
+
+
+@numba.njit(cache=True)
+def degenerate_vertex_kkt(
+    H: np.ndarray,
+    g: np.ndarray,
+    C: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    upper_rows: np.ndarray,
+    lower_rows: np.ndarray,
+    y: np.ndarray,
+    center: np.ndarray,
+    tol: float,
+    delta: float,
+) -> tuple[int, np.ndarray]:
+    """:func:`~hqp.solvers.active_set.solve_on_active_set`'s degenerate-vertex step.
+
+    After :func:`active_set_kkt` failed the test with more rows held than
+    variables: sign-consistent multipliers by non-negative least squares
+    (scipy's ``nnls``, called in object mode, the reference's call), then
+    :func:`kkt_solve` on the rows they use. The arguments are
+    :func:`active_set_kkt`'s, with ``y`` its point.
+
+    Returns:
+        ``(status, y)``: :func:`kkt_solve`'s status and point, or status -2
+        where ``nnls`` raised (the reference raises it).
+    """
+    up = _unfixed(upper_rows, lower, upper)
+    low = _unfixed(lower_rows, lower, upper)
+    n_up, n_low = up.size, low.size
+    equal = np.flatnonzero(lower == upper)
+    n_eq = equal.size
+    gradient = _matvec(H, y) + g
+    signed = np.empty((n_up + n_low + 2 * n_eq, g.size))
+    for i in range(n_up):
+        signed[i] = C[up[i]]
+    for i in range(n_low):
+        signed[n_up + i] = -C[low[i]]
+    for i in range(n_eq):
+        signed[n_up + n_low + i] = C[equal[i]]
+        signed[n_up + n_low + n_eq + i] = -C[equal[i]]
+    signed_t, rhs = signed.T, -gradient
+    with numba.objmode(nu="float64[:]", failed="boolean"):
+        nu, failed = _nnls_multipliers(signed_t, rhs)
+    if failed:
+        return -2, y
+    largest = 0.0  # nu.max(initial=0.0), NaN propagating as numpy's does
+    for value in nu:
+        if np.isnan(value):
+            largest = value
+            break
+        if value > largest:
+            largest = value
+    threshold = 1e-9 * (1.0 + largest)
+    used = nu > threshold
+    kept_up, kept_low = up[used[:n_up]], low[used[n_up : n_up + n_low]]
+    status, y, _ = kkt_solve(H, g, C, lower, upper, kept_up, kept_low, equal, center, tol, delta)
+    return status, y
 
 
 @numba.njit(cache=True)
