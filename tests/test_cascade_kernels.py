@@ -26,7 +26,23 @@ from hqp.solvers.active_set import (
     solve_on_active_set,
 )
 from hqp.solvers.cascade_state import equality_step, full_rank_step, svd_equality_step
-from hqp.solvers.level_qp import LevelQP
+from hqp.solvers import proxsuite_backend
+from hqp.solvers.level_qp import LevelQP, qp_budget
+
+
+@pytest.fixture(autouse=True)
+def untimed_retries(monkeypatch):
+    """No wall-time cut-off of proxsuite's retries in these comparisons.
+
+    A QP that fails is retried on fresh workspaces until one solves or its budget's
+    time is spent (:class:`~hqp.solvers.proxsuite_backend.ProxsuiteBackend`): on a
+    loaded machine the compiled and the Python cascades, solved one after the other, can
+    then stop at different retries and remember different active sets (seen once at
+    load 12). The iteration limits stay.
+    """
+    monkeypatch.setattr(
+        proxsuite_backend, "qp_budget", lambda ny, nc: qp_budget(ny, nc)._replace(seconds=np.inf)
+    )
 
 
 def random_active_set_problem(rng: np.random.Generator, optimal: bool):
