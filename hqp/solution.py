@@ -177,9 +177,13 @@ def solution_of_residuals(
     met = True
     for level, eq, ineq, scale in zip(stack.levels, *residuals, strict=True):
         residual = math.hypot(eq, ineq)
-        results.append(LevelResult(level.name, residual, eq, ineq))
+        # tuple.__new__: the NamedTuple's own __new__ is a Python call on top of it.
+        results.append(_TUPLE_NEW(LevelResult, (level.name, residual, eq, ineq)))
         met = met and residual <= tolerance * scale
     return _packaged(stack, x, tuple(results), met, solve_time, solver, extras)
+
+
+_TUPLE_NEW = tuple.__new__
 
 
 def _packaged(
@@ -191,6 +195,26 @@ def _packaged(
     solver: str,
     extras: dict[str, Any],
 ) -> Solution:
-    # Positional: a frozen dataclass's keyword call costs about 1 us more per solve.
     status = Status.OPTIMAL if met else Status.RESIDUAL
-    return Solution(x, levels, status, solve_time, solver, bound_violation(stack, x), extras)
+    violated = 0.0 if stack.lb is None and stack.ub is None else bound_violation(stack, x)
+    # The frozen dataclass's __init__ sets each field by object.__setattr__ (seven
+    # calls); its instance dict set at once holds the same fields, in field order.
+    solution = _OBJECT_NEW(Solution)
+    _SET_FIELD(
+        solution,
+        "__dict__",
+        {
+            "x": x,
+            "levels": levels,
+            "status": status,
+            "solve_time": solve_time,
+            "solver": solver,
+            "bound_violation": violated,
+            "extras": extras,
+        },
+    )
+    return solution
+
+
+_OBJECT_NEW = object.__new__
+_SET_FIELD = object.__setattr__

@@ -465,3 +465,34 @@ def test_dls_error_gain_per_level():
     np.testing.assert_allclose(x, expected, atol=1e-12)
     with pytest.raises(hqp.SolverOptionError, match="2 entries for a stack of 1 levels"):
         hqp.solve(stack, solver="dls", error_gain=(1.0, 2.0))
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_packaged_solution_is_the_dataclass_constructors(bounded):
+    """make_solution sets the instance dict at once: the same fields and values as __init__."""
+    import dataclasses
+
+    from hqp.solution import Solution, bound_violation, level_result
+
+    rng = np.random.default_rng(3)
+    bounds = {"lb": np.full(4, -0.1), "ub": np.full(4, 0.1)} if bounded else {}
+    stack = hqp.Stack(
+        [hqp.Level([hqp.Equality(rng.standard_normal((2, 4)), rng.standard_normal(2), "e")])],
+        **bounds,
+    )
+    x = rng.standard_normal(4)
+    made = make_solution(stack, x, solve_time=1.5, solver="s", tolerance=1e-9, extras={"k": 1})
+    expected = Solution(
+        made.x,
+        (level_result(stack.levels[0], x),),
+        hqp.Status.RESIDUAL,
+        1.5,
+        "s",
+        bound_violation(stack, x),
+        {"k": 1},
+    )
+    assert list(vars(made)) == [f.name for f in dataclasses.fields(Solution)]
+    assert made == expected and repr(made) == repr(expected)
+    assert (made.bound_violation > 0) == bounded
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.solver = "other"  # type: ignore[misc]
