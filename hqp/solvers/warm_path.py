@@ -260,18 +260,24 @@ def _parts(stack: Stack) -> tuple[list[Array], list[Array], tuple[Any, ...]] | N
     shape: list[int] = [stack.n]
     rows, inequality_rows, b, lower, upper = [], [], [], [], []
     for level in levels:
-        A, C = level.A, level.C
+        A = level.A
+        C = level.C
         if not (A.flags.c_contiguous and C.flags.c_contiguous):
             return None
-        shape += (A.shape[0], C.shape[0], 1 if level.tasks else 0)
-        if A.shape[0]:  # a level without tasks has (0, 0) arrays
+        m = len(A)  # the row counts (both arrays are 2-D); len is the cheaper call
+        p = len(C)
+        shape += (m, p, 1 if level.tasks else 0)
+        if m:  # a level without tasks has (0, 0) arrays
             rows.append(A)
             b.append(level.b)
-        if C.shape[0]:
+        if p:
             inequality_rows.append(C)
             lower.append(level.lower)
             upper.append(level.upper)
-    return rows + inequality_rows, b + lower + upper, tuple(shape)
+    rows += inequality_rows  # in place: no new lists
+    b += lower
+    b += upper
+    return rows, b, tuple(shape)
 
 
 def _layout(stack: Stack, key: tuple[Any, ...]) -> _Layout:
