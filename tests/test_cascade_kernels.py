@@ -16,6 +16,7 @@ from test_hqp_solvers import HYPOTHESIS, data_scale, integer_stacks, mixed_stack
 
 import hqp
 from benchmarks.paper_shaped_stacks import paper_shaped_stacks
+from hqp.solvers import proxsuite_backend
 from hqp.solvers._kernels import active_set_kkt, svd_step
 from hqp.solvers._warm_kernel import degenerate_vertex_kkt
 from hqp.solvers.active_set import (
@@ -26,7 +27,6 @@ from hqp.solvers.active_set import (
     solve_on_active_set,
 )
 from hqp.solvers.cascade_state import equality_step, full_rank_step, svd_equality_step
-from hqp.solvers import proxsuite_backend
 from hqp.solvers.level_qp import LevelQP, qp_budget
 
 
