@@ -142,8 +142,8 @@ def test_readings_are_the_numpy_references(name, request):
 
 @pytest.mark.parametrize("name", ["three_pa10", "two_panda", "wall"])
 def test_the_reader_is_contact_readings(name, request):
-    """ContactReader (the recorder's, buffers reused) gives contact_readings' numbers bit for
-    bit at successive states, and no result aliases a buffer or an earlier result."""
+    """ContactReader.geometry (the recorder's, buffers reused) gives contact_readings' numbers
+    bit for bit at successive states, and no result aliases a buffer or an earlier result."""
     from coop.model.contact_readings import ContactReader
 
     scenario = request.getfixturevalue(name)
@@ -157,15 +157,12 @@ def test_the_reader_is_contact_readings(name, request):
         lam = rng.normal(scale=10.0, size=system.n_contact_rows)
         configuration = system.configuration(q)
         expected = coop.contact_readings(system, configuration, v, lam)
-        readings = reader(configuration, v, lam)
-        for value, reference in zip(readings, expected, strict=True):
-            np.testing.assert_array_equal(value, reference)
         geometry = reader.geometry(configuration, v, lam)
         fields = (expected.tangential_force, expected.gap, expected.tangential_drift,
                   expected.slip_speed)
         for value, reference in zip(geometry, fields, strict=True):
             np.testing.assert_array_equal(value, reference)
-        kept.append((readings, [x.copy() for x in readings]))
-    for readings, copies in kept:  # later calls left earlier results alone
-        for value, copy in zip(readings, copies, strict=True):
+        kept.append((geometry, [x.copy() for x in geometry]))
+    for geometry, copies in kept:  # later calls left earlier results alone
+        for value, copy in zip(geometry, copies, strict=True):
             np.testing.assert_array_equal(value, copy)

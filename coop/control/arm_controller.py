@@ -177,12 +177,9 @@ class ArmController(abc.ABC, Generic[Command]):
         channel = self._channel
         if channel is None:
             channel = self._require_channel("step_in_system")
-        q, v, lam = np.asarray(q, FLOAT64), np.asarray(v, FLOAT64), np.asarray(lam, FLOAT64)
-        q_d, v_d = np.asarray(q_d, FLOAT64), np.asarray(v_d, FLOAT64)
-        lam_d, J = np.asarray(lam_d, FLOAT64), np.asarray(contact_jacobian, FLOAT64)
-        if (q.shape, v.shape, lam.shape, q_d.shape, v_d.shape, lam_d.shape,
-                J.shape) != self._system_shapes:
-            channel.check_system_shapes(self.label, (q, v, lam, q_d, v_d, lam_d, J))
+        q, v, lam, q_d, v_d, lam_d, J = self._system_arrays(
+            channel, q, v, lam, q_d, v_d, lam_d, contact_jacobian
+        )
         if a_d is None:
             command = self._control_in_system(q, v, lam, q_d, v_d, lam_d, J, dt)
         else:
@@ -193,6 +190,30 @@ class ArmController(abc.ABC, Generic[Command]):
             self._diagnose(channel.signals(q, v, lam, J), channel.signals(q_d, v_d, lam_d, J),
                            channel.arm_jacobian(J), dt)
         return command
+
+    def _system_arrays(
+        self,
+        channel: ArmChannel,
+        q: npt.ArrayLike,
+        v: npt.ArrayLike,
+        lam: npt.ArrayLike,
+        q_d: npt.ArrayLike,
+        v_d: npt.ArrayLike,
+        lam_d: npt.ArrayLike,
+        contact_jacobian: npt.ArrayLike,
+    ) -> tuple[Array, Array, Array, Array, Array, Array, Array]:
+        """The whole-system inputs as float64 arrays, of the channel's shapes.
+
+        Raises:
+            ControllerError: A shape is not the channel's (the message names it).
+        """
+        q, v, lam = np.asarray(q, FLOAT64), np.asarray(v, FLOAT64), np.asarray(lam, FLOAT64)
+        q_d, v_d = np.asarray(q_d, FLOAT64), np.asarray(v_d, FLOAT64)
+        lam_d, J = np.asarray(lam_d, FLOAT64), np.asarray(contact_jacobian, FLOAT64)
+        if (q.shape, v.shape, lam.shape, q_d.shape, v_d.shape, lam_d.shape,
+                J.shape) != self._system_shapes:
+            channel.check_system_shapes(self.label, (q, v, lam, q_d, v_d, lam_d, J))
+        return q, v, lam, q_d, v_d, lam_d, J
 
     def torque_into(
         self,

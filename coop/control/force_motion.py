@@ -27,7 +27,6 @@ import numpy as np
 import numpy.typing as npt
 
 from coop._checks import checked_vector, is_positive
-from coop._numerics import FLOAT64
 from coop.control import _force_motion_compiled as compiled
 from coop.control._force_motion_kernel import Memory, Workspace, build_workspace, fused_step
 from coop.control.arm_controller import ArmController
@@ -217,13 +216,10 @@ class ForceMotionController(ArmController[ForceMotionCommand]):
         """
         ws = self._compiled
         if ws is not None and dt.__class__ is float and 0.0 < dt < _INF:
-            q_, v_, lam_ = np.asarray(q, FLOAT64), np.asarray(v, FLOAT64), np.asarray(lam, FLOAT64)
-            q_d_, v_d_ = np.asarray(q_d, FLOAT64), np.asarray(v_d, FLOAT64)
-            lam_d_, J = np.asarray(lam_d, FLOAT64), np.asarray(contact_jacobian, FLOAT64)
-            if (q_.shape, v_.shape, lam_.shape, q_d_.shape, v_d_.shape, lam_d_.shape,
-                    J.shape) == self._system_shapes and self._compiled_step(
-                ws, q_, v_, lam_, q_d_, v_d_, lam_d_, J, dt, ws.out
-            ) == compiled.DONE:
+            arrays = self._system_arrays(
+                self._channel, q, v, lam, q_d, v_d, lam_d, contact_jacobian
+            )  # raises on a shape that is not the channel's, as step_in_system does
+            if self._compiled_step(ws, *arrays, dt, ws.out) == compiled.DONE:
                 tau[ws.v_index] = ws.torque
                 return
         super().torque_into(tau, q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)

@@ -30,7 +30,7 @@ import pinocchio as pin
 
 import hqp
 from coop.model._contact_kernel import contact_geometry
-from coop.model.grasp_forces import ContactForceMaps, contact_force_maps
+from coop.model.grasp_forces import contact_force_maps
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -113,12 +113,12 @@ def contact_readings(
 
 
 class ContactReader:
-    """:func:`contact_readings` of one system: the same numbers, its frames and buffers made once.
+    """What :func:`contact_readings` measures of one system, its frames and buffers made once.
 
     The planners record the readings at every iteration; this reads each contact's frame ids
     once and reuses the gathered points and Jacobians (the kernel's inputs, not its results:
-    every returned array is new). ``tests/test_contact_readings.py`` checks it against
-    :func:`contact_readings` bit for bit.
+    every returned array is new). It leaves out the normal force, which the recorder has.
+    ``tests/test_contact_readings.py`` checks it against :func:`contact_readings` bit for bit.
 
     Attributes:
         system: The system whose contacts it reads.
@@ -140,18 +140,6 @@ class ContactReader:
         self._tip_jacobians = np.empty((count, 3, nv))
         self._surface_jacobians = np.empty((count, 6, nv))
 
-    def __call__(
-        self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: npt.ArrayLike
-    ) -> ContactReadings:
-        """:func:`contact_readings` of :attr:`system` (the same arguments and result)."""
-        lam = np.asarray(lam, dtype=float)
-        maps = contact_force_maps(self.system, configuration)
-        tangential, gap, drift, slip = self._geometry(configuration, v, lam, maps)
-        return ContactReadings(
-            maps.normal @ lam, tangential, gap, drift, drift.copy(), slip,
-            np.ones(len(self._frames), dtype=bool),
-        )
-
     def geometry(
         self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: npt.ArrayLike
     ) -> tuple[Array, Array, Array, Array]:
@@ -168,15 +156,7 @@ class ContactReader:
             ``tangential_drift``).
         """
         lam = np.asarray(lam, dtype=float)
-        return self._geometry(
-            configuration, v, lam, contact_force_maps(self.system, configuration)
-        )
-
-    def _geometry(
-        self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: Array,
-        maps: ContactForceMaps,
-    ) -> tuple[Array, Array, Array, Array]:
-        """``(tangential_force, gap, drift, slip_speed)``, as :func:`contact_readings`'s."""
+        maps = contact_force_maps(self.system, configuration)
         velocity = np.asarray(v, dtype=float)
         model, data = configuration.model, configuration.data
         oMf = data.oMf
