@@ -191,6 +191,32 @@ def test_builder_equals_build_stack_at_every_state(box_system, max_rows):
         _assert_same_stack(stack, hqp.build_stack(configuration, levels, lb=lb, ub=ub))
 
 
+@pytest.mark.parametrize("kind", ["frictionless", "point", "rigid"])
+def test_contact_rows_written_in_place_are_the_checked_rows(box_system, kind):
+    """ContactTask.write_rows (products straight into the buffers) against compute_rows."""
+    model = box_system.model
+    contacts = [
+        hqp.ContactTask(model, tip, contact, kind=kind, normal=normal, gain=3.7)
+        for tip, contact, normal in zip(
+            box_system.tips, box_system.contacts, box_system.normals, strict=True
+        )
+    ]
+    configuration = hqp.Configuration(model, box_system.q0)
+    builder = hqp.StackBuilder(configuration, [contacts, hqp.JointLimits(model, 0.01)])
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        configuration.update(rm.random_configuration(model, rng))
+        _assert_same_stack(
+            builder.update(configuration),
+            hqp.build_stack(configuration, [contacts, hqp.JointLimits(model, 0.01)]),
+        )
+        for contact in contacts:  # and into fresh (non-contiguous) arrays
+            rows = contact.compute_rows(configuration)
+            A, b = np.full((rows.m, 2 * model.nv), np.nan)[:, ::2], np.full(2 * rows.m, np.nan)[::2]
+            contact.write_rows(configuration, A, b)
+            assert np.array_equal(A, rows.A) and np.array_equal(b, rows.b)
+
+
 def test_builder_equals_build_stack_on_the_planner_stack(three_pa10):
     """The tasks of three_pa10's PlanningStack (279 pairs, max_rows) at states along a run."""
     import coop

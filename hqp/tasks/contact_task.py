@@ -215,6 +215,43 @@ class ContactTask(EqualityTask):
         row = normal_world @ linear + _cross(normal_world, offset) @ jacobian_b[3:]
         return np.array([normal_world @ offset]), row.reshape(1, -1)
 
+    def write_rows(self, configuration: Configuration, A: Array, b: Array) -> None:
+        """The rows of :meth:`compute_rows` written in place: the products straight into them.
+
+        The operations of :meth:`compute_error_and_jacobian`, in its order, with the
+        last of each written into ``A`` and ``b`` (the same numbers, bit for bit,
+        without the intermediate arrays and their copies).
+
+        Args:
+            configuration: The updated robot configuration.
+            A: Where ``J_Phi`` goes, shape (dim, nv).
+            b: Where ``-gain * Phi`` goes, shape (dim,).
+
+        Raises:
+            ConfigurationError: The configuration is of another model.
+        """
+        if configuration.model is not self._accepted_model:  # _check_model, inlined
+            self._accept_model(configuration.model)
+        model, data = configuration.model, configuration.data
+        fa, fb = self.frame_a_id, self.frame_b_id
+        oMa, oMb = data.oMf[fa], data.oMf[fb]
+        if self.kind == "rigid":
+            bMa = oMb.actInv(oMa)
+            jacobian_a = pin.getFrameJacobian(model, data, fa, _LOCAL)
+            jacobian_b = pin.getFrameJacobian(model, data, fb, _LOCAL)
+            relative = jacobian_a - bMa.inverse().action @ jacobian_b
+            np.multiply(pin.log6(bMa).vector, -self.gain, out=b)
+            np.matmul(pin.Jlog6(bMa), relative, out=A)
+            return
+        jacobian_a = pin.getFrameJacobian(model, data, fa, _LWA)
+        jacobian_b = pin.getFrameJacobian(model, data, fb, _LWA)
+        if self.kind == "point":
+            np.subtract(jacobian_a[:3], jacobian_b[:3], out=A)
+            np.subtract(oMa.translation, oMb.translation, out=b)
+            b *= -self.gain
+            return
+        super().write_rows(configuration, A, b)
+
     def compute_drift(self, configuration: Configuration) -> Array:
         r"""``Jdot_Phi qdot``, the acceleration of ``Phi`` at ``qddot = 0``.
 
