@@ -104,8 +104,9 @@ class StackBuilder:
     """A stack of fixed structure: one checked construction, then cheap updates in place.
 
     The constructor runs :func:`build_stack` once (every check of the
-    reference path) and lays the stack's matrices and targets out in one
-    preallocated buffer, its bounds in another. :meth:`update` has each task
+    reference path) and lays the stack's arrays out in one preallocated
+    buffer, in the order the compiled cascade reads them (:meth:`_allocate`).
+    :meth:`update` has each task
     write its rows into its slice (``task.write_rows``) and returns
     :attr:`stack`: the same :class:`hqp.Stack` object every time, whose
     arrays (read-only views of the buffers, at every level and in every row
@@ -154,27 +155,43 @@ class StackBuilder:
         self.stack = _replaced(reference, levels=built)
 
     def _allocate(self, reference: Stack) -> None:
-        """Flat buffers: every matrix and target (all finite), every lower, every upper bound."""
-        levels = reference.levels
-        rows = sum(level.lower.size for level in levels)
-        self._buffers = {
-            "finite": np.empty(sum(lv.A.size + lv.b.size + lv.C.size for lv in levels)),
-            "lower": np.empty(rows),
-            "upper": np.empty(rows),
-        }
-        self._used = dict.fromkeys(self._buffers, 0)
+        """One flat buffer, in the order the compiled cascade reads a stack.
 
-    def _take(self, source: Array, buffer: str) -> Array:
-        """The next free part of a buffer, shaped and filled like ``source`` (writable view)."""
-        start = self._used[buffer]
-        self._used[buffer] = start + source.size
-        view = self._buffers[buffer][start:start + source.size].reshape(source.shape)
+        Every level's equality rows, then every level's inequality rows (one
+        ``(m, nv)`` block), then every target, every lower bound, every upper
+        bound (level by level each): the one-call path hands the kernel the rows
+        and the vectors as two views of it instead of concatenating them
+        (:mod:`hqp.solvers.warm_path`). The matrices and the targets, all finite,
+        are one run (with the zero padding that starts the vectors on a 64-byte
+        boundary of the buffer), and the lower and the upper bounds are two.
+        """
+        levels, n = reference.levels, self._nv
+        m_a = sum(len(level.A) for level in levels)
+        m_c = sum(len(level.C) for level in levels)
+        rows_size = (m_a + m_c) * n
+        start = -(-rows_size // 8) * 8
+        flat = np.zeros(start + m_a + 2 * m_c)
+        rows, vectors = flat[:rows_size].reshape(m_a + m_c, n), flat[start:]
+        self._finite = flat[: start + m_a]
+        self._lower, self._upper = vectors[m_a : m_a + m_c], vectors[m_a + m_c :]
+        self._difference = np.empty(m_c)  # upper - lower, for the bounds test
+        self._parts = {
+            "A": rows[:m_a], "C": rows[m_a:], "b": vectors[:m_a],
+            "lower": self._lower, "upper": self._upper,
+        }  # fmt: skip
+        self._used = dict.fromkeys(self._parts, 0)
+
+    def _take(self, source: Array, part: str) -> Array:
+        """The next free rows of a part of the buffer, shaped and filled like ``source``."""
+        start = self._used[part]
+        self._used[part] = start + len(source)
+        view = self._parts[part][start : start + len(source)].reshape(source.shape)
         view[...] = source
         return view
 
     def _level_views(self, spec: LevelSpec, level: Level) -> Level:
         """``level`` with every array a read-only view of the buffers; the writes recorded."""
-        A, b, C = (self._take(array, "finite") for array in (level.A, level.b, level.C))
+        A, b, C = self._take(level.A, "A"), self._take(level.b, "b"), self._take(level.C, "C")
         lower, upper = self._take(level.lower, "lower"), self._take(level.upper, "upper")
         entries = (spec,) if isinstance(spec, _ENTRY_TYPES) else tuple(spec)
         blocks: list[Equality | Inequality] = []
@@ -247,14 +264,14 @@ class StackBuilder:
 
     def _check_values(self) -> None:
         """The checked path's value tests, over all the buffers at once."""
-        buffers = self._buffers
-        finite, lower, upper = buffers["finite"], buffers["lower"], buffers["upper"]
+        finite, lower, upper = self._finite, self._lower, self._upper
         # A NaN or inf makes the sum non-finite (overflow is told apart by the exact
         # test). upper - lower >= 0 fails exactly where the checked path's fused test
         # does: NaN, lower > upper, lower = +inf or upper = -inf (inf - inf is NaN).
-        if not math.isfinite(finite.sum()) and not np.isfinite(finite).all():
+        # (The ufuncs' reduce: ndarray.sum and .min are Python wrappers around them.)
+        if not math.isfinite(_SUM(finite)) and not np.isfinite(finite).all():
             self._raise_non_finite()
-        if lower.size and not (upper - lower).min() >= 0.0:
+        if lower.size and not _MIN(np.subtract(upper, lower, out=self._difference)) >= 0.0:
             self._raise_bad_bounds()
 
     def _raise_non_finite(self) -> None:
@@ -277,6 +294,10 @@ class StackBuilder:
             except InvalidTask as error:
                 raise InvalidTask(f"StackBuilder.update: {error}") from None
         raise InvalidTask("StackBuilder.update: unusable bounds")  # pragma: no cover
+
+
+_SUM = np.add.reduce
+_MIN = np.minimum.reduce
 
 
 def _replaced(value: _Frozen, **fields: Any) -> _Frozen:

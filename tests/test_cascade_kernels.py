@@ -8,6 +8,7 @@ on changes no trajectory.
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import scipy.optimize
 from hqp_reference import reference_cascade
@@ -466,3 +467,74 @@ def test_a_structure_change_between_solves_is_the_python_cascade_bit_for_bit(mon
         tol = 1e-6 * (1 + data_scale(stack))
         np.testing.assert_allclose(a.residuals, alone.residuals, rtol=tol, atol=tol)
     assert after_a_change > 0  # the one-call path answered on rebuilt buffers
+
+
+def test_a_stack_builders_rows_reach_the_kernel_as_views_of_its_buffer(three_pa10):
+    """The builder lays its buffer out in the kernel's order: no copy, the same arguments."""
+    import coop
+    from hqp.solvers.warm_path import KernelArgumentBuffers, kernel_arguments
+
+    planning = coop.PlanningStack(three_pa10, coop.PlannerSettings().resolved(three_pa10))
+    configuration = three_pa10.system.configuration(three_pa10.q0)
+    levels = [list(planning.contacts), planning.joint_limits, planning.collisions, planning.goal]
+    builder = hqp.StackBuilder(configuration, levels)
+    buffers = KernelArgumentBuffers()
+    rng = np.random.default_rng(3)
+    model = three_pa10.system.model
+    for _ in range(3):
+        q = pin.integrate(model, three_pa10.q0, 0.05 * rng.standard_normal(model.nv))
+        configuration.update(q)
+        stack = builder.update(configuration)
+        cached, fresh = buffers.of(stack), kernel_arguments(stack)
+        for a, b in zip(cached, fresh, strict=True):
+            assert np.array_equal(a, b) and np.asarray(a).dtype == np.asarray(b).dtype
+        rows, vectors = cached[0], cached[1]
+        assert rows.flags.writeable and vectors.flags.writeable  # the kernel's specialisation
+        for level in stack.levels:  # views of the stack's own memory, not copies
+            for array in (level.A, level.C):
+                assert not array.size or np.shares_memory(array, rows)
+            for array in (level.b, level.lower, level.upper):
+                assert not array.size or np.shares_memory(array, vectors)
+
+
+def test_rows_end_to_end_in_another_order_are_copied_in_the_kernels_order():
+    """One buffer holding a stack's arrays out of the kernel's order: concatenated as before."""
+    from hqp.solvers.warm_path import KernelArgumentBuffers, kernel_arguments
+
+    rng = np.random.default_rng(4)
+    buffer = rng.standard_normal(64)
+    buffer[40:42] = -np.abs(buffer[40:42]) - 1.0  # lower
+    buffer[42:44] = np.abs(buffer[42:44]) + 1.0  # upper
+    first = hqp.Equality(buffer[12:24].reshape(3, 4), buffer[44:47], "first")
+    second = hqp.Inequality(buffer[:8].reshape(2, 4), buffer[40:42], buffer[42:44], "second")
+    in_order = hqp.Stack([hqp.Level([first]), hqp.Level([second])])
+    swapped = hqp.Stack([hqp.Level([second]), hqp.Level([first])])
+    for stack in (in_order, swapped):
+        cached, fresh = KernelArgumentBuffers().of(stack), kernel_arguments(stack)
+        for a, b in zip(cached, fresh, strict=True):
+            assert np.array_equal(a, b)
+        assert not np.shares_memory(cached[0], buffer)  # never end to end: copied
+
+
+def test_the_planner_stack_solves_as_the_python_cascade_bit_for_bit(three_pa10, monkeypatch):
+    """A StackBuilder's stack along a drifting state: the one-call path on views of it."""
+    import coop
+
+    answered = count_kernel_answers(monkeypatch)
+    planning = coop.PlanningStack(three_pa10, coop.PlannerSettings().resolved(three_pa10))
+    configuration = three_pa10.system.configuration(three_pa10.q0)
+    levels = [list(planning.contacts), planning.joint_limits, planning.collisions, planning.goal]
+    builder = hqp.StackBuilder(configuration, levels)
+    compiled, python = hqp.make_solver("proxsuite"), hqp.make_solver("proxsuite", compiled=False)
+    model, q = three_pa10.system.model, three_pa10.q0
+    rng = np.random.default_rng(5)
+    for _ in range(8):
+        q = pin.integrate(model, q, 0.002 * rng.standard_normal(model.nv))
+        configuration.update(q)
+        stack = builder.update(configuration)
+        before = [level.A.copy() for level in stack.levels]
+        a, b = compiled.solve(stack), python.solve(stack)
+        assert np.array_equal(a.x, b.x) and a.levels == b.levels
+        unchanged = zip(before, stack.levels, strict=True)  # the kernel only reads its views
+        assert all(np.array_equal(x, level.A) for x, level in unchanged)
+    assert sum(answered) >= 3

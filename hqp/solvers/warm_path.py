@@ -210,8 +210,11 @@ class KernelArgumentBuffers:
     has tasks, ``n``, which hard bounds are finite); a solve on that structure
     only copies the rows and vectors into the buffers, one call each. The
     buffers are the kernel's input only (nothing it returns refers to them),
-    so the next solve may overwrite them. The answer is
-    :func:`kernel_arguments`' bit for bit.
+    so the next solve may overwrite them. A stack whose rows and vectors
+    already lie in the kernel's order in one buffer (a
+    :class:`hqp.StackBuilder`'s, without hard bounds) is handed over as two
+    views of it, nothing copied. The answer is :func:`kernel_arguments`' bit
+    for bit.
     """
 
     def __init__(self) -> None:
@@ -220,9 +223,12 @@ class KernelArgumentBuffers:
         # its arrays updated in place, at every step.
         self._stack: Stack | None = None
         self._parts: tuple[list[Array], list[Array], tuple[Any, ...]] = ([], [], ())
+        # Its rows and vectors as views of one buffer, where they lie in the kernel's
+        # order there (a StackBuilder's stack): nothing to copy.
+        self._views: tuple[Array, Array] | None = None
 
     def of(self, stack: Stack) -> KernelArguments | None:
-        """:func:`kernel_arguments` of ``stack``, in this object's buffers."""
+        """:func:`kernel_arguments` of ``stack``, in this object's buffers (or views of its own)."""
         if stack is self._stack:
             rows, vectors, key = self._parts
         else:
@@ -231,6 +237,7 @@ class KernelArgumentBuffers:
                 return None
             self._stack, self._parts = stack, parts
             rows, vectors, key = parts
+            self._views = _views(rows, vectors, stack.n)
         bounded = stack.lb is not None or stack.ub is not None
         if bounded:  # their values may change from one solve of the stack to the next
             lb, ub = stack.full_bounds()
@@ -243,10 +250,54 @@ class KernelArgumentBuffers:
         finite = layout.finite
         if finite.size:
             rows, vectors = rows + layout.bound_rows, [*vectors, lb[finite], ub[finite]]
+        elif self._views is not None:
+            return self._views[0], self._views[1], layout.shapes, 0
         np.concatenate(rows, out=layout.rows)
         if vectors:
             np.concatenate(vectors, out=layout.vectors)
         return layout.rows, layout.vectors, layout.shapes, finite.size
+
+
+def _views(rows: list[Array], vectors: list[Array], n: int) -> tuple[Array, Array] | None:
+    """``np.concatenate`` of the rows and of the vectors as views, where that needs no copy.
+
+    Where each list's arrays lie end to end in one writable float64 buffer (the
+    kernel reads its arguments only; a read-only array would be another
+    specialisation of it), the concatenation is a view of that buffer.
+    """
+    if not rows:
+        return None
+    joined_rows, joined_vectors = _joined(rows), _joined(vectors)
+    if joined_rows is None or joined_vectors is None:
+        return None
+    return joined_rows.reshape(-1, n), joined_vectors
+
+
+def _joined(parts: list[Array]) -> Array | None:
+    """The 1-D view of the one buffer the parts fill end to end, in order, or ``None``."""
+    if not parts:
+        return None
+    base = parts[0].base
+    if not (
+        isinstance(base, np.ndarray)
+        and base.dtype == np.float64
+        and base.ndim == 1
+        and base.flags.c_contiguous
+        and base.flags.writeable
+    ):
+        return None
+    first = address = parts[0].__array_interface__["data"][0]
+    for part in parts:
+        if (
+            part.base is not base
+            or part.dtype != np.float64
+            or not part.flags.c_contiguous
+            or part.__array_interface__["data"][0] != address
+        ):
+            return None
+        address += part.nbytes
+    start = (first - base.__array_interface__["data"][0]) // base.itemsize
+    return base[start : start + (address - first) // base.itemsize]
 
 
 def _parts(stack: Stack) -> tuple[list[Array], list[Array], tuple[Any, ...]] | None:
