@@ -369,6 +369,47 @@ def test_goal_rows_rate_limiter_equals_its_definition_to_the_last_bit(near_goal,
         commanded = expected
 
 
+def test_goal_rows_written_in_place_follow_the_checked_rows_to_the_last_bit(near_goal):
+    """The StackBuilder's path (the same buffers each step) against goal_rows and the definition.
+
+    Across a reset and a continue_from, which change the commanded rate the in-place
+    limiter keeps views of.
+    """
+    from coop.planning.stack import _GoalRows
+
+    settings = PlannerSettings(
+        max_linear_acceleration=0.05, max_angular_acceleration=0.05,
+        max_linear_speed=0.02, max_angular_speed=0.05,
+    ).resolved(near_goal)
+    checked, written = PlanningStack(near_goal, settings), PlanningStack(near_goal, settings)
+    rows = _GoalRows(written)
+    system = near_goal.system
+    A, b = np.full((6, system.nv), np.nan), np.full(6, np.nan)
+    rng = np.random.default_rng(14)
+    commanded = np.zeros(6)
+    configuration = system.configuration(near_goal.q0)
+    for k in range(8):
+        q = pin.integrate(system.model, near_goal.q0, rng.normal(size=system.nv) * 0.05)
+        configuration.update(q)
+        if k == 4:
+            for planning in (checked, written):
+                planning.reset()
+            commanded = np.zeros(6)
+        if k == 6:
+            v = rng.normal(size=system.nv) * 0.01
+            for planning in (checked, written):
+                planning.continue_from(configuration, v, waypoint=0)
+            commanded = checked.goal.compute_jacobian(configuration) @ v
+        expected = checked.goal_rows(configuration)
+        rows.write_rows(configuration, A, b)
+        error = checked.goal.compute_error(configuration)
+        definition = _rate_limited_reference(-settings.goal_gain * error, commanded, settings)
+        np.testing.assert_array_equal(expected.b, definition)
+        np.testing.assert_array_equal(b, expected.b)
+        np.testing.assert_array_equal(A, expected.A)
+        commanded = definition
+
+
 # two_panda's first rows have no pair near: the monitor's minima read every pair there
 @pytest.mark.parametrize(("name", "share"), [("three_pa10", 0.5), ("two_panda", 1.0)])
 def test_deferred_distances_leave_every_recorded_number_unchanged(name, share, monkeypatch):

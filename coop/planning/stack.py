@@ -118,13 +118,19 @@ class PlanningStack:
         self._object_velocity = np.zeros(6)  # last commanded object velocity (LOCAL)
         self.waypoints = scenario.waypoints
         self.waypoint = 0
-        self._commanded = np.zeros(6)  # last commanded goal-error rate, J_goal qdot [m/s, rad/s]
+        # The last commanded goal-error rate, J_goal qdot [m/s, rad/s]; changed in place only
+        # (the rate limiter keeps views of it).
+        self._commanded = np.zeros(6)
         # (part of the goal rows, speed cap, largest change of the rate in one step)
         dt = settings.dt
         self._rate_limits = (
             (slice(0, 3), settings.max_linear_speed, settings.max_linear_acceleration * dt),
             (slice(3, 6), settings.max_angular_speed, settings.max_angular_acceleration * dt),
         )
+        # The goal rows' target the limiter last ran on, and per part its view, the
+        # commanded rate's, the caps (the StackBuilder hands the same target each step).
+        self._limited_target: Array | None = None
+        self._limited_parts: tuple[tuple[Array, Array, float, float], ...] = ()
         self.goal = None
         self._builder: hqp.StackBuilder | None = None
         if system.object is not None and self.waypoints:
@@ -141,7 +147,7 @@ class PlanningStack:
         The force reference keeps its memory (:meth:`reset_forces` clears it).
         """
         self.waypoint = 0
-        self._commanded = np.zeros(6)
+        self._commanded[...] = 0.0
         self._object_velocity = np.zeros(6)
         if self.goal is not None:
             self.goal.set_target(self.waypoints[0])
@@ -199,7 +205,8 @@ class PlanningStack:
         self.goal.set_target(self.waypoints[self.waypoint])
         self.advance_waypoint(system.object_placement(configuration.q))
         # After the target is final: the goal rows are in its error's coordinates.
-        self._commanded = self.goal.compute_jacobian(configuration) @ np.asarray(v, dtype=float)
+        jacobian = self.goal.compute_jacobian(configuration)
+        self._commanded[...] = jacobian @ np.asarray(v, dtype=float)
         self.start_motion_from(v)
 
     def make_solver(self, name: str) -> hqp.HierarchicalSolver:
@@ -228,24 +235,35 @@ class PlanningStack:
         commanded rate moves toward ``-k e`` by at most the acceleration caps
         times ``dt``, each part's norm within its speed cap.
         """
-        jacobian, target = self._goal_target(configuration)
+        nv = configuration.nv
+        jacobian, target = np.empty((6, nv)), np.empty(6)
+        self._write_goal_rows(configuration, jacobian, target)
         return hqp.Equality(jacobian, target, self.goal.name)
 
-    def _goal_target(self, configuration: hqp.Configuration) -> tuple[Array, Array]:
-        """The goal rows' ``(J, target)`` of :meth:`goal_rows`; the rate limiter moves on."""
-        error, jacobian = self.goal.compute_error_and_jacobian(configuration)  # one placement
-        target = -self.settings.goal_gain * error
-        commanded = self._commanded
-        for part, speed, largest in self._rate_limits:
-            norm = _norm(target[part])
+    def _write_goal_rows(self, configuration: hqp.Configuration, A: Array, b: Array) -> None:
+        """The goal rows of :meth:`goal_rows` written into ``A`` (6, nv) and ``b`` (6,).
+
+        The goal task writes ``J`` and ``-k e`` (one placement); the rate limiter then
+        moves ``b`` in place, part by part, and it becomes the commanded rate.
+        """
+        self.goal.write_rows(configuration, A, b)
+        if b is not self._limited_target:
+            commanded = self._commanded
+            self._limited_target = b
+            self._limited_parts = tuple(
+                (b[part], commanded[part], speed, largest)
+                for part, speed, largest in self._rate_limits
+            )
+        sqrt = math.sqrt  # the norms as np.linalg.norm computes them, without its wrapper
+        for target, commanded, speed, largest in self._limited_parts:
+            norm = sqrt(target.dot(target))
             if norm > speed:
-                target[part] *= speed / norm
-            change = target[part] - commanded[part]
-            step = _norm(change)
+                target *= speed / norm
+            change = target - commanded
+            step = sqrt(change.dot(change))
             if step > largest:
-                target[part] = commanded[part] + change * (largest / step)
-        self._commanded = target
-        return jacobian, target
+                np.add(commanded, change * (largest / step), out=target)
+        self._commanded[...] = b
 
     def build(self, configuration: hqp.Configuration) -> hqp.Stack:
         """The stack at ``configuration`` (updated, with geometry).
@@ -417,11 +435,5 @@ class _GoalRows(hqp.EqualityTask):
 
     def write_rows(self, configuration: hqp.Configuration, A: Array, b: Array) -> None:
         """The rows of :meth:`compute_rows`, written into ``A`` (6, nv) and ``b`` (6,)."""
-        jacobian, target = self._planning._goal_target(configuration)
-        A[...] = jacobian
-        b[...] = target
+        self._planning._write_goal_rows(configuration, A, b)
 
-
-def _norm(vector: Array) -> float:
-    """``np.linalg.norm`` of a contiguous vector, the same number without its wrapper's cost."""
-    return math.sqrt(vector.dot(vector))
