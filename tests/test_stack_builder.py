@@ -217,6 +217,32 @@ def test_contact_rows_written_in_place_are_the_checked_rows(box_system, kind):
             assert np.array_equal(A, rows.A) and np.array_equal(b, rows.b)
 
 
+@pytest.mark.parametrize("every", [1, 2])  # the joints' positions a run (a slice), or not
+def test_joint_limit_bounds_written_in_place_are_the_definition(box_system, every):
+    """JointLimits.write_rows (bounds computed into the buffers) against the formula."""
+    model = box_system.model
+    names = [model.names[j] for j in range(1, model.njoints) if model.nqs[j] == 1][::every]
+    limits = hqp.JointLimits(model, 0.01, gain=0.7, joints=names)
+    configuration = hqp.Configuration(model, box_system.q0)
+    builder = hqp.StackBuilder(configuration, [limits])
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        q = rm.random_configuration(model, rng)
+        q[limits.q_indices] *= 1.3  # some joints outside their range
+        configuration.update(q)
+        stack = builder.update(configuration)
+        _assert_same_stack(stack, hqp.build_stack(configuration, [limits]))
+        rate = limits.gain / limits.dt
+        positions = q[limits.q_indices]
+        for bound, limit in ((stack.levels[0].lower, limits.lower_position),
+                             (stack.levels[0].upper, limits.upper_position)):
+            expected = np.minimum(
+                np.maximum((limit - positions) * rate, -limits.velocity_limit),
+                limits.velocity_limit,
+            )
+            np.testing.assert_array_equal(bound, expected)
+
+
 def test_builder_equals_build_stack_on_the_planner_stack(three_pa10):
     """The tasks of three_pa10's PlanningStack (279 pairs, max_rows) at states along a run."""
     import coop

@@ -267,6 +267,10 @@ class JointLimits(JointBoundsTask):
         self._negative_velocity_limit = -self.velocity_limit
         for array in (self.lower_position, self.upper_position, self.velocity_limit):
             array.setflags(write=False)
+        # The joints' positions as a slice where their indices are a run (a view, not a copy).
+        first = int(self.q_indices[0])
+        run = np.array_equal(self.q_indices, np.arange(first, first + self.q_indices.size))
+        self._q_part = slice(first, first + self.q_indices.size) if run else self.q_indices
 
     def compute_velocity_bounds(self, configuration: Configuration) -> tuple[Array, Array]:
         """Bounds on the limited joints' velocities at the configuration.
@@ -277,16 +281,41 @@ class JointLimits(JointBoundsTask):
         Returns:
             ``(lower, upper)``, each shape (m,) [rad/s or m/s], lower <= upper.
         """
-        self._check_model(configuration)
-        q = configuration.q[self.q_indices]
+        lower, upper = np.empty(self.q_indices.size), np.empty(self.q_indices.size)
+        self._write_velocity_bounds(configuration, lower, upper)
+        return lower, upper
+
+    def write_rows(
+        self, configuration: Configuration, C: Array, lower: Array, upper: Array
+    ) -> None:
+        """Write the selection and the bounds in place, the bounds computed into them.
+
+        Args:
+            configuration: The updated robot configuration.
+            C: Where the selection goes, shape (m, nv).
+            lower: Where the lower bounds go, shape (m,).
+            upper: Where the upper bounds go, shape (m,).
+        """
+        self._write_velocity_bounds(configuration, lower, upper)
+        C[...] = self._selection
+
+    def _write_velocity_bounds(
+        self, configuration: Configuration, lower: Array, upper: Array
+    ) -> None:
+        """:meth:`compute_velocity_bounds` written into ``lower`` and ``upper``, shape (m,)."""
+        if configuration.model is not self._accepted_model:  # _check_model, inlined
+            self._accept_model(configuration.model)
+        q = configuration.q[self._q_part]
         rate = self.gain / self.dt
         limit, negative = self.velocity_limit, self._negative_velocity_limit
         # Clipping both sides to [-limit, limit] keeps lower <= upper when q is outside
         # its range: the joint then returns at most at its velocity limit.
         # (np.minimum/np.maximum: np.clip's wrapper costs more than the work here)
-        lower = np.minimum(np.maximum((self.lower_position - q) * rate, negative), limit)
-        upper = np.minimum(np.maximum((self.upper_position - q) * rate, negative), limit)
-        return lower, upper
+        for bound, position in ((lower, self.lower_position), (upper, self.upper_position)):
+            np.subtract(position, q, out=bound)
+            np.multiply(bound, rate, out=bound)
+            np.maximum(bound, negative, out=bound)
+            np.minimum(bound, limit, out=bound)
 
     def find_violations(self, configuration: Configuration, tolerance: float = 0.0) -> list[str]:
         """The limited joints outside their position range, described for a message.
