@@ -267,10 +267,17 @@ def finite_float64_copy(value: object, size: int) -> Array | None:
     The per-step fast path of :func:`finite_vector`: ``None`` sends the caller to
     the full checks, which convert or raise with the message.
     """
-    if type(value) is not np.ndarray or value.dtype != np.float64 or value.shape != (size,):
+    if type(value) is not np.ndarray or value.shape != (size,):
+        return None
+    dtype = value.dtype
+    if dtype is not _FLOAT64 and dtype != _FLOAT64:  # numpy's float64 descriptor is shared
         return None
     copy = value.copy()
-    return copy if np.isfinite(copy).all() else None
+    return copy if _ALL(np.isfinite(copy)) else None
+
+
+_FLOAT64 = np.dtype(np.float64)
+_ALL = np.logical_and.reduce  # ndarray.all without its Python wrapper (a sum could overflow)
 
 
 def configuration_vector(

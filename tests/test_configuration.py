@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -123,6 +125,20 @@ def test_bad_state_raises(box_system, q, v, match):
         v = np.full(model.nv, np.inf)
     with pytest.raises(hqp.ConfigurationError, match=match):
         configuration.update(q, v)
+
+
+def test_finite_entries_whose_sum_overflows_are_accepted(box_system):
+    """Huge finite entries pass the per-step test, silently; an inf fails it."""
+    model = box_system.model
+    configuration = hqp.Configuration(model, box_system.q0)
+    huge = np.full(model.nv, 1e308)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # and says nothing of it
+        configuration.update(box_system.q0, huge)
+    assert np.array_equal(configuration.v, huge) and configuration.v is not huge
+    huge[-1] = np.inf
+    with pytest.raises(hqp.ConfigurationError, match="v contains NaN or inf"):
+        configuration.update(box_system.q0, huge)
 
 
 @pytest.mark.parametrize("kind", ["float64", "float32", "list"])
