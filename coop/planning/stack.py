@@ -133,6 +133,9 @@ class PlanningStack:
         self._limited_parts: tuple[tuple[Array, Array, float, float], ...] = ()
         self.goal = None
         self._builder: hqp.StackBuilder | None = None
+        # The built stack's contact rows (J_Phi, -k Phi) as views, kept with the stack
+        # they are views of (the builder hands the same stack at every step).
+        self._contact_views: tuple[hqp.Stack | None, Array, Array] = (None, _NONE, _NONE)
         if system.object is not None and self.waypoints:
             self.goal = hqp.FrameTask(model, "object", self.waypoints[0], settings.goal_gain)
 
@@ -323,8 +326,10 @@ class PlanningStack:
         """
         watch = watch or Stopwatch()
         stack = self.build(configuration)
-        level = stack.levels[0]  # contacts (J_Phi qdot = -k Phi, system order), then tilts
-        jacobian = level.A[: self._contact_rows]
+        built, jacobian, targets = self._contact_views
+        if stack is not built:  # contacts (J_Phi qdot = -k Phi, system order), then tilts
+            level, rows = stack.levels[0], self._contact_rows
+            built, jacobian, targets = self._contact_views = (stack, level.A[:rows], level.b[:rows])
         build_time = watch.lap()
         solution = solver.solve(stack)
         q_d = pin.integrate(configuration.model, configuration.q, solution.x * self.settings.dt)
@@ -336,17 +341,19 @@ class PlanningStack:
                 object_acceleration=self.commanded_object_acceleration(solution.x),
             )
             build_time += watch.lap()
-        return PlanStep(
-            q_d=q_d,
-            v_d=solution.x,
-            lam_d=lam_d,
-            normal_matrix=normal_matrix,
-            contact_jacobian=jacobian.copy(),  # the stack's rows change at the next build
-            phi=level.b[: self._contact_rows] / -self.settings.contact_gain,
-            residuals=solution.residuals,
-            build_time=build_time,
-            solve_time=solve_time,
-        )
+        # PlanStep's fields in order (tuple.__new__: the NamedTuple's __new__ is a Python
+        # call with keywords on top of it).
+        return _TUPLE_NEW(PlanStep, (
+            q_d,
+            solution.x,
+            lam_d,
+            normal_matrix,
+            jacobian.copy(),  # contact_jacobian: the stack's rows change at the next build
+            targets / -self.settings.contact_gain,  # phi
+            solution.residuals,
+            build_time,
+            solve_time,
+        ))  # fmt: skip
 
     def commanded_object_acceleration(self, v_d: Array) -> Array | None:
         """The object's commanded acceleration: the change of its commanded velocity over dt.
@@ -362,7 +369,7 @@ class PlanningStack:
         system = self.scenario.system
         if system.object is None:
             return None
-        commanded = np.array(v_d, dtype=float)[system.object_v]
+        commanded = np.asarray(v_d, dtype=float)[system.object_v]  # a copy: fancy indexing
         acceleration = (commanded - self._object_velocity) / self.settings.dt
         self._object_velocity = commanded
         return acceleration
@@ -408,6 +415,10 @@ class PlanningStack:
             configuration, contact_jacobian,
             velocity=velocity, object_acceleration=object_acceleration,
         )
+
+
+_TUPLE_NEW = tuple.__new__
+_NONE = np.empty(0)
 
 
 class _GoalRows(hqp.EqualityTask):
