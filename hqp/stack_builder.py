@@ -144,7 +144,7 @@ class StackBuilder:
             hqp.InvalidTask: As :func:`build_stack`.
         """
         reference = build_stack(configuration, levels, level_names, lb, ub)
-        self._nv = configuration.nv
+        self._model, self._nv = configuration.model, configuration.nv  # (the model: nv at once)
         self._allocate(reference)
         self._equality_writes: list[tuple[EqualityTask, Array, Array]] = []
         self._inequality_writes: list[tuple[InequalityTask, Array, Array, Array]] = []
@@ -240,7 +240,7 @@ class StackBuilder:
             ConfigurationError: From a task: the configuration is of another
                 model, or lacks what the task needs.
         """
-        if configuration.nv != self._nv:
+        if configuration.model is not self._model and configuration.nv != self._nv:
             raise TaskDefinitionError(
                 f"StackBuilder.update: the configuration has nv={configuration.nv}, the "
                 f"stack was built for nv={self._nv}"
