@@ -101,10 +101,11 @@ class OneCallPath:
             "iterations": {},
             "null_space_dim": counts[-1],
         }
+        residuals = values[n : n + 3 * count].tolist()  # equalities, inequalities, scales
         return solution_of_residuals(
             stack,
             values[:n],
-            values[n : n + 3 * count].reshape(3, count).tolist(),
+            (residuals[:count], residuals[count : 2 * count], residuals[2 * count :]),
             solve_time=time.perf_counter() - start,
             solver=self._name,
             tolerance=opt.residual_tolerance,

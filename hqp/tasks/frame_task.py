@@ -185,7 +185,8 @@ class PoseTask(EqualityTask):
             TaskDefinitionError: No target was set.
             ConfigurationError: The configuration is of another model.
         """
-        self._check_model(configuration)
+        if configuration.model is not self._accepted_model:  # _check_model, inlined
+            self._accept_model(configuration.model)
         transform = self._transform_frame_to_target(configuration)
         error = pin.log6(transform).vector
         jlog = pin.Jlog6(transform)
