@@ -278,7 +278,7 @@ class Configuration:
         Returns:
             The list of every pair's ``coal.DistanceResult`` (as :attr:`distance_results`).
         """
-        if self._pending:
+        if self._pending and pairs.size:  # no pairs: only the list (a task's checks)
             compute_requested(
                 self.geometry_model, self.geometry_data, pairs, self._fresh, self._computable
             )
