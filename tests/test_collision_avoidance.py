@@ -387,3 +387,66 @@ def test_deferred_distances_give_the_same_rows_and_minima(box_system, max_rows, 
         active += int(np.isfinite(expected.lower).sum())
     assert active  # some pairs were within the influence distance
     assert fewest < among.size  # and the broad phase skipped some
+
+
+def _same_bits(a, b):
+    return a.shape == b.shape and a.tobytes() == b.tobytes()  # signed zeros too
+
+
+def test_cross_weights_equal_the_product_bit_for_bit():
+    """cross_weights against [W[:3]; _CROSS @ W[3:]], zeros of both signs included."""
+    rng = np.random.default_rng(21)
+    for nv in (1, 7, 27, 40):
+        for _ in range(20):
+            world = rng.standard_normal((6, nv)) * 10.0 ** rng.integers(-8, 3, (6, nv))
+            zero = rng.random((6, nv)) < 0.3
+            world[zero] = np.where(rng.random((6, nv)) < 0.5, 0.0, -0.0)[zero]
+            out = np.full((12, nv), np.nan)
+            expected = _pair_geometry.cross_weights_reference(world)
+            assert _same_bits(_pair_geometry.cross_weights(world, out), expected)
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_cross_weights_on_the_scenarios_equal_the_product(name):
+    import coop
+
+    scenario = getattr(coop, name)()
+    system = scenario.system
+    configuration = system.configuration(scenario.q0)
+    rng = np.random.default_rng(22)
+    out = np.empty((12, system.nv))
+    for _ in range(5):
+        world = configuration.data.J
+        expected = _pair_geometry.cross_weights_reference(world)
+        assert _same_bits(_pair_geometry.cross_weights(world, out), expected)
+        q = pin.integrate(system.model, configuration.q, 0.2 * rng.standard_normal(system.nv))
+        configuration.update(q)
+
+
+def test_smallest_distance_checks_a_swapped_geometry_model(box_system):
+    """A new choice of computed pairs is checked at the next minimum."""
+    model, geometry = box_system.model, box_system.geometry_model
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=0.15)
+    configuration = hqp.Configuration(model, box_system.q0, geometry_model=geometry)
+    smallest = task.smallest_distance(configuration)
+    assert smallest == configuration.distances.min()
+    configuration.set_collision_pairs([0])  # a new computed-pairs mask, same q object
+    with pytest.raises(hqp.ConfigurationError, match="does not compute"):
+        task.smallest_distance(configuration)
+
+
+@pytest.mark.parametrize("per_pair", [False, True])
+def test_smallest_distance_among_pairs_with_their_own_influence_distances(box_system, per_pair):
+    """Masked minima with one influence distance and with one per pair: coal's minima."""
+    model, geometry = box_system.model, box_system.geometry_model
+    count = len(geometry.collisionPairs)
+    influence = np.linspace(0.05, 0.4, count) if per_pair else 0.15
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=influence)
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    rng = np.random.default_rng(23)
+    masks = [rng.random(count) < 0.5 for _ in range(4)]
+    for _ in range(20):
+        configuration.update(rm.random_configuration(model, rng))
+        for among in masks:
+            expected = configuration.distances[among].min() if among.any() else np.inf
+            assert task.smallest_distance(configuration, among) == expected

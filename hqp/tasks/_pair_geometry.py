@@ -19,6 +19,79 @@ import pinocchio as pin
 
 Array = npt.NDArray[np.float64]
 
+# (p x n)_i = sum_jk eps_ijk p_j n_k: _CROSS[3 j + k, i] = eps_ijk
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
+_CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
+# _CROSS has at most one non-zero per row: row r of _CROSS @ W[3:] is _CROSS_SIGNS[r] times
+# row _CROSS_ROWS[r] of W (0 for the rows j = k), which cross_weights reads instead.
+_CROSS_ROWS = 3 + np.abs(_CROSS).argmax(axis=1)
+_CROSS_SIGNS = _CROSS[np.arange(9), _CROSS_ROWS - 3][:, None].copy()
+
+
+# Below this |d| [m] the witness points coincide and coal's normal is read
+# instead of (p2 - p1) / d.
+_CONTACT_DISTANCE = 1e-9
+
+
+def normals(points: Array, distance: Array, results: list) -> Array:
+    """Unit normals of pairs from geometry 1 to 2, shape (c, 3).
+
+    Args:
+        points: Witness points, every pair's ``p1`` then every ``p2``, shape (2c, 3) [m].
+        distance: The pairs' signed distances, shape (c,) [m].
+        results: Their ``coal.DistanceResult`` (whose normal is read when one touches).
+    """
+    if np.abs(distance).min() >= _CONTACT_DISTANCE:
+        count = distance.size
+        return (points[count:] - points[:count]) / distance[:, None]
+    return np.array([r.normal for r in results])
+
+
+def cross_weights_reference(world_jacobian: Array) -> Array:
+    """``[W[:3]; _CROSS W[3:]]``, shape (12, nv): the reference of :func:`cross_weights`."""
+    return np.concatenate([world_jacobian[:3], _CROSS @ world_jacobian[3:]])
+
+
+def cross_weights(world_jacobian: Array, out: Array) -> Array:
+    """:func:`cross_weights_reference` into ``out`` (12, nv), without a matrix product.
+
+    Each row of ``_CROSS @ W[3:]`` has one term that is not a product with zero: the
+    product gives ``+-W[3 + i]``, and ``+0`` where that is a zero of either sign (the
+    other terms are zeros added to it); ``+ 0.0`` turns a ``-0`` into ``+0`` and leaves
+    every other number as it is, so the two are equal bit for bit.
+
+    Args:
+        world_jacobian: ``W``, pinocchio's world joint Jacobians, shape (6, nv).
+        out: Where the weights go, shape (12, nv).
+
+    Returns:
+        ``out``.
+    """
+    out[:3] = world_jacobian[:3]
+    cross = out[3:]
+    np.multiply(world_jacobian.take(_CROSS_ROWS, axis=0), _CROSS_SIGNS, out=cross)
+    cross += 0.0
+    return out
+
+
+class CrossWeights:
+    """:func:`cross_weights` into a buffer kept between calls (one per nv)."""
+
+    def __init__(self) -> None:
+        self._out: Array | None = None
+
+    def __call__(self, world_jacobian: Array) -> Array:
+        """:func:`cross_weights_reference` of ``world_jacobian`` (6, nv), in the buffer."""
+        if world_jacobian.ndim != 2:  # nv = 1: eigenpy gives shape (6,)
+            return cross_weights_reference(world_jacobian)
+        out = self._out
+        if out is None or out.shape != (12, world_jacobian.shape[1]):
+            out = self._out = np.empty((12, world_jacobian.shape[1]))
+        return cross_weights(world_jacobian, out)
+
+
 
 def bounding_sphere(shape: coal.CollisionGeometry) -> tuple[Array, float]:
     """A sphere containing ``shape``: its centre in the shape's frame and its radius [m].
@@ -201,12 +274,21 @@ class NearDistances:
         return cls(q, near, distances)
 
     def smallest(
-        self, threshold: Array, among: npt.NDArray[np.bool_] | None
+        self,
+        threshold: Array,
+        among: npt.NDArray[np.bool_] | None,
+        threshold_min: float | None = None,
     ) -> float | None:
         """The smallest distance of the pairs ``among`` (a mask; all if ``None``), if known.
 
         It is known when a read pair is closer than every threshold: the pairs not read
         are each farther than their threshold.
+
+        Args:
+            threshold: Each pair's threshold, shape (P,) [m].
+            among: Which pairs, a mask of shape (P,), or ``None`` for all.
+            threshold_min: The minimum of ``threshold`` over ``among`` (not empty) if
+                the caller knows it, or ``None``.
 
         Returns:
             The smallest distance, or ``None`` when every pair would have to be read.
@@ -215,7 +297,10 @@ class NearDistances:
         if not near.size:
             return None
         smallest = float(self.distances[near].min())
-        limit = threshold.min() if among is None else threshold[among].min()
+        if threshold_min is not None:
+            limit = threshold_min
+        else:
+            limit = threshold.min() if among is None else threshold[among].min()
         return smallest if smallest < limit else None
 
 

@@ -31,20 +31,11 @@ from hqp import _checks
 from hqp.configuration import Configuration
 from hqp.exceptions import ConfigurationError, TaskDefinitionError
 from hqp.stack import Inequality
+from hqp.tasks import _pair_geometry
 from hqp.tasks._pair_geometry import NearDistances, SphereBroadPhase, joint_supports, pair_names
 from hqp.tasks.task import InequalityTask
 
 Array = npt.NDArray[np.float64]
-
-# Below this |d| [m] the witness points coincide and coal's normal is read
-# instead of (p2 - p1) / d.
-_CONTACT_DISTANCE = 1e-9
-
-# (p x n)_i = sum_jk eps_ijk p_j n_k: _CROSS[3 j + k, i] = eps_ijk
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _LEVI_CIVITA[_i, _j, _k], _LEVI_CIVITA[_i, _k, _j] = 1.0, -1.0
-_CROSS = _LEVI_CIVITA.transpose(1, 2, 0).reshape(9, 3)
 
 _NO_PAIRS = np.zeros(0, dtype=np.intp)
 
@@ -83,6 +74,7 @@ class PairDistanceTask(InequalityTask):
         self._bind_model(model)
         self._geometry_model = self._accepted_geometry = geometry_model
         self._checked_pairs: npt.NDArray[np.bool_] | None = None
+        self._cross_weights = _pair_geometry.CrossWeights()
         indices = self._pair_indices(geometry_model, pairs)
         self.pair_indices = np.array(indices)
         self.pair_indices.setflags(write=False)
@@ -205,17 +197,13 @@ class PairDistanceTask(InequalityTask):
         points = np.array(  # p1 of every pair, then p2: shape (2 count, 3)
             [r.getNearestPoint1() for r in selected] + [r.getNearestPoint2() for r in selected]
         )
-        distance = distances if every else distances[rows]
-        if np.abs(distance).min() >= _CONTACT_DISTANCE:
-            normal = (points[count:] - points[:count]) / distance[:, None]
-        else:
-            normal = np.array([r.normal for r in selected])
+        normal = _pair_geometry.normals(points, distances if every else distances[rows], selected)
         normals = np.concatenate([normal, normal])
         # [n; p x n]^T W for all witness points in one product: p x n is the outer
         # product p n^T contracted with the Levi-Civita symbol, folded into W.
         outer = (points[:, :, None] * normals[:, None, :]).reshape(2 * count, 9)
-        world_jacobian = configuration.data.J  # (6, nv), spatial velocities at the world origin
-        weights = np.concatenate([world_jacobian[:3], _CROSS @ world_jacobian[3:]])
+        # data.J: (6, nv), spatial velocities at the world origin
+        weights = self._cross_weights(configuration.data.J)
         point_rows = np.concatenate([normals, outer], axis=1) @ weights
         support_1 = self._support_1 if every else self._support_1.take(rows, axis=0)
         support_2 = self._support_2 if every else self._support_2.take(rows, axis=0)
@@ -325,6 +313,8 @@ class CollisionAvoidance(PairDistanceTask):
             safety_distance, influence_distance
         )
         self._inverse_band = 1.0 / (self.influence_distance - self.safety_distance)
+        self._influence_min = self.influence_distance.min()  # one for all pairs: any mask's
+        self._one_influence = bool((self.influence_distance == self._influence_min).all())
         self._upper = np.full(len(self._pair_list), np.inf)
         self._support_1, self._support_2 = self._pair_supports(model, geometry_model)
         self._broad_phase = SphereBroadPhase(geometry_model, self._pair_list)
@@ -432,8 +422,14 @@ class CollisionAvoidance(PairDistanceTask):
         """
         if among is not None and not among.any():
             return float("inf")
-        near = self._near_distances(configuration, self._results(configuration, current=False))
-        smallest = near.smallest(self.influence_distance, among)
+        near = self._near  # this update's, and _results would check nothing: reused
+        if not (near is not None and near.q is configuration.q
+                and configuration.model is self._accepted_model
+                and configuration.geometry_model is self._accepted_geometry
+                and configuration.computed_pairs is self._checked_pairs):
+            near = self._near_distances(configuration, self._results(configuration, False))
+        limit = self._influence_min if among is None or self._one_influence else None
+        smallest = near.smallest(self.influence_distance, among, limit)
         if smallest is None:
             distances = self._pair_distances(configuration)
             return float((distances if among is None else distances[among]).min())
