@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -140,22 +142,31 @@ def test_readings_are_the_numpy_references(name, request):
     np.testing.assert_array_equal(readings.contact_point_drift, readings.tangential_drift)
 
 
+@pytest.mark.parametrize("viewed", [True, False], ids=["oMf-view", "frame-by-frame"])
 @pytest.mark.parametrize("name", ["three_pa10", "two_panda", "wall"])
-def test_the_reader_is_contact_readings(name, request):
+def test_the_reader_is_contact_readings(name, viewed, request, monkeypatch):
     """ContactReader.geometry (the recorder's, buffers reused) gives contact_readings' numbers
-    bit for bit at successive states, and no result aliases a buffer or an earlier result."""
-    from coop.model.contact_readings import ContactReader
-
+    bit for bit at successive states, of one configuration updated in place (its view of
+    ``data.oMf`` follows) and of new ones, also when the placements cannot be viewed; no
+    result aliases a buffer or an earlier result."""
+    module = importlib.import_module("coop.model.contact_readings")  # not the function
+    if not viewed:
+        monkeypatch.setattr(module, "translations_view", lambda placements: None)
     scenario = request.getfixturevalue(name)
     system = scenario.system
-    reader = ContactReader(system)
+    reader = module.ContactReader(system)
     rng = np.random.default_rng(len(name))
     kept = []
-    for _ in range(4):
+    shared = system.configuration(scenario.q0)
+    for k in range(6):
         q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.02, size=system.nv))
         v = rng.normal(scale=0.2, size=system.nv)
         lam = rng.normal(scale=10.0, size=system.n_contact_rows)
-        configuration = system.configuration(q)
+        if k % 3:
+            configuration = shared
+            configuration.update(q)
+        else:
+            configuration = system.configuration(q)
         expected = coop.contact_readings(system, configuration, v, lam)
         geometry = reader.geometry(configuration, v, lam)
         fields = (expected.tangential_force, expected.gap, expected.tangential_drift,

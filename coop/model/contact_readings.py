@@ -32,6 +32,7 @@ import hqp
 from coop.model._contact_kernel import contact_geometry
 from coop.model.grasp_forces import contact_force_maps
 from coop.model.system import CooperativeSystem
+from hqp.tasks._pair_geometry import translations_view
 
 Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -135,10 +136,13 @@ class ContactReader:
             (k, contact.task.frame_a_id, contact.task.frame_b_id)
             for k, contact in enumerate(system.contacts)
         )
+        self._tip_frames = np.array([a for _, a, _ in self._frames], dtype=np.intp)
+        self._surface_frames = np.array([b for _, _, b in self._frames], dtype=np.intp)
         count, nv = len(system.contacts), system.model.nv
-        self._tip_points, self._surface_points = np.empty((count, 3)), np.empty((count, 3))
         self._tip_jacobians = np.empty((count, 3, nv))
         self._surface_jacobians = np.empty((count, 6, nv))
+        self._data: pin.Data | None = None  # whose data.oMf _translations views (kept alive)
+        self._translations: Array | None = None
 
     def geometry(
         self, configuration: hqp.Configuration, v: npt.ArrayLike, lam: npt.ArrayLike
@@ -159,19 +163,36 @@ class ContactReader:
         maps = contact_force_maps(self.system, configuration)
         velocity = np.asarray(v, dtype=float)
         model, data = configuration.model, configuration.data
-        oMf = data.oMf
-        tip_points, surface_points = self._tip_points, self._surface_points
+        tip_points, surface_points = self._points(data)
         tip_jacobians, surface_jacobians = self._tip_jacobians, self._surface_jacobians
         jacobian = pin.getFrameJacobian
         for k, frame_a, frame_b in self._frames:
-            tip_points[k] = oMf[frame_a].translation
-            surface_points[k] = oMf[frame_b].translation
             tip_jacobians[k] = jacobian(model, data, frame_a, _LWA)[:3]
             surface_jacobians[k] = jacobian(model, data, frame_b, _LWA)
         return contact_geometry(
             maps.tangent @ lam, tip_points, surface_points, maps.normal_world,
             tip_jacobians @ velocity, surface_jacobians @ velocity,
         )
+
+    def _points(self, data: pin.Data) -> tuple[Array, Array]:
+        """The tip points ``p_a`` and surface points ``p_b`` in the world, (count, 3) each.
+
+        Gathered in one call each from a view of ``data.oMf``'s translations, which
+        follows the placements as pinocchio refreshes them in place (made once per data:
+        :func:`hqp.tasks._pair_geometry.translations_view`); one frame at a time when the
+        placements cannot be viewed so. The same numbers either way (copies).
+        """
+        if data is not self._data:
+            self._translations = translations_view(data.oMf)
+            self._data = data
+        view = self._translations
+        if view is None:
+            oMf = data.oMf
+            return (
+                np.array([oMf[a].translation for _, a, _ in self._frames]).reshape(-1, 3),
+                np.array([oMf[b].translation for _, _, b in self._frames]).reshape(-1, 3),
+            )
+        return view[self._tip_frames], view[self._surface_frames]
 
 
 def contact_geometry_reference(
