@@ -282,3 +282,93 @@ def finish(lam_d, index, constants, memory, scratch, tanh, smooth, dt, out):
     memory[n + r : n + 3 * r] = integrals
     memory[n + 3 * r :] = sgn_integrals
     return DONE
+
+
+# The arms of a group (coop.control.force_motion_group) in one call: per arm, a row of
+# ``[index (6), constants, memory, scratch, tanh, out]``, each buffer as ``[start, end)``
+# of the group's concatenated buffers.
+_LAYOUT = types.Array(types.int64, 2, "C", readonly=True)
+_FLAGS = types.Array(types.boolean, 1, "C", readonly=True)
+_TIMES = types.Array(types.float64, 1, "C", readonly=True)
+
+
+@numba.njit(
+    types.int64(VECTOR_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN, VECTOR_IN, MATRIX_IN,
+                _LAYOUT, _CONSTANTS, BUFFER, BUFFER, BUFFER, _FLAGS, _TIMES, types.float64),
+    cache=True,
+)
+def prepare_all(q, v, lam, q_d, v_d, lam_d, J, layout, constants, memory, scratch, tanh,
+                anchored, elapsed, dt):
+    """:func:`prepare` for each arm of a group, in order, on its blocks of the buffers.
+
+    Args:
+        q: As for :func:`prepare`.
+        v: As for :func:`prepare`.
+        lam: As for :func:`prepare`.
+        q_d: As for :func:`prepare`.
+        v_d: As for :func:`prepare`.
+        lam_d: As for :func:`prepare`.
+        J: As for :func:`prepare`.
+        layout: One row per arm, ``[index (6), constants, memory, scratch, tanh, out]``
+            (each buffer's ``start, end``), int64.
+        constants: The arms' constants, concatenated.
+        memory: The arms' memories, concatenated (read only here).
+        scratch: The arms' scratch buffers, concatenated (written).
+        tanh: The arms' tanh arguments, concatenated (written).
+        anchored: Each arm's ``anchored``.
+        elapsed: Each arm's ``elapsed`` [s].
+        dt: Control period [s].
+
+    Returns:
+        The number of arms prepared: all, or the first arm :func:`prepare` leaves to the
+        reference (:data:`FALLBACK`).
+    """
+    arms = layout.shape[0]
+    for a in range(arms):
+        row = layout[a]
+        status = prepare(q, v, lam, q_d, v_d, lam_d, J, row[0:6], constants[row[6] : row[7]],
+                         memory[row[8] : row[9]], scratch[row[10] : row[11]],
+                         tanh[row[12] : row[13]], anchored[a], elapsed[a], dt)
+        if status != DONE:
+            return a
+    return arms
+
+
+@numba.njit(
+    types.int64(VECTOR_IN, _LAYOUT, _CONSTANTS, BUFFER, BUFFER, BUFFER, _FLAGS, types.float64,
+                BUFFER, BUFFER, types.int64),
+    cache=True,
+)
+def finish_all(lam_d, layout, constants, memory, scratch, tanh, smooth, dt, out, tau, arms):
+    """:func:`finish` for the first ``arms`` arms of a group, in order; their torques into ``tau``.
+
+    Args:
+        lam_d: The system's desired multipliers.
+        layout: As for :func:`prepare_all`.
+        constants: As for :func:`prepare_all`.
+        memory: The arms' memories, concatenated: each advanced in place on :data:`DONE`.
+        scratch: As :func:`prepare_all` left it.
+        tanh: :func:`prepare_all`'s arguments after numpy's tanh.
+        smooth: Each arm's ``smooth``.
+        dt: Control period [s].
+        out: The arms' commands, concatenated (written).
+        tau: The system's torques, shape (nv,): each finished arm's at its velocities.
+        arms: How many arms :func:`prepare_all` prepared.
+
+    Returns:
+        The number of arms finished (memory advanced, torques written): ``arms``, or the
+        first arm whose :func:`finish` did not give :data:`DONE` (that arm and the later
+        ones unchanged).
+    """
+    for a in range(arms):
+        row = layout[a]
+        command = out[row[14] : row[15]]
+        status = finish(lam_d, row[0:6], constants[row[6] : row[7]], memory[row[8] : row[9]],
+                        scratch[row[10] : row[11]], tanh[row[12] : row[13]], smooth[a], dt,
+                        command)
+        if status != DONE:
+            return a
+        v0, n = row[1], row[3]
+        for j in range(n):
+            tau[v0 + j] = command[j]
+    return arms

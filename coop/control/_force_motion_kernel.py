@@ -68,6 +68,20 @@ class Memory:
             sgn_integrals=buffer[n + 3 * r :],
         )
 
+    def rebind(self, buffer: Array) -> None:
+        """Move the memory into ``buffer`` (its values copied, the views re-pointed there).
+
+        Args:
+            buffer: A float64 vector of the memory's length, C-contiguous (a group's block).
+        """
+        n, r = self.xi_q0.size, self.xi_f0.size
+        buffer[:] = self.buffer
+        self.buffer = buffer
+        self.xi_q0 = buffer[:n]
+        self.xi_f0 = buffer[n : n + r]
+        self.integrals = buffer[n + r : n + 3 * r]
+        self.sgn_integrals = buffer[n + 3 * r :]
+
     def to_state(self) -> ForceMotionState:
         """A snapshot as :class:`ForceMotionState` (its arrays are copies)."""
         r = self.xi_f0.size

@@ -20,6 +20,7 @@ import numpy.typing as npt
 
 import hqp
 from coop.control.force_motion import ForceMotionController
+from coop.control.force_motion_group import ForceMotionGroup
 from coop.dynamics.disturbances import (
     PlantDisturbances,
     object_wrench_force,
@@ -214,6 +215,7 @@ class ClosedLoop:
             ForceMotionController.for_arm(system, k, settings.controller_gains)
             for k in range(len(system.arms))
         ]
+        self._group = ForceMotionGroup()  # the controllers' steps in a few calls
         self.plant = make_plant(scenario, settings)
         self.disturbances = settings.disturbances
         self._learns_load = settings.load_filter_time is not None
@@ -277,8 +279,10 @@ class ClosedLoop:
             lam, disturbed = self._disturb(q, lam)
         if self._learns_load:  # the force reference learns the load from the reading
             self.planning.forces.observe(lam, contact_jacobian)
-        for controller in self.controllers:  # each writes its arm's torques into tau
-            controller.torque_into(tau, q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt)
+        # Each controller's torque_into in turn (its arm's torques into tau), in a few calls.
+        self._group.torques_into(
+            self.controllers, tau, q, v, lam, q_d, v_d, lam_d, contact_jacobian, dt
+        )
         controlled = clock()
         plant = self.plant
         if kinematics is not None and self._steps_from(kinematics, q, v):
