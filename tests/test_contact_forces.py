@@ -8,6 +8,7 @@ import pinocchio as pin
 import pytest
 
 import coop
+import hqp
 from coop import ContactSpec, ObjectSpec, ObstacleSpec, build_system, pa10_arm
 
 G_VECTOR = np.array([0.0, 0.0, -9.81])
@@ -336,3 +337,66 @@ def test_normal_force_matrix_of_another_models_configuration_goes_through_the_ta
     other = build_system([pa10_arm(pin.SE3.Identity())])
     with pytest.raises(hqp.ConfigurationError, match="model"):
         coop.normal_force_matrix(system, other.configuration(other.q_reference))
+
+
+def test_the_kernels_rotation_is_numpys_product_bit_for_bit():
+    """rotate: numpy's ``R @ v`` of pinocchio's (Fortran-ordered) rotations, not merely close."""
+    from coop.model._contact_kernel import rotate
+
+    rng = np.random.default_rng(5)
+    count = 2000
+    rotations = np.empty((count, 3, 3))
+    vectors = rng.normal(size=(count, 3)) * rng.choice([1e-3, 1.0, 1e3], size=(count, 1))
+    expected = np.empty((count, 3))
+    for k in range(count):
+        rotation = pin.SE3(pin.exp3(rng.normal(scale=2.0, size=3)), np.zeros(3)).rotation
+        assert rotation.flags.f_contiguous  # what pinocchio gives, and the reference multiplies
+        rotations[k] = rotation
+        expected[k] = rotation @ vectors[k]
+    out = np.empty((count, 3))
+    for k in range(count):
+        rotate(rotations, vectors, k, out)
+    np.testing.assert_array_equal(out, expected)
+
+
+def mixed_kinds_system() -> coop.CooperativeSystem:
+    """The tilted box of three_point_system with a point, a rigid and a frictionless contact."""
+    placement = pin.SE3(pin.rpy.rpyToMatrix(0.2, -0.1, 0.4), np.array([0.0, 0.0, 0.55]))
+    box = ObjectSpec("box", (0.35, 0.40, 0.30), MASS, placement)
+    arms = [
+        pa10_arm(yaw(np.pi, 1.1, 0.0)),
+        pa10_arm(yaw(np.pi / 2, 0.0, -1.0)),
+        pa10_arm(yaw(-np.pi / 2, 0.0, 1.0)),
+    ]
+    contacts = [
+        ContactSpec(0, (0.175, 0.05, 0.02), "point"),
+        ContactSpec(1, (-0.03, -0.2, 0.0), "rigid"),
+        ContactSpec(2, (0.04, 0.2, -0.05), "frictionless"),
+    ]
+    return build_system(arms, box, contacts)
+
+
+def test_squeeze_and_load_of_mixed_kinds_is_the_functions_sum_bit_for_bit():
+    """Each kind's rows of N (point: compiled, rigid: Python, frictionless: constant)."""
+    system = mixed_kinds_system()
+    assert [c.kind for c in system.contacts] == ["point", "rigid", "frictionless"]
+    squeeze = np.array([8.0, 12.0, 10.0])
+    forces = coop.SqueezeAndLoad(system, squeeze)
+    for configuration in random_configurations(system, 4, seed=3):
+        jacobian = system.contact_jacobian(configuration)
+        result = forces(configuration, jacobian)
+        normal = coop.normal_force_matrix(system, configuration)
+        np.testing.assert_array_equal(result.normal_matrix, normal)
+        for i, contact in enumerate(system.contacts):
+            np.testing.assert_array_equal(
+                normal[i, contact.rows], contact.task.compute_normal_force_row(configuration)
+            )
+        expected = coop.internal_contact_forces(
+            system, configuration, squeeze, jacobian
+        ) + coop.load_contact_forces(system, configuration, jacobian)
+        np.testing.assert_array_equal(result.lam, expected)
+        # a copy of the model goes through the tasks' rows: the same numbers
+        copied = hqp.Configuration(pin.Model(system.model), configuration.q)
+        again = forces(copied, jacobian)
+        np.testing.assert_array_equal(again.normal_matrix, normal)
+        np.testing.assert_array_equal(again.lam, expected)

@@ -66,10 +66,54 @@ def _excess(mismatch: float, rhs: np.ndarray, tolerance: float) -> float:
 
 
 @numba.njit(cache=True)
+def rotate(rotation: np.ndarray, vector: np.ndarray, k: int, out: np.ndarray) -> None:
+    """``out[k] = rotation[k] @ vector[k]`` for 3 x 3 rotations, numpy's numbers bit for bit.
+
+    numpy multiplies a Fortran-ordered (pinocchio's) 3 x 3 matrix by a vector column by
+    column (BLAS ``gemv``, no fused multiply-add): row ``i`` is
+    ``(r_i0 v_0 + r_i1 v_1) + r_i2 v_2`` (tests/test_contact_forces.py checks it on random
+    rotations).
+    """
+    for i in range(3):
+        out[k, i] = (
+            rotation[k, i, 0] * vector[k, 0] + rotation[k, i, 1] * vector[k, 1]
+        ) + rotation[k, i, 2] * vector[k, 2]
+
+
+@numba.njit(cache=True)
+def write_point_rows(
+    normal: np.ndarray,
+    rotations: np.ndarray,
+    directions: np.ndarray,
+    contacts: np.ndarray,
+    starts: np.ndarray,
+) -> None:
+    """The point contacts' rows of ``N``: ``R_b n`` at each contact's rows, in place.
+
+    Args:
+        normal: ``N``, shape (n_contacts, r): row ``contacts[j]`` gets ``R_b n`` of point
+            contact ``j`` in its columns ``starts[j]:starts[j] + 3``.
+        rotations: Each point contact's frame ``b`` rotation ``R_b``, shape (p, 3, 3).
+        directions: Each point contact's normal ``n`` in frame ``b``, shape (p, 3).
+        contacts: Their contact indices, shape (p,).
+        starts: Their first rows, shape (p,).
+    """
+    world = np.empty((contacts.size, 3))
+    for j in range(contacts.size):
+        rotate(rotations, directions, j, world)
+        for i in range(3):
+            normal[contacts[j], starts[j] + i] = world[j, i]
+
+
+@numba.njit(cache=True)
 def squeeze_and_load(
     jacobian: np.ndarray,
     object_v: np.ndarray,
     normal: np.ndarray,
+    rotations: np.ndarray,
+    directions: np.ndarray,
+    points: np.ndarray,
+    starts: np.ndarray,
     forces: np.ndarray,
     gravity: np.ndarray,
     offset: np.ndarray,
@@ -77,8 +121,10 @@ def squeeze_and_load(
 ):
     r"""The squeeze, plus the load share and the share of ``offset`` when there is an object.
 
-    With :math:`G = J_\Phi[:, object_v]^T` (empty ``object_v``: no object, the squeeze's
-    normal forces alone):
+    It first writes the point contacts' rows of ``N`` (:func:`write_point_rows` of
+    ``rotations, directions, points, starts``; none if ``points`` is empty). With
+    :math:`G = J_\Phi[:, object_v]^T` (empty ``object_v``: no object, the squeeze's normal
+    forces alone):
 
     * ``internal``: min-norm :math:`\lambda` of :math:`[G; N] \lambda = [0; f]`;
     * ``load``: min-norm :math:`\lambda` of :math:`G \lambda = g[object_v]`;
@@ -87,7 +133,12 @@ def squeeze_and_load(
     Args:
         jacobian: ``J_Phi``, shape (r, nv).
         object_v: The object's velocity indices, shape (6,) or (0,).
-        normal: ``N``, shape (n_contacts, r).
+        normal: ``N``, shape (n_contacts, r), complete but for the point contacts' rows,
+            which are written here (in place).
+        rotations: The point contacts' ``R_b``, shape (p, 3, 3) (:func:`write_point_rows`).
+        directions: Their normals ``n`` in frame ``b``, shape (p, 3).
+        points: Their contact indices, shape (p,).
+        starts: Their first rows, shape (p,).
         forces: The squeeze's normal forces ``f``, shape (n_contacts,) [N].
         gravity: The generalised gravity ``h(q, 0)``, shape (nv,).
         offset: A wrench to share as well, shape (6,), or shape (0,).
@@ -101,6 +152,7 @@ def squeeze_and_load(
         load's also 0 without an object); the object's gravity wrench ``g[object_v]``, shape
         (6,) or (0,).
     """
+    write_point_rows(normal, rotations, directions, points, starts)
     r = jacobian.shape[0]
     grasp_rows = object_v.size
     count = normal.shape[0]

@@ -49,6 +49,7 @@ BALANCE_TOLERANCE = 1e-9
 """A contact-force system is solved when its residual is at most this times ``1 + |rhs|``."""
 
 _NO_OFFSET = np.zeros(0)
+_NO_POINTS = np.zeros(0, dtype=np.intp)
 
 
 def grasp_matrix(
@@ -113,15 +114,21 @@ def _write_normal_rows(contacts, placements, out: Array) -> None:
         if contact.kind == "frictionless":
             out[i, contact.rows] = 1.0
             continue
-        oMb = placements[task.frame_b_id]
-        normal_world = oMb.rotation @ task.normal
         if contact.kind == "point":
-            out[i, contact.rows] = normal_world
+            out[i, contact.rows] = placements[task.frame_b_id].rotation @ task.normal
             continue
-        oMa = placements[task.frame_a_id]
-        direction = np.zeros(6)
-        direction[:3] = oMa.rotation.T @ normal_world
-        out[i, contact.rows] = pin.Jlog6(oMb.actInv(oMa)) @ direction
+        _write_rigid_row(i, contact, placements, out)
+
+
+def _write_rigid_row(i: int, contact, placements, out: Array) -> None:
+    """Row ``i`` of ``out`` for the rigid grasp ``contact`` (:func:`_write_normal_rows`)."""
+    task = contact.task
+    oMb = placements[task.frame_b_id]
+    normal_world = oMb.rotation @ task.normal
+    oMa = placements[task.frame_a_id]
+    direction = np.zeros(6)
+    direction[:3] = oMa.rotation.T @ normal_world
+    out[i, contact.rows] = pin.Jlog6(oMb.actInv(oMa)) @ direction
 
 
 def _magnitudes(system: CooperativeSystem, magnitude: npt.ArrayLike) -> Array:
@@ -283,8 +290,10 @@ class SqueezeAndLoad:
 
     The sum :func:`internal_contact_forces` ``+`` :func:`load_contact_forces` (``+`` the
     minimum-norm :math:`\lambda` with :math:`G \lambda = d` of an offset wrench :math:`d`),
-    the same numbers bit for bit: the squeeze's magnitudes are checked once, here, and the
-    solves run in one compiled call.
+    the same numbers bit for bit: the squeeze's magnitudes are checked once, here, the
+    contacts' kinds and rows are read once, and the point contacts' rows of ``N`` and the
+    solves run in one compiled call (a frictionless contact's row is constant; a rigid
+    grasp's is :func:`normal_force_matrix`'s, in Python).
 
     Attributes:
         system: The system.
@@ -307,6 +316,20 @@ class SqueezeAndLoad:
         self._object_v = (np.zeros(0, np.intp) if system.object is None
                           else np.asarray(system.object_v, dtype=np.intp))
         self._data = system.model.createData()
+        contacts = system.contacts
+        # N's constant part: the frictionless rows (ones); the others are written per call.
+        self._template = np.zeros((len(contacts), system.n_contact_rows))
+        for i, contact in enumerate(contacts):
+            if contact.kind == "frictionless":
+                self._template[i, contact.rows] = 1.0
+        self._template.setflags(write=False)
+        points = [(i, c) for i, c in enumerate(contacts) if c.kind == "point"]
+        self._point_frames = tuple(c.task.frame_b_id for _, c in points)
+        self._points = np.array([i for i, _ in points], dtype=np.intp)
+        self._point_starts = np.array([c.rows.start for _, c in points], dtype=np.intp)
+        self._point_normals = np.array([c.task.normal for _, c in points]).reshape(-1, 3)
+        self._rotations = np.empty((len(points), 3, 3))  # R_b of each, filled per call
+        self._rigid = tuple((i, c) for i, c in enumerate(contacts) if c.kind == "rigid")
 
     def __call__(
         self,
@@ -330,17 +353,35 @@ class SqueezeAndLoad:
                 cannot hold the object (the functions' messages).
         """
         system = self.system
-        normal = normal_force_matrix(system, configuration)
+        model = system.model
+        rotations, points = self._rotations, self._points
+        if configuration.model is model:
+            normal = self._template.copy()
+            oMf = configuration.data.oMf
+            for j, frame in enumerate(self._point_frames):
+                rotations[j] = oMf[frame].rotation
+            for i, contact in self._rigid:
+                _write_rigid_row(i, contact, oMf, normal)
+        else:  # the tasks' rows, with their model check
+            normal, points = normal_force_matrix(system, configuration), _NO_POINTS
         if contact_jacobian is None:
             contact_jacobian = system.contact_jacobian(configuration)
         if self._object_v.size:
-            model = system.model
             gravity = pin.computeGeneralizedGravity(model, self._data, configuration.q)
         else:
             gravity = _NO_OFFSET
         lam, internal_mismatch, load_mismatch, wrench = squeeze_and_load(
-            contact_jacobian, self._object_v, normal, self.forces, gravity,
-            _NO_OFFSET if offset is None else offset, BALANCE_TOLERANCE,
+            contact_jacobian,
+            self._object_v,
+            normal,
+            rotations,
+            self._point_normals,
+            points,
+            self._point_starts,
+            self.forces,
+            gravity,
+            _NO_OFFSET if offset is None else offset,
+            BALANCE_TOLERANCE,
         )
         if internal_mismatch:
             _raise_no_squeeze(system, self.forces, internal_mismatch)
