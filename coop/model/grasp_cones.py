@@ -24,7 +24,7 @@ import scipy.sparse as sparse
 import hqp
 from coop._checks import is_count, is_finite_real, is_positive
 from coop.exceptions import ContactForceError
-from coop.model._force_map_kernel import force_map_layout, tangent_bases_and_rows
+from coop.model._force_map_kernel import force_map_layout, force_maps
 from coop.model.system import CooperativeSystem
 
 Array = npt.NDArray[np.float64]
@@ -160,18 +160,14 @@ def contact_force_maps(
         plane; a frictionless contact's rows are zero).
     """
     layout = force_map_layout(system)
-    count = len(layout.tasks)
-    normal = np.zeros((count, layout.rows))
-    tangent = np.zeros((count, 2, layout.rows))
-    normals = np.empty((count, 3))
+    rotations = np.empty((len(layout.frames_b), 3, 3))
     oMf = configuration.data.oMf
-    for k, task in enumerate(layout.tasks):
-        normals[k] = oMf[task.frame_b_id].rotation @ task.normal
-    # The bases and the frictionless and point contacts' rows in one compiled call (the
-    # reference's arithmetic); the rigid grasps' maps below, as the reference's.
-    bases = np.empty((count, 2, 3))
-    tangent_bases_and_rows(
-        normals, layout.kinds, layout.starts, layout.stops, normal, tangent, bases
+    for k, frame in enumerate(layout.frames_b):
+        rotations[k] = oMf[frame].rotation
+    # The normals, the bases and the frictionless and point contacts' rows in one compiled
+    # call (the reference's arithmetic); the rigid grasps' maps below, as the reference's.
+    normal, tangent, normals, bases = force_maps(
+        rotations, layout.directions, layout.kinds, layout.starts, layout.stops, layout.rows
     )
     for k, frame_a, frame_b, block in layout.rigid:
         oMa, oMb = oMf[frame_a], oMf[frame_b]
