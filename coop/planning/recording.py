@@ -332,7 +332,7 @@ class TrajectoryRecorder:
         if plant is not None:
             self.q_d[row], self.v_d[row] = step.q_d, step.v_d
             self.tau[row], self.lam[row], self.lam_d[row] = plant.tau, plant.lam, step.lam_d
-            self.saturated[row] = plant.saturated.any()
+            self.saturated[row] = np.count_nonzero(plant.saturated) > 0
             self.normal_force[row] = step.normal_matrix @ plant.lam
             if isinstance(plant, MujocoStep):
                 self._record_contacts(row, plant.contacts)
