@@ -259,8 +259,42 @@ def test_the_kernels_least_squares_is_numpys_bit_for_bit(shape):
         )
 
 
+# SqueezeAndLoad solves by dgelsy, the functions by np.linalg.lstsq (dgelsd): the same
+# minimum-norm solutions up to round-off, bounded here relative to the solution's size.
+ROUND_OFF = 1e-10
+
+
+def assert_round_off(actual, expected, bound=ROUND_OFF):
+    scale = 1.0 + float(np.max(np.abs(expected), initial=0.0))
+    assert float(np.max(np.abs(actual - expected), initial=0.0)) <= bound * scale
+
+
+@pytest.mark.parametrize("shape", [(9, 9), (6, 9), (8, 12), (6, 12), (2, 2), (7, 3), (0, 4)])
+def test_the_kernels_orthogonal_least_squares_is_numpys_up_to_round_off(shape):
+    """dgelsy against np.linalg.lstsq (SVD): the minimum-norm least-squares solution and the
+    rank, also with dependent rows (inconsistent right-hand sides) or columns."""
+    from coop.model._contact_kernel import orthogonal_least_squares
+
+    rng = np.random.default_rng(sum(shape) + 1)
+    worst = 0.0
+    for trial in range(300):
+        matrix = rng.standard_normal(shape) * rng.choice([1e-3, 1.0, 1e3])
+        if trial % 3 == 0 and shape[0] > 2:  # dependent rows, as two facing grasps give
+            matrix[-1] = matrix[0] - 2.0 * matrix[1]
+        if trial % 5 == 1 and shape[1] > 2:  # dependent columns
+            matrix[:, -1] = 0.5 * matrix[:, 0] + matrix[:, 1]
+        rhs = rng.standard_normal(shape[0])
+        solution, rank = orthogonal_least_squares(matrix, rhs)
+        expected, _, expected_rank, _ = np.linalg.lstsq(matrix, rhs, rcond=None)
+        assert rank == expected_rank
+        assert_round_off(solution, expected)
+        scale = 1.0 + np.abs(expected).max(initial=0.0)
+        worst = max(worst, np.abs(solution - expected).max(initial=0.0) / scale)
+    assert shape[0] == 0 or worst > 0.0  # a different factorisation: not numpy's bits
+
+
 @pytest.mark.parametrize("make", [three_point_system, rigid_pair_system])
-def test_squeeze_and_load_is_the_functions_sum_bit_for_bit(make):
+def test_squeeze_and_load_is_the_functions_sum_up_to_round_off(make):
     system = make()
     # two facing grasps squeeze each other: only equal normal forces balance
     squeeze = np.array([8.0, 12.0, 10.0]) if len(system.contacts) == 3 else np.array([15.0, 15.0])
@@ -272,7 +306,7 @@ def test_squeeze_and_load_is_the_functions_sum_bit_for_bit(make):
             system, configuration, squeeze, jacobian
         ) + coop.load_contact_forces(system, configuration, jacobian)
         result = forces(configuration, jacobian)
-        np.testing.assert_array_equal(result.lam, expected)
+        assert_round_off(result.lam, expected)
         np.testing.assert_array_equal(
             result.normal_matrix, coop.normal_force_matrix(system, configuration)
         )
@@ -280,7 +314,7 @@ def test_squeeze_and_load_is_the_functions_sum_bit_for_bit(make):
             result.wrench, coop.object_gravity_wrench(system, configuration)
         )
         share = np.linalg.lstsq(jacobian[:, system.object_v].T, offset, rcond=None)[0]
-        np.testing.assert_array_equal(forces(configuration, offset=offset).lam, expected + share)
+        assert_round_off(forces(configuration, offset=offset).lam, expected + share)
     # and the closed forms: no net wrench from the squeeze, the object held
     grasp = coop.grasp_matrix(system, configuration)
     np.testing.assert_allclose(
@@ -305,9 +339,7 @@ def test_squeeze_and_load_without_an_object():
     system = wall_contact_system()
     configuration = system.configuration(system.q_reference)
     result = coop.SqueezeAndLoad(system, 20.0)(configuration)
-    np.testing.assert_array_equal(
-        result.lam, coop.internal_contact_forces(system, configuration, 20.0)
-    )
+    assert_round_off(result.lam, coop.internal_contact_forces(system, configuration, 20.0))
     assert result.wrench.shape == (0,)
 
 
@@ -376,8 +408,9 @@ def mixed_kinds_system() -> coop.CooperativeSystem:
     return build_system(arms, box, contacts)
 
 
-def test_squeeze_and_load_of_mixed_kinds_is_the_functions_sum_bit_for_bit():
-    """Each kind's rows of N (point: compiled, rigid: Python, frictionless: constant)."""
+def test_squeeze_and_load_of_mixed_kinds_is_the_functions_sum():
+    """Each kind's rows of N (point: compiled, rigid: Python, frictionless: constant), bit
+    for bit; the forces up to round-off."""
     system = mixed_kinds_system()
     assert [c.kind for c in system.contacts] == ["point", "rigid", "frictionless"]
     squeeze = np.array([8.0, 12.0, 10.0])
@@ -394,9 +427,9 @@ def test_squeeze_and_load_of_mixed_kinds_is_the_functions_sum_bit_for_bit():
         expected = coop.internal_contact_forces(
             system, configuration, squeeze, jacobian
         ) + coop.load_contact_forces(system, configuration, jacobian)
-        np.testing.assert_array_equal(result.lam, expected)
+        assert_round_off(result.lam, expected)
         # a copy of the model goes through the tasks' rows: the same numbers
         copied = hqp.Configuration(pin.Model(system.model), configuration.q)
         again = forces(copied, jacobian)
         np.testing.assert_array_equal(again.normal_matrix, normal)
-        np.testing.assert_array_equal(again.lam, expected)
+        np.testing.assert_array_equal(again.lam, result.lam)

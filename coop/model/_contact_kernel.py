@@ -2,12 +2,17 @@
 
 :func:`squeeze_and_load` is :func:`coop.internal_contact_forces` plus
 :func:`coop.load_contact_forces` (plus the minimum-norm share of a load estimate) without the
-numpy calls around their two or three LAPACK calls. numba's ``np.linalg.lstsq`` is LAPACK
+numpy calls around their two or three LAPACK calls, up to round-off: it solves by LAPACK
+``dgelsy`` (:func:`orthogonal_least_squares`, a complete orthogonal factorisation: the same
+minimum-norm least-squares solution, also for rank-deficient systems, in about half the
+instructions of ``lstsq``'s SVD on these small systems), where the functions call
+``np.linalg.lstsq`` (``dgelsd``). The two differ in the last bits (tests/test_contact_forces.py
+bounds the difference on random, also rank-deficient, problems, and on the functions' sums).
+
+:func:`min_norm_solution` is numpy's solve bit for bit: numba's ``np.linalg.lstsq`` is
 ``dgelsd`` called as numpy calls it (a workspace query, then the solve of a Fortran-ordered
-copy); given numpy's ``rcond`` for ``rcond=None`` (``eps * max(m, n)``), it returns numpy's
-solution bit for bit, and the sums repeat numpy's in the same order
-(tests/test_contact_forces.py checks both on random, also rank-deficient, problems). The
-numpy functions stay the definition; this module only makes them cheap.
+copy), given numpy's ``rcond`` for ``rcond=None`` (``eps * max(m, n)``). The numpy functions
+stay the definition; this module only makes them cheap.
 
 The kernels compile on first use and are cached on disk (``cache=True``).
 """
@@ -16,10 +21,21 @@ from __future__ import annotations
 
 import math
 
+import llvmlite.binding as llvm
 import numba
 import numpy as np
+from numba import types
+from numba.extending import get_cython_function_address
 
 _EPS = float(np.finfo(np.float64).eps)
+
+# LAPACK dgelsy of scipy's cython_lapack (the library numba's lstsq calls), bound by name so
+# that the kernels that call it stay cacheable: a ctypes pointer would be a dynamic global.
+llvm.add_symbol(
+    "coop_contact_dgelsy",
+    get_cython_function_address("scipy.linalg.cython_lapack", "dgelsy"),
+)
+_dgelsy = types.ExternalFunction("coop_contact_dgelsy", types.void(*([types.voidptr] * 13)))
 
 
 @numba.njit(cache=True)
@@ -35,6 +51,62 @@ def min_norm_solution(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """
     m, n = matrix.shape
     return np.linalg.lstsq(matrix, rhs, rcond=_EPS * max(m, n))[0]
+
+
+@numba.njit(cache=True)
+def orthogonal_least_squares(matrix: np.ndarray, rhs: np.ndarray):
+    """The least-squares solution of least norm by LAPACK ``dgelsy``, and the rank.
+
+    ``dgelsy`` is a complete orthogonal factorisation (QR with column pivoting, then the
+    trailing columns' RZ), about half the instructions of ``lstsq``'s SVD (``dgelsd``) on
+    these small systems; it gives the same solution, also for rank-deficient systems, up to
+    round-off (tests/test_contact_forces.py bounds the difference from
+    ``np.linalg.lstsq`` on random, also rank-deficient, problems; :func:`min_norm_solution`
+    is numpy's numbers bit for bit). The rank decision uses numpy's ``rcond`` for
+    ``rcond=None``, ``eps * max(m, n)``, as a bound on ``R11``'s estimated condition.
+
+    Args:
+        matrix: Shape (m, n).
+        rhs: Shape (m,).
+
+    Returns:
+        ``(solution, rank)``: shape (n,), and the effective rank.
+    """
+    m, n = matrix.shape
+    size = max(m, n, 1)
+    factor = np.empty((n, m))  # Fortran order: column j of the matrix is row j here
+    for i in range(m):
+        for j in range(n):
+            factor[j, i] = matrix[i, j]
+    solution = np.zeros(size)
+    solution[:m] = rhs
+    # m, n, nrhs, lda, ldb, rank, lwork, info
+    ints = np.array([m, n, 1, max(m, 1), size, 0, 0, 0], dtype=np.int32)
+    pivots = np.zeros(max(n, 1), dtype=np.int32)
+    rcond = np.array([_EPS * max(m, n)])
+    smaller = min(m, n)
+    # more than dgelsy's optimal size (blocks of 64), so no workspace query
+    work = np.empty(max(smaller + 3 * n + 1, 2 * smaller + 1) + 64 * (n + 2) + 2 * smaller)
+    ints[6] = work.size
+    if smaller:
+        _dgelsy(
+            ints[0:].ctypes,
+            ints[1:].ctypes,
+            ints[2:].ctypes,
+            factor.ctypes,
+            ints[3:].ctypes,
+            solution.ctypes,
+            ints[4:].ctypes,
+            pivots.ctypes,
+            rcond.ctypes,
+            ints[5:].ctypes,
+            work.ctypes,
+            ints[6:].ctypes,
+            ints[7:].ctypes,
+        )
+    if ints[7] != 0:
+        raise ValueError("orthogonal_least_squares: LAPACK dgelsy refused its arguments")
+    return solution[:n].copy(), int(ints[5])
 
 
 @numba.njit(cache=True)
@@ -164,7 +236,7 @@ def squeeze_and_load(
     matrix[grasp_rows:] = normal
     rhs = np.zeros(grasp_rows + count)
     rhs[grasp_rows:] = forces
-    lam = min_norm_solution(matrix, rhs)
+    lam = orthogonal_least_squares(matrix, rhs)[0]
     internal_mismatch = _excess(_mismatch(matrix, lam, rhs), forces, tolerance)
     wrench = np.empty(grasp_rows)
     for j in range(grasp_rows):
@@ -172,11 +244,11 @@ def squeeze_and_load(
     if grasp_rows == 0:
         return lam, internal_mismatch, 0.0, wrench
     grasp = np.ascontiguousarray(matrix[:grasp_rows])
-    load = min_norm_solution(grasp, wrench)
+    load = orthogonal_least_squares(grasp, wrench)[0]
     load_mismatch = _excess(_mismatch(grasp, load, wrench), wrench, tolerance)
     lam = lam + load
     if offset.size:
-        lam = lam + min_norm_solution(grasp, offset)
+        lam = lam + orthogonal_least_squares(grasp, offset)[0]
     return lam, internal_mismatch, load_mismatch, wrench
 
 

@@ -24,7 +24,8 @@ internal forces alone cannot, since they exert no net wrench on the object.
 
 The functions are the definition. :class:`SqueezeAndLoad` gives their sum at each step of a
 planner: it checks the squeeze once and solves both systems in one compiled call
-(:mod:`coop.model._contact_kernel`), with the same numbers bit for bit.
+(:mod:`coop.model._contact_kernel`), with the same numbers up to round-off (LAPACK ``dgelsy``
+where the functions call ``np.linalg.lstsq``'s ``dgelsd``).
 """
 
 from __future__ import annotations
@@ -290,7 +291,9 @@ class SqueezeAndLoad:
 
     The sum :func:`internal_contact_forces` ``+`` :func:`load_contact_forces` (``+`` the
     minimum-norm :math:`\lambda` with :math:`G \lambda = d` of an offset wrench :math:`d`),
-    the same numbers bit for bit: the squeeze's magnitudes are checked once, here, the
+    the same numbers up to round-off (``N`` bit for bit; the solves by LAPACK ``dgelsy``, a
+    complete orthogonal factorisation, where the functions call ``np.linalg.lstsq``'s SVD):
+    the squeeze's magnitudes are checked once, here, the
     contacts' kinds and rows are read once, and the point contacts' rows of ``N`` and the
     solves run in one compiled call (a frictionless contact's row is constant; a rigid
     grasp's is :func:`normal_force_matrix`'s, in Python).
