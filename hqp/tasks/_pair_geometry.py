@@ -12,6 +12,8 @@ need not be read.
 
 from __future__ import annotations
 
+import functools
+
 import coal
 import numpy as np
 import numpy.typing as npt
@@ -239,6 +241,83 @@ def translations_view(placements: pin.StdVec_SE3) -> Array | None:
         first, shape=(len(views), 3), strides=(int(steps[0]), first.itemsize), writeable=False
     )
     return view if np.array_equal(view, np.array(views)) else None
+
+
+# A coal.DistanceResult seen as float64 fields from its first member, cached_gjk_guess (coal 3:
+# the GJK guess, the support guess and the timings, then min_distance, normal and
+# nearest_points): the fields results_view reads.
+RESULT_DISTANCE, RESULT_NORMAL, RESULT_POINT_1, RESULT_POINT_2 = 7, 8, 11, 14
+_RESULT_FIELDS = 17
+
+
+def _result_fields(first: coal.DistanceResult, step: int, count: int) -> Array | None:
+    """``count`` results from ``first`` on, ``step`` bytes apart, as (count, 17) fields."""
+    start = first.cached_gjk_guess
+    if start.flags.owndata or start.strides != (start.itemsize,):
+        return None
+    normal = first.normal.__array_interface__["data"][0] - start.__array_interface__["data"][0]
+    if normal != 8 * RESULT_NORMAL or step < 8 * _RESULT_FIELDS:  # not coal 3's layout
+        return None
+    return np.lib.stride_tricks.as_strided(
+        start, shape=(count, _RESULT_FIELDS), strides=(step, start.itemsize), writeable=False
+    )
+
+
+def _fields_read(fields: Array, results: list) -> bool:
+    """Whether ``fields`` hold what coal's accessors of ``results`` give, bit for bit."""
+    expected = np.array([
+        [r.min_distance, *r.normal, *r.getNearestPoint1(), *r.getNearestPoint2()]
+        for r in results
+    ])
+    return fields[:, RESULT_DISTANCE:].tobytes() == expected.tobytes()
+
+
+@functools.cache
+def _result_layout_holds() -> bool:
+    """Whether a coal result computed here reads as :data:`RESULT_DISTANCE` and the rest say.
+
+    Two spheres apart in every coordinate: every field read differs from zero.
+    """
+    result = coal.DistanceResult()
+    placement = coal.Transform3s()
+    placement.setTranslation(np.array([0.5, 0.3, -0.2]))
+    coal.distance(coal.Sphere(0.1), coal.Transform3s(), coal.Sphere(0.2), placement,
+                  coal.DistanceRequest(), result)
+    fields = _result_fields(result, 8 * _RESULT_FIELDS, 1)
+    return fields is not None and fields[0, RESULT_DISTANCE:].all() and _fields_read(
+        fields, [result])
+
+
+def results_view(results: pin.StdVec_DistanceResult) -> Array | None:
+    """Coal's distance results of a geometry data as one read-only view, shape (P, 17).
+
+    Per pair ``k``: ``view[k, RESULT_DISTANCE]`` is ``min_distance``, ``view[k,
+    RESULT_NORMAL:][:3]`` the normal, ``RESULT_POINT_1`` and ``RESULT_POINT_2`` the witness
+    points: a view of the vector's own storage (as :func:`translations_view`), which
+    follows the results as pinocchio refreshes them in place. It relies on coal's
+    ``DistanceResult`` layout, checked here on a result computed for the purpose and on
+    every result of ``results``, and on the results being one vector's, at one stride. The
+    caller keeps the owner of ``results`` alive while it uses the view.
+
+    Args:
+        results: ``geometry_data.distanceResults``.
+
+    Returns:
+        The view, or ``None`` when ``results`` is not such a vector or coal's layout is not
+        the one read (then read the results one by one).
+    """
+    if not isinstance(results, pin.StdVec_DistanceResult) or not _result_layout_holds():
+        return None
+    items = list(results)
+    if not items:
+        return None
+    addresses = [r.cached_gjk_guess.__array_interface__["data"][0] for r in items]
+    steps = np.diff(addresses)
+    step = int(steps[0]) if steps.size else 8 * _RESULT_FIELDS
+    if steps.size and (steps != step).any():
+        return None
+    fields = _result_fields(items[0], step, len(items))
+    return fields if fields is not None and _fields_read(fields, items) else None
 
 
 MARGIN = 1e-4

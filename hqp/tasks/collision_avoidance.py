@@ -32,6 +32,7 @@ from hqp.configuration import Configuration
 from hqp.exceptions import TaskDefinitionError
 from hqp.stack import Inequality
 from hqp.tasks._pair_geometry import NearDistances, SphereBroadPhase
+from hqp.tasks._pair_rows import CompiledNear, CompiledRows
 from hqp.tasks.pair_distance import PairDistanceTask
 
 __all__ = ["WARM_START_BAND", "CollisionAvoidance", "PairDistanceTask"]
@@ -125,6 +126,17 @@ class CollisionAvoidance(PairDistanceTask):
         self._near: NearDistances | None = None
         for array in (self.safety_distance, self.influence_distance, self._upper):
             array.setflags(write=False)
+        self._compiled = self._compiled_rows()
+
+    def _compiled_rows(self) -> CompiledRows:
+        """The kernels' constants and buffers, this object's own (a copy makes its own)."""
+        compiled = CompiledRows(
+            self._broad_phase, self.pair_indices, self._reach, self.influence_distance,
+            self.safety_distance, self._inverse_band, (self._support_1, self._support_2),
+            self.max_rows,
+        )
+        compiled.owner = id(self)
+        return compiled
 
     def _checked_max_rows(self, max_rows: int | None) -> int | None:
         """``max_rows`` as an int in [1, P], or ``None``."""
@@ -202,6 +214,20 @@ class CollisionAvoidance(PairDistanceTask):
             ConfigurationError: The configuration has no geometry model.
         """
         results = self._results(configuration, current=False)
+        compiled = self._compiled
+        if compiled.owner != id(self):
+            compiled = self._compiled = self._compiled_rows()
+        near = self._near
+        if ((near is None or near.q is not configuration.q)
+                and configuration.geometry_model is self._broad_phase.geometry_model):
+            near = compiled.near_rows(configuration, self._broad_phase, self._all_pairs_in_order)
+            if near is not None:
+                self._near = near
+        if type(near) is CompiledNear and near.q is configuration.q:
+            # More pairs within d_i than rows: the reference's choice of the nearest.
+            active = None if near.within <= compiled.rows else self._active_pairs(near.distances)
+            if compiled.write(configuration, near, active, self.damper_gain, C, lower, upper):
+                return
         distances = self._near_distances(configuration, results).distances
         active = self._active_pairs(distances)
         C.fill(0.0)
@@ -223,15 +249,20 @@ class CollisionAvoidance(PairDistanceTask):
         Returns:
             The distance [m] (``inf`` for no pair).
         """
+        near = self._near  # this update's, and _results would check nothing: reused
+        current = (near is not None and near.q is configuration.q
+                   and configuration.model is self._accepted_model
+                   and configuration.geometry_model is self._accepted_geometry
+                   and configuration.computed_pairs is self._checked_pairs)
+        limit = self._influence_min if among is None or self._one_influence else None
+        if current and type(near) is CompiledNear:
+            smallest = near.answer(among, limit, self.influence_distance)
+            if smallest is not None:
+                return smallest
         if among is not None and not among.any():
             return float("inf")
-        near = self._near  # this update's, and _results would check nothing: reused
-        if not (near is not None and near.q is configuration.q
-                and configuration.model is self._accepted_model
-                and configuration.geometry_model is self._accepted_geometry
-                and configuration.computed_pairs is self._checked_pairs):
+        if not current:
             near = self._near_distances(configuration, self._results(configuration, False))
-        limit = self._influence_min if among is None or self._one_influence else None
         smallest = near.smallest(self.influence_distance, among, limit)
         if smallest is None:
             distances = self._pair_distances(configuration)
