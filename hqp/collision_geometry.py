@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -36,11 +37,60 @@ def compute_requested(
     fresh: npt.NDArray[np.bool_],
     computable: npt.NDArray[np.bool_],
 ) -> None:
-    """Run coal for each of ``pairs`` that is ``computable`` and not ``fresh``; mark them."""
+    """Run coal for each of ``pairs`` that is ``computable`` and not ``fresh``; mark them.
+
+    An index array (``intp``, in range) is sorted out in one compiled call (:func:`_claim`),
+    the pairs marked before coal runs and unmarked again from the one that raised; other
+    arrays go through :func:`compute_requested_reference`, which does the same pair by pair.
+    """
+    if pairs.dtype == np.intp and pairs.ndim == 1:
+        todo, claimed = _claim(pairs, fresh, computable)
+        if claimed:
+            indices = todo.tolist()
+            try:
+                for k in indices:
+                    pin.computeDistance(geometry_model, geometry_data, k)
+            except BaseException:
+                fresh[todo[indices.index(k):]] = False
+                raise
+            return
+    compute_requested_reference(geometry_model, geometry_data, pairs, fresh, computable)
+
+
+def compute_requested_reference(
+    geometry_model: pin.GeometryModel,
+    geometry_data: pin.GeometryData,
+    pairs: npt.NDArray[np.intp],
+    fresh: npt.NDArray[np.bool_],
+    computable: npt.NDArray[np.bool_],
+) -> None:
+    """:func:`compute_requested` pair by pair (the reference)."""
     for k in pairs.tolist():
         if not fresh[k] and computable[k]:
             pin.computeDistance(geometry_model, geometry_data, k)
             fresh[k] = True
+
+
+@numba.njit(cache=True)
+def _claim(pairs, fresh, computable):
+    """Those of ``pairs`` computable and not fresh, in order, once each; marked fresh.
+
+    Returns:
+        ``(them, True)``, or ``(nothing, False)`` with nothing marked when an index is out
+        of range (the reference raises numpy's error).
+    """
+    count = fresh.size
+    for k in pairs:
+        if k < -count or k >= count:
+            return np.empty(0, dtype=np.intp), False
+    todo = np.empty(pairs.size, dtype=np.intp)
+    claimed = 0
+    for k in pairs:
+        if not fresh[k] and computable[k]:
+            fresh[k] = True
+            todo[claimed] = k
+            claimed += 1
+    return todo[:claimed], True
 
 
 def compute_remaining(

@@ -8,6 +8,7 @@ import pytest
 import robot_models as rm
 
 import hqp
+from hqp import collision_geometry
 from hqp.tasks import _pair_geometry, _pair_kernels
 from hqp.tasks._pair_geometry import NearDistances, results_view
 from hqp.tasks._pair_rows import CompiledNear
@@ -225,3 +226,53 @@ def test_planner_rows_and_minima_on_the_scenarios_equal_the_reference(name):
             )
         active += int(np.isfinite(lower).sum())
     assert active  # some pairs had rows
+
+
+def test_compute_requested_equals_the_reference(box_system, monkeypatch):
+    """The compiled claim: the same coal calls, in order, and the same fresh marks."""
+    model, geometry = box_system.model, box_system.geometry_model
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    count = len(geometry.collisionPairs)
+    rng = np.random.default_rng(36)
+    calls = []
+    monkeypatch.setattr(pin, "computeDistance", lambda m, d, k: calls.append(k))
+    for _ in range(30):
+        pairs = rng.integers(-count, count, rng.integers(0, 2 * count))
+        fresh, computable = rng.random(count) < 0.3, rng.random(count) < 0.8
+        runs = []
+        for compute in (
+            collision_geometry.compute_requested,
+            collision_geometry.compute_requested_reference,
+        ):
+            calls.clear()
+            marks = fresh.copy()
+            compute(geometry, configuration.geometry_data, pairs, marks, computable)
+            runs.append((list(calls), marks))
+        assert runs[0][0] == runs[1][0]
+        np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_compute_requested_errors_as_the_reference(box_system, monkeypatch):
+    model, geometry = box_system.model, box_system.geometry_model
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    count = len(geometry.collisionPairs)
+    data = configuration.geometry_data
+
+    def failing(m, d, k):
+        if k == 3:
+            raise RuntimeError("coal failed")
+
+    monkeypatch.setattr(pin, "computeDistance", failing)
+    computable = np.ones(count, dtype=bool)
+    outcomes = []
+    for compute in (
+        collision_geometry.compute_requested,
+        collision_geometry.compute_requested_reference,
+    ):
+        marks = np.zeros(count, dtype=bool)
+        with pytest.raises(RuntimeError, match="coal failed"):
+            compute(geometry, data, np.array([0, 1, 3, 4], dtype=np.intp), marks, computable)
+        outcomes.append(marks)
+        with pytest.raises(IndexError):
+            compute(geometry, data, np.array([0, count], dtype=np.intp), marks, computable)
+    np.testing.assert_array_equal(outcomes[0], outcomes[1])
