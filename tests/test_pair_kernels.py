@@ -1,5 +1,6 @@
 """The collision task's compiled rows against the Python reference, bit for bit."""
 
+import copy
 import types
 
 import numpy as np
@@ -276,3 +277,19 @@ def test_compute_requested_errors_as_the_reference(box_system, monkeypatch):
         with pytest.raises(IndexError):
             compute(geometry, data, np.array([0, count], dtype=np.intp), marks, computable)
     np.testing.assert_array_equal(outcomes[0], outcomes[1])
+
+
+def test_a_copied_task_writes_its_rows_from_its_own_buffers(box_system):
+    model, geometry = box_system.model, box_system.geometry_model
+    task = hqp.CollisionAvoidance(model, geometry, influence_distance=0.3, max_rows=3)
+    configuration = hqp.Configuration(model, geometry_model=geometry)
+    rng = np.random.default_rng(37)
+    C, lower, upper = np.zeros((3, model.nv)), np.zeros(3), np.zeros(3)
+    for _ in range(5):
+        configuration.update(rm.random_configuration(model, rng))
+        task.write_rows(configuration, C, lower, upper)
+        twin = copy.copy(task)  # the same reading, of the original's buffers
+        twin.write_rows(configuration, C, lower, upper)
+        assert twin._compiled is not task._compiled
+        expected = task.compute_rows(configuration)
+        assert _same_bits(C, expected.C) and _same_bits(lower, expected.lower)

@@ -20,6 +20,8 @@ from hqp.tasks._pair_geometry import NearDistances, SphereBroadPhase, results_vi
 
 Array = npt.NDArray[np.float64]
 
+_BOOL, _FLOAT = np.dtype(np.bool_), np.dtype(np.float64)  # builtin dtypes are singletons
+
 
 class CompiledNear(NearDistances):
     """:class:`NearDistances` read by the kernels: with the active pairs and the minimum.
@@ -65,14 +67,14 @@ class CompiledNear(NearDistances):
             found, smallest = self.near.size, self._smallest
         elif (
             type(among) is np.ndarray
-            and among.dtype == np.bool_
+            and among.dtype is _BOOL
             and among.shape == self.distances.shape
         ):
             any_pair, found, smallest = _pair_kernels.smallest_among(
                 self.near, self.near.size, self.distances, among
             )
             if not any_pair:
-                return float("inf")
+                return np.inf
         else:
             return None
         if not found or smallest == 0.0:
@@ -98,6 +100,8 @@ class CompiledRows:
     Attributes:
         rows: The task's row count.
         owner: ``id`` of the task whose buffers these are (a copy of it makes its own).
+        reading: The :class:`CompiledNear` :meth:`near_rows` refreshes and returns (of
+            these buffers: :meth:`write` takes no other).
     """
 
     def __init__(
@@ -124,7 +128,10 @@ class CompiledRows:
         self._active = np.empty(self.rows, dtype=np.intp)
         self._left = np.empty((2 * self.rows, 12))
         self._weights = np.empty((12, self._supports.shape[2]))
-        self._no_rows = np.empty((0, self._supports.shape[2]))
+        nv = self._supports.shape[2]
+        self._no_rows = np.empty((0, nv))
+        self._shapes = ((6, nv), (self.rows, nv), (self.rows,))  # data.J, C, the bounds
+        self.reading = CompiledNear(None, self._near[:0], self._distances, self._active, 0, np.inf)
         self._data: pin.GeometryData | None = None
         self._view: Array | None = None
         self.owner = 0
@@ -143,7 +150,7 @@ class CompiledRows:
             self._view = results_view(geometry_data.distanceResults)
             self._data = geometry_data
         world = configuration.data.J
-        if self._view is None or world.shape != (6, self._weights.shape[1]):
+        if self._view is None or world.shape != self._shapes[0]:
             return None
         near = self._near
         count = _pair_kernels.select_near(
@@ -163,7 +170,15 @@ class CompiledRows:
             self._left,
             self._weights,
         )
-        return CompiledNear(configuration.q, pairs, self._distances, self._active, within, smallest)
+        reading = self.reading  # one object, refreshed: the last update's is stale anyway
+        reading.q, reading.near, reading.within, reading._smallest = (
+            configuration.q,
+            pairs,
+            within,
+            smallest,
+        )
+        reading.rows_ready = True
+        return reading
 
     def write(
         self,
@@ -191,11 +206,14 @@ class CompiledRows:
             Whether it wrote them (not for buffers of other shapes or types: the
             reference then does).
         """
-        nv = self._weights.shape[1]
+        world_shape, matrix_shape, bound_shape = self._shapes
         if not (
-            C.shape == (self.rows, nv)
-            and lower.shape == upper.shape == (self.rows,)
-            and C.dtype == lower.dtype == upper.dtype == np.float64
+            C.shape == matrix_shape
+            and lower.shape == bound_shape
+            and upper.shape == bound_shape
+            and C.dtype is _FLOAT
+            and lower.dtype is _FLOAT
+            and upper.dtype is _FLOAT
         ):
             return False
         if active is None:
@@ -204,7 +222,7 @@ class CompiledRows:
             count = active.size
         if active is not near.active or not near.rows_ready:
             world = configuration.data.J
-            if world.shape != (6, nv):
+            if world.shape != world_shape:
                 return False
             _pair_kernels.pair_rows(
                 self._view,

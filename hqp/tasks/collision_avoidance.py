@@ -223,7 +223,7 @@ class CollisionAvoidance(PairDistanceTask):
             near = compiled.near_rows(configuration, self._broad_phase, self._all_pairs_in_order)
             if near is not None:
                 self._near = near
-        if type(near) is CompiledNear and near.q is configuration.q:
+        if near is compiled.reading and near.q is configuration.q:  # these buffers' reading
             # More pairs within d_i than rows: the reference's choice of the nearest.
             active = None if near.within <= compiled.rows else self._active_pairs(near.distances)
             if compiled.write(configuration, near, active, self.damper_gain, C, lower, upper):
