@@ -167,8 +167,8 @@ def test_the_reader_is_contact_readings(name, viewed, request, monkeypatch):
             configuration.update(q)
         else:
             configuration = system.configuration(q)
+        geometry = reader.geometry(configuration, v, lam)  # first: nothing read the frames
         expected = coop.contact_readings(system, configuration, v, lam)
-        geometry = reader.geometry(configuration, v, lam)
         fields = (expected.tangential_force, expected.gap, expected.tangential_drift,
                   expected.slip_speed)
         for value, reference in zip(geometry, fields, strict=True):
@@ -177,3 +177,70 @@ def test_the_reader_is_contact_readings(name, viewed, request, monkeypatch):
     for geometry, copies in kept:  # later calls left earlier results alone
         for value, copy in zip(geometry, copies, strict=True):
             np.testing.assert_array_equal(value, copy)
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda", "wall"])
+def test_the_readers_kernel_reads_pinocchios_jacobians_and_maps(name, request):
+    """The compiled path's inputs: the frame Jacobians (LOCAL_WORLD_ALIGNED, from data.J) are
+    pin.getFrameJacobian's, the points data.oMf's, the normals and T contact_force_maps'
+    (signed zeros included), at random states far from the grasp; write_rows writes its row
+    only."""
+    from coop.model.grasp_cones import contact_force_maps_reference
+
+    module = importlib.import_module("coop.model.contact_readings")
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    model = system.model
+    reader = module.ContactReader(system)
+    rng = np.random.default_rng(7)
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    configuration = system.configuration(scenario.q0)
+    count = len(system.contacts)
+    for _ in range(10):
+        q = pin.integrate(model, scenario.q0, rng.normal(scale=0.5, size=system.nv))
+        configuration.update(q)
+        v = rng.normal(size=system.nv)
+        lam = rng.normal(scale=10.0, size=system.n_contact_rows)
+        rows = [np.full((3, count), np.nan) for _ in range(5)]
+        reader.write_rows(configuration, v, lam, 1, *rows)
+        assert reader._views is not None  # the compiled path
+        data = configuration.data
+        for k, contact in enumerate(system.contacts):
+            task = contact.task
+            tip = pin.getFrameJacobian(model, data, task.frame_a_id, lwa)[:3]
+            surface = pin.getFrameJacobian(model, data, task.frame_b_id, lwa)
+            for value, reference in ((reader._tip_jacobians[k], tip),
+                                     (reader._surface_jacobians[k], surface)):
+                np.testing.assert_array_equal(value, reference)
+                np.testing.assert_array_equal(np.signbit(value), np.signbit(reference))
+            np.testing.assert_array_equal(
+                reader._tip_points[k], data.oMf[task.frame_a_id].translation)
+            np.testing.assert_array_equal(
+                reader._surface_points[k], data.oMf[task.frame_b_id].translation)
+        maps = contact_force_maps_reference(system, configuration)
+        np.testing.assert_array_equal(reader._normals, maps.normal_world)
+        np.testing.assert_array_equal(reader._tangent, maps.tangent)
+        readings = coop.contact_readings(system, configuration, v, lam)
+        fields = (readings.tangential_force, readings.gap, readings.tangential_drift,
+                  readings.contact_point_drift, readings.slip_speed)
+        for out, reference in zip(rows, fields, strict=True):
+            np.testing.assert_array_equal(out[1], reference)
+            assert np.isnan(out[0]).all() and np.isnan(out[2]).all()
+
+
+def test_the_geometry_rows_kernel_is_the_numpy_reference_bit_for_bit():
+    from coop.model._reader_kernel import geometry_rows
+    from coop.model.contact_readings import contact_geometry_reference
+
+    rng = np.random.default_rng(11)
+    for count in (1, 3, 6):
+        for _ in range(200):
+            inputs = random_geometry(rng, count)
+            inputs[1][0] = inputs[2][0]  # on the surface, as above
+            inputs[0][-1] = 0.0
+            rows = [np.full((2, count), np.nan) for _ in range(5)]
+            geometry_rows(*inputs, 1, *rows)
+            tangential, gap, drift, slip = contact_geometry_reference(*inputs)
+            for out, reference in zip(rows, (tangential, gap, drift, drift, slip), strict=True):
+                np.testing.assert_array_equal(out[1], reference)
+                assert np.isnan(out[0]).all()

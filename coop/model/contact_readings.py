@@ -30,6 +30,8 @@ import pinocchio as pin
 
 import hqp
 from coop.model._contact_kernel import contact_geometry
+from coop.model._force_map_kernel import force_map_layout
+from coop.model._reader_kernel import geometry_rows, reader_inputs
 from coop.model.grasp_forces import contact_force_maps
 from coop.model.system import CooperativeSystem
 from hqp.tasks._pair_geometry import translations_view
@@ -116,10 +118,15 @@ def contact_readings(
 class ContactReader:
     """What :func:`contact_readings` measures of one system, its frames and buffers made once.
 
-    The planners record the readings at every iteration; this reads each contact's frame ids
-    once and reuses the gathered points and Jacobians (the kernel's inputs, not its results:
-    every returned array is new). It leaves out the normal force, which the recorder has.
-    ``tests/test_contact_readings.py`` checks it against :func:`contact_readings` bit for bit.
+    The planners record the readings at every iteration; this reads each contact's frames and
+    the joints that support them once, and reuses its buffers (the kernels' inputs, not the
+    results: :meth:`geometry` returns new arrays, :meth:`write_rows` writes the caller's). It
+    leaves out the normal force, which the recorder has. Where pinocchio's placements can be
+    viewed (:func:`placements_views`) and ``data.J`` is a view, two compiled calls
+    (:mod:`coop.model._reader_kernel`) and numpy's three products do the work; otherwise the
+    frames are read one at a time as :func:`contact_readings` reads them.
+    ``tests/test_contact_readings.py`` checks both against :func:`contact_readings` bit for
+    bit.
 
     Attributes:
         system: The system whose contacts it reads.
@@ -132,16 +139,31 @@ class ContactReader:
             system: The system.
         """
         self.system = system
+        model = system.model
         self._frames = tuple(
             (k, contact.task.frame_a_id, contact.task.frame_b_id)
             for k, contact in enumerate(system.contacts)
         )
         self._tip_frames = np.array([a for _, a, _ in self._frames], dtype=np.intp)
         self._surface_frames = np.array([b for _, _, b in self._frames], dtype=np.intp)
-        count, nv = len(system.contacts), system.model.nv
-        self._tip_jacobians = np.empty((count, 3, nv))
-        self._surface_jacobians = np.empty((count, 6, nv))
-        self._data: pin.Data | None = None  # whose data.oMf _translations views (kept alive)
+        count, nv, rows = len(system.contacts), model.nv, system.n_contact_rows
+        self._layout = force_map_layout(system)
+        self._tip_columns = _supporting_columns(model, self._tip_frames)
+        self._surface_columns = _supporting_columns(model, self._surface_frames)
+        self._frame_rotations = np.empty((count, 3, 3))
+        self._normal = np.zeros((count, rows))
+        self._tangent = np.zeros((count, 2, rows))
+        self._normals = np.zeros((count, 3))
+        self._bases = np.zeros((count, 2, 3))
+        self._tip_points = np.zeros((count, 3))
+        self._surface_points = np.zeros((count, 3))
+        self._tip_jacobians = np.zeros((count, 3, nv))
+        self._surface_jacobians = np.zeros((count, 6, nv))
+        self._tangent_forces = np.empty((count, 2))
+        self._tip_velocity = np.empty((count, 3))
+        self._surface_velocity = np.empty((count, 6))
+        self._data: pin.Data | None = None  # whose placements and J the views view (kept alive)
+        self._views: tuple[Array, Array, Array] | None = None
         self._translations: Array | None = None
 
     def geometry(
@@ -159,40 +181,144 @@ class ContactReader:
             (n_contacts,) each, :class:`ContactReadings`' fields (``contact_point_drift`` is
             ``tangential_drift``).
         """
-        lam = np.asarray(lam, dtype=float)
-        maps = contact_force_maps(self.system, configuration)
-        velocity = np.asarray(v, dtype=float)
-        model, data = configuration.model, configuration.data
-        tip_points, surface_points = self._points(data)
-        tip_jacobians, surface_jacobians = self._tip_jacobians, self._surface_jacobians
-        jacobian = pin.getFrameJacobian
-        for k, frame_a, frame_b in self._frames:
-            tip_jacobians[k] = jacobian(model, data, frame_a, _LWA)[:3]
-            surface_jacobians[k] = jacobian(model, data, frame_b, _LWA)
-        return contact_geometry(
-            maps.tangent @ lam, tip_points, surface_points, maps.normal_world,
-            tip_jacobians @ velocity, surface_jacobians @ velocity,
+        out = np.empty((5, 1, len(self._frames)))
+        self.write_rows(
+            configuration, np.asarray(v, dtype=float), np.asarray(lam, dtype=float), 0, *out
+        )
+        return out[0, 0], out[1, 0], out[2, 0], out[4, 0]
+
+    def write_rows(
+        self,
+        configuration: hqp.Configuration,
+        v: Array,
+        lam: Array,
+        row: int,
+        tangential: Array,
+        gap: Array,
+        drift: Array,
+        contact_drift: Array,
+        slip: Array,
+    ) -> None:
+        """:meth:`geometry`'s numbers written in row ``row`` of the caller's arrays.
+
+        Args:
+            configuration: As for :func:`contact_readings`.
+            v: The velocity there, float64, shape (nv,).
+            lam: The contact multipliers, float64, shape (n_contact_rows,).
+            row: The row to write.
+            tangential: Out, shape (rows, n_contacts): the tangential force [N].
+            gap: Out, likewise: the gap [m].
+            drift: Out, likewise: the tangential drift [m].
+            contact_drift: Out, likewise: the contact point's drift (the drift again) [m].
+            slip: Out, likewise: the slip speed [m/s].
+        """
+        data = configuration.data
+        if data is not self._data:
+            self._views = _kernel_views(data)
+            self._translations = translations_view(data.oMf) if self._views is None else None
+            self._data = data
+        views = self._views
+        layout = self._layout
+        if views is None:
+            self._inputs_frame_by_frame(configuration)
+        else:
+            rotations, translations, world_jacobian = views
+            reader_inputs(
+                rotations, translations, world_jacobian, self._tip_frames,
+                self._surface_frames, layout.directions, layout.kinds, layout.starts,
+                layout.stops, self._tip_columns, self._surface_columns,
+                self._frame_rotations, self._normal, self._tangent, self._normals,
+                self._bases, self._tip_points, self._surface_points, self._tip_jacobians,
+                self._surface_jacobians,
+            )
+            oMf, tangent, bases = data.oMf, self._tangent, self._bases
+            for k, frame_a, frame_b, block in layout.rigid:  # contact_force_maps' rigid rows
+                oMa, oMb = oMf[frame_a], oMf[frame_b]
+                force_map = oMa.rotation @ pin.Jlog6(oMb.actInv(oMa)).T[:3]
+                tangent[k, :, block] = bases[k].copy() @ force_map
+        np.matmul(self._tangent, lam, out=self._tangent_forces)
+        np.matmul(self._tip_jacobians, v, out=self._tip_velocity)
+        np.matmul(self._surface_jacobians, v, out=self._surface_velocity)
+        geometry_rows(
+            self._tangent_forces, self._tip_points, self._surface_points, self._normals,
+            self._tip_velocity, self._surface_velocity, row, tangential, gap, drift,
+            contact_drift, slip,
         )
 
-    def _points(self, data: pin.Data) -> tuple[Array, Array]:
-        """The tip points ``p_a`` and surface points ``p_b`` in the world, (count, 3) each.
-
-        Gathered in one call each from a view of ``data.oMf``'s translations, which
-        follows the placements as pinocchio refreshes them in place (made once per data:
-        :func:`hqp.tasks._pair_geometry.translations_view`); one frame at a time when the
-        placements cannot be viewed so. The same numbers either way (copies).
-        """
-        if data is not self._data:
-            self._translations = translations_view(data.oMf)
-            self._data = data
-        view = self._translations
+    def _inputs_frame_by_frame(self, configuration: hqp.Configuration) -> None:
+        """The kernel's inputs as :func:`contact_readings` reads them, one frame at a time."""
+        maps = contact_force_maps(self.system, configuration)
+        self._tangent[...] = maps.tangent
+        self._normals[...] = maps.normal_world
+        model, data = configuration.model, configuration.data
+        view, oMf = self._translations, data.oMf
         if view is None:
-            oMf = data.oMf
-            return (
-                np.array([oMf[a].translation for _, a, _ in self._frames]).reshape(-1, 3),
-                np.array([oMf[b].translation for _, _, b in self._frames]).reshape(-1, 3),
-            )
-        return view[self._tip_frames], view[self._surface_frames]
+            for k, frame_a, frame_b in self._frames:
+                self._tip_points[k] = oMf[frame_a].translation
+                self._surface_points[k] = oMf[frame_b].translation
+        else:
+            self._tip_points[...] = view[self._tip_frames]
+            self._surface_points[...] = view[self._surface_frames]
+        jacobian = pin.getFrameJacobian
+        for k, frame_a, frame_b in self._frames:
+            self._tip_jacobians[k] = jacobian(model, data, frame_a, _LWA)[:3]
+            self._surface_jacobians[k] = jacobian(model, data, frame_b, _LWA)
+
+
+def _supporting_columns(model: pin.Model, frames: npt.NDArray[np.intp]) -> BoolArray:
+    """Per frame, the velocity columns of the joints from the root to its parent joint."""
+    columns = np.zeros((frames.size, model.nv), dtype=bool)
+    for k, frame in enumerate(frames):
+        joint = model.frames[int(frame)].parentJoint
+        while joint > 0:
+            start = model.joints[joint].idx_v
+            columns[k, start : start + model.joints[joint].nv] = True
+            joint = model.parents[joint]
+    return columns
+
+
+def _kernel_views(data: pin.Data) -> tuple[Array, Array, Array] | None:
+    """``data.oMf``'s rotations and translations and ``data.J``, as views, or ``None``.
+
+    The views follow ``data`` as pinocchio refreshes it in place (the caller keeps ``data``
+    alive); ``None`` when one cannot be made (:func:`placements_views`, or ``data.J`` is a
+    copy).
+    """
+    placements = placements_views(data.oMf)
+    world_jacobian = data.J
+    if placements is None or world_jacobian.flags.owndata or world_jacobian.ndim != 2:
+        return None
+    return placements[0], placements[1], world_jacobian
+
+
+def placements_views(placements: pin.StdVec_SE3) -> tuple[Array, Array] | None:
+    """The rotations (N, 3, 3) and translations (N, 3) of a vector of placements, as views.
+
+    Read-only views of the vector's own storage
+    (:func:`hqp.tasks._pair_geometry.translations_view`, and the rotations likewise: each
+    element's column-major 3 x 3 at the same stride); checked to read what the placements
+    read. The caller keeps the owner of ``placements`` alive and does not resize it.
+
+    Returns:
+        ``(rotations, translations)``, or ``None`` when either cannot be viewed so.
+    """
+    translations = translations_view(placements)
+    if translations is None:
+        return None
+    matrices = [placement.rotation for placement in placements]
+    first = matrices[0]
+    if first.flags.owndata or first.shape != (3, 3) or first.strides != (8, 24):
+        return None
+    step = translations.strides[0]
+    starts = np.array([m.__array_interface__["data"][0] for m in matrices])
+    if (np.diff(starts) != step).any():
+        return None
+    rotations = np.lib.stride_tricks.as_strided(
+        first, shape=(len(matrices), 3, 3), strides=(step, 8, 24), writeable=False
+    )
+    if not np.array_equal(rotations, np.array(matrices)):
+        return None
+    return rotations, translations
 
 
 def contact_geometry_reference(

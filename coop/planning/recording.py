@@ -337,12 +337,10 @@ class TrajectoryRecorder:
             if isinstance(plant, MujocoStep):
                 self._record_contacts(row, plant.contacts)
             else:  # monitor.readings_of's, without the normal force (recorded above)
-                tangential, gap, drift, slip = self._contact_reader(monitor).geometry(
-                    step.configuration, step.v, plant.lam
+                self._contact_reader(monitor).write_rows(
+                    step.configuration, step.v, plant.lam, row, self.tangential_force,
+                    self.contact_gap, self.tip_drift, self.contact_drift, self.slip_speed,
                 )
-                self.tangential_force[row], self.contact_gap[row] = tangential, gap
-                self.tip_drift[row], self.contact_drift[row] = drift, drift
-                self.slip_speed[row] = slip
         self._record_state(row, monitor.measure(step.configuration, step.phi))
 
     def record_final(
