@@ -83,3 +83,52 @@ def test_a_recorded_row_keeps_the_plants_readings(name, request):
         assert np.array_equal(trajectory.slip_speed[k], readings.slip_speed)
         assert np.array_equal(trajectory.normal_force[k], step.normal_matrix @ step.plant.lam)
         assert trajectory.saturated[k] == bool(step.plant.saturated.any())
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda", "wall"])
+def test_the_written_state_row_is_measure(name, request):
+    """PlantMonitor.write_state (one compiled call, the recorder's rows) against measure, its
+    reference, bit for bit, at random states (beyond the joint limits too); other rows stay."""
+    scenario = request.getfixturevalue(name)
+    system = scenario.system
+    settings = coop.PlannerSettings().resolved(scenario)
+    monitor = coop.PlantMonitor(scenario, coop.PlanningStack(scenario, settings))
+    recorder = monitor.recorder(4)
+    rng = np.random.default_rng(9)
+    configuration = system.configuration(scenario.q0)
+    for trial in range(12):
+        q = pin.integrate(system.model, scenario.q0, rng.normal(scale=0.8, size=system.nv))
+        configuration.update(q)
+        phi = rng.normal(scale=1e-3, size=system.n_contact_rows)
+        row = trial % 3 + 1
+        monitor.write_state(row, configuration, phi, recorder)
+        state = monitor.measure(configuration, phi)
+        assert recorder.min_distance[row] == state.min_distance
+        assert recorder.min_obstacle_distance[row] == state.min_obstacle_distance
+        assert recorder.joint_limit_excess[row] == state.joint_limit_excess
+        np.testing.assert_array_equal(recorder.object_error[row], state.object_error)
+        np.testing.assert_array_equal(recorder.closure_error[row], state.closure_error)
+        np.testing.assert_array_equal(recorder.closure_angle[row], state.closure_angle)
+    assert np.isnan(recorder.min_distance[0]) and np.isnan(recorder.closure_error[0]).all()
+    assert recorder.joint_limit_excess[0] == 0.0 and np.isnan(recorder.object_error[0]).all()
+
+
+@pytest.mark.parametrize("name", ["three_pa10", "two_panda"])
+def test_a_recorded_row_keeps_the_measures_of_its_state(name, request):
+    """TrajectoryRecorder.record's state columns are measure's at the row's state (but the
+    distances: the loop's collision geometry has a history, a fresh one finds them anew, the
+    same to ~1e-6 m; test_the_written_state_row_is_measure compares them at one geometry)."""
+    scenario = request.getfixturevalue(name)
+    planner = coop.IterativePlanner(scenario, coop.PlannerSettings(max_iterations=3))
+    rows = []
+    record = planner._record
+    planner._record = lambda *args: rows.append(record(*args)) or rows[-1]
+    trajectory = planner.run()
+    for k, step in enumerate(rows):
+        configuration = scenario.system.configuration(trajectory.q[k], trajectory.v[k])
+        state = planner.monitor.measure(configuration, step.phi)
+        assert trajectory.min_distance[k] == pytest.approx(state.min_distance, abs=1e-6)
+        assert trajectory.joint_limit_excess[k] == state.joint_limit_excess
+        np.testing.assert_array_equal(trajectory.object_error[k], state.object_error)
+        np.testing.assert_array_equal(trajectory.closure_error[k], state.closure_error)
+        np.testing.assert_array_equal(trajectory.closure_angle[k], state.closure_angle)

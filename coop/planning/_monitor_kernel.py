@@ -73,3 +73,57 @@ def limits_and_closure(
             linear[contact_of_row[i]] += 0.0 * square
             angular[contact_of_row[i]] += square
     return excess, np.sqrt(linear), np.sqrt(angular)
+
+
+@numba.njit(cache=True)
+def state_row(
+    q: np.ndarray,
+    limited_q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    phi: np.ndarray,
+    contact_of_row: np.ndarray,
+    linear_rows: np.ndarray,
+    count: int,
+    distances: tuple[float, float],
+    object_error: tuple[float, float],
+    row: int,
+    min_distance: np.ndarray,
+    min_obstacle_distance: np.ndarray,
+    joint_limit_excess: np.ndarray,
+    object_errors: np.ndarray,
+    closure_error: np.ndarray,
+    closure_angle: np.ndarray,
+) -> None:
+    """A recorder's state columns of row ``row``: :func:`limits_and_closure` and the rest.
+
+    Args:
+        q: The configuration, shape (nq,).
+        limited_q: The limited joints' indices in ``q``, shape (n,) (n >= 1).
+        lower: As for :func:`limits_and_closure`, and the next four.
+        upper: As for it.
+        phi: As for it.
+        contact_of_row: As for it.
+        linear_rows: As for it.
+        count: The number of contacts.
+        distances: The smallest distance of any pair and of the obstacles' pairs [m].
+        object_error: The object's position [m] and orientation [rad] error.
+        row: The row to write.
+        min_distance: Out, (rows,): ``distances[0]`` at ``row``.
+        min_obstacle_distance: Out, (rows,): ``distances[1]``.
+        joint_limit_excess: Out, (rows,): the excess [rad].
+        object_errors: Out, (rows, 2): ``object_error``.
+        closure_error: Out, (rows, count): the linear closure norms [m].
+        closure_angle: Out, (rows, count): the angular ones [rad].
+    """
+    excess, linear, angular = limits_and_closure(
+        q[limited_q], lower, upper, phi, contact_of_row, linear_rows, count
+    )
+    min_distance[row] = distances[0]
+    min_obstacle_distance[row] = distances[1]
+    joint_limit_excess[row] = excess
+    object_errors[row, 0] = object_error[0]
+    object_errors[row, 1] = object_error[1]
+    for k in range(count):
+        closure_error[row, k] = linear[k]
+        closure_angle[row, k] = angular[k]

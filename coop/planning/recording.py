@@ -25,7 +25,7 @@ from coop.dynamics.mujoco.plant import MujocoStep
 from coop.dynamics.simulator import SimulationStep
 from coop.exceptions import PlannerError
 from coop.model.contact_readings import ContactReader, ContactReadings, contact_readings
-from coop.planning._monitor_kernel import limits_and_closure
+from coop.planning._monitor_kernel import limits_and_closure, state_row
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
 from coop.planning.trajectory import RUN_STATUSES, STAGES, Trajectory
@@ -197,6 +197,36 @@ class PlantMonitor:
             closure_angle,
         )
 
+    def write_state(
+        self,
+        row: int,
+        configuration: hqp.Configuration,
+        phi: Array,
+        recorder: TrajectoryRecorder,
+    ) -> None:
+        """:meth:`measure`'s numbers written in row ``row`` of ``recorder``'s state columns.
+
+        One compiled call (:func:`coop.planning._monitor_kernel.state_row`) for the limits,
+        the closure and the writes; the distances and the object's error as in
+        :meth:`measure` (tests/test_recording.py compares the rows with it bit for bit).
+
+        Args:
+            row: The row.
+            configuration: As for :meth:`measure`.
+            phi: As for :meth:`measure`, float64.
+            recorder: The record to write (this monitor's shapes).
+        """
+        collisions = self.planning.collisions
+        state_row(
+            configuration.q, self._limited_q, self._lower, self._upper, phi,
+            self._contact_of_row, self.linear_rows, self._n_contacts,
+            (collisions.smallest_distance(configuration),
+             collisions.smallest_distance(configuration, self._obstacle_mask)),
+            self.object_error(configuration.q), row, recorder.min_distance,
+            recorder.min_obstacle_distance, recorder.joint_limit_excess, recorder.object_error,
+            recorder.closure_error, recorder.closure_angle,
+        )
+
     def recorder(self, capacity: int) -> TrajectoryRecorder:
         """An empty record for ``capacity`` iterations of this scenario."""
         system = self.scenario.system
@@ -341,7 +371,7 @@ class TrajectoryRecorder:
                     step.configuration, step.v, plant.lam, row, self.tangential_force,
                     self.contact_gap, self.tip_drift, self.contact_drift, self.slip_speed,
                 )
-        self._record_state(row, monitor.measure(step.configuration, step.phi))
+        monitor.write_state(row, step.configuration, step.phi, self)
 
     def record_final(
         self, row: int, configuration: hqp.Configuration, v: Array, waypoint: int
