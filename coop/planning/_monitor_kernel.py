@@ -2,7 +2,7 @@
 
 :func:`limits_and_closure` is the monitor's joint-limit excess and per-contact closure
 norms, bit for bit the numpy formulas it replaced (kept as
-:func:`coop.planning.recording.limits_and_closure_reference`, which the tests compare it
+:func:`coop.planning.monitor.limits_and_closure_reference`, which the tests compare it
 with): a maximum does not depend on the order, and ``np.bincount`` adds its weights one by
 one in index order, as the loop does.
 
@@ -127,3 +127,4 @@ def state_row(
     for k in range(count):
         closure_error[row, k] = linear[k]
         closure_angle[row, k] = angular[k]
+
