@@ -83,6 +83,15 @@ def test_a_recorded_row_keeps_the_plants_readings(name, request):
         assert np.array_equal(trajectory.slip_speed[k], readings.slip_speed)
         assert np.array_equal(trajectory.normal_force[k], step.normal_matrix @ step.plant.lam)
         assert trajectory.saturated[k] == bool(step.plant.saturated.any())
+        # the compiled row writes: the step's vectors as they are (its configuration moved on)
+        for column, value in ((trajectory.v, step.v),
+                              (trajectory.q_d, step.q_d), (trajectory.v_d, step.v_d),
+                              (trajectory.tau, step.plant.tau), (trajectory.lam, step.plant.lam),
+                              (trajectory.lam_d, step.lam_d),
+                              (trajectory.level_residuals, step.residuals),
+                              (trajectory.timings, np.array(step.timings))):
+            np.testing.assert_array_equal(column[k], value)
+        assert trajectory.t[k] == k * trajectory.dt and trajectory.waypoint[k] == step.waypoint
 
 
 @pytest.mark.parametrize("name", ["three_pa10", "two_panda", "wall"])
@@ -132,3 +141,4 @@ def test_a_recorded_row_keeps_the_measures_of_its_state(name, request):
         np.testing.assert_array_equal(trajectory.object_error[k], state.object_error)
         np.testing.assert_array_equal(trajectory.closure_error[k], state.closure_error)
         np.testing.assert_array_equal(trajectory.closure_angle[k], state.closure_angle)
+
