@@ -8,17 +8,16 @@ numbers written into a row in one compiled call (:mod:`coop.planning._monitor_ke
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 import hqp
 from coop.dynamics.mujoco.plant import MujocoStep
 from coop.dynamics.simulator import SimulationStep
 from coop.model.contact_readings import ContactReadings, contact_readings
+from coop.model.poses import ObjectPoses
 from coop.planning._monitor_kernel import limits_and_closure, state_row
 from coop.planning.scenario import Scenario
 from coop.planning.stack import PlanningStack
@@ -89,24 +88,27 @@ class PlantMonitor:
         self._n_contacts = len(system.contacts)
         self.dt = planning.settings.dt
         goal = scenario.object_goal
-        if goal is not None:  # pose_error's operands that do not change
-            self._object_q = system.object_q
-            self._goal_translation = goal.translation
-            self._goal_rotation_t = goal.rotation.T
+        self._poses: ObjectPoses | None = None
+        if goal is not None:  # the planner's (its arrival test's errors), if the same goal
+            same = planning.scenario.object_goal is goal and planning.scenario.system is system
+            self._poses = (
+                planning.object_poses() if same else ObjectPoses(system.object_q, (goal,))
+            )
 
     def object_error(self, q: Array) -> tuple[float, float]:
         """Position [m] and orientation [rad] error of the object to the final goal.
 
         :func:`coop.pose_error` of the object's placement and the goal, the same numbers
-        (``np.linalg.norm`` of a vector is ``sqrt(x.dot(x))``), with the goal's parts read
-        once.
+        (:class:`coop.model.poses.ObjectPoses`: the planner's, whose arrival test at the
+        same ``q`` computed them already).
+
+        Args:
+            q: The configuration, float64, shape (nq,).
         """
-        if self.scenario.object_goal is None:
+        poses = self._poses
+        if poses is None:
             return float("nan"), float("nan")
-        current = pin.XYZQUATToSE3(q[self._object_q])
-        position = current.translation - self._goal_translation
-        rotation = pin.log3(self._goal_rotation_t @ current.rotation)
-        return math.sqrt(position.dot(position)), math.sqrt(rotation.dot(rotation))
+        return poses.error(q, len(poses.targets) - 1)
 
     def closure_of(self, phi: Array) -> tuple[Array, Array]:
         """Per contact, the norms of the linear [m] and angular [rad] parts of ``Phi``."""

@@ -30,7 +30,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
-from coop.model.poses import pose_error
+from coop.model.poses import ObjectPoses, pose_error
 from coop.planning.force_reference import ForceReference, make_force_reference
 from coop.planning.scenario import Scenario
 from coop.planning.settings import PlannerSettings
@@ -178,15 +178,42 @@ class PlanningStack:
 
         Algorithm 2's test ``E(q_c) < tol`` on its lowest level, with the
         scenario's ``goal_tolerance``; never true without an object goal.
+        :meth:`advance_waypoint`'s steps and :func:`coop.pose_error`'s numbers, through
+        :meth:`object_poses` (the recorder's object error at the same ``q`` reuses them).
+
+        Args:
+            q: The configuration, float64, shape (nq,).
         """
         scenario = self.scenario
         if scenario.object_goal is None:
             return False
-        pose = scenario.system.object_placement(q)
-        if not self.advance_waypoint(pose):
-            return False
-        position, rotation = pose_error(pose, scenario.object_goal)
+        q = np.asarray(q, dtype=float)
+        poses = self.object_poses()
+        if self.goal is not None:  # advance_waypoint, the errors from the shared placement
+            last = len(self.waypoints) - 1
+            position_tolerance, rotation_tolerance = self.settings.via_tolerance
+            while self.waypoint < last:
+                position, rotation = poses.error(q, self.waypoint)
+                if position > position_tolerance or rotation > rotation_tolerance:
+                    return False
+                self.waypoint += 1
+                self.goal.set_target(self.waypoints[self.waypoint])
+        position, rotation = poses.error(q, len(poses.targets) - 1)
         return position <= scenario.goal_tolerance[0] and rotation <= scenario.goal_tolerance[1]
+
+    def object_poses(self) -> ObjectPoses:
+        """The object's placement and errors to the waypoints, then to the goal, made once.
+
+        Only with an object goal. :class:`coop.PlantMonitor` reads the goal's error from
+        the same one (the last target).
+        """
+        poses = self.__dict__.get("_object_poses")  # made on first use
+        if poses is None:
+            scenario = self.scenario
+            poses = self._object_poses = ObjectPoses(
+                scenario.system.object_q, (*self.waypoints, scenario.object_goal)
+            )
+        return poses
 
     def continue_from(self, configuration: hqp.Configuration, v: Array, waypoint: int) -> None:
         """Carry on from an executed state instead of starting over.
