@@ -127,4 +127,3 @@ def state_row(
     for k in range(count):
         closure_error[row, k] = linear[k]
         closure_angle[row, k] = angular[k]
-
