@@ -40,6 +40,7 @@ from hqp._compiled import drop_stale_cache
 drop_stale_cache(__file__, _numerics.__file__)
 
 if TYPE_CHECKING:
+    from coop.dynamics._point_contacts import PointContactTerms
     from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
 
 Array = npt.NDArray[np.float64]
@@ -116,10 +117,20 @@ def contact_terms(
     configuration: hqp.Configuration,
     contacts: Sequence[hqp.ContactTask],
     jacobian: Array | None,
+    point_terms: PointContactTerms | None = None,
 ) -> ContactTerms:
-    """``Phi``, ``J_Phi`` (unless given) and the drift of the contacts, stacked in order."""
+    """``Phi``, ``J_Phi`` (unless given) and the drift of the contacts, stacked in order.
+
+    ``point_terms``: the contacts' :class:`~coop.dynamics._point_contacts.PointContactTerms`
+    (all point contacts), which gives ``Phi`` and the drift in one call, the tasks' numbers.
+    """
     if not contacts:
         return ContactTerms(np.zeros(0), np.zeros((0, configuration.nv)), np.zeros(0))
+    terms = None if point_terms is None else point_terms(configuration)
+    if terms is not None:
+        if jacobian is None:
+            jacobian = np.concatenate([c.compute_jacobian(configuration) for c in contacts])
+        return ContactTerms(terms[0], jacobian, terms[1])
     if jacobian is None:
         # One pass over each contact's frames for Phi and J_Phi.
         pairs = [c.compute_error_and_jacobian(configuration) for c in contacts]
@@ -139,16 +150,18 @@ def constrained_dynamics(
     proximal: ProximalSettings,
     jacobian: Array | None = None,
     dynamics_data: pin.Data | None = None,
+    point_terms: PointContactTerms | None = None,
 ) -> ConstrainedDynamics:
     """Accelerations and contact forces at the configuration's ``(q, v)`` under ``tau``.
 
     ``M^-1`` and ``h`` are computed in ``dynamics_data`` (``configuration.data`` if
     ``None``): both algorithms compute from ``(q, v)`` alone, so another data of the model
     gives the same numbers and leaves the configuration's kinematics as they were.
+    ``point_terms``: as :func:`contact_terms`'.
     """
     model = configuration.model
     data = configuration.data if dynamics_data is None else dynamics_data
-    terms = contact_terms(configuration, contacts, jacobian)
+    terms = contact_terms(configuration, contacts, jacobian, point_terms)
     q, v = configuration.q, configuration.v
     # M^-1 straight from pinocchio (the inverse of its CRBA's M, armature included), cheaper
     # than factorising crba's M; pinocchio 4 returns it full and symmetric to Python (the

@@ -36,6 +36,7 @@ import hqp
 from coop._checks import checked_matrix, checked_vector
 from coop._numerics import FLOAT64, all_finite
 from coop.dynamics._kernel import ConstrainedDynamics, constrained_dynamics
+from coop.dynamics._point_contacts import PointContactTerms
 from coop.dynamics._simulator_setup import actuated_indices, as_slice, effort_limits, friction_terms
 from coop.dynamics.constrained_dynamics import BaumgarteGains, ProximalSettings
 from coop.dynamics.disturbances import joint_friction_torque
@@ -157,6 +158,8 @@ class Simulator:
         self._configuration = hqp.Configuration(model)  # the validated state of each solve
         self._contact_rows = sum(c.dim for c in self.contacts)
         self._nv = nv
+        # Phi and the drift of all-point contacts in one kernel call (the tasks' numbers).
+        self._point_terms = PointContactTerms.of(model, self.contacts)
 
     @property
     def actuated_v(self) -> IndexArray:
@@ -429,7 +432,8 @@ class Simulator:
                 DynamicsError,
             )
         return constrained_dynamics(
-            kinematics, self.contacts, tau, self.baumgarte, self.proximal, jacobian, dynamics_data
+            kinematics, self.contacts, tau, self.baumgarte, self.proximal, jacobian,
+            dynamics_data, self._point_terms,
         )
 
     def _rk4(
