@@ -173,12 +173,11 @@ def constrained_dynamics(
             inverse_mass, nonlinear, tau, terms.jacobian, v, terms.phi, terms.drift,
             gains.kp, gains.kd, proximal.rcond, RESIDUAL_TOLERANCE,
         )
-        if solved:
-            r = lam.size
-            return ConstrainedDynamics(
-                qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, r, False,
+        if solved:  # tuple.__new__: the NamedTuple's __new__ is a Python call on top of it
+            return _TUPLE_NEW(ConstrainedDynamics, (
+                qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, lam.size, False,
                 residual,
-            )
+            ))  # fmt: skip
     phi_dot = terms.jacobian.dot(v)
     u = -gains.kp * terms.phi - gains.kd * phi_dot
     solution = solve_schur(
@@ -188,6 +187,9 @@ def constrained_dynamics(
     return ConstrainedDynamics(
         qddot, lam, terms.phi, phi_dot, terms.jacobian, terms.drift, u, rank, used, residual
     )
+
+
+_TUPLE_NEW = tuple.__new__
 
 
 def solve_schur(

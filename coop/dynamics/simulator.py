@@ -365,17 +365,21 @@ class Simulator:
         if self._friction is not None or external_force is not None:
             drive = self._drive(applied, v, external_force)
         first = self._solve(q, v, drive, contact_jacobian, kinematics, checked)
-        start = self._configuration if kinematics is None else kinematics
-        q0, v0 = start.q, start.v  # validated copies
+        if kinematics is None:
+            q0, v0 = self._configuration.q, self._configuration.v  # validated copies
+        else:
+            q0, v0 = q, v  # kinematics' own (step_from passes them)
+        qddot = first[0]
         if self.integrator == "semi_implicit_euler":
-            v_next = v0 + first.qddot * dt
+            v_next = v0 + qddot * dt
             q_next = pin.integrate(self.model, q0, v_next * dt)
-            lam_mean = first.lam
+            lam_mean = first[1]
         else:
             q_next, v_next, lam_mean = self._rk4(q0, v0, drive, dt, first)
-        return SimulationStep(
-            q_next, v_next, first.qddot, first.lam, lam_mean, applied, saturated, first
-        )
+        # tuple.__new__ in field order: the NamedTuple's __new__ is a Python call on top of it.
+        return _TUPLE_NEW(SimulationStep, (
+            q_next, v_next, qddot, first[1], lam_mean, applied, saturated, first
+        ))  # fmt: skip
 
     def _drive(
         self, applied: Array, v: npt.ArrayLike, external_force: npt.ArrayLike | None
@@ -467,3 +471,6 @@ def _finite_of_shape(value: object, shape: tuple[int, int]) -> bool:
         and value.shape == shape
         and all_finite(value)
     )
+
+
+_TUPLE_NEW = tuple.__new__

@@ -166,7 +166,7 @@ class LoopStep(NamedTuple):
     def state(self) -> PlantState:
         """The plant's state after the step."""
         plant = self.plant
-        return PlantState(plant.q, plant.v, plant.lam)
+        return _TUPLE_NEW(PlantState, (plant.q, plant.v, plant.lam))
 
 
 class HoldResult(NamedTuple):
@@ -293,7 +293,8 @@ class ClosedLoop:
             )
         else:
             plant = plant.step(q, v, tau, dt, contact_jacobian=contact_jacobian, **disturbed)
-        return LoopStep(plant, controlled - start, clock() - controlled)
+        # tuple.__new__: the NamedTuple's __new__ is a Python call on top of it.
+        return _TUPLE_NEW(LoopStep, (plant, controlled - start, clock() - controlled))
 
     def _steps_from(self, kinematics: hqp.Configuration, q: Array, v: Array) -> bool:
         """Whether the plant can step from ``kinematics`` (the own plant, of its model).
@@ -371,5 +372,10 @@ class ClosedLoop:
 
 def _same_bits(a: Array, b: npt.ArrayLike) -> bool:
     """Whether ``b`` holds exactly ``a``'s float64 values (same shape, same bits)."""
-    b = np.asarray(b, dtype=np.float64)
+    if b.__class__ is not np.ndarray or b.dtype != _FLOAT64:  # a state's arrays need none
+        b = np.asarray(b, dtype=np.float64)
     return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+_FLOAT64 = np.dtype(np.float64)
+_TUPLE_NEW = tuple.__new__

@@ -147,7 +147,7 @@ class IterativePlanner:
                 # desired state and the forces (the measured lambda is the one the
                 # dynamics gave at the previous step, a force sensor's reading); Eq. 12
                 # gives the real motion and the new forces.
-                desired = LoopReference(plan.q_d, plan.v_d, plan.lam_d)
+                desired = _TUPLE_NEW(LoopReference, (plan.q_d, plan.v_d, plan.lam_d))
                 step = self.loop.step(state, desired, plan.contact_jacobian, configuration)
                 recorder.record(row, self._record(configuration, state, plan, step))
                 # Line 7: the new state, fed back to the planner.
@@ -169,7 +169,12 @@ class IterativePlanner:
     ) -> StepRecord:
         """The row of one iteration: the state at its start, the plan, the plant's answer."""
         timings = (plan.build_time, plan.solve_time, step.controller_time, step.dynamics_time)
-        return StepRecord(
+        # StepRecord's fields in order (tuple.__new__: the NamedTuple's __new__ is a Python
+        # call on top of it).
+        return _TUPLE_NEW(StepRecord, (
             configuration, state.v, plan.phi, plan.residuals, self.planning.waypoint, timings,
             plan.q_d, plan.v_d, plan.lam_d, plan.normal_matrix, step.plant,
-        )
+        ))  # fmt: skip
+
+
+_TUPLE_NEW = tuple.__new__
