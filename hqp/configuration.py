@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from operator import attrgetter
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -120,25 +121,22 @@ class Configuration:
         self._v: Array | None = None
         self.update(pin.neutral(model) if q is None else q, v)
 
-    @property
-    def q(self) -> Array:
-        """Configuration, shape (nq,), read-only."""
-        return self._q
-
-    @property
-    def v(self) -> Array | None:
-        """Velocity, shape (nv,), read-only, or ``None`` if the last update had none."""
-        return self._v
-
-    @property
-    def nq(self) -> int:
-        """Dimension of the configuration."""
-        return self.model.nq
-
-    @property
-    def nv(self) -> int:
-        """Dimension of the velocity, i.e. of the decision variable ``x = qdot``."""
-        return self.model.nv
+    # Read-only properties whose getters are C callables (operator.attrgetter): a task reads
+    # q and v a score of times per planner iteration, and a Python getter is a frame each.
+    q: Array = property(  # type: ignore[assignment]
+        attrgetter("_q"), doc="""Configuration, shape (nq,), read-only."""
+    )
+    v: Array | None = property(  # type: ignore[assignment]
+        attrgetter("_v"),
+        doc="""Velocity, shape (nv,), read-only, or ``None`` if the last update had none.""",
+    )
+    nq: int = property(  # type: ignore[assignment]
+        attrgetter("model.nq"), doc="""Dimension of the configuration."""
+    )
+    nv: int = property(  # type: ignore[assignment]
+        attrgetter("model.nv"),
+        doc="""Dimension of the velocity, i.e. of the decision variable ``x = qdot``.""",
+    )
 
     def update(self, q: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
         """Move to ``q`` (and ``v``) and recompute the kinematics and distances.
@@ -153,14 +151,25 @@ class Configuration:
                 entry, or ``q`` a non-unit quaternion.
         """
         # Our own copies: the caller may reuse its buffers. The full checks run only
-        # when the cheap per-step test fails: they raise or convert.
+        # when the cheap per-step test fails: they raise or convert. The cheap test is
+        # _checks.finite_float64_copy's, inlined, its finiteness as a count of isfinite
+        # (cheaper than logical_and.reduce at these sizes, callgrind; a sum would warn on
+        # an overflow).
         model = self.model
-        q_new = _checks.finite_float64_copy(q, model.nq)
-        if q_new is None or not pin.isNormalized(model, q_new, 1e-9):
+        q_new = v_new = None
+        if type(q) is _NDARRAY and q.shape == (model.nq,) and q.dtype == _FLOAT64:
+            q_new = q.copy()
+            finite = _COUNT(_ISFINITE(q_new)) == q_new.size
+            if not (finite and pin.isNormalized(model, q_new, 1e-9)):
+                q_new = None
+        if q_new is None:
             q_new = _checks.configuration_vector(
                 model, q, "Configuration.update: q", ConfigurationError
             )
-        v_new = None if v is None else _checks.finite_float64_copy(v, model.nv)
+        if type(v) is _NDARRAY and v.shape == (model.nv,) and v.dtype == _FLOAT64:
+            v_new = v.copy()
+            if _COUNT(_ISFINITE(v_new)) != v_new.size:
+                v_new = None
         if v is not None and v_new is None:
             label = "Configuration.update: v"
             v_new = _checks.finite_vector(v, model.nv, label, ConfigurationError)
@@ -479,3 +488,9 @@ class Configuration:
                 "Configuration(model, q, geometry_model=...)"
             )
         return self.geometry_model, self.geometry_data
+
+
+_NDARRAY = np.ndarray
+_FLOAT64 = np.dtype(np.float64)
+_ISFINITE = np.isfinite
+_COUNT = np.count_nonzero
