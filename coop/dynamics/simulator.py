@@ -426,8 +426,14 @@ class Simulator:
         else:
             dynamics_data = self._configuration.data
         jacobian = None
-        if owned and _finite_of_shape(contact_jacobian, (self._contact_rows, self._nv)):
-            jacobian = contact_jacobian  # the caller's own array: no copy
+        if (  # a finite float64 array of the shape: the caller's own, used without a copy
+            owned
+            and contact_jacobian.__class__ is np.ndarray
+            and contact_jacobian.dtype == FLOAT64
+            and contact_jacobian.shape == (self._contact_rows, self._nv)
+            and _COUNT(_ISFINITE(contact_jacobian)) == contact_jacobian.size
+        ):
+            jacobian = contact_jacobian
         elif contact_jacobian is not None:
             jacobian = checked_matrix(
                 contact_jacobian,
@@ -463,14 +469,6 @@ class Simulator:
         return pin.integrate(model, q0, delta), v_next, np.asarray(lam_mean, dtype=float)
 
 
-def _finite_of_shape(value: object, shape: tuple[int, int]) -> bool:
-    """Whether ``value`` is a finite float64 array of ``shape``."""
-    return (
-        type(value) is np.ndarray
-        and value.dtype == FLOAT64
-        and value.shape == shape
-        and all_finite(value)
-    )
-
-
 _TUPLE_NEW = tuple.__new__
+_COUNT = np.count_nonzero
+_ISFINITE = np.isfinite

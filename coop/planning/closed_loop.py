@@ -305,9 +305,18 @@ class ClosedLoop:
         plant = self.plant
         if not isinstance(plant, Simulator) or kinematics.model is not plant.model:
             return False
-        # Bit for bit (a byte comparison: a tenth of np.array_equal's cost).
-        at = kinematics.v is not None and _same_bits(kinematics.q, q)
-        if not (at and _same_bits(kinematics.v, v)):
+        # Bit for bit (a byte comparison: a tenth of np.array_equal's cost); _same_bits
+        # inlined for a state's float64 arrays.
+        own_q, own_v = kinematics.q, kinematics.v
+        if q.__class__ is _NDARRAY and v.__class__ is _NDARRAY and own_v is not None:
+            at = (
+                q.dtype == _FLOAT64 and v.dtype == _FLOAT64
+                and own_q.shape == q.shape and own_v.shape == v.shape
+                and own_q.tobytes() == q.tobytes() and own_v.tobytes() == v.tobytes()
+            )  # fmt: skip
+        else:
+            at = own_v is not None and _same_bits(own_q, q) and _same_bits(own_v, v)
+        if not at:
             raise PlannerError(
                 "ClosedLoop.step: kinematics must be updated at the state's (q, v), with the "
                 "velocity"
@@ -378,4 +387,5 @@ def _same_bits(a: Array, b: npt.ArrayLike) -> bool:
 
 
 _FLOAT64 = np.dtype(np.float64)
+_NDARRAY = np.ndarray
 _TUPLE_NEW = tuple.__new__
