@@ -6,6 +6,7 @@ import enum
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -72,7 +73,7 @@ class Solution:
     @property
     def residuals(self) -> Array:
         """Per-level residuals, shape (n_levels,)."""
-        return np.array([level.residual for level in self.levels])
+        return np.array(list(map(_RESIDUAL, self.levels)), dtype=float)
 
 
 def violation(y: Array, lower: Array, upper: Array) -> Array:
@@ -180,10 +181,29 @@ def solution_of_residuals(
         # tuple.__new__: the NamedTuple's own __new__ is a Python call on top of it.
         results.append(_TUPLE_NEW(LevelResult, (level.name, residual, eq, ineq)))
         met = met and residual <= tolerance * scale
-    return _packaged(stack, x, tuple(results), met, solve_time, solver, extras)
+    # _packaged, inlined (the one-call path's per-solve packaging).
+    violated = 0.0 if stack.lb is None and stack.ub is None else bound_violation(stack, x)
+    solution = _OBJECT_NEW(Solution)
+    _SET_FIELD(
+        solution,
+        "__dict__",
+        {
+            "x": x,
+            "levels": tuple(results),
+            "status": _OPTIMAL if met else _RESIDUAL_STATUS,
+            "solve_time": solve_time,
+            "solver": solver,
+            "bound_violation": violated,
+            "extras": extras,
+        },
+    )
+    return solution
 
 
 _TUPLE_NEW = tuple.__new__
+_RESIDUAL = attrgetter("residual")
+_OPTIMAL = Status.OPTIMAL
+_RESIDUAL_STATUS = Status.RESIDUAL
 
 
 def _packaged(

@@ -115,7 +115,10 @@ class OneCallPath:
     def _record(
         self, counts: list[int], count: int, n: int, warm: Array
     ) -> tuple[tuple[int, ...], tuple[int, ...]]:
-        """Keep what the kernel's solve changed: active sets, warm starts; extras' slot lists."""
+        """Keep what the kernel's solve changed: active sets, warm starts; extras' slot lists.
+
+        The warm-start points are queued, written into ``_previous`` by :meth:`flush`.
+        """
         outcome = tuple(counts[: 2 * count + 2])  # per slot its kind, then the set it used
         record = self._records.get(outcome)
         if record is None:
@@ -125,11 +128,7 @@ class OneCallPath:
         reused, skipped, adopted, written = record
         for key in adopted:
             self._active.adopt(key, TIE_BREAK_SLOT)
-        self._keep(written, n, counts, warm)
-        return reused, skipped
-
-    def _keep(self, written: int, n: int, counts: list[int], warm: Array) -> None:
-        """Queue a fused solve's warm-start points (the later ones win, slot by slot)."""
+        # Queue the solve's warm-start points (the later ones win, slot by slot).
         if written & self._pending_slots == self._pending_slots:
             self._pending.clear()  # every slot they wrote is written again
             self._pending_slots = 0
@@ -137,6 +136,7 @@ class OneCallPath:
             self.flush()
         self._pending.append((written, n, counts, warm))
         self._pending_slots |= written
+        return reused, skipped
 
     def flush(self) -> None:
         """Write the queued warm-start points into ``_previous`` (oldest first)."""
