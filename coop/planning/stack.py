@@ -115,6 +115,8 @@ class PlanningStack:
         )
         self.forces = make_force_reference(scenario, settings)
         self._contact_rows = system.n_contact_rows
+        # The object's velocity indices (system.object_v, read once), None without one.
+        self._object_v = None if system.object is None else system.object.v_indices
         self._object_velocity = np.zeros(6)  # last commanded object velocity (LOCAL)
         self.waypoints = scenario.waypoints
         self.waypoint = 0
@@ -352,7 +354,13 @@ class PlanningStack:
             hqp.SolverError: The backend failed on the stack.
         """
         watch = watch or Stopwatch()
-        stack = self.build(configuration)
+        builder = self._builder
+        if builder is None or (
+            configuration.geometry_model is not None and not configuration.distances_deferred
+        ):
+            stack = self.build(configuration)
+        else:  # build's later calls, inlined
+            stack = builder.update(configuration)
         built, jacobian, targets = self._contact_views
         if stack is not built:  # contacts (J_Phi qdot = -k Phi, system order), then tilts
             level, rows = stack.levels[0], self._contact_rows
@@ -393,10 +401,10 @@ class PlanningStack:
             shape (6,), and ``v_d[object]`` becomes the previous one; ``None`` without an
             object.
         """
-        system = self.scenario.system
-        if system.object is None:
+        indices = self._object_v
+        if indices is None:
             return None
-        commanded = np.asarray(v_d, dtype=float)[system.object_v]  # a copy: fancy indexing
+        commanded = np.asarray(v_d, dtype=float)[indices]  # a copy: fancy indexing
         acceleration = (commanded - self._object_velocity) / self.settings.dt
         self._object_velocity = commanded
         return acceleration
