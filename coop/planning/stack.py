@@ -120,6 +120,7 @@ class PlanningStack:
         self._object_velocity = np.zeros(6)  # last commanded object velocity (LOCAL)
         self.waypoints = scenario.waypoints
         self.waypoint = 0
+        self._object_poses: ObjectPoses | None = None  # object_poses(), made on first use
         # The last commanded goal-error rate, J_goal qdot [m/s, rad/s]; changed in place only
         # (the rate limiter keeps views of it).
         self._commanded = np.zeros(6)
@@ -209,7 +210,7 @@ class PlanningStack:
         Only with an object goal. :class:`coop.PlantMonitor` reads the goal's error from
         the same one (the last target).
         """
-        poses = self.__dict__.get("_object_poses")  # made on first use
+        poses = self._object_poses
         if poses is None:
             scenario = self.scenario
             poses = self._object_poses = ObjectPoses(
