@@ -152,6 +152,7 @@ def test_the_reader_is_contact_readings(name, viewed, request, monkeypatch):
     module = importlib.import_module("coop.model.contact_readings")  # not the function
     if not viewed:
         monkeypatch.setattr(module, "translations_view", lambda placements: None)
+        monkeypatch.setattr(module, "placements_views", lambda placements: None)
     scenario = request.getfixturevalue(name)
     system = scenario.system
     reader = module.ContactReader(system)

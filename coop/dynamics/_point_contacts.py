@@ -20,7 +20,7 @@ build sum rows 0 and 1 as ``(r0 x0 + r1 x1) + r2 x2`` (two rows in one SSE packe
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numba
 import numpy as np
@@ -28,12 +28,15 @@ import numpy.typing as npt
 import pinocchio as pin
 
 import hqp
+from hqp._storage_views import MOTION_WIDTH as _MOTION_WIDTH
+from hqp._storage_views import SE3_WIDTH as _SE3_WIDTH
+from hqp._storage_views import motion_doubles as _motion_doubles
+from hqp._storage_views import se3_doubles as _se3_doubles
+from hqp._storage_views import storage_view
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-_SE3_WIDTH = 12  # doubles of a pinocchio SE3: the rotation column-major, then the translation
-_MOTION_WIDTH = 6  # doubles of a pinocchio Motion: linear, then angular
 _VIEWS_KEPT = 8  # data objects whose views are kept (a planner's and the plant's, a few runs)
 
 
@@ -112,54 +115,6 @@ def _data_views(model: pin.Model, data: pin.Data) -> tuple[Array, Array, Array, 
     if joint_placements.shape[0] != model.njoints or accelerations.shape[0] != model.njoints:
         return None
     return views  # type: ignore[return-value]
-
-
-def _se3_doubles(placement: pin.SE3) -> tuple[Array, Array]:
-    """The placement's first field (its rotation) and its doubles in storage order."""
-    rotation = placement.rotation
-    return rotation, np.concatenate([rotation.ravel(order="F"), placement.translation])
-
-
-def _motion_doubles(motion: pin.Motion) -> tuple[Array, Array]:
-    """The motion's first field (its linear part) and its doubles in storage order."""
-    return motion.linear, motion.vector
-
-
-def storage_view(
-    vector: object, width: int, doubles: Callable[[object], tuple[Array, Array]]
-) -> Array | None:
-    """The elements of a pinocchio ``std::vector`` as one read-only view, shape (N, ``width``).
-
-    A view of the vector's own storage, which follows the elements as pinocchio refreshes
-    them in place (a ``std::vector``'s elements lie at one stride; eigenpy's fields are views
-    into them). Checked here: the first fields must be views at one stride of at least
-    ``width`` doubles, C-ordered inside, and the view must read every element's doubles. The
-    caller keeps the vector's owner alive while it uses the view and does not resize it.
-
-    Args:
-        vector: ``data.oMf``, ``data.oMi``, ``data.v``, ``data.a``...
-        width: Doubles per element (12 for an SE3, 6 for a Motion).
-        doubles: An element's first field (a view at the element's start) and its doubles
-            in storage order.
-
-    Returns:
-        The view, or ``None`` when the vector's storage is not laid out so.
-    """
-    if not isinstance(vector, (pin.StdVec_SE3, pin.StdVec_Motion)):
-        return None
-    fields = [doubles(element) for element in vector]
-    if len(fields) < 2 or fields[0][0].flags.owndata:
-        return None
-    addresses = [first.__array_interface__["data"][0] for first, _ in fields]
-    steps = np.diff(addresses)
-    first = fields[0][0]
-    if first.dtype != np.float64 or steps[0] < 8 * width or (steps != steps[0]).any():
-        return None
-    view = np.lib.stride_tricks.as_strided(
-        first, shape=(len(fields), width), strides=(int(steps[0]), 8), writeable=False
-    )
-    expected = np.array([values for _, values in fields])
-    return view if expected.shape == view.shape and np.array_equal(view, expected) else None
 
 
 @numba.njit(cache=True)

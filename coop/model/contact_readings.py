@@ -34,6 +34,7 @@ from coop.model._force_map_kernel import force_map_layout
 from coop.model._reader_kernel import geometry_rows, reader_inputs
 from coop.model.grasp_forces import contact_force_maps
 from coop.model.system import CooperativeSystem
+from hqp._storage_views import SE3_WIDTH, se3_doubles, storage_view
 from hqp.tasks._pair_geometry import translations_view
 
 Array = npt.NDArray[np.float64]
@@ -294,31 +295,22 @@ def _kernel_views(data: pin.Data) -> tuple[Array, Array, Array] | None:
 def placements_views(placements: pin.StdVec_SE3) -> tuple[Array, Array] | None:
     """The rotations (N, 3, 3) and translations (N, 3) of a vector of placements, as views.
 
-    Read-only views of the vector's own storage
-    (:func:`hqp.tasks._pair_geometry.translations_view`, and the rotations likewise: each
-    element's column-major 3 x 3 at the same stride); checked to read what the placements
-    read. The caller keeps the owner of ``placements`` alive and does not resize it.
+    Read-only views of the vector's own storage (:func:`hqp._storage_views.storage_view`,
+    each element's column-major rotation, then its translation). The caller keeps the
+    owner of ``placements`` alive and does not resize it.
 
     Returns:
-        ``(rotations, translations)``, or ``None`` when either cannot be viewed so.
+        ``(rotations, translations)``, or ``None`` when they cannot be viewed so.
     """
-    translations = translations_view(placements)
-    if translations is None:
+    if not isinstance(placements, pin.StdVec_SE3):
         return None
-    matrices = [placement.rotation for placement in placements]
-    first = matrices[0]
-    if first.flags.owndata or first.shape != (3, 3) or first.strides != (8, 24):
-        return None
-    step = translations.strides[0]
-    starts = np.array([m.__array_interface__["data"][0] for m in matrices])
-    if (np.diff(starts) != step).any():
+    view = storage_view(placements, SE3_WIDTH, se3_doubles)
+    if view is None:
         return None
     rotations = np.lib.stride_tricks.as_strided(
-        first, shape=(len(matrices), 3, 3), strides=(step, 8, 24), writeable=False
+        view, shape=(view.shape[0], 3, 3), strides=(view.strides[0], 8, 24), writeable=False
     )
-    if not np.array_equal(rotations, np.array(matrices)):
-        return None
-    return rotations, translations
+    return rotations, view[:, 9:]
 
 
 def contact_geometry_reference(

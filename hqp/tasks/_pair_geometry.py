@@ -19,6 +19,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from hqp._storage_views import SE3_WIDTH, se3_doubles, storage_view
+
 Array = npt.NDArray[np.float64]
 
 # (p x n)_i = sum_jk eps_ijk p_j n_k: _CROSS[3 j + k, i] = eps_ijk
@@ -217,11 +219,9 @@ class SphereBroadPhase:
 def translations_view(placements: pin.StdVec_SE3) -> Array | None:
     """The translations of a vector of placements as one read-only view, shape (N, 3) [m].
 
-    A view of the vector's own storage, which follows the placements as pinocchio refreshes
-    them in place: a ``std::vector``'s elements are contiguous, and eigenpy's
-    ``translation`` is a view into its element. Checked here: the translations must be views
-    at one stride, and the view must read what they read. The caller keeps the owner of
-    ``placements`` alive while it uses the view, and does not resize the vector.
+    A view of the vector's own storage (:func:`hqp._storage_views.storage_view`), which
+    follows the placements as pinocchio refreshes them in place. The caller keeps the owner
+    of ``placements`` alive while it uses the view, and does not resize the vector.
 
     Returns:
         The view, or ``None`` when ``placements`` is not such a vector or its storage is
@@ -230,17 +230,8 @@ def translations_view(placements: pin.StdVec_SE3) -> Array | None:
     """
     if not isinstance(placements, pin.StdVec_SE3):
         return None
-    views = [placement.translation for placement in placements]
-    if len(views) < 2 or views[0].flags.owndata:
-        return None
-    first = views[0]
-    steps = np.diff([view.__array_interface__["data"][0] for view in views])
-    if first.strides != (first.itemsize,) or steps[0] <= 0 or (steps != steps[0]).any():
-        return None
-    view = np.lib.stride_tricks.as_strided(
-        first, shape=(len(views), 3), strides=(int(steps[0]), first.itemsize), writeable=False
-    )
-    return view if np.array_equal(view, np.array(views)) else None
+    view = storage_view(placements, SE3_WIDTH, se3_doubles)
+    return None if view is None else view[:, 9:]
 
 
 # A coal.DistanceResult seen as float64 fields from its first member, cached_gjk_guess (coal 3:
